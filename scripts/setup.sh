@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Installs everything the build and the tests need on a fresh Debian 12 machine.
+# Idempotent: a second run checks and returns in about a second.
+#
+#   scripts/setup.sh          # as root, or a user with sudo
+#
+# Project-local, git-ignored artefacts go to .deps/ (see scripts/env.sh for the variables
+# that point the build and the services at them).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$(pwd)
+
+# Debian packages. clang/libclang: bindgen for the opencv crate; libzmq: the ZeroMQ peer of the
+# IPC benchmark (the reference Python stack's transport); libopencv-dev: images and classical vision.
+apt_packages=(
+  build-essential pkg-config clang libclang-dev
+  libopencv-dev
+  libzmq3-dev
+  python3-venv
+)
+
+missing=()
+for p in "${apt_packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'install ok installed' || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  echo "setup: installing Debian packages: ${missing[*]}"
+  sudo_cmd=""
+  [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  export DEBIAN_FRONTEND=noninteractive
+  $sudo_cmd apt-get update -qq
+  $sudo_cmd apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+# ONNX Runtime: ort 2.0.0-rc.15 binds ONNX Runtime 1.31; the PyPI wheel ships libonnxruntime.so,
+# which ort loads at run time (feature load-dynamic) from ORT_DYLIB_PATH.
+ORT_VERSION=1.31.1
+ort_dir="$root/.deps/onnxruntime-$ORT_VERSION"
+if [ ! -f "$ort_dir/lib/libonnxruntime.so" ]; then
+  echo "setup: fetching ONNX Runtime $ORT_VERSION (PyPI wheel)"
+  tmp=$(mktemp -d)
+  python3 -m pip download --quiet --no-deps --only-binary=:all: \
+    --python-version 3.11 --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+    --platform manylinux_2_17_x86_64 -d "$tmp" "onnxruntime==$ORT_VERSION"
+  mkdir -p "$ort_dir/lib"
+  python3 - "$tmp" "$ort_dir/lib" <<'PY'
+import sys, zipfile, glob, os, shutil
+wheel = glob.glob(os.path.join(sys.argv[1], "onnxruntime-*.whl"))[0]
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        base = os.path.basename(name)
+        if base.startswith("libonnxruntime.so"):
+            with z.open(name) as src, open(os.path.join(sys.argv[2], base), "wb") as dst:
+                shutil.copyfileobj(src, dst)
+PY
+  so=$(ls "$ort_dir"/lib/libonnxruntime.so.* | head -1)
+  ln -sf "$(basename "$so")" "$ort_dir/lib/libonnxruntime.so"
+  rm -rf "$tmp"
+fi
+
+# cargo-nextest runs the tests; the machine image has it, a bare machine gets it from crates.io.
+if ! cargo nextest --version >/dev/null 2>&1; then
+  echo "setup: installing cargo-nextest"
+  cargo install --locked cargo-nextest >/dev/null
+fi
+
+echo "setup: ok"

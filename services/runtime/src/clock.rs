@@ -1,0 +1,41 @@
+//! The one clock of the runtime: `CLOCK_MONOTONIC`, shared by every process of the host, so that
+//! stamps taken in different services can be subtracted.
+
+use shared_types::MonoNs;
+
+/// Now, in `CLOCK_MONOTONIC` nanoseconds. No allocation, no system call beyond the vDSO.
+pub fn monotonic_ns() -> MonoNs {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid timespec; CLOCK_MONOTONIC is always available on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Nanoseconds from `earlier` to `later`, zero when `earlier` is unset (0) or later.
+pub fn elapsed_ns(earlier: MonoNs, later: MonoNs) -> u64 {
+    if earlier == 0 {
+        0
+    } else {
+        later.saturating_sub(earlier)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotonic_clock_never_goes_back() {
+        let mut last = monotonic_ns();
+        for _ in 0..1000 {
+            let now = monotonic_ns();
+            assert!(now >= last);
+            last = now;
+        }
+        assert_eq!(elapsed_ns(0, last), 0);
+        assert_eq!(elapsed_ns(last, last + 5), 5);
+    }
+}

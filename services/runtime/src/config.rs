@@ -1,0 +1,354 @@
+//! TOML configuration: one file per deployment, one section per service.
+//!
+//! ```toml
+//! [deployment]
+//! name = "lab-fr3"           # service names live under pointpolicy/<name>/...
+//!
+//! [camera]                   # each service reads [deployment] and its own section
+//! fps = 30
+//! ```
+//!
+//! Every mistake stops the service with one line that names the file, the key and what was
+//! expected: a missing file, a TOML syntax error (with its line), an unknown section or key, a
+//! wrong type, a value out of range.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use serde::de::DeserializeOwned;
+use shared_types::DeploymentName;
+
+/// The sections a deployment file may hold: the common one, the launcher's and one per service.
+pub const SECTIONS: &[&str] = &[
+    "deployment",
+    "launcher",
+    "camera",
+    "tracker",
+    "policy",
+    "controller",
+    "franka-bridge",
+    "watchdog",
+    "sim",
+];
+
+/// A configuration mistake: which file, which key (dotted, from the top), what was wrong.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConfigError {
+    pub path: PathBuf,
+    pub key: Option<String>,
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.key {
+            Some(key) => write!(
+                f,
+                "{}: key `{}`: {}",
+                self.path.display(),
+                key,
+                self.message
+            ),
+            None => write!(f, "{}: {}", self.path.display(), self.message),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// A value out of range, found by [`Validate`]: the key relative to its section.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FieldError {
+    pub key: String,
+    pub message: String,
+}
+
+impl FieldError {
+    pub fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
+        FieldError {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Checks of a section beyond its types.
+pub trait Validate {
+    fn validate(&self) -> Result<(), FieldError>;
+}
+
+/// `Ok` when `min <= value <= max`, else an error that says the range and the value found.
+pub fn check_range<T: PartialOrd + fmt::Display + Copy>(
+    key: &str,
+    value: T,
+    min: T,
+    max: T,
+) -> Result<(), FieldError> {
+    if value >= min && value <= max {
+        Ok(())
+    } else {
+        Err(FieldError::new(
+            key,
+            format!("expected a value in {min}..={max}, found {value}"),
+        ))
+    }
+}
+
+/// The `[deployment]` section every service reads.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DeploymentSection {
+    /// Deployment name: prefix of every service name and of iceoryx2's files.
+    pub name: String,
+    /// The control cycle rate (DESIGN 4: 6 Hz).
+    #[serde(default = "default_control_rate_hz")]
+    pub control_rate_hz: f64,
+    /// Rate of every service's heartbeat (DESIGN 3: at least 50 Hz).
+    #[serde(default = "default_heartbeat_hz")]
+    pub heartbeat_hz: f64,
+    /// Where iceoryx2 keeps its node and service files; its default when unset.
+    #[serde(default)]
+    pub iceoryx2_root: Option<PathBuf>,
+}
+
+fn default_control_rate_hz() -> f64 {
+    shared_types::method::CONTROL_RATE_HZ
+}
+
+fn default_heartbeat_hz() -> f64 {
+    50.0
+}
+
+impl Validate for DeploymentSection {
+    fn validate(&self) -> Result<(), FieldError> {
+        DeploymentName::new(&self.name)
+            .map_err(|e| FieldError::new("name", format!("expected {e}")))?;
+        check_range("control_rate_hz", self.control_rate_hz, 0.5, 60.0)?;
+        check_range("heartbeat_hz", self.heartbeat_hz, 50.0, 1000.0)?;
+        Ok(())
+    }
+}
+
+/// The validated common part of a deployment.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    pub name: DeploymentName,
+    pub control_rate_hz: f64,
+    pub heartbeat_hz: f64,
+    pub iceoryx2_root: Option<PathBuf>,
+    /// The file it came from, for messages and for children the launcher starts.
+    pub config_path: PathBuf,
+}
+
+impl Deployment {
+    pub fn control_period(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(1.0 / self.control_rate_hz)
+    }
+
+    pub fn heartbeat_period(&self) -> std::time::Duration {
+        std::time::Duration::from_secs_f64(1.0 / self.heartbeat_hz)
+    }
+}
+
+/// A parsed deployment file, from which sections are taken.
+pub struct ConfigFile {
+    path: PathBuf,
+    table: toml::Table,
+}
+
+impl ConfigFile {
+    pub fn read(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            path: path.to_owned(),
+            key: None,
+            message: format!("cannot read the configuration: {e}"),
+        })?;
+        Self::parse(path, &text)
+    }
+
+    pub fn parse(path: &Path, text: &str) -> Result<Self, ConfigError> {
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1);
+            let message = e
+                .message()
+                .lines()
+                .next()
+                .unwrap_or("invalid TOML")
+                .to_owned();
+            ConfigError {
+                path: path.to_owned(),
+                key: None,
+                message: match line {
+                    Some(l) => format!("line {l}: invalid TOML: {message}"),
+                    None => format!("invalid TOML: {message}"),
+                },
+            }
+        })?;
+        if let Some(unknown) = table.keys().find(|k| !SECTIONS.contains(&k.as_str())) {
+            return Err(ConfigError {
+                path: path.to_owned(),
+                key: Some(unknown.clone()),
+                message: format!("unknown section, expected one of {}", SECTIONS.join(", ")),
+            });
+        }
+        Ok(ConfigFile {
+            path: path.to_owned(),
+            table,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The `[deployment]` section, which must be present.
+    pub fn deployment(&self) -> Result<Deployment, ConfigError> {
+        if !self.table.contains_key("deployment") {
+            return Err(self.error(
+                Some("deployment".into()),
+                "missing section, expected [deployment] with a `name`".into(),
+            ));
+        }
+        let d: DeploymentSection = self.section("deployment")?;
+        Ok(Deployment {
+            name: DeploymentName::new(&d.name).expect("validated"),
+            control_rate_hz: d.control_rate_hz,
+            heartbeat_hz: d.heartbeat_hz,
+            iceoryx2_root: d.iceoryx2_root,
+            config_path: self.path.clone(),
+        })
+    }
+
+    /// Section `name`, typed and validated; an absent section means all defaults.
+    pub fn section<S: DeserializeOwned + Validate>(&self, name: &str) -> Result<S, ConfigError> {
+        let value = self
+            .table
+            .get(name)
+            .cloned()
+            .unwrap_or_else(|| toml::Value::Table(toml::Table::new()));
+        let section: S = serde_path_to_error::deserialize(value).map_err(|e| {
+            let inner = e.inner().to_string();
+            let sub = e.path().to_string();
+            // The path includes the offending key itself, unknown fields too.
+            let key = if sub == "." || sub.is_empty() {
+                name.to_owned()
+            } else {
+                format!("{name}.{sub}")
+            };
+            self.error(
+                Some(key),
+                inner.lines().next().unwrap_or_default().to_owned(),
+            )
+        })?;
+        section
+            .validate()
+            .map_err(|e| self.error(Some(format!("{name}.{}", e.key)), e.message))?;
+        Ok(section)
+    }
+
+    fn error(&self, key: Option<String>, message: String) -> ConfigError {
+        ConfigError {
+            path: self.path.clone(),
+            key,
+            message,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Camera {
+        #[serde(default = "thirty")]
+        fps: u32,
+        #[serde(default)]
+        inner: Inner,
+    }
+
+    #[derive(Debug, Default, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Inner {
+        #[serde(default)]
+        gain: f64,
+    }
+
+    fn thirty() -> u32 {
+        30
+    }
+
+    impl Validate for Camera {
+        fn validate(&self) -> Result<(), FieldError> {
+            check_range("fps", self.fps, 1, 120)
+        }
+    }
+
+    fn camera(text: &str) -> Result<Camera, ConfigError> {
+        ConfigFile::parse(Path::new("/etc/pp.toml"), text)?.section("camera")
+    }
+
+    #[test]
+    fn absent_section_takes_defaults() {
+        assert_eq!(camera("[deployment]\nname = \"a\"\n").unwrap().fps, 30);
+    }
+
+    #[test]
+    fn unknown_key_is_named_with_its_section() {
+        let e = camera("[camera]\nfsp = 3\n").unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("camera.fsp"));
+        assert!(
+            e.to_string()
+                .starts_with("/etc/pp.toml: key `camera.fsp`: unknown field"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn nested_unknown_key_and_wrong_type_are_named() {
+        let e = camera("[camera.inner]\ngian = 1.0\n").unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("camera.inner.gian"));
+        let e = camera("[camera]\nfps = \"fast\"\n").unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("camera.fps"));
+        assert!(e.message.contains("invalid type"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_says_the_range_and_the_value() {
+        let e = camera("[camera]\nfps = 500\n").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "/etc/pp.toml: key `camera.fps`: expected a value in 1..=120, found 500"
+        );
+    }
+
+    #[test]
+    fn syntax_error_gives_the_line_on_one_line() {
+        let e = camera("[camera]\nfps = 30\nname = \n").err().unwrap();
+        assert!(e.message.starts_with("line 3: invalid TOML"), "{e}");
+        assert!(!e.to_string().contains('\n'));
+    }
+
+    #[test]
+    fn unknown_section_and_missing_deployment() {
+        let e = ConfigFile::parse(Path::new("x.toml"), "[camrea]\n")
+            .err()
+            .unwrap();
+        assert_eq!(e.key.as_deref(), Some("camrea"));
+        let f = ConfigFile::parse(Path::new("x.toml"), "[camera]\n").unwrap();
+        assert_eq!(
+            f.deployment().unwrap_err().key.as_deref(),
+            Some("deployment")
+        );
+        let f =
+            ConfigFile::parse(Path::new("x.toml"), "[deployment]\nname = \"Bad Name\"\n").unwrap();
+        assert_eq!(
+            f.deployment().unwrap_err().key.as_deref(),
+            Some("deployment.name")
+        );
+    }
+}

@@ -1,0 +1,64 @@
+//! Heartbeats: every service says, at `heartbeat_hz` (DESIGN 3: at least 50 Hz), that it is
+//! alive, how it is, which cycle it handled last, and its counters. The watchdog holds the arm
+//! when one goes stale; the launcher shows them as the live status line.
+
+use shared_types::{Heartbeat, ServiceCounters, ServiceId, ServiceState};
+
+use crate::clock::monotonic_ns;
+use crate::error::Result;
+use crate::ipc::{FramePublisher, Ipc};
+use crate::systemd::SystemdNotifier;
+
+pub struct HeartbeatSender {
+    out: FramePublisher<Heartbeat>,
+    beat: Heartbeat,
+    systemd: SystemdNotifier,
+}
+
+impl HeartbeatSender {
+    pub fn new(ipc: &Ipc, service: ServiceId) -> Result<Self> {
+        Ok(HeartbeatSender {
+            out: ipc.publisher::<Heartbeat>()?,
+            beat: Heartbeat {
+                seq: 0,
+                t_ns: 0,
+                last_cycle_id: shared_types::NO_CYCLE,
+                service: service as u32,
+                state: ServiceState::Starting as u32,
+                fault: 0,
+                pid: std::process::id(),
+                counters: ServiceCounters::default(),
+            },
+            systemd: SystemdNotifier::from_env(),
+        })
+    }
+
+    /// Sends one heartbeat (and pings systemd's watchdog when due). Allocation-free.
+    pub fn send(
+        &mut self,
+        state: ServiceState,
+        last_cycle_id: u64,
+        counters: &ServiceCounters,
+        fault: u32,
+    ) -> Result<()> {
+        self.beat.seq += 1;
+        self.beat.t_ns = monotonic_ns();
+        self.beat.state = state as u32;
+        self.beat.last_cycle_id = last_cycle_id;
+        self.beat.counters = *counters;
+        self.beat.fault = fault;
+        self.out.publish(&self.beat)?;
+        if state != ServiceState::Faulted {
+            self.systemd.alive();
+        }
+        Ok(())
+    }
+
+    pub fn ready(&self) {
+        self.systemd.ready();
+    }
+
+    pub fn stopping(&self) {
+        self.systemd.stopping();
+    }
+}

@@ -1,0 +1,331 @@
+//! iceoryx2 ports of a deployment.
+//!
+//! Each topic is a publish-subscribe service plus an event service of the same name: a
+//! [`FramePublisher`] sends the sample, then notifies; a [`FrameSubscriber`]'s listener is
+//! attached to the service's WaitSet, so the service sleeps until data, a tick or a deadline.
+//! The quality of service of every topic is fixed here, in one place ([`Qos::of`]), because
+//! every process that opens a service must ask for compatible settings.
+//!
+//! Isolation: iceoryx2's file prefix is derived from the deployment name, so two deployments
+//! (two robots, or parallel tests) share no file in `/dev/shm` or iceoryx2's root folder.
+
+use core::marker::PhantomData;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shared_types::names::Topic;
+use shared_types::{DeploymentName, Frame};
+
+use crate::config::Deployment;
+use crate::error::{Result, RuntimeError};
+
+/// The iceoryx2 service type of the runtime: inter-process, single-threaded ports.
+pub type IpcService = ipc::Service;
+
+/// The iceoryx2 file prefix of a deployment (every file it creates starts with it).
+pub fn iceoryx2_prefix(deployment: &DeploymentName) -> String {
+    format!("pp_{}_", deployment.as_str())
+}
+
+/// The iceoryx2 configuration of a deployment: its own file prefix and, if set, its own root.
+pub fn iceoryx2_config(deployment: &Deployment) -> Result<Config> {
+    let mut config = Config::default();
+    let prefix = iceoryx2_prefix(&deployment.name);
+    config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| RuntimeError::ipc(format!("file prefix {prefix:?}"), e))?;
+    if let Some(root) = &deployment.iceoryx2_root {
+        let mut text = root.display().to_string();
+        if !text.ends_with('/') {
+            text.push('/');
+        }
+        let path = Path::new(text.as_bytes())
+            .map_err(|e| RuntimeError::ipc(format!("root path {text:?}"), e))?;
+        config.global.set_root_path(&path);
+    }
+    Ok(config)
+}
+
+/// Quality of service of one topic.
+#[derive(Debug, Clone, Copy)]
+pub struct Qos {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    /// Samples a subscriber buffers; the oldest is overwritten when full (safe overflow), so a
+    /// slow reader always sees the newest frames and never blocks the writer.
+    pub buffer: usize,
+    /// Samples a late-joining subscriber receives on connect.
+    pub history: usize,
+    pub max_nodes: usize,
+}
+
+impl Qos {
+    pub const fn of(topic: Topic) -> Qos {
+        match topic {
+            // 1.8 MB frames: the data segment holds publishers x subscribers x (buffer + borrowed)
+            // frames, so keep the counts small (about 30 MB per publisher).
+            Topic::Stereo => Qos {
+                max_publishers: 2,
+                max_subscribers: 4,
+                buffer: 2,
+                history: 0,
+                max_nodes: 8,
+            },
+            Topic::Heartbeat => Qos {
+                max_publishers: 16,
+                max_subscribers: 4,
+                buffer: 64,
+                history: 0,
+                max_nodes: 24,
+            },
+            // A verdict subscriber that (re)joins must know the current state at once.
+            Topic::Verdict => Qos {
+                max_publishers: 2,
+                max_subscribers: 8,
+                buffer: 16,
+                history: 1,
+                max_nodes: 16,
+            },
+            Topic::RobotState => Qos {
+                max_publishers: 2,
+                max_subscribers: 8,
+                buffer: 16,
+                history: 1,
+                max_nodes: 16,
+            },
+            Topic::Keypoints | Topic::Action | Topic::Target => Qos {
+                max_publishers: 2,
+                max_subscribers: 8,
+                buffer: 16,
+                history: 0,
+                max_nodes: 16,
+            },
+        }
+    }
+}
+
+/// A deployment's iceoryx2 node.
+pub struct Ipc {
+    node: Node<IpcService>,
+    deployment: DeploymentName,
+}
+
+impl Ipc {
+    /// Creates the node `node_name` of `deployment`, after removing what dead nodes of the
+    /// deployment left behind (a crashed or SIGKILLed service).
+    pub fn open(deployment: &Deployment, node_name: &str) -> Result<Ipc> {
+        let config = iceoryx2_config(deployment)?;
+        let name = NodeName::new(node_name)
+            .map_err(|e| RuntimeError::ipc(format!("node name {node_name:?}"), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<IpcService>()
+            .map_err(|e| RuntimeError::ipc(format!("node {node_name}"), e))?;
+        let cleaned = node.try_cleanup_dead_nodes();
+        if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
+            tracing::info!(
+                cleaned = cleaned.cleanups,
+                failed = cleaned.failed_cleanups,
+                "removed resources of dead nodes"
+            );
+        }
+        Ok(Ipc {
+            node,
+            deployment: deployment.name.clone(),
+        })
+    }
+
+    pub fn node(&self) -> &Node<IpcService> {
+        &self.node
+    }
+
+    pub fn deployment(&self) -> &DeploymentName {
+        &self.deployment
+    }
+
+    fn service_name(&self, topic: Topic) -> Result<ServiceName> {
+        let name = self.deployment.service_name(topic);
+        ServiceName::new(&name).map_err(|e| RuntimeError::ipc(format!("service name {name:?}"), e))
+    }
+
+    fn pub_sub<T: Frame>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<IpcService, T, ()>>
+    {
+        let qos = Qos::of(T::TOPIC);
+        let name = self.service_name(T::TOPIC)?;
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<T>()
+            .max_publishers(qos.max_publishers)
+            .max_subscribers(qos.max_subscribers)
+            .subscriber_max_buffer_size(qos.buffer)
+            .history_size(qos.history)
+            .max_nodes(qos.max_nodes)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| {
+                RuntimeError::ipc(format!("publish-subscribe service {}", name.as_str()), e)
+            })
+    }
+
+    fn event(
+        &self,
+        topic: Topic,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<IpcService>> {
+        let qos = Qos::of(topic);
+        let name = self.service_name(topic)?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(qos.max_publishers.max(2))
+            .max_listeners(qos.max_subscribers.max(2))
+            .max_nodes(qos.max_nodes)
+            .open_or_create()
+            .map_err(|e| RuntimeError::ipc(format!("event service {}", name.as_str()), e))
+    }
+
+    pub fn publisher<T: Frame>(&self) -> Result<FramePublisher<T>> {
+        let topic = T::TOPIC.as_str();
+        let publisher = self
+            .pub_sub::<T>()?
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| RuntimeError::ipc(format!("publisher of {topic}"), e))?;
+        let notifier = self
+            .event(T::TOPIC)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| RuntimeError::ipc(format!("notifier of {topic}"), e))?;
+        Ok(FramePublisher {
+            publisher,
+            notifier,
+            _frame: PhantomData,
+        })
+    }
+
+    pub fn subscriber<T: Frame>(&self) -> Result<FrameSubscriber<T>> {
+        let qos = Qos::of(T::TOPIC);
+        let topic = T::TOPIC.as_str();
+        let subscriber = self
+            .pub_sub::<T>()?
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| RuntimeError::ipc(format!("subscriber of {topic}"), e))?;
+        let listener = self
+            .event(T::TOPIC)?
+            .listener_builder()
+            .create()
+            .map_err(|e| RuntimeError::ipc(format!("listener of {topic}"), e))?;
+        Ok(FrameSubscriber {
+            subscriber,
+            listener,
+        })
+    }
+
+    /// A WaitSet that returns on SIGINT / SIGTERM, so the loop can finish its cycle and exit.
+    pub fn waitset(&self) -> Result<WaitSet<IpcService>> {
+        WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<IpcService>()
+            .map_err(|e| RuntimeError::ipc("waitset", e))
+    }
+}
+
+/// Publisher and event notifier of one topic.
+pub struct FramePublisher<T: Frame> {
+    publisher: Publisher<IpcService, T, ()>,
+    notifier: Notifier<IpcService>,
+    _frame: PhantomData<T>,
+}
+
+impl<T: Frame> FramePublisher<T> {
+    /// Writes the frame in place in shared memory (`fill` gets the loaned sample), sends it and
+    /// wakes the subscribers. No copy and no allocation: this is how a 1.8 MB StereoFrame moves.
+    ///
+    /// `fill` sees the bytes of an earlier frame and must set every field it publishes.
+    pub fn publish_in_place(&self, fill: impl FnOnce(&mut T)) -> Result<()> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RuntimeError::ipc("loan", e))?;
+        // SAFETY: the sample lies in a shared-memory segment that the kernel zero-filled when it
+        // was created and that only ever holds frames of this type, so every byte is initialised;
+        // `Frame` types are plain old data without padding, for which any bytes are a valid value.
+        let mut sample = unsafe { sample.assume_init() };
+        fill(sample.payload_mut());
+        sample.send().map_err(|e| RuntimeError::ipc("send", e))?;
+        self.notify()
+    }
+
+    /// Sends a copy of a small frame and wakes the subscribers.
+    pub fn publish(&self, frame: &T) -> Result<()>
+    where
+        T: Copy,
+    {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| RuntimeError::ipc("loan", e))?;
+        sample
+            .write_payload(*frame)
+            .send()
+            .map_err(|e| RuntimeError::ipc("send", e))?;
+        self.notify()
+    }
+
+    fn notify(&self) -> Result<()> {
+        self.notifier
+            .notify()
+            .map_err(|e| RuntimeError::ipc("notify", e))?;
+        Ok(())
+    }
+}
+
+/// Subscriber and event listener of one topic.
+pub struct FrameSubscriber<T: Frame> {
+    subscriber: Subscriber<IpcService, T, ()>,
+    listener: Listener<IpcService>,
+}
+
+impl<T: Frame> FrameSubscriber<T> {
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<IpcService> {
+        &self.listener
+    }
+
+    /// Consumes the pending wake-ups and hands every received frame to `on_frame`, oldest
+    /// first, without copying it out of shared memory. Returns how many frames were handled.
+    pub fn drain(&self, mut on_frame: impl FnMut(&T)) -> Result<usize> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| RuntimeError::ipc("listener", e))?;
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| RuntimeError::ipc("receive", e))?
+        {
+            on_frame(sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Like [`Self::drain`] but keeps only the newest frame (for inputs where only the latest
+    /// matters, such as the robot state), copied out.
+    pub fn latest(&self) -> Result<Option<T>>
+    where
+        T: Copy,
+    {
+        let mut latest = None;
+        self.drain(|f| latest = Some(*f))?;
+        Ok(latest)
+    }
+}

@@ -1,0 +1,28 @@
+//! What every Point Policy service shares.
+//!
+//! A service's `main` only wires things together:
+//!
+//! ```text
+//! let (ctx, cfg) = pp_runtime::start::<CameraConfig>(ServiceId::Camera)?;   // args, config, logs, RT
+//! let out = ctx.ipc.publisher::<StereoFrame>()?;                              // ports
+//! let mut beat = ctx.heartbeat()?;
+//! let waitset = ctx.ipc.waitset()?;  ...  waitset.wait_and_process(..)        // the loop
+//! ```
+//!
+//! Layers, each using only the ones above it: [`clock`], [`error`]; [`config`]; [`logging`],
+//! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`].
+
+pub mod clock;
+pub mod config;
+pub mod error;
+pub mod heartbeat;
+pub mod ipc;
+pub mod logging;
+pub mod realtime;
+pub mod service;
+pub mod systemd;
+pub mod testing;
+
+pub use clock::monotonic_ns;
+pub use error::{Result, RuntimeError};
+pub use service::{ServiceContext, exit_on_error, start};

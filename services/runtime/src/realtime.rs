@@ -1,0 +1,148 @@
+//! Real-time set-up of a process from its configuration (DESIGN 4): lock memory, optionally
+//! `SCHED_FIFO` at a priority and a CPU set. Where the process is not permitted (no
+//! `LimitRTPRIO`, `LimitMEMLOCK` too low) each step warns and the service goes on: a development
+//! machine must still run, and the warning says what the unit file needs.
+
+use serde::Deserialize;
+
+use crate::config::{FieldError, Validate, check_range};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` after start-up, so no page fault stalls the loop.
+    #[serde(default = "yes")]
+    pub lock_memory: bool,
+    /// `SCHED_FIFO` priority 1..=99 for the whole process; unset keeps `SCHED_OTHER`.
+    #[serde(default)]
+    pub fifo_priority: Option<i32>,
+    /// CPUs the process may run on; empty keeps the inherited set.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        RealtimeConfig {
+            lock_memory: true,
+            fifo_priority: None,
+            cpus: Vec::new(),
+        }
+    }
+}
+
+impl Validate for RealtimeConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if let Some(p) = self.fifo_priority {
+            check_range("fifo_priority", p, 1, 99)?;
+        }
+        let n = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .max(libc::CPU_SETSIZE as usize);
+        for (i, cpu) in self.cpus.iter().enumerate() {
+            check_range(&format!("cpus[{i}]"), *cpu, 0, n - 1)?;
+        }
+        Ok(())
+    }
+}
+
+/// What [`apply`] achieved, for the start-up log line and the report.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RealtimeReport {
+    pub memory_locked: bool,
+    pub fifo_priority: Option<i32>,
+    pub cpus: Vec<usize>,
+    pub warnings: Vec<String>,
+}
+
+/// Applies `cfg` to the calling process. Never fails: what is not permitted becomes a warning.
+pub fn apply(cfg: &RealtimeConfig) -> RealtimeReport {
+    let mut report = RealtimeReport::default();
+    if cfg.lock_memory {
+        // SAFETY: plain system call on the calling process.
+        if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+            report.memory_locked = true;
+        } else {
+            report.warnings.push(format!(
+                "memory not locked ({}): raise LimitMEMLOCK (systemd) or `ulimit -l`",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if !cfg.cpus.is_empty() {
+        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET stays inside it (validated).
+        let ok = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for &cpu in &cfg.cpus {
+                libc::CPU_SET(cpu, &mut set);
+            }
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+        };
+        if ok {
+            report.cpus = cfg.cpus.clone();
+        } else {
+            report.warnings.push(format!(
+                "CPU affinity {:?} not set ({})",
+                cfg.cpus,
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if let Some(priority) = cfg.fifo_priority {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: plain system call on the calling process with a valid parameter.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
+            report.fifo_priority = Some(priority);
+        } else {
+            report.warnings.push(format!(
+                "SCHED_FIFO {priority} not set ({}): needs LimitRTPRIO={priority} or CAP_SYS_NICE",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    report
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn priority_out_of_range_is_refused() {
+        let cfg = RealtimeConfig {
+            fifo_priority: Some(120),
+            ..Default::default()
+        };
+        assert_eq!(cfg.validate().unwrap_err().key, "fifo_priority");
+    }
+
+    #[test]
+    fn affinity_to_cpu_zero_is_applied_or_warned_never_panics() {
+        // Run in a child thread's process-wide call would move the test harness; use a fork.
+        // SAFETY: the child only makes system calls and exits.
+        let pid = unsafe { libc::fork() };
+        if pid == 0 {
+            let r = apply(&RealtimeConfig {
+                lock_memory: false,
+                fifo_priority: None,
+                cpus: vec![0],
+            });
+            let code = if r.cpus == vec![0] || !r.warnings.is_empty() {
+                0
+            } else {
+                1
+            };
+            unsafe { libc::_exit(code) };
+        }
+        let mut status = 0;
+        unsafe { libc::waitpid(pid, &mut status, 0) };
+        assert!(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0);
+    }
+}

@@ -1,0 +1,120 @@
+//! The life cycle of a service process: start (arguments, configuration, logging, iceoryx2
+//! node), ready (real-time set-up, systemd READY), the loop (the service's own), stop.
+//!
+//! Exit codes: 0 after SIGTERM / SIGINT, [`EXIT_CONFIG`] for a configuration mistake (the
+//! launcher and the systemd units do not restart on it: a restart cannot fix a file), 1 for any
+//! other failure.
+
+use std::path::PathBuf;
+
+use serde::de::DeserializeOwned;
+use shared_types::ServiceId;
+
+use crate::config::{ConfigFile, Deployment, Validate};
+use crate::error::{Result, RuntimeError};
+use crate::heartbeat::HeartbeatSender;
+use crate::ipc::Ipc;
+use crate::realtime::{self, RealtimeConfig, RealtimeReport};
+
+/// Exit status of a service stopped by a configuration mistake (`RestartPreventExitStatus=2`).
+pub const EXIT_CONFIG: i32 = 2;
+
+/// A service's configuration section: typed, validated, with its real-time settings.
+pub trait ServiceSection: DeserializeOwned + Validate {
+    fn realtime(&self) -> &RealtimeConfig;
+}
+
+/// What a running service holds besides its ports.
+pub struct ServiceContext {
+    pub id: ServiceId,
+    pub deployment: Deployment,
+    pub ipc: Ipc,
+}
+
+/// The configuration path from `--config PATH` or `POINTPOLICY_CONFIG`.
+pub fn config_path_from_args(args: &[String]) -> Result<PathBuf> {
+    let mut it = args.iter().skip(1);
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--config" | "-c" => {
+                return it
+                    .next()
+                    .map(PathBuf::from)
+                    .ok_or_else(|| RuntimeError::Usage("--config needs a path".into()));
+            }
+            other if other.starts_with("--config=") => {
+                return Ok(PathBuf::from(&other["--config=".len()..]));
+            }
+            other => {
+                return Err(RuntimeError::Usage(format!(
+                    "unknown argument {other:?}; usage: --config PATH"
+                )));
+            }
+        }
+    }
+    std::env::var_os("POINTPOLICY_CONFIG")
+        .map(PathBuf::from)
+        .ok_or_else(|| {
+            RuntimeError::Usage(
+                "no configuration: pass --config PATH or set POINTPOLICY_CONFIG".into(),
+            )
+        })
+}
+
+/// Starts service `id`: reads its section of the deployment file, sets up logging and opens the
+/// iceoryx2 node (cleaning up after dead nodes).
+pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
+    crate::logging::init(id.as_str());
+    let args: Vec<String> = std::env::args().collect();
+    let path = config_path_from_args(&args)?;
+    let file = ConfigFile::read(&path)?;
+    let deployment = file.deployment()?;
+    let section: S = file.section(id.as_str())?;
+    let ipc = Ipc::open(&deployment, id.as_str())?;
+    Ok((
+        ServiceContext {
+            id,
+            deployment,
+            ipc,
+        },
+        section,
+    ))
+}
+
+impl ServiceContext {
+    pub fn heartbeat(&self) -> Result<HeartbeatSender> {
+        HeartbeatSender::new(&self.ipc, self.id)
+    }
+
+    /// Once the ports exist: real-time set-up (warnings, not failures), then READY to systemd.
+    pub fn ready(&self, rt: &RealtimeConfig, heartbeat: &HeartbeatSender) -> RealtimeReport {
+        let report = realtime::apply(rt);
+        for w in &report.warnings {
+            tracing::warn!("{w}");
+        }
+        tracing::info!(
+            deployment = %self.deployment.name,
+            memory_locked = report.memory_locked,
+            fifo_priority = ?report.fifo_priority,
+            cpus = ?report.cpus,
+            "ready"
+        );
+        heartbeat.ready();
+        report
+    }
+}
+
+/// Runs a service's `main` body: on error, one line on stderr and the matching exit status.
+pub fn exit_on_error(service: ServiceId, body: impl FnOnce() -> Result<()>) -> ! {
+    match body() {
+        Ok(()) => std::process::exit(0),
+        Err(e) => {
+            let code = match e {
+                RuntimeError::Config(_) | RuntimeError::Usage(_) => EXIT_CONFIG,
+                _ => 1,
+            };
+            eprintln!("error: pp-{service}: {e}");
+            std::process::exit(code)
+        }
+    }
+}

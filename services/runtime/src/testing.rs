@@ -1,0 +1,107 @@
+//! Isolated deployments for tests: a unique deployment name (hence a unique iceoryx2 prefix and
+//! unique service names) and a private folder for iceoryx2's files and the configuration, so
+//! that tests run in parallel and can check that they left nothing behind.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use shared_types::DeploymentName;
+
+use crate::ipc::iceoryx2_prefix;
+
+static NEXT: AtomicU32 = AtomicU32::new(0);
+
+pub struct TestDeployment {
+    pub name: DeploymentName,
+    pub dir: PathBuf,
+}
+
+impl TestDeployment {
+    /// `tag`: a few lowercase letters naming the test, for reading leftovers.
+    pub fn new(tag: &str) -> Self {
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let nanos = crate::clock::monotonic_ns() % 1_000_000;
+        let tag: String = tag
+            .chars()
+            .filter(|c| c.is_ascii_lowercase())
+            .take(8)
+            .collect();
+        let name = DeploymentName::new(&format!("t{tag}-{}-{n}-{nanos}", std::process::id()))
+            .expect("test deployment names are valid");
+        // Short: iceoryx2 event sockets live under this folder and a socket path has at most 107 bytes.
+        let dir = std::env::temp_dir().join(format!("pp{}-{n}", std::process::id()));
+        std::fs::create_dir_all(dir.join("iceoryx2")).expect("temp dir");
+        TestDeployment { name, dir }
+    }
+
+    pub fn iceoryx2_root(&self) -> PathBuf {
+        self.dir.join("iceoryx2")
+    }
+
+    /// The `[deployment]` section of this test deployment.
+    pub fn deployment_section(&self) -> String {
+        format!(
+            "[deployment]\nname = \"{}\"\niceoryx2_root = \"{}\"\n",
+            self.name.as_str(),
+            self.iceoryx2_root().display()
+        )
+    }
+
+    /// Writes `config.toml`: the deployment section followed by `rest`; returns its path.
+    pub fn write_config(&self, rest: &str) -> PathBuf {
+        let path = self.dir.join("config.toml");
+        std::fs::write(&path, format!("{}\n{rest}", self.deployment_section()))
+            .expect("write config");
+        path
+    }
+
+    pub fn deployment(&self) -> crate::config::Deployment {
+        crate::config::Deployment {
+            name: self.name.clone(),
+            control_rate_hz: 6.0,
+            heartbeat_hz: 50.0,
+            iceoryx2_root: Some(self.iceoryx2_root()),
+            config_path: self.dir.join("config.toml"),
+        }
+    }
+
+    /// Files this deployment's iceoryx2 resources left: shared memory in /dev/shm and node or
+    /// service files under its root. Empty after a clean shutdown and after dead-node cleanup.
+    ///
+    /// Not counted: the domain's `.global_mgmt` segment, a persistent node counter that iceoryx2
+    /// keeps per prefix by design (not a resource of any node); `Drop` removes it.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let prefix = iceoryx2_prefix(&self.name);
+        let mut found = Vec::new();
+        collect(Path::new("/dev/shm"), &prefix, &mut found);
+        collect(&self.iceoryx2_root(), &prefix, &mut found);
+        found.retain(|p| !p.to_string_lossy().ends_with(".global_mgmt"));
+        found
+    }
+}
+
+fn collect(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        if path.is_dir() {
+            collect(&path, prefix, found);
+        } else if e.file_name().to_string_lossy().contains(prefix) {
+            found.push(path);
+        }
+    }
+}
+
+impl Drop for TestDeployment {
+    fn drop(&mut self) {
+        if let Ok(config) = crate::ipc::iceoryx2_config(&self.deployment()) {
+            // SAFETY: the domain is this test's own (unique prefix) and its processes have ended.
+            let _ = unsafe {
+                iceoryx2::testing::remove_global_mgmt_segment::<crate::ipc::IpcService>(&config)
+            };
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
