@@ -249,8 +249,9 @@ impl<T: Frame> FramePublisher<T> {
     /// Writes the frame in place in shared memory (`fill` gets the loaned sample), sends it and
     /// wakes the subscribers. No copy and no allocation: this is how a 1.8 MB StereoFrame moves.
     ///
-    /// `fill` sees the bytes of an earlier frame and must set every field it publishes.
-    pub fn publish_in_place(&self, fill: impl FnOnce(&mut T)) -> Result<()> {
+    /// `fill` sees the bytes of an earlier frame and must set every field it publishes; it
+    /// returns `false` to drop the sample unsent (a failed capture). Returns whether it was sent.
+    pub fn publish_in_place(&self, fill: impl FnOnce(&mut T) -> bool) -> Result<bool> {
         let sample = self
             .publisher
             .loan_uninit()
@@ -259,9 +260,12 @@ impl<T: Frame> FramePublisher<T> {
         // was created and that only ever holds frames of this type, so every byte is initialised;
         // `Frame` types are plain old data without padding, for which any bytes are a valid value.
         let mut sample = unsafe { sample.assume_init() };
-        fill(sample.payload_mut());
+        if !fill(sample.payload_mut()) {
+            return Ok(false);
+        }
         sample.send().map_err(|e| RuntimeError::ipc("send", e))?;
-        self.notify()
+        self.notify()?;
+        Ok(true)
     }
 
     /// Sends a copy of a small frame and wakes the subscribers.

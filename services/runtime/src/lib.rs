@@ -25,4 +25,4 @@ pub mod testing;
 
 pub use clock::monotonic_ns;
 pub use error::{Result, RuntimeError};
-pub use service::{ServiceContext, exit_on_error, start};
+pub use service::{ServiceContext, ServiceSection, StopReason, exit_on_error, run_loop, start};

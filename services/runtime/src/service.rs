@@ -118,3 +118,43 @@ pub fn exit_on_error(service: ServiceId, body: impl FnOnce() -> Result<()>) -> !
         }
     }
 }
+
+/// Why a service loop ended without error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// SIGTERM (systemd stop, the launcher's shutdown).
+    Terminated,
+    /// SIGINT (Ctrl-C).
+    Interrupted,
+    /// The service asked to stop.
+    Requested,
+}
+
+/// Runs a service's loop on `waitset` until SIGTERM / SIGINT or an error. `on_wake` is called for
+/// every attachment that woke the WaitSet; the cycle in progress always finishes, since the
+/// signal is looked at only between wake-ups.
+pub fn run_loop(
+    waitset: &iceoryx2::prelude::WaitSet<crate::ipc::IpcService>,
+    mut on_wake: impl FnMut(iceoryx2::prelude::WaitSetAttachmentId<crate::ipc::IpcService>) -> Result<()>,
+) -> Result<StopReason> {
+    use iceoryx2::prelude::CallbackProgression;
+    use iceoryx2::waitset::WaitSetRunResult;
+    let mut failure = None;
+    let result = waitset.wait_and_process(|id| match on_wake(id) {
+        Ok(()) => CallbackProgression::Continue,
+        Err(e) => {
+            failure = Some(e);
+            CallbackProgression::Stop
+        }
+    });
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let reason = match result.map_err(|e| RuntimeError::ipc("waitset", e))? {
+        WaitSetRunResult::TerminationRequest => StopReason::Terminated,
+        WaitSetRunResult::Interrupt => StopReason::Interrupted,
+        WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => StopReason::Requested,
+    };
+    tracing::info!(?reason, "stopping");
+    Ok(reason)
+}

@@ -21,6 +21,7 @@ fn keypoint_and_stereo_frames_round_trip_and_leave_nothing_behind() {
             f.cycle_id = 41;
             f.object_count = 3;
             f.object_points_m[2] = [0.1, 0.2, 0.3];
+            true
         })
         .unwrap();
         stereo_out
@@ -28,6 +29,7 @@ fn keypoint_and_stereo_frames_round_trip_and_leave_nothing_behind() {
                 f.header.frame_seq = 9;
                 f.header.cycle_id = NO_CYCLE;
                 f.images[1].fill(7);
+                true
             })
             .unwrap();
 

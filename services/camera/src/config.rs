@@ -1,0 +1,46 @@
+//! The `[camera]` section.
+
+use pp_runtime::ServiceSection;
+use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::realtime::RealtimeConfig;
+use serde::Deserialize;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// Synthetic test pattern (no device).
+    Pattern,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    #[serde(default = "default_backend")]
+    pub backend: Backend,
+    /// Frames per second of the stereo stream (30 for a RealSense D435 colour stream).
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+fn default_backend() -> Backend {
+    Backend::Pattern
+}
+
+fn default_fps() -> f64 {
+    30.0
+}
+
+impl Validate for CameraConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        check_range("fps", self.fps, 1.0, 120.0)?;
+        self.realtime.validate().map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+    }
+}
+
+impl ServiceSection for CameraConfig {
+    fn realtime(&self) -> &RealtimeConfig {
+        &self.realtime
+    }
+}

@@ -1,0 +1,71 @@
+//! `pp-camera`: publishes StereoFrames at the configured rate.
+
+use std::time::Duration;
+
+use pp_camera::config::Backend;
+use pp_camera::pattern::TestPattern;
+use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into};
+use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use shared_types::{ServiceCounters, ServiceId, ServiceState, StereoFrame};
+
+fn main() {
+    exit_on_error(ServiceId::Camera, run);
+}
+
+fn run() -> Result<()> {
+    let (ctx, cfg) = pp_runtime::start::<CameraConfig>(ServiceId::Camera)?;
+    let mut backend: Box<dyn CameraBackend> = match cfg.backend {
+        Backend::Pattern => Box::new(TestPattern::new()),
+    };
+    let out = ctx.ipc.publisher::<StereoFrame>()?;
+    let mut beat = ctx.heartbeat()?;
+    let mut marker = CycleMarker::new(cfg.fps, ctx.deployment.control_rate_hz);
+    let waitset = ctx.ipc.waitset()?;
+    let frame_tick = waitset
+        .attach_interval(Duration::from_secs_f64(1.0 / cfg.fps))
+        .map_err(|e| RuntimeError::ipc("frame interval", e))?;
+    let beat_tick = waitset
+        .attach_interval(ctx.deployment.heartbeat_period())
+        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    ctx.ready(cfg.realtime(), &beat);
+    tracing::info!(backend = backend.name(), fps = cfg.fps, frames_per_cycle = marker.frames_per_cycle(), "capturing");
+
+    let mut counters = ServiceCounters::default();
+    let mut frame_seq = 0u64;
+    let mut last_cycle = shared_types::NO_CYCLE;
+    let mut state = ServiceState::Running;
+    run_loop(&waitset, |id| {
+        if id.has_event_from(&frame_tick) {
+            let mut failed = None;
+            out.publish_in_place(|frame| match capture_into(backend.as_mut(), &mut marker, frame_seq, frame) {
+                Ok(()) => {
+                    if frame.header.cycle_id != shared_types::NO_CYCLE {
+                        last_cycle = frame.header.cycle_id;
+                    }
+                    true
+                }
+                Err(e) => {
+                    failed = Some(e);
+                    false
+                }
+            })?;
+            frame_seq += 1;
+            match failed {
+                None => counters.handled += 1,
+                Some(e) => {
+                    counters.rejected += 1;
+                    if state != ServiceState::Faulted {
+                        tracing::error!("capture failed: {e}");
+                    }
+                    state = ServiceState::Faulted;
+                }
+            }
+        }
+        if id.has_event_from(&beat_tick) {
+            beat.send(state, last_cycle, &counters, 0)?;
+        }
+        Ok(())
+    })?;
+    beat.stopping();
+    Ok(())
+}

@@ -1,0 +1,8 @@
+//! The geometry of the Point Policy method (DESIGN section 6), shared by the tracker, the policy
+//! and the offline tools. Pure Rust on nalgebra.
+
+pub mod pose;
+pub mod robot_points;
+
+pub use pose::{isometry_from_pose, pose_from_isometry};
+pub use robot_points::{robot_points, GripperState};
