@@ -1,0 +1,76 @@
+//! The `[controller]` section: the safety envelope's limits.
+
+use pp_runtime::ServiceSection;
+use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::realtime::RealtimeConfig;
+use serde::Deserialize;
+
+use crate::envelope::EnvelopeLimits;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Workspace box in the base frame, metres.
+    #[serde(default = "default_min")]
+    pub workspace_min_m: [f64; 3],
+    #[serde(default = "default_max")]
+    pub workspace_max_m: [f64; 3],
+    /// Largest translation between two consecutive targets (one cycle), metres.
+    #[serde(default = "default_step")]
+    pub max_translation_step_m: f64,
+    /// Largest rotation between two consecutive targets, radians.
+    #[serde(default = "default_rot")]
+    pub max_rotation_step_rad: f64,
+    /// An action older than this (from capture) is stale; default one control period.
+    #[serde(default)]
+    pub stale_after_ms: Option<f64>,
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+fn default_min() -> [f64; 3] {
+    [0.25, -0.35, 0.05]
+}
+fn default_max() -> [f64; 3] {
+    [0.75, 0.35, 0.65]
+}
+fn default_step() -> f64 {
+    0.05
+}
+fn default_rot() -> f64 {
+    0.3
+}
+
+impl ControllerConfig {
+    pub fn limits(&self, control_period_s: f64) -> EnvelopeLimits {
+        let stale_ms = self.stale_after_ms.unwrap_or(control_period_s * 1e3);
+        EnvelopeLimits {
+            workspace_min_m: self.workspace_min_m,
+            workspace_max_m: self.workspace_max_m,
+            max_translation_step_m: self.max_translation_step_m,
+            max_rotation_step_rad: self.max_rotation_step_rad,
+            stale_after_ns: (stale_ms * 1e6) as u64,
+        }
+    }
+}
+
+impl Validate for ControllerConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        for i in 0..3 {
+            check_range(&format!("workspace_min_m[{i}]"), self.workspace_min_m[i], -1.5, 1.5)?;
+            check_range(&format!("workspace_max_m[{i}]"), self.workspace_max_m[i], self.workspace_min_m[i], 1.5)?;
+        }
+        check_range("max_translation_step_m", self.max_translation_step_m, 0.0, 0.2)?;
+        check_range("max_rotation_step_rad", self.max_rotation_step_rad, 0.0, 1.0)?;
+        if let Some(ms) = self.stale_after_ms {
+            check_range("stale_after_ms", ms, 1.0, 2000.0)?;
+        }
+        self.realtime.validate().map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+    }
+}
+
+impl ServiceSection for ControllerConfig {
+    fn realtime(&self) -> &RealtimeConfig {
+        &self.realtime
+    }
+}

@@ -1,0 +1,197 @@
+//! The safety envelope: the controller never forwards a target that is non-finite, stale, out of
+//! order, outside the workspace box or beyond the per-cycle step limits (DESIGN 5).
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use pp_geometry::{isometry_from_pose, pose_from_isometry};
+use shared_types::command_flags::*;
+use shared_types::{ActionFrame, Pose, SafetyState};
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvelopeLimits {
+    pub workspace_min_m: [f64; 3],
+    pub workspace_max_m: [f64; 3],
+    pub max_translation_step_m: f64,
+    pub max_rotation_step_rad: f64,
+    /// An action whose capture is older than this when it arrives is stale.
+    pub stale_after_ns: u64,
+}
+
+/// What the envelope made of one action.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub pose: Pose,
+    pub gripper_close: u32,
+    /// [`shared_types::command_flags`] bits.
+    pub flags: u32,
+}
+
+impl Decision {
+    pub fn rejected(&self) -> bool {
+        self.flags & REJECTED != 0
+    }
+
+    pub fn clamped(&self) -> bool {
+        self.flags & (CLAMPED_WORKSPACE | CLAMPED_TRANSLATION_STEP | CLAMPED_ROTATION_STEP) != 0
+    }
+}
+
+pub struct SafetyEnvelope {
+    limits: EnvelopeLimits,
+    last_target: Option<Isometry3<f64>>,
+    last_gripper: u32,
+    last_cycle: Option<u64>,
+    stopped: bool,
+}
+
+impl SafetyEnvelope {
+    pub fn new(limits: EnvelopeLimits) -> Self {
+        SafetyEnvelope { limits, last_target: None, last_gripper: 0, last_cycle: None, stopped: false }
+    }
+
+    /// True once a Stop verdict was seen: nothing is accepted until the controller is reset.
+    pub fn stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// Judges `action` under the watchdog's `verdict`, with `measured` the robot's current pose
+    /// (the step reference before the first accepted target). Allocation-free.
+    pub fn decide(
+        &mut self,
+        action: &ActionFrame,
+        verdict: SafetyState,
+        measured: Option<&Isometry3<f64>>,
+        now_ns: u64,
+    ) -> Decision {
+        if verdict == SafetyState::Stop {
+            self.stopped = true;
+        }
+        let reference = self.last_target.or_else(|| measured.copied());
+        let reject = |flags: u32, this: &Self| Decision {
+            pose: reference.map(|r| pose_from_isometry(&r)).unwrap_or_default(),
+            gripper_close: this.last_gripper,
+            flags: REJECTED | flags,
+        };
+        if self.stopped || verdict != SafetyState::Run {
+            return reject(REJECTED_NOT_RUNNING, self);
+        }
+        let finite = action.target_pose.is_finite()
+            && action.target_pose.orientation_xyzw.iter().map(|v| v * v).sum::<f64>() > 1e-6;
+        if !finite {
+            return reject(REJECTED_NON_FINITE, self);
+        }
+        if self.last_cycle.is_some_and(|c| action.cycle_id <= c) {
+            return reject(REJECTED_OUT_OF_ORDER, self);
+        }
+        let captured = action.stamps.t_capture_latest_ns();
+        if captured == 0 || now_ns.saturating_sub(captured) > self.limits.stale_after_ns {
+            return reject(REJECTED_STALE, self);
+        }
+        let Some(reference) = reference else {
+            // No measured pose yet: no step reference, so no safe way to move.
+            return reject(REJECTED_NOT_RUNNING, self);
+        };
+
+        let mut flags = 0;
+        let wanted = isometry_from_pose(&action.target_pose);
+        let mut p = wanted.translation.vector;
+        for i in 0..3 {
+            let c = p[i].clamp(self.limits.workspace_min_m[i], self.limits.workspace_max_m[i]);
+            if c != p[i] {
+                flags |= CLAMPED_WORKSPACE;
+                p[i] = c;
+            }
+        }
+        let step = p - reference.translation.vector;
+        if step.norm() > self.limits.max_translation_step_m {
+            p = reference.translation.vector + step * (self.limits.max_translation_step_m / step.norm());
+            flags |= CLAMPED_TRANSLATION_STEP;
+        }
+        let mut q = wanted.rotation;
+        let angle = reference.rotation.angle_to(&q);
+        if angle > self.limits.max_rotation_step_rad {
+            let t = self.limits.max_rotation_step_rad / angle;
+            q = reference.rotation.try_slerp(&q, t, 1e-9).unwrap_or(reference.rotation);
+            flags |= CLAMPED_ROTATION_STEP;
+        }
+        let target = Isometry3::from_parts(Translation3::from(Vector3::from(p)), UnitQuaternion::from(q));
+        self.last_target = Some(target);
+        self.last_cycle = Some(action.cycle_id);
+        self.last_gripper = action.gripper_close.min(1);
+        Decision { pose: pose_from_isometry(&target), gripper_close: self.last_gripper, flags }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::CycleStamps;
+
+    fn limits() -> EnvelopeLimits {
+        EnvelopeLimits {
+            workspace_min_m: [0.2, -0.4, 0.05],
+            workspace_max_m: [0.8, 0.4, 0.7],
+            max_translation_step_m: 0.05,
+            max_rotation_step_rad: 0.3,
+            stale_after_ns: 200_000_000,
+        }
+    }
+
+    fn action(cycle: u64, p: [f64; 3], t_capture: u64) -> ActionFrame {
+        ActionFrame {
+            cycle_id: cycle,
+            stamps: CycleStamps { t_capture_ns: [t_capture; 2], ..Default::default() },
+            target_pose: Pose { position_m: p, orientation_xyzw: [1.0, 0.0, 0.0, 0.0] },
+            gripper_close: 0,
+            _reserved: 0,
+            chunk_robot_points_m: [[[0.0; 3]; 9]; 20],
+            chunk_gripper: [0.0; 20],
+        }
+    }
+
+    fn home() -> Isometry3<f64> {
+        isometry_from_pose(&Pose { position_m: [0.45, 0.0, 0.35], orientation_xyzw: [1.0, 0.0, 0.0, 0.0] })
+    }
+
+    const NOW: u64 = 10_000_000_000;
+
+    #[test]
+    fn small_steps_pass_unchanged() {
+        let mut e = SafetyEnvelope::new(limits());
+        let d = e.decide(&action(1, [0.46, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        assert_eq!(d.flags, 0);
+        assert!((d.pose.position_m[0] - 0.46).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_50_cm_jump_is_clamped_to_the_step_limit() {
+        let mut e = SafetyEnvelope::new(limits());
+        let d = e.decide(&action(1, [0.45, 0.0, 0.85], NOW), SafetyState::Run, Some(&home()), NOW);
+        assert!(d.flags & CLAMPED_TRANSLATION_STEP != 0 && d.flags & CLAMPED_WORKSPACE != 0);
+        assert!((d.pose.position_m[2] - 0.40).abs() < 1e-9, "{:?}", d.pose);
+    }
+
+    #[test]
+    fn nan_stale_repeated_and_not_running_are_rejected_with_the_last_safe_target() {
+        let mut e = SafetyEnvelope::new(limits());
+        let ok = e.decide(&action(5, [0.47, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        let nan = e.decide(&action(6, [f64::NAN, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        assert_eq!(nan.flags, REJECTED | REJECTED_NON_FINITE);
+        assert_eq!(nan.pose, ok.pose);
+        let inf = e.decide(&action(6, [0.4, f64::INFINITY, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        assert!(inf.rejected());
+        let repeated = e.decide(&action(5, [0.47, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        assert_eq!(repeated.flags, REJECTED | REJECTED_OUT_OF_ORDER);
+        let stale = e.decide(&action(7, [0.47, 0.0, 0.35], NOW - 500_000_000), SafetyState::Run, Some(&home()), NOW);
+        assert_eq!(stale.flags, REJECTED | REJECTED_STALE);
+        let held = e.decide(&action(8, [0.47, 0.0, 0.35], NOW), SafetyState::Hold, Some(&home()), NOW);
+        assert_eq!(held.flags, REJECTED | REJECTED_NOT_RUNNING);
+    }
+
+    #[test]
+    fn stop_latches() {
+        let mut e = SafetyEnvelope::new(limits());
+        e.decide(&action(1, [0.45, 0.0, 0.35], NOW), SafetyState::Stop, Some(&home()), NOW);
+        let d = e.decide(&action(2, [0.45, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        assert!(e.stopped() && d.rejected());
+    }
+}

@@ -1,0 +1,80 @@
+//! `pp-controller`: ActionFrame + SafetyVerdict + RobotState -> TargetCommand.
+
+use pp_controller::{ControllerConfig, SafetyEnvelope};
+use pp_geometry::isometry_from_pose;
+use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
+use shared_types::{
+    ActionFrame, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
+    TargetCommand,
+};
+
+fn main() {
+    exit_on_error(ServiceId::Controller, run);
+}
+
+fn run() -> Result<()> {
+    let (ctx, cfg) = pp_runtime::start::<ControllerConfig>(ServiceId::Controller)?;
+    let mut envelope = SafetyEnvelope::new(cfg.limits(ctx.deployment.control_period().as_secs_f64()));
+    let actions = ctx.ipc.subscriber::<ActionFrame>()?;
+    let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
+    let robot = ctx.ipc.subscriber::<RobotState>()?;
+    let out = ctx.ipc.publisher::<TargetCommand>()?;
+    let mut beat = ctx.heartbeat()?;
+    let waitset = ctx.ipc.waitset()?;
+    let on_action = waitset.attach_notification(actions.listener()).map_err(|e| RuntimeError::ipc("attach action", e))?;
+    let on_verdict =
+        waitset.attach_notification(verdicts.listener()).map_err(|e| RuntimeError::ipc("attach verdict", e))?;
+    let beat_tick = waitset
+        .attach_interval(ctx.deployment.heartbeat_period())
+        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    ctx.ready(cfg.realtime(), &beat);
+
+    // Until the watchdog speaks, the system holds.
+    let mut verdict = SafetyState::Hold;
+    let mut counters = ServiceCounters::default();
+    let mut seq = 0u64;
+    let mut last_cycle = NO_CYCLE;
+    run_loop(&waitset, |id| {
+        if id.has_event_from(&on_verdict) {
+            if let Some(v) = verdicts.latest()? {
+                // An unknown state on the wire is treated as the safest one.
+                verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
+            }
+        }
+        if id.has_event_from(&on_action) {
+            let measured = robot.latest()?.map(|r| isometry_from_pose(&r.ee_pose));
+            let mut failure = None;
+            actions.drain(|action| {
+                let d = envelope.decide(action, verdict, measured.as_ref(), monotonic_ns());
+                seq += 1;
+                let mut stamps = action.stamps;
+                stamps.t_command_ns = monotonic_ns();
+                let cmd = TargetCommand {
+                    seq,
+                    cycle_id: action.cycle_id,
+                    stamps,
+                    pose: d.pose,
+                    gripper_close: d.gripper_close,
+                    flags: d.flags,
+                };
+                counters.handled += 1;
+                counters.rejected += d.rejected() as u64;
+                counters.clamped += d.clamped() as u64;
+                last_cycle = action.cycle_id;
+                if let Err(e) = out.publish(&cmd) {
+                    failure = Some(e);
+                }
+            })?;
+            if let Some(e) = failure {
+                return Err(e);
+            }
+        }
+        if id.has_event_from(&beat_tick) {
+            let state = if envelope.stopped() { ServiceState::Degraded } else { ServiceState::Running };
+            beat.send(state, last_cycle, &counters, 0)?;
+        }
+        Ok(())
+    })?;
+    beat.stopping();
+    Ok(())
+}

@@ -1,0 +1,141 @@
+//! The bridge's decisions, apart from any device: which target the arm follows, when it holds,
+//! when it stops. Allocation-free.
+
+use nalgebra::Isometry3;
+use pp_geometry::isometry_from_pose;
+use shared_types::{CycleStamps, SafetyState, TargetCommand, command_flags};
+
+use crate::Motion;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldCause {
+    /// Not yet any valid command.
+    NoTarget,
+    Verdict,
+    /// No valid command or verdict within the dead-man time.
+    DeadMan,
+}
+
+pub struct Bridge {
+    deadman_ns: u64,
+    target: Option<(Isometry3<f64>, bool)>,
+    verdict: SafetyState,
+    last_command_ns: u64,
+    last_verdict_ns: u64,
+    stopped: bool,
+    pub last_command_seq: u64,
+    pub last_command_stamps: CycleStamps,
+    pub accepted: u64,
+    pub refused: u64,
+}
+
+impl Bridge {
+    pub fn new(deadman_ns: u64) -> Self {
+        Bridge {
+            deadman_ns,
+            target: None,
+            verdict: SafetyState::Hold,
+            last_command_ns: 0,
+            last_verdict_ns: 0,
+            stopped: false,
+            last_command_seq: 0,
+            last_command_stamps: CycleStamps::default(),
+            accepted: 0,
+            refused: 0,
+        }
+    }
+
+    pub fn on_verdict(&mut self, state: SafetyState, now_ns: u64) {
+        self.verdict = state;
+        self.last_verdict_ns = now_ns;
+        if state == SafetyState::Stop {
+            self.stopped = true;
+        }
+    }
+
+    /// A command is taken only under Run, when the controller did not reject it and its pose is
+    /// finite; a taken command also feeds the dead-man timer.
+    pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) -> bool {
+        let valid = cmd.flags & command_flags::REJECTED == 0 && cmd.pose.is_finite();
+        if valid {
+            self.last_command_ns = now_ns;
+        }
+        if !valid || self.stopped || self.verdict != SafetyState::Run || cmd.seq <= self.last_command_seq {
+            self.refused += 1;
+            return false;
+        }
+        self.target = Some((isometry_from_pose(&cmd.pose), cmd.gripper_close != 0));
+        self.last_command_seq = cmd.seq;
+        self.last_command_stamps = cmd.stamps;
+        self.last_command_stamps.t_bridge_ns = now_ns;
+        self.accepted += 1;
+        true
+    }
+
+    pub fn stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// Why the arm holds now, if it does.
+    pub fn hold_cause(&self, now_ns: u64) -> Option<HoldCause> {
+        let stale = |t: u64| t == 0 || now_ns.saturating_sub(t) > self.deadman_ns;
+        if stale(self.last_verdict_ns) || stale(self.last_command_ns) {
+            Some(HoldCause::DeadMan)
+        } else if self.verdict != SafetyState::Run {
+            Some(HoldCause::Verdict)
+        } else if self.target.is_none() {
+            Some(HoldCause::NoTarget)
+        } else {
+            None
+        }
+    }
+
+    pub fn motion(&self, now_ns: u64) -> Motion {
+        if self.stopped {
+            return Motion::Stop;
+        }
+        match (self.hold_cause(now_ns), self.target) {
+            (None, Some((target, gripper_close))) => Motion::Follow { target, gripper_close },
+            _ => Motion::Hold,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::Pose;
+
+    fn cmd(seq: u64, flags: u32) -> TargetCommand {
+        TargetCommand { seq, cycle_id: seq, stamps: CycleStamps::default(), pose: Pose::IDENTITY, gripper_close: 0, flags }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn follows_under_run_and_holds_when_the_link_goes_quiet() {
+        let mut b = Bridge::new(300 * MS);
+        b.on_verdict(SafetyState::Run, 1000 * MS);
+        assert!(b.on_command(&cmd(1, 0), 1000 * MS));
+        assert!(matches!(b.motion(1100 * MS), Motion::Follow { .. }));
+        // Verdicts keep coming, commands stop: the dead-man timer holds the arm.
+        b.on_verdict(SafetyState::Run, 1350 * MS);
+        assert_eq!(b.hold_cause(1350 * MS), Some(HoldCause::DeadMan));
+        assert_eq!(b.motion(1350 * MS), Motion::Hold);
+    }
+
+    #[test]
+    fn refuses_rejected_repeated_and_held_commands_and_latches_stop() {
+        let mut b = Bridge::new(300 * MS);
+        b.on_verdict(SafetyState::Run, 0);
+        assert!(!b.on_command(&cmd(1, command_flags::REJECTED), 10));
+        assert!(b.on_command(&cmd(2, 0), 10));
+        assert!(!b.on_command(&cmd(2, 0), 20));
+        b.on_verdict(SafetyState::Hold, 30);
+        assert!(!b.on_command(&cmd(3, 0), 40));
+        b.on_verdict(SafetyState::Stop, 50);
+        b.on_verdict(SafetyState::Run, 60);
+        assert!(!b.on_command(&cmd(4, 0), 70));
+        assert_eq!(b.motion(80), Motion::Stop);
+    }
+}

@@ -1,0 +1,73 @@
+//! The `[franka-bridge]` section.
+
+use pp_runtime::ServiceSection;
+use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::realtime::RealtimeConfig;
+use serde::Deserialize;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    Loopback,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeConfig {
+    #[serde(default = "default_backend")]
+    pub backend: Backend,
+    /// RobotState publication rate (DESIGN 3: at least 100 Hz).
+    #[serde(default = "default_state_hz")]
+    pub state_rate_hz: f64,
+    /// No valid command or verdict for this long: hold (DESIGN 5).
+    #[serde(default = "default_deadman")]
+    pub deadman_ms: f64,
+    /// Start pose of the loopback arm: position, metres; the gripper points down.
+    #[serde(default = "default_home")]
+    pub home_position_m: [f64; 3],
+    /// Loopback arm speed limits.
+    #[serde(default = "default_speed")]
+    pub max_speed_m_s: f64,
+    #[serde(default = "default_rate")]
+    pub max_rate_rad_s: f64,
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+fn default_backend() -> Backend {
+    Backend::Loopback
+}
+fn default_state_hz() -> f64 {
+    100.0
+}
+fn default_deadman() -> f64 {
+    500.0
+}
+fn default_home() -> [f64; 3] {
+    [0.5, 0.0, 0.35]
+}
+fn default_speed() -> f64 {
+    0.3
+}
+fn default_rate() -> f64 {
+    1.0
+}
+
+impl Validate for BridgeConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        check_range("state_rate_hz", self.state_rate_hz, 100.0, 1000.0)?;
+        check_range("deadman_ms", self.deadman_ms, 20.0, 5000.0)?;
+        check_range("max_speed_m_s", self.max_speed_m_s, 0.0, 2.0)?;
+        check_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, 2.5)?;
+        for (i, c) in self.home_position_m.iter().enumerate() {
+            check_range(&format!("home_position_m[{i}]"), *c, -1.5, 1.5)?;
+        }
+        self.realtime.validate().map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+    }
+}
+
+impl ServiceSection for BridgeConfig {
+    fn realtime(&self) -> &RealtimeConfig {
+        &self.realtime
+    }
+}

@@ -1,0 +1,61 @@
+//! `pp-policy`: KeypointFrame (cycle frames) -> ActionFrame.
+
+use pp_policy::config::Backend;
+use pp_policy::scripted::ScriptedPolicy;
+use pp_policy::{PolicyBackend, PolicyConfig, act_on};
+use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use shared_types::{ActionFrame, KeypointFrame, NO_CYCLE, ServiceCounters, ServiceId, ServiceState};
+
+fn main() {
+    exit_on_error(ServiceId::Policy, run);
+}
+
+fn run() -> Result<()> {
+    let (ctx, cfg) = pp_runtime::start::<PolicyConfig>(ServiceId::Policy)?;
+    let mut backend: Box<dyn PolicyBackend> = match cfg.backend {
+        Backend::Scripted => Box::new(ScriptedPolicy::new(cfg.scripted.clone())),
+    };
+    let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
+    let out = ctx.ipc.publisher::<ActionFrame>()?;
+    let mut beat = ctx.heartbeat()?;
+    let waitset = ctx.ipc.waitset()?;
+    let on_keypoints =
+        waitset.attach_notification(keypoints.listener()).map_err(|e| RuntimeError::ipc("attach keypoints", e))?;
+    let beat_tick = waitset
+        .attach_interval(ctx.deployment.heartbeat_period())
+        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    ctx.ready(cfg.realtime(), &beat);
+    tracing::info!(backend = backend.name(), "acting on cycle frames");
+
+    let mut counters = ServiceCounters::default();
+    let mut last_cycle = NO_CYCLE;
+    run_loop(&waitset, |id| {
+        if id.has_event_from(&on_keypoints) {
+            let mut failure = None;
+            keypoints.drain(|obs| {
+                if obs.cycle_id == NO_CYCLE {
+                    return; // tracked frames between cycles feed the tracker, not the policy
+                }
+                match out.publish_in_place(|action| {
+                    act_on(backend.as_mut(), obs, action);
+                    true
+                }) {
+                    Ok(_) => {
+                        counters.handled += 1;
+                        last_cycle = obs.cycle_id;
+                    }
+                    Err(e) => failure = Some(e),
+                }
+            })?;
+            if let Some(e) = failure {
+                return Err(e);
+            }
+        }
+        if id.has_event_from(&beat_tick) {
+            beat.send(ServiceState::Running, last_cycle, &counters, 0)?;
+        }
+        Ok(())
+    })?;
+    beat.stopping();
+    Ok(())
+}

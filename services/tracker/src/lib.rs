@@ -1,0 +1,35 @@
+//! The tracker service: one [`KeypointFrame`] per [`StereoFrame`], with the robot points computed
+//! from the latest [`RobotState`] and the stamps of the camera frame carried on.
+//!
+//! Object points (initialisation by correspondence, Lucas-Kanade tracking, triangulation) come
+//! with the perception issue; until then a task is configured with `object_points = 0` and the
+//! frames carry robot points only.
+
+pub mod config;
+
+use pp_geometry::{GripperState, isometry_from_pose, robot_points};
+use shared_types::{KeypointFrame, RobotState, StereoFrame, TrackingStatus};
+
+pub use config::TrackerConfig;
+
+/// Gripper width under which the observation counts the gripper as closed: half the Franka
+/// Hand's 0.08 m stroke.
+pub const GRIPPER_CLOSED_BELOW_M: f64 = 0.04;
+
+/// Fills `out` for `frame` given the newest robot state. Allocation-free.
+pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut KeypointFrame) {
+    let closed = robot.gripper_width_m < GRIPPER_CLOSED_BELOW_M;
+    let gripper = if closed { GripperState::Closed } else { GripperState::Open };
+    out.cycle_id = frame.header.cycle_id;
+    out.frame_seq = frame.header.frame_seq;
+    out.stamps = frame.header.stamps;
+    out.robot_state_seq = robot.seq;
+    out.robot_points_m = robot_points(&isometry_from_pose(&robot.ee_pose), gripper);
+    out.object_points_m = [[0.0; 3]; shared_types::method::MAX_OBJECT_POINTS];
+    out.object_reprojection_px = [0.0; shared_types::method::MAX_OBJECT_POINTS];
+    out.object_count = 0;
+    out.object_visible_mask = 0;
+    out.tracking = TrackingStatus::Ok as u32;
+    out.gripper_closed = closed as u32;
+    out.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
+}
