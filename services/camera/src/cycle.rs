@@ -12,7 +12,10 @@ pub struct CycleMarker {
 impl CycleMarker {
     pub fn new(camera_hz: f64, control_hz: f64) -> Self {
         let k = (camera_hz / control_hz).round().max(1.0) as u64;
-        CycleMarker { frames_per_cycle: k, next_cycle_id: 0 }
+        CycleMarker {
+            frames_per_cycle: k,
+            next_cycle_id: 0,
+        }
     }
 
     pub fn frames_per_cycle(&self) -> u64 {

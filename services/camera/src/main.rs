@@ -28,7 +28,12 @@ fn run() -> Result<()> {
         .attach_interval(ctx.deployment.heartbeat_period())
         .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
     ctx.ready(cfg.realtime(), &beat);
-    tracing::info!(backend = backend.name(), fps = cfg.fps, frames_per_cycle = marker.frames_per_cycle(), "capturing");
+    tracing::info!(
+        backend = backend.name(),
+        fps = cfg.fps,
+        frames_per_cycle = marker.frames_per_cycle(),
+        "capturing"
+    );
 
     let mut counters = ServiceCounters::default();
     let mut frame_seq = 0u64;
@@ -37,16 +42,18 @@ fn run() -> Result<()> {
     run_loop(&waitset, |id| {
         if id.has_event_from(&frame_tick) {
             let mut failed = None;
-            out.publish_in_place(|frame| match capture_into(backend.as_mut(), &mut marker, frame_seq, frame) {
-                Ok(()) => {
-                    if frame.header.cycle_id != shared_types::NO_CYCLE {
-                        last_cycle = frame.header.cycle_id;
+            out.publish_in_place(|frame| {
+                match capture_into(backend.as_mut(), &mut marker, frame_seq, frame) {
+                    Ok(()) => {
+                        if frame.header.cycle_id != shared_types::NO_CYCLE {
+                            last_cycle = frame.header.cycle_id;
+                        }
+                        true
                     }
-                    true
-                }
-                Err(e) => {
-                    failed = Some(e);
-                    false
+                    Err(e) => {
+                        failed = Some(e);
+                        false
+                    }
                 }
             })?;
             frame_seq += 1;

@@ -27,7 +27,10 @@ impl TestPattern {
             }
             img
         };
-        TestPattern { base: [make(0), make(1)], frame: [0, 0] }
+        TestPattern {
+            base: [make(0), make(1)],
+            frame: [0, 0],
+        }
     }
 
     /// Column where the bar of frame `n` starts.
@@ -45,7 +48,10 @@ impl Default for TestPattern {
 impl CameraBackend for TestPattern {
     fn capture(&mut self, view: usize, out: &mut [u8]) -> Result<Shot, CaptureError> {
         if view > 1 || out.len() != IMAGE_BYTES {
-            return Err(CaptureError::Device { view, message: format!("expected 2 views of {IMAGE_BYTES} bytes") });
+            return Err(CaptureError::Device {
+                view,
+                message: format!("expected 2 views of {IMAGE_BYTES} bytes"),
+            });
         }
         let t_capture_ns = pp_runtime::monotonic_ns();
         out.copy_from_slice(&self.base[view]);
@@ -55,7 +61,10 @@ impl CameraBackend for TestPattern {
             out[row + x0 * IMAGE_CHANNELS..row + (x0 + BAR_WIDTH_PX) * IMAGE_CHANNELS].fill(255);
         }
         self.frame[view] += 1;
-        Ok(Shot { t_capture_ns, flags: 0 })
+        Ok(Shot {
+            t_capture_ns,
+            flags: 0,
+        })
     }
 
     fn name(&self) -> &'static str {

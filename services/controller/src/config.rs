@@ -57,15 +57,37 @@ impl ControllerConfig {
 impl Validate for ControllerConfig {
     fn validate(&self) -> Result<(), FieldError> {
         for i in 0..3 {
-            check_range(&format!("workspace_min_m[{i}]"), self.workspace_min_m[i], -1.5, 1.5)?;
-            check_range(&format!("workspace_max_m[{i}]"), self.workspace_max_m[i], self.workspace_min_m[i], 1.5)?;
+            check_range(
+                &format!("workspace_min_m[{i}]"),
+                self.workspace_min_m[i],
+                -1.5,
+                1.5,
+            )?;
+            check_range(
+                &format!("workspace_max_m[{i}]"),
+                self.workspace_max_m[i],
+                self.workspace_min_m[i],
+                1.5,
+            )?;
         }
-        check_range("max_translation_step_m", self.max_translation_step_m, 0.0, 0.2)?;
-        check_range("max_rotation_step_rad", self.max_rotation_step_rad, 0.0, 1.0)?;
+        check_range(
+            "max_translation_step_m",
+            self.max_translation_step_m,
+            0.0,
+            0.2,
+        )?;
+        check_range(
+            "max_rotation_step_rad",
+            self.max_rotation_step_rad,
+            0.0,
+            1.0,
+        )?;
         if let Some(ms) = self.stale_after_ms {
             check_range("stale_after_ms", ms, 1.0, 2000.0)?;
         }
-        self.realtime.validate().map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime
+            .validate()
+            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
     }
 }
 

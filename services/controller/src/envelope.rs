@@ -45,7 +45,13 @@ pub struct SafetyEnvelope {
 
 impl SafetyEnvelope {
     pub fn new(limits: EnvelopeLimits) -> Self {
-        SafetyEnvelope { limits, last_target: None, last_gripper: 0, last_cycle: None, stopped: false }
+        SafetyEnvelope {
+            limits,
+            last_target: None,
+            last_gripper: 0,
+            last_cycle: None,
+            stopped: false,
+        }
     }
 
     /// True once a Stop verdict was seen: nothing is accepted until the controller is reset.
@@ -67,7 +73,9 @@ impl SafetyEnvelope {
         }
         let reference = self.last_target.or_else(|| measured.copied());
         let reject = |flags: u32, this: &Self| Decision {
-            pose: reference.map(|r| pose_from_isometry(&r)).unwrap_or_default(),
+            pose: reference
+                .map(|r| pose_from_isometry(&r))
+                .unwrap_or_default(),
             gripper_close: this.last_gripper,
             flags: REJECTED | flags,
         };
@@ -75,7 +83,13 @@ impl SafetyEnvelope {
             return reject(REJECTED_NOT_RUNNING, self);
         }
         let finite = action.target_pose.is_finite()
-            && action.target_pose.orientation_xyzw.iter().map(|v| v * v).sum::<f64>() > 1e-6;
+            && action
+                .target_pose
+                .orientation_xyzw
+                .iter()
+                .map(|v| v * v)
+                .sum::<f64>()
+                > 1e-6;
         if !finite {
             return reject(REJECTED_NON_FINITE, self);
         }
@@ -95,7 +109,10 @@ impl SafetyEnvelope {
         let wanted = isometry_from_pose(&action.target_pose);
         let mut p = wanted.translation.vector;
         for i in 0..3 {
-            let c = p[i].clamp(self.limits.workspace_min_m[i], self.limits.workspace_max_m[i]);
+            let c = p[i].clamp(
+                self.limits.workspace_min_m[i],
+                self.limits.workspace_max_m[i],
+            );
             if c != p[i] {
                 flags |= CLAMPED_WORKSPACE;
                 p[i] = c;
@@ -103,21 +120,32 @@ impl SafetyEnvelope {
         }
         let step = p - reference.translation.vector;
         if step.norm() > self.limits.max_translation_step_m {
-            p = reference.translation.vector + step * (self.limits.max_translation_step_m / step.norm());
+            p = reference.translation.vector
+                + step * (self.limits.max_translation_step_m / step.norm());
             flags |= CLAMPED_TRANSLATION_STEP;
         }
         let mut q = wanted.rotation;
         let angle = reference.rotation.angle_to(&q);
         if angle > self.limits.max_rotation_step_rad {
             let t = self.limits.max_rotation_step_rad / angle;
-            q = reference.rotation.try_slerp(&q, t, 1e-9).unwrap_or(reference.rotation);
+            q = reference
+                .rotation
+                .try_slerp(&q, t, 1e-9)
+                .unwrap_or(reference.rotation);
             flags |= CLAMPED_ROTATION_STEP;
         }
-        let target = Isometry3::from_parts(Translation3::from(Vector3::from(p)), UnitQuaternion::from(q));
+        let target = Isometry3::from_parts(
+            Translation3::from(Vector3::from(p)),
+            UnitQuaternion::from(q),
+        );
         self.last_target = Some(target);
         self.last_cycle = Some(action.cycle_id);
         self.last_gripper = action.gripper_close.min(1);
-        Decision { pose: pose_from_isometry(&target), gripper_close: self.last_gripper, flags }
+        Decision {
+            pose: pose_from_isometry(&target),
+            gripper_close: self.last_gripper,
+            flags,
+        }
     }
 }
 
@@ -139,8 +167,14 @@ mod tests {
     fn action(cycle: u64, p: [f64; 3], t_capture: u64) -> ActionFrame {
         ActionFrame {
             cycle_id: cycle,
-            stamps: CycleStamps { t_capture_ns: [t_capture; 2], ..Default::default() },
-            target_pose: Pose { position_m: p, orientation_xyzw: [1.0, 0.0, 0.0, 0.0] },
+            stamps: CycleStamps {
+                t_capture_ns: [t_capture; 2],
+                ..Default::default()
+            },
+            target_pose: Pose {
+                position_m: p,
+                orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+            },
             gripper_close: 0,
             _reserved: 0,
             chunk_robot_points_m: [[[0.0; 3]; 9]; 20],
@@ -149,7 +183,10 @@ mod tests {
     }
 
     fn home() -> Isometry3<f64> {
-        isometry_from_pose(&Pose { position_m: [0.45, 0.0, 0.35], orientation_xyzw: [1.0, 0.0, 0.0, 0.0] })
+        isometry_from_pose(&Pose {
+            position_m: [0.45, 0.0, 0.35],
+            orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        })
     }
 
     const NOW: u64 = 10_000_000_000;
@@ -157,7 +194,12 @@ mod tests {
     #[test]
     fn small_steps_pass_unchanged() {
         let mut e = SafetyEnvelope::new(limits());
-        let d = e.decide(&action(1, [0.46, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        let d = e.decide(
+            &action(1, [0.46, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert_eq!(d.flags, 0);
         assert!((d.pose.position_m[0] - 0.46).abs() < 1e-12);
     }
@@ -165,7 +207,12 @@ mod tests {
     #[test]
     fn a_50_cm_jump_is_clamped_to_the_step_limit() {
         let mut e = SafetyEnvelope::new(limits());
-        let d = e.decide(&action(1, [0.45, 0.0, 0.85], NOW), SafetyState::Run, Some(&home()), NOW);
+        let d = e.decide(
+            &action(1, [0.45, 0.0, 0.85], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert!(d.flags & CLAMPED_TRANSLATION_STEP != 0 && d.flags & CLAMPED_WORKSPACE != 0);
         assert!((d.pose.position_m[2] - 0.40).abs() < 1e-9, "{:?}", d.pose);
     }
@@ -173,25 +220,65 @@ mod tests {
     #[test]
     fn nan_stale_repeated_and_not_running_are_rejected_with_the_last_safe_target() {
         let mut e = SafetyEnvelope::new(limits());
-        let ok = e.decide(&action(5, [0.47, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
-        let nan = e.decide(&action(6, [f64::NAN, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        let ok = e.decide(
+            &action(5, [0.47, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        let nan = e.decide(
+            &action(6, [f64::NAN, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert_eq!(nan.flags, REJECTED | REJECTED_NON_FINITE);
         assert_eq!(nan.pose, ok.pose);
-        let inf = e.decide(&action(6, [0.4, f64::INFINITY, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        let inf = e.decide(
+            &action(6, [0.4, f64::INFINITY, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert!(inf.rejected());
-        let repeated = e.decide(&action(5, [0.47, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        let repeated = e.decide(
+            &action(5, [0.47, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert_eq!(repeated.flags, REJECTED | REJECTED_OUT_OF_ORDER);
-        let stale = e.decide(&action(7, [0.47, 0.0, 0.35], NOW - 500_000_000), SafetyState::Run, Some(&home()), NOW);
+        let stale = e.decide(
+            &action(7, [0.47, 0.0, 0.35], NOW - 500_000_000),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert_eq!(stale.flags, REJECTED | REJECTED_STALE);
-        let held = e.decide(&action(8, [0.47, 0.0, 0.35], NOW), SafetyState::Hold, Some(&home()), NOW);
+        let held = e.decide(
+            &action(8, [0.47, 0.0, 0.35], NOW),
+            SafetyState::Hold,
+            Some(&home()),
+            NOW,
+        );
         assert_eq!(held.flags, REJECTED | REJECTED_NOT_RUNNING);
     }
 
     #[test]
     fn stop_latches() {
         let mut e = SafetyEnvelope::new(limits());
-        e.decide(&action(1, [0.45, 0.0, 0.35], NOW), SafetyState::Stop, Some(&home()), NOW);
-        let d = e.decide(&action(2, [0.45, 0.0, 0.35], NOW), SafetyState::Run, Some(&home()), NOW);
+        e.decide(
+            &action(1, [0.45, 0.0, 0.35], NOW),
+            SafetyState::Stop,
+            Some(&home()),
+            NOW,
+        );
+        let d = e.decide(
+            &action(2, [0.45, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
         assert!(e.stopped() && d.rejected());
     }
 }

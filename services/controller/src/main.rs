@@ -4,8 +4,8 @@ use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_geometry::isometry_from_pose;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use shared_types::{
-    ActionFrame, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
-    TargetCommand,
+    ActionFrame, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
+    ServiceState, TargetCommand,
 };
 
 fn main() {
@@ -14,16 +14,20 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<ControllerConfig>(ServiceId::Controller)?;
-    let mut envelope = SafetyEnvelope::new(cfg.limits(ctx.deployment.control_period().as_secs_f64()));
+    let mut envelope =
+        SafetyEnvelope::new(cfg.limits(ctx.deployment.control_period().as_secs_f64()));
     let actions = ctx.ipc.subscriber::<ActionFrame>()?;
     let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
     let robot = ctx.ipc.subscriber::<RobotState>()?;
     let out = ctx.ipc.publisher::<TargetCommand>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_action = waitset.attach_notification(actions.listener()).map_err(|e| RuntimeError::ipc("attach action", e))?;
-    let on_verdict =
-        waitset.attach_notification(verdicts.listener()).map_err(|e| RuntimeError::ipc("attach verdict", e))?;
+    let on_action = waitset
+        .attach_notification(actions.listener())
+        .map_err(|e| RuntimeError::ipc("attach action", e))?;
+    let on_verdict = waitset
+        .attach_notification(verdicts.listener())
+        .map_err(|e| RuntimeError::ipc("attach verdict", e))?;
     let beat_tick = waitset
         .attach_interval(ctx.deployment.heartbeat_period())
         .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
@@ -70,7 +74,11 @@ fn run() -> Result<()> {
             }
         }
         if id.has_event_from(&beat_tick) {
-            let state = if envelope.stopped() { ServiceState::Degraded } else { ServiceState::Running };
+            let state = if envelope.stopped() {
+                ServiceState::Degraded
+            } else {
+                ServiceState::Running
+            };
             beat.send(state, last_cycle, &counters, 0)?;
         }
         Ok(())

@@ -60,7 +60,11 @@ impl Bridge {
         if valid {
             self.last_command_ns = now_ns;
         }
-        if !valid || self.stopped || self.verdict != SafetyState::Run || cmd.seq <= self.last_command_seq {
+        if !valid
+            || self.stopped
+            || self.verdict != SafetyState::Run
+            || cmd.seq <= self.last_command_seq
+        {
             self.refused += 1;
             return false;
         }
@@ -95,7 +99,10 @@ impl Bridge {
             return Motion::Stop;
         }
         match (self.hold_cause(now_ns), self.target) {
-            (None, Some((target, gripper_close))) => Motion::Follow { target, gripper_close },
+            (None, Some((target, gripper_close))) => Motion::Follow {
+                target,
+                gripper_close,
+            },
             _ => Motion::Hold,
         }
     }
@@ -107,7 +114,14 @@ mod tests {
     use shared_types::Pose;
 
     fn cmd(seq: u64, flags: u32) -> TargetCommand {
-        TargetCommand { seq, cycle_id: seq, stamps: CycleStamps::default(), pose: Pose::IDENTITY, gripper_close: 0, flags }
+        TargetCommand {
+            seq,
+            cycle_id: seq,
+            stamps: CycleStamps::default(),
+            pose: Pose::IDENTITY,
+            gripper_close: 0,
+            flags,
+        }
     }
 
     const MS: u64 = 1_000_000;

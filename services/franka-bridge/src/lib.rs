@@ -20,7 +20,10 @@ use nalgebra::Isometry3;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Motion {
     /// Move toward the target pose, gripper to the commanded state.
-    Follow { target: Isometry3<f64>, gripper_close: bool },
+    Follow {
+        target: Isometry3<f64>,
+        gripper_close: bool,
+    },
     /// Come to rest and stay.
     Hold,
     /// End motion control.

@@ -10,8 +10,8 @@ use pp_franka_bridge::{Bridge, BridgeConfig, Motion, RobotBackend};
 use pp_geometry::pose_from_isometry;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use shared_types::{
-    NO_CYCLE, RobotMode, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
-    TargetCommand,
+    NO_CYCLE, RobotMode, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
+    ServiceState, TargetCommand,
 };
 
 fn main() {
@@ -25,17 +25,23 @@ fn run() -> Result<()> {
         UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
     );
     let mut arm: Box<dyn RobotBackend> = match cfg.backend {
-        Backend::Loopback => Box::new(LoopbackArm::new(home, cfg.max_speed_m_s, cfg.max_rate_rad_s)),
+        Backend::Loopback => Box::new(LoopbackArm::new(
+            home,
+            cfg.max_speed_m_s,
+            cfg.max_rate_rad_s,
+        )),
     };
     let commands = ctx.ipc.subscriber::<TargetCommand>()?;
     let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
     let out = ctx.ipc.publisher::<RobotState>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_command =
-        waitset.attach_notification(commands.listener()).map_err(|e| RuntimeError::ipc("attach target", e))?;
-    let on_verdict =
-        waitset.attach_notification(verdicts.listener()).map_err(|e| RuntimeError::ipc("attach verdict", e))?;
+    let on_command = waitset
+        .attach_notification(commands.listener())
+        .map_err(|e| RuntimeError::ipc("attach target", e))?;
+    let on_verdict = waitset
+        .attach_notification(verdicts.listener())
+        .map_err(|e| RuntimeError::ipc("attach verdict", e))?;
     let state_tick = waitset
         .attach_interval(Duration::from_secs_f64(1.0 / cfg.state_rate_hz))
         .map_err(|e| RuntimeError::ipc("state interval", e))?;
@@ -43,7 +49,11 @@ fn run() -> Result<()> {
         .attach_interval(ctx.deployment.heartbeat_period())
         .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
     ctx.ready(cfg.realtime(), &beat);
-    tracing::info!(backend = arm.name(), deadman_ms = cfg.deadman_ms, "bridge up");
+    tracing::info!(
+        backend = arm.name(),
+        deadman_ms = cfg.deadman_ms,
+        "bridge up"
+    );
 
     let mut bridge = Bridge::new((cfg.deadman_ms * 1e6) as u64);
     let mut counters = ServiceCounters::default();
@@ -53,7 +63,12 @@ fn run() -> Result<()> {
     run_loop(&waitset, |id| {
         let now = monotonic_ns();
         if id.has_event_from(&on_verdict) {
-            verdicts.drain(|v| bridge.on_verdict(SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop), now))?;
+            verdicts.drain(|v| {
+                bridge.on_verdict(
+                    SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop),
+                    now,
+                )
+            })?;
         }
         if id.has_event_from(&on_command) {
             commands.drain(|c| {
@@ -87,14 +102,22 @@ fn run() -> Result<()> {
                 dq_rad_s: m.dq_rad_s,
                 gripper_width_m: m.gripper_width_m,
                 gripper_grasped: m.gripper_grasped as u32,
-                mode: if m.error_flags != 0 { RobotMode::Faulted as u32 } else { mode as u32 },
+                mode: if m.error_flags != 0 {
+                    RobotMode::Faulted as u32
+                } else {
+                    mode as u32
+                },
                 error_flags: m.error_flags,
                 last_command_seq: bridge.last_command_seq,
                 last_command_stamps: bridge.last_command_stamps,
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            let state = if bridge.stopped() { ServiceState::Degraded } else { ServiceState::Running };
+            let state = if bridge.stopped() {
+                ServiceState::Degraded
+            } else {
+                ServiceState::Running
+            };
             beat.send(state, last_cycle, &counters, 0)?;
         }
         Ok(())

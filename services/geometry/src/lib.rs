@@ -5,4 +5,4 @@ pub mod pose;
 pub mod robot_points;
 
 pub use pose::{isometry_from_pose, pose_from_isometry};
-pub use robot_points::{robot_points, GripperState};
+pub use robot_points::{GripperState, robot_points};

@@ -7,13 +7,19 @@ use shared_types::Pose;
 pub fn isometry_from_pose(p: &Pose) -> Isometry3<f64> {
     let [x, y, z, w] = p.orientation_xyzw;
     let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
-    Isometry3::from_parts(Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]), q)
+    Isometry3::from_parts(
+        Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]),
+        q,
+    )
 }
 
 pub fn pose_from_isometry(iso: &Isometry3<f64>) -> Pose {
     let t = iso.translation.vector;
     let q = iso.rotation.coords; // nalgebra stores [i, j, k, w]
-    Pose { position_m: [t.x, t.y, t.z], orientation_xyzw: [q[0], q[1], q[2], q[3]] }
+    Pose {
+        position_m: [t.x, t.y, t.z],
+        orientation_xyzw: [q[0], q[1], q[2], q[3]],
+    }
 }
 
 #[cfg(test)]

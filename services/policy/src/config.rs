@@ -31,11 +31,18 @@ fn default_backend() -> Backend {
 impl Validate for PolicyConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("scripted.radius_m", self.scripted.radius_m, 0.0, 0.3)?;
-        check_range("scripted.period_cycles", self.scripted.period_cycles, 2, 100_000)?;
+        check_range(
+            "scripted.period_cycles",
+            self.scripted.period_cycles,
+            2,
+            100_000,
+        )?;
         for (i, c) in self.scripted.center_m.iter().enumerate() {
             check_range(&format!("scripted.center_m[{i}]"), *c, -1.5, 1.5)?;
         }
-        self.realtime.validate().map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime
+            .validate()
+            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
     }
 }
 

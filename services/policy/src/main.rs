@@ -4,7 +4,9 @@ use pp_policy::config::Backend;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
-use shared_types::{ActionFrame, KeypointFrame, NO_CYCLE, ServiceCounters, ServiceId, ServiceState};
+use shared_types::{
+    ActionFrame, KeypointFrame, NO_CYCLE, ServiceCounters, ServiceId, ServiceState,
+};
 
 fn main() {
     exit_on_error(ServiceId::Policy, run);
@@ -19,8 +21,9 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<ActionFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_keypoints =
-        waitset.attach_notification(keypoints.listener()).map_err(|e| RuntimeError::ipc("attach keypoints", e))?;
+    let on_keypoints = waitset
+        .attach_notification(keypoints.listener())
+        .map_err(|e| RuntimeError::ipc("attach keypoints", e))?;
     let beat_tick = waitset
         .attach_interval(ctx.deployment.heartbeat_period())
         .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;

@@ -37,7 +37,11 @@ fn default_period() -> u32 {
 
 impl Default for ScriptedConfig {
     fn default() -> Self {
-        ScriptedConfig { center_m: default_center(), radius_m: default_radius(), period_cycles: default_period() }
+        ScriptedConfig {
+            center_m: default_center(),
+            radius_m: default_radius(),
+            period_cycles: default_period(),
+        }
     }
 }
 
@@ -49,7 +53,10 @@ pub struct ScriptedPolicy {
 
 impl ScriptedPolicy {
     pub fn new(cfg: ScriptedConfig) -> Self {
-        ScriptedPolicy { cfg, down: UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI) }
+        ScriptedPolicy {
+            cfg,
+            down: UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
+        }
     }
 
     /// The target of cycle `k` and whether the gripper is closed then.
@@ -58,7 +65,11 @@ impl ScriptedPolicy {
         let phase = (k % n) as f64 / n as f64;
         let a = 2.0 * PI * phase;
         let c = self.cfg.center_m;
-        let t = Translation3::new(c[0] + self.cfg.radius_m * a.cos(), c[1] + self.cfg.radius_m * a.sin(), c[2]);
+        let t = Translation3::new(
+            c[0] + self.cfg.radius_m * a.cos(),
+            c[1] + self.cfg.radius_m * a.sin(),
+            c[2],
+        );
         (Isometry3::from_parts(t, self.down), phase >= 0.5)
     }
 }
@@ -71,8 +82,15 @@ impl PolicyBackend for ScriptedPolicy {
         action.gripper_close = closed as u32;
         for i in 0..CHUNK_LEN {
             let (p, c) = self.target(next + i as u64);
-            let g = if c { GripperState::Closed } else { GripperState::Open };
-            for (dst, src) in action.chunk_robot_points_m[i].iter_mut().zip(robot_points(&p, g)) {
+            let g = if c {
+                GripperState::Closed
+            } else {
+                GripperState::Open
+            };
+            for (dst, src) in action.chunk_robot_points_m[i]
+                .iter_mut()
+                .zip(robot_points(&p, g))
+            {
                 *dst = [src[0] as f32, src[1] as f32, src[2] as f32];
             }
             action.chunk_gripper[i] = if c { 1.0 } else { -1.0 };

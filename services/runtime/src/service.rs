@@ -135,7 +135,9 @@ pub enum StopReason {
 /// signal is looked at only between wake-ups.
 pub fn run_loop(
     waitset: &iceoryx2::prelude::WaitSet<crate::ipc::IpcService>,
-    mut on_wake: impl FnMut(iceoryx2::prelude::WaitSetAttachmentId<crate::ipc::IpcService>) -> Result<()>,
+    mut on_wake: impl FnMut(
+        iceoryx2::prelude::WaitSetAttachmentId<crate::ipc::IpcService>,
+    ) -> Result<()>,
 ) -> Result<StopReason> {
     use iceoryx2::prelude::CallbackProgression;
     use iceoryx2::waitset::WaitSetRunResult;

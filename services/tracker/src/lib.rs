@@ -19,7 +19,11 @@ pub const GRIPPER_CLOSED_BELOW_M: f64 = 0.04;
 /// Fills `out` for `frame` given the newest robot state. Allocation-free.
 pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut KeypointFrame) {
     let closed = robot.gripper_width_m < GRIPPER_CLOSED_BELOW_M;
-    let gripper = if closed { GripperState::Closed } else { GripperState::Open };
+    let gripper = if closed {
+        GripperState::Closed
+    } else {
+        GripperState::Open
+    };
     out.cycle_id = frame.header.cycle_id;
     out.frame_seq = frame.header.frame_seq;
     out.stamps = frame.header.stamps;

@@ -2,7 +2,9 @@
 
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
 use pp_tracker::{TrackerConfig, build_keypoints};
-use shared_types::{KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame};
+use shared_types::{
+    KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame,
+};
 
 fn main() {
     exit_on_error(ServiceId::Tracker, run);
@@ -15,8 +17,12 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<KeypointFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_stereo = waitset.attach_notification(stereo.listener()).map_err(|e| RuntimeError::ipc("attach stereo", e))?;
-    let on_robot = waitset.attach_notification(robot.listener()).map_err(|e| RuntimeError::ipc("attach robot", e))?;
+    let on_stereo = waitset
+        .attach_notification(stereo.listener())
+        .map_err(|e| RuntimeError::ipc("attach stereo", e))?;
+    let on_robot = waitset
+        .attach_notification(robot.listener())
+        .map_err(|e| RuntimeError::ipc("attach robot", e))?;
     let beat_tick = waitset
         .attach_interval(ctx.deployment.heartbeat_period())
         .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
@@ -61,7 +67,11 @@ fn run() -> Result<()> {
             }
         }
         if id.has_event_from(&beat_tick) {
-            let state = if latest_robot.is_some() { ServiceState::Running } else { ServiceState::Degraded };
+            let state = if latest_robot.is_some() {
+                ServiceState::Running
+            } else {
+                ServiceState::Degraded
+            };
             beat.send(state, last_cycle, &counters, 0)?;
         }
         Ok(())

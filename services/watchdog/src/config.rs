@@ -1,0 +1,112 @@
+//! The `[watchdog]` section.
+
+use pp_runtime::ServiceSection;
+use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::realtime::RealtimeConfig;
+use serde::Deserialize;
+use shared_types::ServiceId;
+
+use crate::judge::JudgeLimits;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WatchdogConfig {
+    /// Services whose heartbeat must be fresh for Run.
+    #[serde(default = "default_services")]
+    pub services: Vec<String>,
+    #[serde(default = "default_hb_timeout")]
+    pub heartbeat_timeout_ms: f64,
+    /// Cycle deadline from capture to command; default one control period (DESIGN 4).
+    #[serde(default)]
+    pub deadline_ms: Option<f64>,
+    #[serde(default = "default_camera_timeout")]
+    pub camera_timeout_ms: f64,
+    #[serde(default = "default_stop_after")]
+    pub stop_after_misses: u32,
+    #[serde(default = "default_recover")]
+    pub recover_after_cycles: u32,
+    /// Verdict rate (DESIGN 3: at least 50 Hz; also sent on every change).
+    #[serde(default = "default_verdict_hz")]
+    pub verdict_hz: f64,
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+fn default_services() -> Vec<String> {
+    ["camera", "tracker", "policy", "controller", "franka-bridge"]
+        .map(String::from)
+        .to_vec()
+}
+fn default_hb_timeout() -> f64 {
+    100.0
+}
+fn default_camera_timeout() -> f64 {
+    500.0
+}
+fn default_stop_after() -> u32 {
+    3
+}
+fn default_recover() -> u32 {
+    3
+}
+fn default_verdict_hz() -> f64 {
+    50.0
+}
+
+impl WatchdogConfig {
+    pub fn limits(&self, control_period_s: f64) -> JudgeLimits {
+        let ns = |ms: f64| (ms * 1e6) as u64;
+        JudgeLimits {
+            expected: self
+                .services
+                .iter()
+                .filter_map(|s| ServiceId::from_name(s))
+                .collect(),
+            heartbeat_timeout_ns: ns(self.heartbeat_timeout_ms),
+            deadline_ns: ns(self.deadline_ms.unwrap_or(control_period_s * 1e3)),
+            camera_timeout_ns: ns(self.camera_timeout_ms),
+            stop_after_misses: self.stop_after_misses,
+            recover_after_cycles: self.recover_after_cycles,
+        }
+    }
+}
+
+impl Validate for WatchdogConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        for (i, s) in self.services.iter().enumerate() {
+            match ServiceId::from_name(s) {
+                Some(ServiceId::Watchdog) | None => {
+                    return Err(FieldError::new(
+                        format!("services[{i}]"),
+                        format!(
+                            "expected one of camera, tracker, policy, controller, franka-bridge, sim; found {s:?}"
+                        ),
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
+        check_range(
+            "heartbeat_timeout_ms",
+            self.heartbeat_timeout_ms,
+            20.0,
+            5000.0,
+        )?;
+        if let Some(d) = self.deadline_ms {
+            check_range("deadline_ms", d, 1.0, 2000.0)?;
+        }
+        check_range("camera_timeout_ms", self.camera_timeout_ms, 50.0, 10_000.0)?;
+        check_range("stop_after_misses", self.stop_after_misses, 1, 1000)?;
+        check_range("recover_after_cycles", self.recover_after_cycles, 1, 1000)?;
+        check_range("verdict_hz", self.verdict_hz, 50.0, 1000.0)?;
+        self.realtime
+            .validate()
+            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+    }
+}
+
+impl ServiceSection for WatchdogConfig {
+    fn realtime(&self) -> &RealtimeConfig {
+        &self.realtime
+    }
+}

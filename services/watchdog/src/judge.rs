@@ -1,0 +1,411 @@
+//! The watchdog's decisions, apart from any transport. Allocation-free: fixed tables for the
+//! services and the cycles in flight.
+
+use shared_types::{
+    Heartbeat, KeypointFrame, NO_CYCLE, SafetyState, ServiceId, ServiceState, TargetCommand,
+    TrackingStatus, VerdictReason,
+};
+
+#[derive(Debug, Clone)]
+pub struct JudgeLimits {
+    /// Services whose heartbeat must be fresh.
+    pub expected: Vec<ServiceId>,
+    pub heartbeat_timeout_ns: u64,
+    /// The TargetCommand of cycle k must exist by t_capture(k) + deadline.
+    pub deadline_ns: u64,
+    /// No KeypointFrame captured within this: the camera stream is stale.
+    pub camera_timeout_ns: u64,
+    pub stop_after_misses: u32,
+    pub recover_after_cycles: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Verdict {
+    pub state: SafetyState,
+    pub reason: VerdictReason,
+    /// The service the reason is about, if any.
+    pub source: Option<ServiceId>,
+    pub cycle_id: u64,
+}
+
+const SERVICE_SLOTS: usize = 8;
+const CYCLES_IN_FLIGHT: usize = 16;
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Beat {
+    t_ns: u64,
+    state: u32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    cycle_id: u64,
+    due_ns: u64,
+}
+
+/// Counters for heartbeats and the report.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct JudgeCounters {
+    pub cycles_on_time: u64,
+    pub cycles_missed: u64,
+    pub holds: u64,
+    pub stops: u64,
+}
+
+pub struct Judge {
+    limits: JudgeLimits,
+    beats: [Option<Beat>; SERVICE_SLOTS],
+    pending: [Option<Pending>; CYCLES_IN_FLIGHT],
+    last_capture_ns: u64,
+    tracking_lost: bool,
+    consecutive_misses: u32,
+    healthy_cycles: u32,
+    last_cycle: u64,
+    verdict: Verdict,
+    pub counters: JudgeCounters,
+}
+
+impl Judge {
+    pub fn new(limits: JudgeLimits) -> Self {
+        Judge {
+            limits,
+            beats: [None; SERVICE_SLOTS],
+            pending: [None; CYCLES_IN_FLIGHT],
+            last_capture_ns: 0,
+            tracking_lost: false,
+            consecutive_misses: 0,
+            healthy_cycles: 0,
+            last_cycle: NO_CYCLE,
+            verdict: Verdict {
+                state: SafetyState::Hold,
+                reason: VerdictReason::Startup,
+                source: None,
+                cycle_id: NO_CYCLE,
+            },
+            counters: JudgeCounters::default(),
+        }
+    }
+
+    pub fn verdict(&self) -> Verdict {
+        self.verdict
+    }
+
+    /// Records a heartbeat; one from an unknown service id is ignored (returns false).
+    pub fn on_heartbeat(&mut self, hb: &Heartbeat, now_ns: u64) -> bool {
+        let Ok(id) = ServiceId::try_from(hb.service) else {
+            return false;
+        };
+        self.beats[id as usize % SERVICE_SLOTS] = Some(Beat {
+            t_ns: now_ns,
+            state: hb.state,
+        });
+        true
+    }
+
+    /// A tracked frame: a cycle frame opens a cycle whose deadline runs from its capture.
+    pub fn on_keypoints(&mut self, kp: &KeypointFrame) {
+        let captured = kp.stamps.t_capture_latest_ns();
+        self.last_capture_ns = self.last_capture_ns.max(captured);
+        self.tracking_lost = kp.tracking == TrackingStatus::Lost as u32;
+        if kp.cycle_id == NO_CYCLE {
+            return;
+        }
+        let due_ns = captured + self.limits.deadline_ns;
+        let slot = self.pending.iter_mut().find(|p| p.is_none());
+        match slot {
+            Some(s) => {
+                *s = Some(Pending {
+                    cycle_id: kp.cycle_id,
+                    due_ns,
+                })
+            }
+            // More cycles in flight than slots: the oldest is certainly late.
+            None => self.expire_oldest(),
+        }
+    }
+
+    fn expire_oldest(&mut self) {
+        if let Some(i) = (0..CYCLES_IN_FLIGHT)
+            .filter(|&i| self.pending[i].is_some())
+            .min_by_key(|&i| self.pending[i].map(|p| p.due_ns))
+        {
+            self.pending[i] = None;
+            self.miss();
+        }
+    }
+
+    /// A command closes its cycle, on time or not.
+    pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) {
+        for p in self.pending.iter_mut() {
+            if let Some(pending) = *p {
+                if pending.cycle_id == cmd.cycle_id {
+                    *p = None;
+                    if now_ns <= pending.due_ns {
+                        self.counters.cycles_on_time += 1;
+                        self.consecutive_misses = 0;
+                        self.healthy_cycles = self.healthy_cycles.saturating_add(1);
+                    }
+                    // A late command was already counted as a miss when its deadline passed.
+                    self.last_cycle = cmd.cycle_id;
+                    return;
+                }
+            }
+        }
+    }
+
+    fn miss(&mut self) {
+        self.counters.cycles_missed += 1;
+        self.consecutive_misses += 1;
+        self.healthy_cycles = 0;
+    }
+
+    /// Expires overdue cycles and decides the verdict at `now_ns`. Returns true when it changed.
+    pub fn evaluate(&mut self, now_ns: u64) -> bool {
+        let mut missed_now = false;
+        for i in 0..CYCLES_IN_FLIGHT {
+            if let Some(pending) = self.pending[i] {
+                if now_ns > pending.due_ns {
+                    self.pending[i] = None;
+                    self.last_cycle = pending.cycle_id;
+                    self.miss();
+                    missed_now = true;
+                }
+            }
+        }
+        let next = self.decide(now_ns, missed_now);
+        let changed = next.state != self.verdict.state
+            || next.reason != self.verdict.reason
+            || next.source != self.verdict.source;
+        if changed {
+            match next.state {
+                SafetyState::Hold if self.verdict.state == SafetyState::Run => {
+                    self.counters.holds += 1
+                }
+                SafetyState::Stop => self.counters.stops += 1,
+                _ => {}
+            }
+        }
+        self.verdict = next;
+        changed
+    }
+
+    fn decide(&mut self, now_ns: u64, missed_now: bool) -> Verdict {
+        let cycle_id = self.last_cycle;
+        let v = |state, reason, source| Verdict {
+            state,
+            reason,
+            source,
+            cycle_id,
+        };
+        if self.verdict.state == SafetyState::Stop {
+            return Verdict {
+                cycle_id,
+                ..self.verdict
+            };
+        }
+        if self.consecutive_misses >= self.limits.stop_after_misses {
+            return v(SafetyState::Stop, VerdictReason::ConsecutiveMisses, None);
+        }
+        for &id in &self.limits.expected {
+            match self.beats[id as usize % SERVICE_SLOTS] {
+                None => return v(SafetyState::Hold, VerdictReason::Startup, Some(id)),
+                Some(b) if now_ns.saturating_sub(b.t_ns) > self.limits.heartbeat_timeout_ns => {
+                    self.healthy_cycles = 0;
+                    return v(SafetyState::Hold, VerdictReason::StaleHeartbeat, Some(id));
+                }
+                Some(b) if b.state == ServiceState::Faulted as u32 => {
+                    self.healthy_cycles = 0;
+                    if id == ServiceId::FrankaBridge {
+                        return v(SafetyState::Stop, VerdictReason::BridgeFault, Some(id));
+                    }
+                    return v(SafetyState::Hold, VerdictReason::ServiceFault, Some(id));
+                }
+                Some(_) => {}
+            }
+        }
+        if self.last_capture_ns == 0
+            || now_ns.saturating_sub(self.last_capture_ns) > self.limits.camera_timeout_ns
+        {
+            self.healthy_cycles = 0;
+            return v(
+                SafetyState::Hold,
+                VerdictReason::StaleCamera,
+                Some(ServiceId::Camera),
+            );
+        }
+        if self.tracking_lost {
+            self.healthy_cycles = 0;
+            return v(
+                SafetyState::Hold,
+                VerdictReason::TrackingLost,
+                Some(ServiceId::Tracker),
+            );
+        }
+        if missed_now
+            || (self.verdict.state == SafetyState::Hold
+                && self.verdict.reason == VerdictReason::MissedDeadline
+                && self.healthy_cycles < self.limits.recover_after_cycles)
+        {
+            return v(SafetyState::Hold, VerdictReason::MissedDeadline, None);
+        }
+        if self.verdict.state == SafetyState::Hold
+            && self.healthy_cycles < self.limits.recover_after_cycles
+        {
+            return Verdict {
+                cycle_id,
+                ..self.verdict
+            };
+        }
+        v(SafetyState::Run, VerdictReason::AllHealthy, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::{CycleStamps, Pose, ServiceCounters};
+
+    const MS: u64 = 1_000_000;
+    const SERVICES: [ServiceId; 2] = [ServiceId::Camera, ServiceId::FrankaBridge];
+
+    fn judge() -> Judge {
+        Judge::new(JudgeLimits {
+            expected: SERVICES.to_vec(),
+            heartbeat_timeout_ns: 100 * MS,
+            deadline_ns: 167 * MS,
+            camera_timeout_ns: 500 * MS,
+            stop_after_misses: 3,
+            recover_after_cycles: 2,
+        })
+    }
+
+    fn hb(id: ServiceId, state: ServiceState) -> Heartbeat {
+        Heartbeat {
+            seq: 1,
+            t_ns: 0,
+            last_cycle_id: 0,
+            service: id as u32,
+            state: state as u32,
+            fault: 0,
+            pid: 1,
+            counters: ServiceCounters::default(),
+        }
+    }
+
+    fn kp(cycle: u64, t_capture: u64) -> KeypointFrame {
+        KeypointFrame {
+            cycle_id: cycle,
+            frame_seq: cycle,
+            stamps: CycleStamps {
+                t_capture_ns: [t_capture; 2],
+                ..Default::default()
+            },
+            robot_state_seq: 0,
+            robot_points_m: [[0.0; 3]; 9],
+            object_points_m: [[0.0; 3]; 16],
+            object_reprojection_px: [0.0; 16],
+            object_count: 0,
+            object_visible_mask: 0,
+            tracking: TrackingStatus::Ok as u32,
+            gripper_closed: 0,
+        }
+    }
+
+    fn cmd(cycle: u64) -> TargetCommand {
+        TargetCommand {
+            seq: cycle,
+            cycle_id: cycle,
+            stamps: CycleStamps::default(),
+            pose: Pose::IDENTITY,
+            gripper_close: 0,
+            flags: 0,
+        }
+    }
+
+    /// Runs healthy cycles from `t` until Run; returns the time reached.
+    fn run_healthy(j: &mut Judge, first_cycle: u64, mut t: u64, n: u64) -> u64 {
+        for c in first_cycle..first_cycle + n {
+            for s in SERVICES {
+                j.on_heartbeat(&hb(s, ServiceState::Running), t);
+            }
+            j.on_keypoints(&kp(c, t));
+            j.on_command(&cmd(c), t + 20 * MS);
+            t += 50 * MS;
+            j.evaluate(t);
+        }
+        t
+    }
+
+    #[test]
+    fn starts_in_hold_and_runs_once_everyone_is_healthy() {
+        let mut j = judge();
+        j.evaluate(0);
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        run_healthy(&mut j, 0, 1000 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    #[test]
+    fn a_missed_deadline_holds_and_three_in_a_row_stop_for_good() {
+        let mut j = judge();
+        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        j.on_keypoints(&kp(3, t));
+        for s in SERVICES {
+            j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+        }
+        j.evaluate(t + 170 * MS);
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Hold, VerdictReason::MissedDeadline)
+        );
+        for c in 4..6 {
+            t += 200 * MS;
+            j.on_keypoints(&kp(c, t));
+            for s in SERVICES {
+                j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+            }
+            j.evaluate(t + 170 * MS);
+        }
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Stop, VerdictReason::ConsecutiveMisses)
+        );
+        run_healthy(&mut j, 10, t + 1000 * MS, 5);
+        assert_eq!(j.verdict().state, SafetyState::Stop, "Stop must latch");
+        assert_eq!(j.counters.cycles_missed, 3);
+    }
+
+    #[test]
+    fn a_silent_service_holds_and_a_bridge_fault_stops() {
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        j.on_heartbeat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
+        j.evaluate(t + 150 * MS);
+        assert_eq!(j.verdict().reason, VerdictReason::StaleHeartbeat);
+        assert_eq!(j.verdict().source, Some(ServiceId::FrankaBridge));
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        j.on_heartbeat(
+            &hb(ServiceId::FrankaBridge, ServiceState::Faulted),
+            t + 160 * MS,
+        );
+        j.evaluate(t + 160 * MS);
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Stop, VerdictReason::BridgeFault)
+        );
+    }
+
+    #[test]
+    fn tracking_loss_holds_until_healthy_cycles_return() {
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let mut lost = kp(3, t);
+        lost.tracking = TrackingStatus::Lost as u32;
+        j.on_keypoints(&lost);
+        j.on_command(&cmd(3), t + 10 * MS);
+        j.evaluate(t + 20 * MS);
+        assert_eq!(j.verdict().reason, VerdictReason::TrackingLost);
+        run_healthy(&mut j, 4, t + 50 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+}
