@@ -1,0 +1,214 @@
+//! `pointpolicy`: runs a deployment's services as child processes, the way the systemd units
+//! run them on a robot PC (same restart policy), with their logs and a live status, and ends
+//! with a report.
+//!
+//! ```text
+//! pointpolicy run --config deploy/config/skeleton.toml --duration 20 --report-json report.json
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clap::{Parser, Subcommand};
+use iceoryx2::prelude::*;
+use pp_launcher::backoff::Backoff;
+use pp_launcher::config::LauncherConfig;
+use pp_launcher::console::Console;
+use pp_launcher::monitor::{Monitor, Observed};
+use pp_launcher::report::{final_report, status_lines};
+use pp_launcher::supervisor::{ChildSpec, Supervisor};
+use pp_runtime::config::ConfigFile;
+use pp_runtime::ipc::Ipc;
+use pp_runtime::service::EXIT_CONFIG;
+use pp_runtime::{Result, RuntimeError};
+use shared_types::ServiceId;
+
+#[derive(Parser)]
+#[command(
+    name = "pointpolicy",
+    about = "Run the Point Policy runtime's services"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Start every configured service, supervise them, report at the end.
+    Run {
+        /// The deployment file.
+        #[arg(long, short)]
+        config: PathBuf,
+        /// Stop after this many seconds (default: until Ctrl-C / SIGTERM).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        report_json: Option<PathBuf>,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::Run {
+            config,
+            duration,
+            report_json,
+        } => run(&config, duration, report_json.as_deref()),
+    };
+    if let Err(e) = result {
+        eprintln!("error: pointpolicy: {e}");
+        let code = match e {
+            RuntimeError::Config(_) | RuntimeError::Usage(_) => EXIT_CONFIG,
+            _ => 1,
+        };
+        std::process::exit(code);
+    }
+}
+
+fn bin_dir(cfg: &LauncherConfig) -> PathBuf {
+    cfg.bin_dir.clone().unwrap_or_else(|| {
+        std::env::current_exe()
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("."))
+    })
+}
+
+fn child_specs(cfg: &LauncherConfig, config_path: &Path) -> Vec<ChildSpec> {
+    let dir = bin_dir(cfg);
+    let config = config_path.display().to_string();
+    let mut specs: Vec<ChildSpec> = cfg
+        .services
+        .iter()
+        .map(|name| ChildSpec {
+            name: name.clone(),
+            program: dir.join(format!("pp-{name}")),
+            args: vec!["--config".into(), config.clone()],
+            service: ServiceId::from_name(name),
+        })
+        .collect();
+    for extra in &cfg.extra {
+        let mut words = extra.command.iter().map(|w| w.replace("{config}", &config));
+        specs.push(ChildSpec {
+            name: extra.name.clone(),
+            program: PathBuf::from(words.next().unwrap_or_default()),
+            args: words.collect(),
+            service: None,
+        });
+    }
+    specs
+}
+
+fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) -> Result<()> {
+    let file = ConfigFile::read(config_path)?;
+    let deployment = file.deployment()?;
+    let cfg: LauncherConfig = file.section("launcher")?;
+    let config_path = std::fs::canonicalize(config_path).map_err(|e| RuntimeError::Io {
+        path: config_path.to_owned(),
+        source: e,
+    })?;
+
+    let console = Arc::new(Console::new());
+    let ipc = Ipc::open(&deployment, "launcher")?;
+    let monitor = Monitor::new(&ipc)?;
+    let mut observed = Observed::new();
+    let backoff = Backoff::new(
+        Duration::from_millis(cfg.restart_delay_ms),
+        Duration::from_millis(cfg.restart_delay_max_ms),
+        Duration::from_millis(cfg.restart_reset_after_ms),
+    );
+    let mut sup = Supervisor::new(
+        child_specs(&cfg, &config_path),
+        cfg.restart,
+        backoff,
+        console.clone(),
+    );
+    console.line(
+        "launcher",
+        &format!(
+            "deployment {} from {}",
+            deployment.name,
+            config_path.display()
+        ),
+    );
+    let started = Instant::now();
+    if let Err(e) = sup.start_all() {
+        sup.stop_all(Duration::from_millis(cfg.stop_timeout_ms));
+        return Err(RuntimeError::Service(format!(
+            "cannot start a service: {e}"
+        )));
+    }
+
+    let waitset = ipc.waitset()?;
+    let tick = waitset
+        .attach_interval(Duration::from_millis(100))
+        .map_err(|e| RuntimeError::ipc("tick", e))?;
+    let mut guards = Vec::new();
+    for l in monitor.listeners() {
+        guards.push(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| RuntimeError::ipc("attach monitor", e))?,
+        );
+    }
+    let until = duration.map(|s| started + Duration::from_secs_f64(s));
+    let status_every = Duration::from_millis(if console.is_tty() {
+        250
+    } else {
+        cfg.status_every_ms
+    });
+    let mut last_status = Instant::now();
+    let mut failure = None;
+    let result = waitset.wait_and_process(|id| {
+        let now = Instant::now();
+        if let Err(e) = observed.poll(&monitor, now) {
+            failure = Some(e);
+            return CallbackProgression::Stop;
+        }
+        if id.has_event_from(&tick) {
+            sup.poll(now);
+            if now - last_status >= status_every {
+                last_status = now;
+                console.set_status(status_lines(&sup, &observed, now));
+                if !console.is_tty() {
+                    console.print_status();
+                }
+            }
+        }
+        if until.is_some_and(|u| now >= u) {
+            CallbackProgression::Stop
+        } else {
+            CallbackProgression::Continue
+        }
+    });
+    drop(guards);
+    let why = match &result {
+        Ok(r) => format!("{r:?}"),
+        Err(e) => format!("{e:?}"),
+    };
+    console.finish();
+    console.line("launcher", &format!("stopping all services ({why})"));
+    let ran_for = started.elapsed();
+    let killed = sup.stop_all(Duration::from_millis(cfg.stop_timeout_ms));
+    let _ = observed.poll(&monitor, Instant::now());
+    let (text, json) = final_report(deployment.name.as_str(), ran_for, &sup, &observed, &killed);
+    println!("{text}");
+    if let Some(path) = report_json {
+        std::fs::write(
+            path,
+            serde_json::to_string_pretty(&json).unwrap_or_default(),
+        )
+        .map_err(|e| RuntimeError::Io {
+            path: path.to_owned(),
+            source: e,
+        })?;
+    }
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    Ok(())
+}
