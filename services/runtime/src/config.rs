@@ -294,7 +294,12 @@ mod tests {
 
     #[test]
     fn absent_section_takes_defaults() {
-        assert_eq!(camera("[deployment]\nname = \"a\"\n").unwrap().fps, 30);
+        let c = camera("[deployment]\nname = \"a\"\n").unwrap();
+        assert_eq!((c.fps, c.inner.gain), (30, 0.0));
+        assert_eq!(
+            camera("[camera.inner]\ngain = 2.5\n").unwrap().inner.gain,
+            2.5
+        );
     }
 
     #[test]

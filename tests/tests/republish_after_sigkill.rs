@@ -1,0 +1,94 @@
+//! A publisher process killed with SIGKILL is replaced by a new one, the subscriber receives
+//! again, and the dead process's iceoryx2 resources are gone at the end (issue: foundation).
+
+mod common;
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bin, signal, wait_with_deadline};
+use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use pp_runtime::testing::TestDeployment;
+use shared_types::StereoFrame;
+
+fn start_camera(config: &std::path::Path) -> Child {
+    Command::new(bin("pp-camera"))
+        .arg("--config")
+        .arg(config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start pp-camera")
+}
+
+/// Frame sequence numbers received within `timeout`, at least `want` of them.
+fn receive(sub: &FrameSubscriber<StereoFrame>, want: usize, timeout: Duration) -> Vec<u64> {
+    let end = Instant::now() + timeout;
+    let mut seqs = Vec::new();
+    while seqs.len() < want && Instant::now() < end {
+        sub.drain(|f| seqs.push(f.header.frame_seq))
+            .expect("receive");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    seqs
+}
+
+#[test]
+fn subscriber_receives_again_from_a_new_publisher_after_sigkill() {
+    let t = TestDeployment::new("sigkill");
+    let config = t.write_config("[camera]\nfps = 30.0\n");
+    {
+        let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
+        let sub = ipc.subscriber::<StereoFrame>().unwrap();
+
+        let mut first = start_camera(&config);
+        let before = receive(&sub, 10, Duration::from_secs(10));
+        assert!(
+            before.len() >= 10,
+            "first publisher: only {} frames",
+            before.len()
+        );
+        assert!(
+            before.windows(2).all(|w| w[1] > w[0]),
+            "frames out of order: {before:?}"
+        );
+
+        signal(&first, libc::SIGKILL);
+        let status = wait_with_deadline(&mut first, Duration::from_secs(5));
+        assert_eq!(
+            std::os::unix::process::ExitStatusExt::signal(&status),
+            Some(libc::SIGKILL)
+        );
+        std::thread::sleep(Duration::from_millis(200));
+        let _ = receive(&sub, usize::MAX, Duration::from_millis(100)); // whatever was in flight
+        assert!(
+            receive(&sub, 1, Duration::from_millis(300)).is_empty(),
+            "frames from a dead publisher"
+        );
+
+        let mut second = start_camera(&config);
+        let after = receive(&sub, 10, Duration::from_secs(10));
+        assert!(
+            after.len() >= 10,
+            "second publisher: only {} frames",
+            after.len()
+        );
+        assert!(
+            after[0] < *before.last().unwrap(),
+            "the new publisher starts its own sequence: {after:?}"
+        );
+
+        signal(&second, libc::SIGTERM);
+        let status = wait_with_deadline(&mut second, Duration::from_secs(5));
+        assert_eq!(
+            status.code(),
+            Some(0),
+            "SIGTERM must end the service cleanly"
+        );
+    }
+    assert_eq!(
+        t.leftovers(),
+        Vec::<std::path::PathBuf>::new(),
+        "stale iceoryx2 resources left"
+    );
+}
