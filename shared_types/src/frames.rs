@@ -14,12 +14,16 @@ pub type MonoNs = u64;
 /// `cycle_id` of a frame that does not start a control cycle.
 pub const NO_CYCLE: u64 = u64::MAX;
 
-/// A frame type of the wire contract: its topic and its layout version.
+/// A payload that may be written in place into shared memory.
 ///
 /// # Safety
 /// Implementors are `#[repr(C)]` plain old data without padding, for which every bit pattern is
-/// a valid value (integers, floats and arrays of them). [`crate::layout`] checks the padding.
-pub unsafe trait Frame: ZeroCopySend + core::fmt::Debug + Sized + 'static {
+/// a valid value (integers, floats and arrays of them). [`crate::layout`] checks the padding of
+/// the frames.
+pub unsafe trait PlainData: ZeroCopySend + core::fmt::Debug + Sized + 'static {}
+
+/// A frame type of the wire contract: its topic and its layout version.
+pub trait Frame: PlainData {
     /// The publish-subscribe service this frame travels on.
     const TOPIC: Topic;
     /// Bumped whenever the layout changes; also part of the iceoryx2 type name.
@@ -109,7 +113,10 @@ pub struct StereoFrame {
     pub images: [[u8; IMAGE_BYTES]; VIEWS],
 }
 
-unsafe impl Frame for StereoFrame {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for StereoFrame {}
+
+impl Frame for StereoFrame {
     const TOPIC: Topic = Topic::Stereo;
     const LAYOUT_VERSION: u32 = 1;
 }
@@ -157,7 +164,10 @@ pub struct RobotState {
     pub last_command_stamps: CycleStamps,
 }
 
-unsafe impl Frame for RobotState {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for RobotState {}
+
+impl Frame for RobotState {
     const TOPIC: Topic = Topic::RobotState;
     const LAYOUT_VERSION: u32 = 1;
 }
@@ -198,7 +208,10 @@ pub struct KeypointFrame {
     pub gripper_closed: u32,
 }
 
-unsafe impl Frame for KeypointFrame {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for KeypointFrame {}
+
+impl Frame for KeypointFrame {
     const TOPIC: Topic = Topic::Keypoints;
     const LAYOUT_VERSION: u32 = 1;
 }
@@ -220,7 +233,10 @@ pub struct ActionFrame {
     pub chunk_gripper: [f32; CHUNK_LEN],
 }
 
-unsafe impl Frame for ActionFrame {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for ActionFrame {}
+
+impl Frame for ActionFrame {
     const TOPIC: Topic = Topic::Action;
     const LAYOUT_VERSION: u32 = 1;
 }
@@ -254,7 +270,10 @@ pub struct TargetCommand {
     pub flags: u32,
 }
 
-unsafe impl Frame for TargetCommand {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for TargetCommand {}
+
+impl Frame for TargetCommand {
     const TOPIC: Topic = Topic::Target;
     const LAYOUT_VERSION: u32 = 1;
 }
@@ -303,7 +322,10 @@ pub struct SafetyVerdict {
     pub _reserved: u32,
 }
 
-unsafe impl Frame for SafetyVerdict {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for SafetyVerdict {}
+
+impl Frame for SafetyVerdict {
     const TOPIC: Topic = Topic::Verdict;
     const LAYOUT_VERSION: u32 = 1;
 }
@@ -352,7 +374,10 @@ pub struct Heartbeat {
     pub counters: ServiceCounters,
 }
 
-unsafe impl Frame for Heartbeat {
+// SAFETY: repr(C), integers and floats only, no padding (layout.rs).
+unsafe impl PlainData for Heartbeat {}
+
+impl Frame for Heartbeat {
     const TOPIC: Topic = Topic::Heartbeat;
     const LAYOUT_VERSION: u32 = 1;
 }

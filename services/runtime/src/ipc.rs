@@ -17,7 +17,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use shared_types::names::Topic;
-use shared_types::{DeploymentName, Frame};
+use shared_types::{DeploymentName, Frame, PlainData};
 
 use crate::config::Deployment;
 use crate::error::{Result, RuntimeError};
@@ -147,19 +147,21 @@ impl Ipc {
         &self.deployment
     }
 
-    fn service_name(&self, topic: Topic) -> Result<ServiceName> {
-        let name = self.deployment.service_name(topic);
-        ServiceName::new(&name).map_err(|e| RuntimeError::ipc(format!("service name {name:?}"), e))
+    /// The iceoryx2 service name of `topic` in this deployment.
+    pub fn topic_name(&self, topic: Topic) -> String {
+        self.deployment.service_name(topic)
     }
 
-    fn pub_sub<T: Frame>(
+    fn pub_sub<T: PlainData>(
         &self,
+        name: &str,
+        qos: &Qos,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<IpcService, T, ()>>
     {
-        let qos = Qos::of(T::TOPIC);
-        let name = self.service_name(T::TOPIC)?;
+        let service = ServiceName::new(name)
+            .map_err(|e| RuntimeError::ipc(format!("service name {name:?}"), e))?;
         self.node
-            .service_builder(&name)
+            .service_builder(&service)
             .publish_subscribe::<T>()
             .max_publishers(qos.max_publishers)
             .max_subscribers(qos.max_subscribers)
@@ -168,40 +170,49 @@ impl Ipc {
             .max_nodes(qos.max_nodes)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| {
-                RuntimeError::ipc(format!("publish-subscribe service {}", name.as_str()), e)
-            })
+            .map_err(|e| RuntimeError::ipc(format!("publish-subscribe service {name}"), e))
     }
 
     fn event(
         &self,
-        topic: Topic,
+        name: &str,
+        qos: &Qos,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<IpcService>> {
-        let qos = Qos::of(topic);
-        let name = self.service_name(topic)?;
+        let service = ServiceName::new(name)
+            .map_err(|e| RuntimeError::ipc(format!("service name {name:?}"), e))?;
         self.node
-            .service_builder(&name)
+            .service_builder(&service)
             .event()
             .max_notifiers(qos.max_publishers.max(2))
             .max_listeners(qos.max_subscribers.max(2))
             .max_nodes(qos.max_nodes)
             .open_or_create()
-            .map_err(|e| RuntimeError::ipc(format!("event service {}", name.as_str()), e))
+            .map_err(|e| RuntimeError::ipc(format!("event service {name}"), e))
     }
 
+    /// The publisher of a frame's topic.
     pub fn publisher<T: Frame>(&self) -> Result<FramePublisher<T>> {
-        let topic = T::TOPIC.as_str();
+        self.publisher_on(&self.topic_name(T::TOPIC), &Qos::of(T::TOPIC))
+    }
+
+    /// The subscriber of a frame's topic.
+    pub fn subscriber<T: Frame>(&self) -> Result<FrameSubscriber<T>> {
+        self.subscriber_on(&self.topic_name(T::TOPIC), &Qos::of(T::TOPIC))
+    }
+
+    /// A publisher on any service name (benchmarks, tools); the pipeline uses [`Self::publisher`].
+    pub fn publisher_on<T: PlainData>(&self, name: &str, qos: &Qos) -> Result<FramePublisher<T>> {
         let publisher = self
-            .pub_sub::<T>()?
+            .pub_sub::<T>(name, qos)?
             .publisher_builder()
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| RuntimeError::ipc(format!("publisher of {topic}"), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("publisher of {name}"), e))?;
         let notifier = self
-            .event(T::TOPIC)?
+            .event(name, qos)?
             .notifier_builder()
             .create()
-            .map_err(|e| RuntimeError::ipc(format!("notifier of {topic}"), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("notifier of {name}"), e))?;
         Ok(FramePublisher {
             publisher,
             notifier,
@@ -209,20 +220,19 @@ impl Ipc {
         })
     }
 
-    pub fn subscriber<T: Frame>(&self) -> Result<FrameSubscriber<T>> {
-        let qos = Qos::of(T::TOPIC);
-        let topic = T::TOPIC.as_str();
+    /// A subscriber on any service name; the pipeline uses [`Self::subscriber`].
+    pub fn subscriber_on<T: PlainData>(&self, name: &str, qos: &Qos) -> Result<FrameSubscriber<T>> {
         let subscriber = self
-            .pub_sub::<T>()?
+            .pub_sub::<T>(name, qos)?
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
-            .map_err(|e| RuntimeError::ipc(format!("subscriber of {topic}"), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("subscriber of {name}"), e))?;
         let listener = self
-            .event(T::TOPIC)?
+            .event(name, qos)?
             .listener_builder()
             .create()
-            .map_err(|e| RuntimeError::ipc(format!("listener of {topic}"), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("listener of {name}"), e))?;
         Ok(FrameSubscriber {
             subscriber,
             listener,
@@ -239,13 +249,13 @@ impl Ipc {
 }
 
 /// Publisher and event notifier of one topic.
-pub struct FramePublisher<T: Frame> {
+pub struct FramePublisher<T: PlainData> {
     publisher: Publisher<IpcService, T, ()>,
     notifier: Notifier<IpcService>,
     _frame: PhantomData<T>,
 }
 
-impl<T: Frame> FramePublisher<T> {
+impl<T: PlainData> FramePublisher<T> {
     /// Writes the frame in place in shared memory (`fill` gets the loaned sample), sends it and
     /// wakes the subscribers. No copy and no allocation: this is how a 1.8 MB StereoFrame moves.
     ///
@@ -258,7 +268,7 @@ impl<T: Frame> FramePublisher<T> {
             .map_err(|e| RuntimeError::ipc("loan", e))?;
         // SAFETY: the sample lies in a shared-memory segment that the kernel zero-filled when it
         // was created and that only ever holds frames of this type, so every byte is initialised;
-        // `Frame` types are plain old data without padding, for which any bytes are a valid value.
+        // `PlainData` types are plain old data without padding, for which any bytes are a valid value.
         let mut sample = unsafe { sample.assume_init() };
         if !fill(sample.payload_mut()) {
             return Ok(false);
@@ -293,12 +303,12 @@ impl<T: Frame> FramePublisher<T> {
 }
 
 /// Subscriber and event listener of one topic.
-pub struct FrameSubscriber<T: Frame> {
+pub struct FrameSubscriber<T: PlainData> {
     subscriber: Subscriber<IpcService, T, ()>,
     listener: Listener<IpcService>,
 }
 
-impl<T: Frame> FrameSubscriber<T> {
+impl<T: PlainData> FrameSubscriber<T> {
     /// The listener to attach to a WaitSet.
     pub fn listener(&self) -> &Listener<IpcService> {
         &self.listener

@@ -19,6 +19,11 @@ pub struct RealtimeConfig {
     /// CPUs the process may run on; empty keeps the inherited set.
     #[serde(default)]
     pub cpus: Vec<usize>,
+    /// Ask the kernel's cpuidle for at most this wake-up latency while the process runs
+    /// (`/dev/cpu_dma_latency`, as tuned's latency-performance profile does); 0 keeps idle CPUs
+    /// polling, so a sleeping loop wakes in microseconds. Unset leaves power management alone.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 fn yes() -> bool {
@@ -31,6 +36,7 @@ impl Default for RealtimeConfig {
             lock_memory: true,
             fifo_priority: None,
             cpus: Vec::new(),
+            cpu_dma_latency_us: None,
         }
     }
 }
@@ -39,6 +45,9 @@ impl Validate for RealtimeConfig {
     fn validate(&self) -> Result<(), FieldError> {
         if let Some(p) = self.fifo_priority {
             check_range("fifo_priority", p, 1, 99)?;
+        }
+        if let Some(us) = self.cpu_dma_latency_us {
+            check_range("cpu_dma_latency_us", us, 0, 10_000)?;
         }
         let n = std::thread::available_parallelism()
             .map(|n| n.get())
@@ -57,7 +66,22 @@ pub struct RealtimeReport {
     pub memory_locked: bool,
     pub fifo_priority: Option<i32>,
     pub cpus: Vec<usize>,
+    pub cpu_dma_latency_us: Option<u32>,
     pub warnings: Vec<String>,
+}
+
+/// The open `/dev/cpu_dma_latency`: the request holds while the file stays open, so it is kept
+/// for the life of the process.
+static CPU_DMA_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+fn request_cpu_dma_latency(us: u32) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")?;
+    f.write_all(&(us as i32).to_ne_bytes())?;
+    let _ = CPU_DMA_LATENCY.set(f);
+    Ok(())
 }
 
 /// Applies `cfg` to the calling process. Never fails: what is not permitted becomes a warning.
@@ -91,6 +115,14 @@ pub fn apply(cfg: &RealtimeConfig) -> RealtimeReport {
                 cfg.cpus,
                 std::io::Error::last_os_error()
             ));
+        }
+    }
+    if let Some(us) = cfg.cpu_dma_latency_us {
+        match request_cpu_dma_latency(us) {
+            Ok(()) => report.cpu_dma_latency_us = Some(us),
+            Err(e) => report
+                .warnings
+                .push(format!("/dev/cpu_dma_latency not set to {us} us ({e})")),
         }
     }
     if let Some(priority) = cfg.fifo_priority {

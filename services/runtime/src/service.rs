@@ -97,6 +97,7 @@ impl ServiceContext {
             memory_locked = report.memory_locked,
             fifo_priority = ?report.fifo_priority,
             cpus = ?report.cpus,
+            cpu_dma_latency_us = ?report.cpu_dma_latency_us,
             "ready"
         );
         heartbeat.ready();
