@@ -315,7 +315,7 @@ impl Row {
 fn orchestrate(messages: u64, rounds: u64, json_path: &PathBuf, check: bool) {
     realtime_setup(0);
     let started = Instant::now();
-    let floor = timer_floor(1000);
+    let floor = timer_floor(messages.clamp(50, 1000));
     let pairs: Vec<(Payload, Transport)> = Payload::ALL
         .iter()
         .flat_map(|p| [Transport::Iceoryx2, Transport::Uds, Transport::Zeromq].map(|t| (*p, t)))

@@ -123,10 +123,9 @@ pub fn exit_on_error(service: ServiceId, body: impl FnOnce() -> Result<()>) -> !
 /// Why a service loop ended without error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
-    /// SIGTERM (systemd stop, the launcher's shutdown).
-    Terminated,
-    /// SIGINT (Ctrl-C).
-    Interrupted,
+    /// SIGTERM (systemd stop, the launcher's shutdown) or SIGINT (Ctrl-C). iceoryx2 reports a
+    /// signal that interrupts the wait as an interrupt whichever it was, so the two are one here.
+    Signal,
     /// The service asked to stop.
     Requested,
 }
@@ -154,8 +153,7 @@ pub fn run_loop(
         return Err(e);
     }
     let reason = match result.map_err(|e| RuntimeError::ipc("waitset", e))? {
-        WaitSetRunResult::TerminationRequest => StopReason::Terminated,
-        WaitSetRunResult::Interrupt => StopReason::Interrupted,
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => StopReason::Signal,
         WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => StopReason::Requested,
     };
     tracing::info!(?reason, "stopping");

@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Installs the Point Policy services on a robot PC: binaries, the service user, the units, the
+# configuration (kept if one exists). Run from a checkout after `cargo build --release`.
+#
+#   sudo deploy/install.sh            then   sudo systemctl enable --now pointpolicy.target
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[ "$(id -u)" -eq 0 ] || { echo "install.sh: run as root" >&2; exit 1; }
+for s in camera tracker policy controller franka-bridge watchdog; do
+  install -m 0755 "target/release/pp-$s" /usr/local/bin/
+done
+install -m 0755 target/release/pointpolicy /usr/local/bin/
+id pointpolicy >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin pointpolicy
+install -d -m 0755 /etc/pointpolicy
+[ -f /etc/pointpolicy/pointpolicy.toml ] || install -m 0644 deploy/config/pointpolicy.toml /etc/pointpolicy/
+install -m 0644 deploy/systemd/pointpolicy@.service deploy/systemd/pointpolicy.target /etc/systemd/system/
+install -d /etc/systemd/system/pointpolicy@franka-bridge.service.d
+install -m 0644 deploy/systemd/pointpolicy@franka-bridge.service.d/realtime.conf /etc/systemd/system/pointpolicy@franka-bridge.service.d/
+systemctl daemon-reload
+echo "installed; start with: systemctl enable --now pointpolicy.target"

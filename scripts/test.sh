@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# Runs every test of the project: set-up (idempotent), build, then the whole workspace's tests.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+source scripts/env.sh
+cargo build --workspace --all-targets
+cargo nextest run --workspace --no-fail-fast
