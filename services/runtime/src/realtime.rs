@@ -156,8 +156,8 @@ mod tests {
     }
 
     #[test]
-    fn affinity_to_cpu_zero_is_applied_or_warned_never_panics() {
-        // Run in a child thread's process-wide call would move the test harness; use a fork.
+    fn affinity_and_wake_up_latency_are_applied_or_warned_never_fatal() {
+        // The settings are process-wide: apply them in a forked child, not the test harness.
         // SAFETY: the child only makes system calls and exits.
         let pid = unsafe { libc::fork() };
         if pid == 0 {
@@ -165,12 +165,12 @@ mod tests {
                 lock_memory: false,
                 fifo_priority: None,
                 cpus: vec![0],
+                cpu_dma_latency_us: Some(0),
             });
-            let code = if r.cpus == vec![0] || !r.warnings.is_empty() {
-                0
-            } else {
-                1
-            };
+            let pinned = r.cpus == vec![0] || r.warnings.iter().any(|w| w.contains("affinity"));
+            let latency = r.cpu_dma_latency_us == Some(0)
+                || r.warnings.iter().any(|w| w.contains("cpu_dma_latency"));
+            let code = if pinned && latency { 0 } else { 1 };
             unsafe { libc::_exit(code) };
         }
         let mut status = 0;
