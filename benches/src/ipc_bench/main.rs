@@ -201,6 +201,16 @@ fn new_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("histogram bounds")
 }
 
+/// The iceoryx2 deployment of this benchmark run (one domain, removed at the end).
+fn bench_deployment() -> String {
+    format!("bench{}", std::process::id())
+}
+
+fn iox_publisher<T: Stamped>(endpoint: &str) -> IoxPublisher<T> {
+    let (deployment, service) = endpoint.split_once('/').expect("deployment/service");
+    IoxPublisher::new(deployment, service)
+}
+
 /// One (payload, transport) run: a subscriber process, `messages` measured sends after a
 /// warm-up. Returns the latencies and how many were sent.
 fn one_run(k: usize, transport: Transport, payload: Payload, messages: u64) -> (Vec<u64>, u64) {
@@ -208,20 +218,20 @@ fn one_run(k: usize, transport: Transport, payload: Payload, messages: u64) -> (
     let last = warmup + messages - 1;
     let pid = std::process::id();
     let endpoint = match transport {
-        Transport::Iceoryx2 => format!("bench{pid}x{k}"),
+        Transport::Iceoryx2 => format!("{}/pointpolicy-bench/run{k}", bench_deployment()),
         Transport::Uds => format!("/tmp/ppbench-{pid}-{k}.sock"),
         Transport::Zeromq => format!("ipc:///tmp/ppbench-{pid}-{k}.zmq"),
     };
     // The publisher side exists before the subscriber starts.
     let mut listener = None;
     let mut publisher = match (transport, payload) {
-        (Transport::Iceoryx2, Payload::B64) => Some(Publisher::Iox64(IoxPublisher::new(&endpoint))),
-        (Transport::Iceoryx2, Payload::K4) => Some(Publisher::Iox4k(IoxPublisher::new(&endpoint))),
+        (Transport::Iceoryx2, Payload::B64) => Some(Publisher::Iox64(iox_publisher(&endpoint))),
+        (Transport::Iceoryx2, Payload::K4) => Some(Publisher::Iox4k(iox_publisher(&endpoint))),
         (Transport::Iceoryx2, Payload::Keypoint) => {
-            Some(Publisher::IoxKeypoint(IoxPublisher::new(&endpoint)))
+            Some(Publisher::IoxKeypoint(iox_publisher(&endpoint)))
         }
         (Transport::Iceoryx2, Payload::Stereo) => {
-            Some(Publisher::IoxStereo(Box::new(IoxPublisher::new(&endpoint))))
+            Some(Publisher::IoxStereo(Box::new(iox_publisher(&endpoint))))
         }
         (Transport::Uds, _) => {
             let _ = std::fs::remove_file(&endpoint);
@@ -349,6 +359,8 @@ fn orchestrate(messages: u64, rounds: u64, json_path: &PathBuf, check: bool) {
             hist,
         })
         .collect();
+    // SAFETY: every subscriber process has exited and this process's nodes are dropped.
+    let _ = unsafe { pp_runtime::ipc::remove_domain_segment(&iox_deployment(&bench_deployment())) };
     rows.push(Row {
         what: "timer wake-up".into(),
         bytes: 0,

@@ -64,18 +64,16 @@ pub fn iox_deployment(name: &str) -> Deployment {
     }
 }
 
-pub const IOX_SERVICE: &str = "pointpolicy-bench/payload";
-
 pub struct IoxPublisher<T: Stamped> {
     _ipc: Ipc,
     out: FramePublisher<T>,
 }
 
 impl<T: Stamped> IoxPublisher<T> {
-    pub fn new(deployment: &str) -> Self {
+    pub fn new(deployment: &str, service: &str) -> Self {
         let ipc = Ipc::open(&iox_deployment(deployment), "bench-pub").expect("iceoryx2 node");
         let out = ipc
-            .publisher_on::<T>(IOX_SERVICE, &BENCH_QOS)
+            .publisher_on::<T>(service, &BENCH_QOS)
             .expect("iceoryx2 publisher");
         IoxPublisher { _ipc: ipc, out }
     }
@@ -91,10 +89,12 @@ impl<T: Stamped> IoxPublisher<T> {
     }
 }
 
-pub fn iox_subscribe<T: Stamped>(deployment: &str, rec: &mut Recorder, ready: impl FnOnce()) {
+/// `endpoint`: `<deployment>/<service name>`.
+pub fn iox_subscribe<T: Stamped>(endpoint: &str, rec: &mut Recorder, ready: impl FnOnce()) {
+    let (deployment, service) = endpoint.split_once('/').expect("deployment/service");
     let ipc = Ipc::open(&iox_deployment(deployment), "bench-sub").expect("iceoryx2 node");
     let sub = ipc
-        .subscriber_on::<T>(IOX_SERVICE, &BENCH_QOS)
+        .subscriber_on::<T>(service, &BENCH_QOS)
         .expect("iceoryx2 subscriber");
     let ws = ipc.waitset().expect("waitset");
     let guard = ws.attach_notification(sub.listener()).expect("attach");

@@ -48,6 +48,19 @@ pub fn iceoryx2_config(deployment: &Deployment) -> Result<Config> {
     Ok(config)
 }
 
+/// Removes the deployment's persistent iceoryx2 domain segment (a node counter iceoryx2 keeps
+/// per prefix), the one file a cleanly stopped deployment leaves.
+///
+/// # Safety
+/// No process of the deployment may be running (its nodes would lose their shared counter).
+pub unsafe fn remove_domain_segment(deployment: &Deployment) -> Result<()> {
+    let config = iceoryx2_config(deployment)?;
+    // SAFETY: forwarded to the caller.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<IpcService>(&config) }
+        .map_err(|e| RuntimeError::ipc("remove domain segment", e))?;
+    Ok(())
+}
+
 /// Quality of service of one topic.
 #[derive(Debug, Clone, Copy)]
 pub struct Qos {
