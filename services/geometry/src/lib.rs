@@ -1,8 +1,13 @@
 //! The geometry of the Point Policy method (DESIGN section 6), shared by the tracker, the policy
-//! and the offline tools. Pure Rust on nalgebra.
+//! and the offline tools. Pure Rust on nalgebra; OpenCV appears only as the oracle of the tests.
 
+pub mod calibration;
+pub mod camera;
+pub mod npz;
 pub mod pose;
 pub mod robot_points;
 
+pub use calibration::{Calibration, CalibrationError};
+pub use camera::Camera;
 pub use pose::{isometry_from_pose, pose_from_isometry};
 pub use robot_points::{GripperState, robot_points};
