@@ -5,7 +5,9 @@ pub mod calibration;
 pub mod camera;
 pub mod npz;
 pub mod pose;
+pub mod rigid;
 pub mod robot_points;
+pub mod triangulate;
 
 pub use calibration::{Calibration, CalibrationError};
 pub use camera::Camera;

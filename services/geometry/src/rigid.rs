@@ -1,0 +1,235 @@
+//! Rigid (and similarity) transforms between corresponding point sets: Kabsch, and Umeyama's
+//! least-squares similarity (Umeyama 1991), both with the reflection fix: a best fit that
+//! would mirror the set is turned into the best proper rotation by flipping the sign of the
+//! smallest singular direction. Allocation-free: the sets are slices, the work is 3x3.
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+
+/// Relative size, against the largest, under which a singular value of the centred
+/// cross-covariance counts as zero.
+pub const DEGENERATE_REL: f64 = 1e-9;
+
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum RigidError {
+    #[error("the two point sets differ in size ({0} and {1})")]
+    SizeMismatch(usize, usize),
+    #[error("at least 3 points are needed, found {0}")]
+    TooFewPoints(usize),
+    #[error("the points are collinear or coincident: no unique rotation")]
+    Degenerate,
+    #[error("a point is not finite")]
+    NonFinite,
+}
+
+/// A similarity `b = s R a + t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Similarity {
+    pub rotation: Rotation3<f64>,
+    pub translation: Vector3<f64>,
+    pub scale: f64,
+}
+
+struct Centred {
+    mean_a: Vector3<f64>,
+    mean_b: Vector3<f64>,
+    /// Σ (b - mean_b)(a - mean_a)^T / n
+    cov: Matrix3<f64>,
+    var_a: f64,
+}
+
+fn centre(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Result<Centred, RigidError> {
+    if a.len() != b.len() {
+        return Err(RigidError::SizeMismatch(a.len(), b.len()));
+    }
+    if a.len() < 3 {
+        return Err(RigidError::TooFewPoints(a.len()));
+    }
+    if a.iter().chain(b).any(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(RigidError::NonFinite);
+    }
+    let n = a.len() as f64;
+    let mean_a = a.iter().sum::<Vector3<f64>>() / n;
+    let mean_b = b.iter().sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    let mut var_a = 0.0;
+    for (pa, pb) in a.iter().zip(b) {
+        let (da, db) = (pa - mean_a, pb - mean_b);
+        cov += db * da.transpose();
+        var_a += da.norm_squared();
+    }
+    Ok(Centred {
+        mean_a,
+        mean_b,
+        cov: cov / n,
+        var_a: var_a / n,
+    })
+}
+
+/// The rotation maximising `tr(R^T cov)`, with the reflection fix, and the trace term `tr(D S)`.
+fn best_rotation(cov: &Matrix3<f64>) -> Result<(Rotation3<f64>, f64), RigidError> {
+    let svd = cov.svd(true, true);
+    let (u, v_t) = (svd.u.expect("u requested"), svd.v_t.expect("v_t requested"));
+    let s = svd.singular_values;
+    // nalgebra does not sort singular values: find the smallest and the largest.
+    let (mut imin, mut imax) = (0, 0);
+    for i in 1..3 {
+        if s[i] < s[imin] {
+            imin = i;
+        }
+        if s[i] > s[imax] {
+            imax = i;
+        }
+    }
+    let middle = 3 - imin - imax;
+    // Rank < 2 (collinear or coincident points): the rotation about the line is free.
+    if s[imax] <= 0.0 || s[middle] <= DEGENERATE_REL * s[imax] {
+        return Err(RigidError::Degenerate);
+    }
+    let mut d = Vector3::new(1.0, 1.0, 1.0);
+    if (u * v_t).determinant() < 0.0 {
+        d[imin] = -1.0;
+    }
+    let r = u * Matrix3::from_diagonal(&d) * v_t;
+    let trace = s.dot(&d);
+    Ok((Rotation3::from_matrix_unchecked(r), trace))
+}
+
+/// The rigid transform `T` minimising `Σ |T a_i - b_i|²` (Kabsch).
+pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Result<Isometry3<f64>, RigidError> {
+    let c = centre(a, b)?;
+    let (r, _) = best_rotation(&c.cov)?;
+    let t = c.mean_b - r * c.mean_a;
+    Ok(Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&r),
+    ))
+}
+
+/// The similarity minimising `Σ |s R a_i + t - b_i|²` (Umeyama); `with_scale = false` is Kabsch.
+pub fn umeyama(
+    a: &[Vector3<f64>],
+    b: &[Vector3<f64>],
+    with_scale: bool,
+) -> Result<Similarity, RigidError> {
+    let c = centre(a, b)?;
+    let (r, trace) = best_rotation(&c.cov)?;
+    let scale = if with_scale { trace / c.var_a } else { 1.0 };
+    let translation = c.mean_b - scale * (r * c.mean_a);
+    Ok(Similarity {
+        rotation: r,
+        translation,
+        scale,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_set(rng: &mut impl Rng, n: usize) -> Vec<Vector3<f64>> {
+        (0..n)
+            .map(|_| {
+                Vector3::new(
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.5..0.5),
+                    rng.random_range(-0.5..0.5),
+                )
+            })
+            .collect()
+    }
+
+    fn random_rotation(rng: &mut impl Rng) -> UnitQuaternion<f64> {
+        let q = nalgebra::Quaternion::new(
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+        );
+        UnitQuaternion::from_quaternion(q)
+    }
+
+    #[test]
+    fn recovers_1000_random_rigid_transforms_to_1e9() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        for _ in 0..1000 {
+            let truth = Isometry3::from_parts(
+                Translation3::new(
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                    rng.random_range(-1.0..1.0),
+                ),
+                random_rotation(&mut rng),
+            );
+            let n = rng.random_range(3..20);
+            let a = random_set(&mut rng, n);
+            let b: Vec<_> = a
+                .iter()
+                .map(|p| (truth * nalgebra::Point3::from(*p)).coords)
+                .collect();
+            let got = kabsch(&a, &b).unwrap();
+            assert!(got.rotation.angle_to(&truth.rotation) < 1e-9);
+            assert!((got.translation.vector - truth.translation.vector).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn planar_sets_and_reflections_give_proper_rotations() {
+        // A planar set (like the robot points, all at local x = 0) still determines the rotation.
+        let a: Vec<_> = [
+            [0.0, 0.0, 0.0],
+            [0.0, 0.1, 0.0],
+            [0.0, 0.0, 0.2],
+            [0.0, -0.1, 0.3],
+        ]
+        .iter()
+        .map(|p| Vector3::from(*p))
+        .collect();
+        let r = UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0);
+        let b: Vec<_> = a.iter().map(|p| r * p).collect();
+        let got = kabsch(&a, &b).unwrap();
+        assert!(got.rotation.angle_to(&r) < 1e-12);
+        // A mirrored target: the answer is still a rotation (det +1), never a reflection.
+        let mirrored: Vec<_> = random_set(&mut rand::rngs::StdRng::seed_from_u64(1), 8);
+        let m: Vec<_> = mirrored
+            .iter()
+            .map(|p| Vector3::new(-p.x, p.y, p.z))
+            .collect();
+        let got = kabsch(&mirrored, &m).unwrap();
+        assert!((got.rotation.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn umeyama_recovers_scale() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let a = random_set(&mut rng, 10);
+        let r = random_rotation(&mut rng);
+        let b: Vec<_> = a
+            .iter()
+            .map(|p| 2.5 * (r * p) + Vector3::new(0.1, 0.2, 0.3))
+            .collect();
+        let s = umeyama(&a, &b, true).unwrap();
+        assert!((s.scale - 2.5).abs() < 1e-12);
+        assert!(UnitQuaternion::from_rotation_matrix(&s.rotation).angle_to(&r) < 1e-12);
+    }
+
+    #[test]
+    fn degenerate_input_is_an_error() {
+        let p = |x: f64| Vector3::new(x, 2.0 * x, -x);
+        let line = [p(0.0), p(1.0), p(2.0), p(3.0)];
+        assert_eq!(kabsch(&line, &line), Err(RigidError::Degenerate));
+        let same = [Vector3::new(1.0, 1.0, 1.0); 4];
+        assert_eq!(kabsch(&same, &same), Err(RigidError::Degenerate));
+        assert_eq!(
+            kabsch(&line[..2], &line[..2]),
+            Err(RigidError::TooFewPoints(2))
+        );
+        assert_eq!(
+            kabsch(&line, &line[..3]),
+            Err(RigidError::SizeMismatch(4, 3))
+        );
+        let mut nan = line;
+        nan[1].y = f64::NAN;
+        assert_eq!(kabsch(&nan, &line), Err(RigidError::NonFinite));
+    }
+}
