@@ -1,8 +1,13 @@
 //! The geometry of the Point Policy method (DESIGN section 6), shared by the tracker, the policy
 //! and the offline tools. Pure Rust on nalgebra; OpenCV appears only as the oracle of the tests.
 
+pub mod backtrack;
 pub mod calibration;
 pub mod camera;
+pub mod ensemble;
+pub mod gripper;
+pub mod human;
+pub mod normalize;
 pub mod npz;
 pub mod pose;
 pub mod rigid;
