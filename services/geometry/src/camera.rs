@@ -108,7 +108,7 @@ impl Camera {
             let dy = (-j[1][0] * rx + j[0][0] * ry) / det;
             x -= dx;
             y -= dy;
-            if dx.abs() + dy.abs() < 1e-15 {
+            if dx.abs() + dy.abs() < 1e-14 {
                 break;
             }
         }

@@ -9,6 +9,7 @@ pub mod gripper;
 pub mod human;
 pub mod normalize;
 pub mod npz;
+pub mod observation;
 pub mod pose;
 pub mod rigid;
 pub mod robot_points;

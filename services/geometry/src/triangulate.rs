@@ -2,14 +2,15 @@
 //! refinement by minimising the reprojection error).
 //!
 //! 1. Each pixel is undistorted to normalised image coordinates ([`Camera::undistort`]).
-//! 2. DLT: the null vector of the stacked `x P3 - P1`, `y P3 - P2` rows, `P = [R | t]`, by SVD.
+//! 2. DLT: the null vector (smallest right singular vector) of the stacked `x P3 - P1`,
+//!    `y P3 - P2` rows, `P = [R | t]`.
 //! 3. Levenberg-Marquardt on the 3D point, minimising the pixel reprojection error through the
 //!    full model (distortion included), with the analytic Jacobian.
 //!
 //! A point behind a camera, or seen along nearly parallel rays (its depth is then unknowable),
 //! is an error, never a number. Allocation-free.
 
-use nalgebra::{Matrix3, SMatrix, Vector2, Vector3, Vector4};
+use nalgebra::{Matrix3, Matrix4, Vector2, Vector3, Vector4};
 
 use crate::camera::Camera;
 
@@ -92,22 +93,22 @@ pub fn triangulate_dlt(
     pixels: &[Vector2<f64>],
 ) -> Result<Vector3<f64>, TriangulationError> {
     let n = check_views(cameras, pixels)?;
-    let mut a = SMatrix::<f64, { 2 * MAX_VIEWS }, 4>::zeros();
+    // The DLT rows `x P3 - P1`, `y P3 - P2`, gathered as the 4x4 normal matrix `A^T A`: its
+    // eigenvectors are the right singular vectors of A, so the one of the smallest eigenvalue
+    // is the SVD's null vector, at a fraction of the cost of an SVD of the 2N x 4 matrix.
+    let mut ata = Matrix4::zeros();
     for i in 0..n {
         let xn = cameras[i].undistort(&pixels[i]);
         let rt = cameras[i].base_to_camera.to_homogeneous();
-        for c in 0..4 {
-            a[(2 * i, c)] = xn.x * rt[(2, c)] - rt[(0, c)];
-            a[(2 * i + 1, c)] = xn.y * rt[(2, c)] - rt[(1, c)];
-        }
+        let r1 = xn.x * rt.row(2) - rt.row(0);
+        let r2 = xn.y * rt.row(2) - rt.row(1);
+        ata += r1.transpose() * r1 + r2.transpose() * r2;
     }
-    let svd = a.svd(false, true);
-    let v_t = svd.v_t.expect("v_t requested");
-    let s = svd.singular_values;
+    let eig = ata.symmetric_eigen();
     let imin = (0..4)
-        .min_by(|&i, &j| s[i].total_cmp(&s[j]))
+        .min_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]))
         .expect("4 values");
-    let h: Vector4<f64> = v_t.row(imin).transpose();
+    let h: Vector4<f64> = eig.eigenvectors.column(imin).into_owned();
     if h.w.abs() < 1e-300 {
         return Err(TriangulationError::NearParallelRays { angle_deg: 0.0 });
     }
@@ -166,7 +167,8 @@ pub fn refine(
             match cost(cameras, pixels, &candidate) {
                 Some(c) if c < current => {
                     x = candidate;
-                    let converged = step.norm() < 1e-12 || current - c < 1e-14 * current.max(1e-30);
+                    // Converged: the step is under a nanometre or the cost barely moves.
+                    let converged = step.norm() < 1e-9 || current - c < 1e-10 * current;
                     current = c;
                     lambda = (lambda * 0.3).max(1e-9);
                     improved = !converged;
