@@ -9,6 +9,7 @@ use serde::Deserialize;
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     Loopback,
+    Fci,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -30,6 +31,9 @@ pub struct BridgeConfig {
     pub max_speed_m_s: f64,
     #[serde(default = "default_rate")]
     pub max_rate_rad_s: f64,
+    /// The `fci` backend's robot (required with `backend = "fci"`).
+    #[serde(default)]
+    pub fci: Option<crate::fci::FciConfig>,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -59,6 +63,43 @@ impl Validate for BridgeConfig {
         check_range("deadman_ms", self.deadman_ms, 20.0, 5000.0)?;
         check_range("max_speed_m_s", self.max_speed_m_s, 0.0, 2.0)?;
         check_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, 2.5)?;
+        match (&self.backend, &self.fci) {
+            (Backend::Fci, None) => {
+                return Err(FieldError::new(
+                    "fci",
+                    "expected an [franka-bridge.fci] section with `host` for backend \"fci\"",
+                ));
+            }
+            (_, Some(f)) => {
+                if f.host.is_empty() {
+                    return Err(FieldError::new("fci.host", "expected the robot's address"));
+                }
+                if f.realtime != "enforce" && f.realtime != "ignore" {
+                    return Err(FieldError::new(
+                        "fci.realtime",
+                        format!("expected \"enforce\" or \"ignore\", found {:?}", f.realtime),
+                    ));
+                }
+                for (name, l) in [
+                    ("fci.limits", f.limits),
+                    ("fci.rotation_limits", f.rotation_limits),
+                ] {
+                    if l.iter().any(|v| !(*v > 0.0) || !v.is_finite()) {
+                        return Err(FieldError::new(
+                            name,
+                            format!(
+                                "expected three positive numbers (velocity, acceleration, jerk), found {l:?}"
+                            ),
+                        ));
+                    }
+                }
+                // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3.
+                check_range("fci.limits[0]", f.limits[0], 0.0, 3.0)?;
+                check_range("fci.limits[1]", f.limits[1], 0.0, 9.0)?;
+                check_range("fci.limits[2]", f.limits[2], 0.0, 4500.0)?;
+            }
+            _ => {}
+        }
         for (i, c) in self.home_position_m.iter().enumerate() {
             check_range(&format!("home_position_m[{i}]"), *c, -1.5, 1.5)?;
         }

@@ -3,12 +3,14 @@
 //! commands or verdicts stop coming (the dead-man timer, DESIGN 5), and publishes
 //! [`RobotState`] at 100 Hz or more.
 //!
-//! Robots sit behind [`RobotBackend`]. Today: `loopback`, an ideal arm that follows targets
-//! under velocity limits, so the pipeline runs end to end without robot or simulator. The `fci`
-//! (franka-rs) and `sim` backends come with the controller-and-bridge and simulator issues.
+//! Robots sit behind [`RobotBackend`]: `fci` (a real FR3 or FER, or franka-sim, through
+//! franka-rs) and `loopback`, an ideal arm that follows targets under velocity limits, so the
+//! pipeline runs end to end without robot or simulator. The `sim` backend comes with the
+//! simulator issue.
 
 pub mod bridge;
 pub mod config;
+pub mod fci;
 pub mod loopback;
 
 pub use bridge::Bridge;

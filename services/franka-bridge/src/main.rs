@@ -5,6 +5,7 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use pp_franka_bridge::config::Backend;
+use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::{Bridge, BridgeConfig, Motion, RobotBackend};
 use pp_geometry::pose_from_isometry;
@@ -24,12 +25,21 @@ fn run() -> Result<()> {
         Translation3::from(Vector3::from(cfg.home_position_m)),
         UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI),
     );
+    let mut fci_stats = None;
     let mut arm: Box<dyn RobotBackend> = match cfg.backend {
         Backend::Loopback => Box::new(LoopbackArm::new(
             home,
             cfg.max_speed_m_s,
             cfg.max_rate_rad_s,
         )),
+        Backend::Fci => {
+            let fci = cfg.fci.as_ref().expect("validated: fci section present");
+            tracing::warn!(host = %fci.host, "connecting to the arm: it holds its pose, then follows accepted targets");
+            let arm =
+                FciArm::connect(fci).map_err(|e| RuntimeError::Service(format!("fci: {e}")))?;
+            fci_stats = Some(arm.stats.clone());
+            Box::new(arm)
+        }
     };
     let commands = ctx.ipc.subscriber::<TargetCommand>()?;
     let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
@@ -60,6 +70,7 @@ fn run() -> Result<()> {
     let mut state_seq = 0u64;
     let mut last_cycle = NO_CYCLE;
     let mut last_hold = None;
+    let mut fault = 0u32;
     run_loop(&waitset, |id| {
         let now = monotonic_ns();
         if id.has_event_from(&on_verdict) {
@@ -88,6 +99,15 @@ fn run() -> Result<()> {
                 last_hold = hold;
             }
             let m = arm.step(now, &motion);
+            if m.error_flags != 0 && fault == 0 {
+                // A robot error ends motion for good: latch Stop until the bridge is restarted.
+                fault = m.error_flags as u32;
+                bridge.on_verdict(SafetyState::Stop, now);
+                tracing::error!(
+                    error_flags = m.error_flags,
+                    "robot fault: motion stopped, restart the bridge to reset"
+                );
+            }
             state_seq += 1;
             let mode = match motion {
                 Motion::Follow { .. } => RobotMode::Moving,
@@ -123,5 +143,9 @@ fn run() -> Result<()> {
         Ok(())
     })?;
     beat.stopping();
+    drop(arm);
+    if let Some(stats) = fci_stats {
+        tracing::info!("{}", stats.summary());
+    }
     Ok(())
 }

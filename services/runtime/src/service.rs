@@ -142,15 +142,26 @@ pub fn run_loop(
     use iceoryx2::prelude::CallbackProgression;
     use iceoryx2::waitset::WaitSetRunResult;
     let mut failure = None;
-    let result = waitset.wait_and_process(|id| match on_wake(id) {
-        Ok(()) => CallbackProgression::Continue,
-        Err(e) => {
+    let mut signalled = false;
+    let result = waitset.wait_and_process(|id| {
+        if let Err(e) = on_wake(id) {
             failure = Some(e);
-            CallbackProgression::Stop
+            return CallbackProgression::Stop;
         }
+        // A signal may land on another thread of the process (franka-rs' loop thread, say),
+        // which leaves this thread's wait uninterrupted: look at the flag on every wake-up.
+        if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+            signalled = true;
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
     });
     if let Some(e) = failure {
         return Err(e);
+    }
+    if signalled {
+        tracing::info!(reason = ?StopReason::Signal, "stopping");
+        return Ok(StopReason::Signal);
     }
     let reason = match result.map_err(|e| RuntimeError::ipc("waitset", e))? {
         WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => StopReason::Signal,

@@ -1,0 +1,280 @@
+//! The `fci` backend: a Franka FR3 (FCI v10) or FER (FCI v5) through franka-rs, which runs the
+//! 1 kHz loop on its own real-time thread with a jerk-limited online trajectory generator; the
+//! bridge only moves its target (`CartesianTargetControl::set_target`) and reads its state.
+//!
+//! A loop that ends on its own (a reflex, a communication-constraint violation, a lost
+//! connection, a deviation guard) is a fault: the error is kept, reported in `RobotState` and
+//! the heartbeat, and nothing restarts motion but an explicit reset (a restart of the bridge).
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use franka::{
+    CartesianTargetControl, FrankaError, OtgLimits, RealtimeConfig, Robot, TargetControlOptions,
+};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use serde::Deserialize;
+use shared_types::robot_errors;
+
+use crate::{Measured, Motion, RobotBackend};
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FciConfig {
+    /// The robot's address, `host` or `host:port` (FCI command port 1337 by default).
+    pub host: String,
+    /// `enforce` (a PREEMPT_RT machine, as libfranka requires for a real arm) or `ignore`
+    /// (franka-sim, or a first look on a desktop kernel).
+    #[serde(default = "default_realtime")]
+    pub realtime: String,
+    /// The generator's translational budget: m/s, m/s^2, m/s^3 (franka-rs defaults; well inside
+    /// the FR3's Cartesian limits of 3 m/s, 9 m/s^2, 4500 m/s^3).
+    #[serde(default = "default_limits")]
+    pub limits: [f64; 3],
+    /// The rotational budget: rad/s, rad/s^2, rad/s^3.
+    #[serde(default = "default_rotation_limits")]
+    pub rotation_limits: [f64; 3],
+    /// Loop thread `SCHED_FIFO` priority (franka-rs' default, the highest, when unset).
+    #[serde(default)]
+    pub loop_priority: Option<i32>,
+    /// CPU the loop thread is pinned to.
+    #[serde(default)]
+    pub loop_cpu: Option<usize>,
+}
+
+fn default_realtime() -> String {
+    "enforce".into()
+}
+fn default_limits() -> [f64; 3] {
+    [0.3, 0.5, 20.0]
+}
+fn default_rotation_limits() -> [f64; 3] {
+    [0.5, 1.0, 20.0]
+}
+
+/// Loop cycle statistics, written by the observer on franka-rs' real-time thread (atomics only:
+/// no lock, no allocation there) and read by the bridge.
+/// Cycles after start before `control_command_success_rate` counts (its window is 100 cycles).
+const SUCCESS_RATE_WARMUP_CYCLES: u64 = 1000;
+
+pub struct LoopStats {
+    pub cycles: AtomicU64,
+    last_ns: AtomicU64,
+    /// Histogram of cycle periods in 100 us buckets, 0 to 10 ms (the last one open-ended).
+    pub period_buckets: [AtomicU64; 100],
+    pub max_period_ns: AtomicU64,
+    /// The lowest `control_command_success_rate` seen, in parts per million.
+    pub min_success_ppm: AtomicU64,
+}
+
+impl LoopStats {
+    pub fn new() -> Self {
+        LoopStats {
+            cycles: AtomicU64::new(0),
+            last_ns: AtomicU64::new(0),
+            period_buckets: std::array::from_fn(|_| AtomicU64::new(0)),
+            max_period_ns: AtomicU64::new(0),
+            min_success_ppm: AtomicU64::new(1_000_000),
+        }
+    }
+
+    fn observe(&self, success_rate: f64) {
+        let now = pp_runtime::monotonic_ns();
+        let last = self.last_ns.swap(now, Ordering::Relaxed);
+        self.cycles.fetch_add(1, Ordering::Relaxed);
+        if last != 0 {
+            let period = now.saturating_sub(last);
+            let bucket = ((period / 100_000) as usize).min(99);
+            self.period_buckets[bucket].fetch_add(1, Ordering::Relaxed);
+            self.max_period_ns.fetch_max(period, Ordering::Relaxed);
+        }
+        // The rate is a moving window that starts empty: judge it once the window has filled.
+        if self.cycles.load(Ordering::Relaxed) > SUCCESS_RATE_WARMUP_CYCLES {
+            let ppm = (success_rate.clamp(0.0, 1.0) * 1e6) as u64;
+            self.min_success_ppm.fetch_min(ppm, Ordering::Relaxed);
+        }
+    }
+
+    /// The period (ns, bucket upper edge) under which a fraction `q` of the cycles fell.
+    pub fn period_quantile_ns(&self, q: f64) -> u64 {
+        let counts: Vec<u64> = self
+            .period_buckets
+            .iter()
+            .map(|b| b.load(Ordering::Relaxed))
+            .collect();
+        let total: u64 = counts.iter().sum();
+        let mut acc = 0;
+        for (i, c) in counts.iter().enumerate() {
+            acc += c;
+            if total > 0 && acc as f64 >= q * total as f64 {
+                return (i as u64 + 1) * 100_000;
+            }
+        }
+        0
+    }
+
+    pub fn summary(&self) -> String {
+        format!(
+            "loop cycles {}, period p50 <= {:.1} ms, p99 <= {:.1} ms, max {:.2} ms, min command success rate {:.4}",
+            self.cycles.load(Ordering::Relaxed),
+            self.period_quantile_ns(0.5) as f64 / 1e6,
+            self.period_quantile_ns(0.99) as f64 / 1e6,
+            self.max_period_ns.load(Ordering::Relaxed) as f64 / 1e6,
+            self.min_success_ppm.load(Ordering::Relaxed) as f64 / 1e6
+        )
+    }
+}
+
+pub struct FciArm {
+    control: Option<CartesianTargetControl>,
+    last_target: Option<([f64; 3], [f64; 4])>,
+    last: Measured,
+    /// Why the loop ended, once it has.
+    pub ended: Option<String>,
+    pub stats: Arc<LoopStats>,
+}
+
+/// `O_T_EE` (column-major 4x4) as an isometry.
+pub fn isometry_from_column_major(m: &[f64; 16]) -> Isometry3<f64> {
+    let r = Matrix3::new(m[0], m[4], m[8], m[1], m[5], m[9], m[2], m[6], m[10]);
+    let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    Isometry3::from_parts(Translation3::new(m[12], m[13], m[14]), rot)
+}
+
+fn error_flags_of(e: &FrankaError, text: &str) -> u64 {
+    let t = text.to_ascii_lowercase();
+    let mut flags = 0;
+    if t.contains("communication_constraints") || t.contains("communication constraint") {
+        flags |= robot_errors::COMMUNICATION_CONSTRAINT;
+    }
+    if t.contains("reflex") || t.contains("limit") || t.contains("discontinuity") {
+        flags |= robot_errors::REFLEX;
+    }
+    if matches!(e, FrankaError::Network(_)) || t.contains("connection") || t.contains("timeout") {
+        flags |= robot_errors::CONNECTION_LOST;
+    }
+    if flags == 0 {
+        robot_errors::MOTION_LIMIT
+    } else {
+        flags
+    }
+}
+
+impl FciArm {
+    /// Connects and starts Cartesian target control anchored on the current pose.
+    pub fn connect(cfg: &FciConfig) -> Result<Self, String> {
+        let realtime = match cfg.realtime.as_str() {
+            "enforce" => RealtimeConfig::Enforce,
+            "ignore" => RealtimeConfig::Ignore,
+            other => {
+                return Err(format!(
+                    "fci.realtime: expected \"enforce\" or \"ignore\", found {other:?}"
+                ));
+            }
+        };
+        let robot = Arc::new(
+            Robot::new(&cfg.host, realtime)
+                .map_err(|e| format!("cannot connect to {}: {e}", cfg.host))?,
+        );
+        let stats = Arc::new(LoopStats::new());
+        let observed = stats.clone();
+        let limits = |l: [f64; 3]| OtgLimits {
+            max_velocity: l[0],
+            max_acceleration: l[1],
+            max_jerk: l[2],
+        };
+        let mut options = TargetControlOptions::default()
+            .with_limits(limits(cfg.limits))
+            .with_rotation_limits(limits(cfg.rotation_limits))
+            .with_realtime_priority(cfg.loop_priority)
+            .with_cpu(cfg.loop_cpu);
+        options.observer = Some(Box::new(move |state, _sent| {
+            observed.observe(state.control_command_success_rate)
+        }));
+        let control = robot
+            .start_cartesian_target_control(options)
+            .map_err(|e| format!("cannot start target control: {e}"))?;
+        let first = Self::measure(&control.state(), 0);
+        Ok(FciArm {
+            control: Some(control),
+            last_target: None,
+            last: first,
+            ended: None,
+            stats,
+        })
+    }
+
+    fn measure(s: &franka::RobotState, error_flags: u64) -> Measured {
+        Measured {
+            ee: isometry_from_column_major(&s.O_T_EE),
+            q_rad: s.q,
+            dq_rad_s: s.dq,
+            gripper_width_m: 0.0,
+            gripper_grasped: false,
+            error_flags,
+        }
+    }
+
+    /// Ends the loop and records why; `None` for a regular stop.
+    fn finish(&mut self) {
+        if let Some(control) = self.control.take() {
+            let state = control.state();
+            match control.stop() {
+                Ok(()) => self.last = Self::measure(&state, self.last.error_flags),
+                Err(e) => {
+                    let text = e.to_string();
+                    let flags = error_flags_of(&e, &text);
+                    self.last = Self::measure(&state, flags);
+                    self.ended = Some(text);
+                }
+            }
+        }
+    }
+}
+
+impl RobotBackend for FciArm {
+    fn step(&mut self, _now_ns: u64, motion: &Motion) -> Measured {
+        let running = self.control.as_ref().is_some_and(|c| c.is_running());
+        if self.control.is_some() && !running {
+            // The loop ended by itself: a fault.
+            self.finish();
+            if self.ended.is_none() {
+                self.ended = Some("the control loop ended".into());
+                self.last.error_flags |= robot_errors::CONNECTION_LOST;
+            }
+            return self.last;
+        }
+        match motion {
+            Motion::Follow { target, .. } => {
+                let p = target.translation.vector;
+                let q = target.rotation.coords; // [x, y, z, w]
+                let wanted = ([p.x, p.y, p.z], [q[0], q[1], q[2], q[3]]);
+                if self.last_target != Some(wanted) {
+                    if let Some(c) = &self.control {
+                        if let Err(e) = c.set_target(wanted.0, wanted.1) {
+                            self.ended = Some(e.to_string());
+                        }
+                    }
+                    self.last_target = Some(wanted);
+                }
+            }
+            // The generator settles on the last target it has: nothing new is sent.
+            Motion::Hold => {}
+            Motion::Stop => self.finish(),
+        }
+        if let Some(c) = &self.control {
+            self.last = Self::measure(&c.state(), 0);
+        }
+        self.last
+    }
+
+    fn name(&self) -> &'static str {
+        "fci"
+    }
+}
+
+impl Drop for FciArm {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
