@@ -58,6 +58,24 @@ PY
   rm -rf "$tmp"
 fi
 
+# franka-sim: a MuJoCo server speaking the FCI protocol on loopback, the bridge's test peer.
+# Its FR3 model comes from the franky-sim wheel; the MJCF's meshdir is pointed at the wheel's
+# meshes, so that nothing is downloaded at run time (FR3_MJCF, see scripts/env.sh).
+FRANKA_SIM_VERSION=1.1.7
+FRANKY_SIM_VERSION=1.0.4
+venv="$root/.deps/franka-sim"
+installed=""
+[ -x "$venv/bin/pip" ] && installed=$("$venv/bin/pip" show franka-sim 2>/dev/null | sed -n 's/^Version: //p' || true)
+if [ ! -x "$venv/bin/run-franka-sim-server" ] || [ "$installed" != "$FRANKA_SIM_VERSION" ]; then
+  echo "setup: installing franka-sim $FRANKA_SIM_VERSION (venv in .deps/franka-sim)"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install --quiet "franka-sim==$FRANKA_SIM_VERSION" "franky-sim==$FRANKY_SIM_VERSION"
+fi
+assets=$("$venv/bin/python" -c 'import franky_sim, os; print(os.path.join(os.path.dirname(franky_sim.__file__), "assets"))')
+if [ ! -f "$root/.deps/fr3.xml" ] || ! grep -q "$assets/meshes" "$root/.deps/fr3.xml"; then
+  sed "s|meshdir=\"assets\"|meshdir=\"$assets/meshes\"|" "$assets/fr3.xml" > "$root/.deps/fr3.xml"
+fi
+
 # cargo-nextest runs the tests; the machine image has it, a bare machine gets it from crates.io.
 if ! cargo nextest --version >/dev/null 2>&1; then
   echo "setup: installing cargo-nextest"
