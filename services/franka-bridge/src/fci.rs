@@ -40,6 +40,16 @@ pub struct FciConfig {
     /// CPU the loop thread is pinned to.
     #[serde(default)]
     pub loop_cpu: Option<usize>,
+    /// The robot's state time standing still this long means the link is gone (the FCI sends
+    /// a state every millisecond): a fault, well before the loop's own timeouts.
+    #[serde(default = "default_state_timeout")]
+    pub state_timeout_ms: f64,
+}
+
+fn default_state_timeout() -> f64 {
+    // 50 lost states: past FCI's own limit of 20 lost commands in a row, with room for a
+    // loaded simulator's hiccups.
+    50.0
 }
 
 fn default_realtime() -> String {
@@ -127,6 +137,9 @@ impl LoopStats {
 
 pub struct FciArm {
     control: Option<CartesianTargetControl>,
+    state_timeout_ns: u64,
+    /// The robot's last state time and when (monotonic) it last changed.
+    last_robot_time: (u64, u64),
     last_target: Option<([f64; 3], [f64; 4])>,
     last: Measured,
     /// Why the loop ended, once it has.
@@ -197,6 +210,8 @@ impl FciArm {
         let first = Self::measure(&control.state(), 0);
         Ok(FciArm {
             control: Some(control),
+            state_timeout_ns: (cfg.state_timeout_ms * 1e6) as u64,
+            last_robot_time: (u64::MAX, 0),
             last_target: None,
             last: first,
             ended: None,
@@ -233,7 +248,7 @@ impl FciArm {
 }
 
 impl RobotBackend for FciArm {
-    fn step(&mut self, _now_ns: u64, motion: &Motion) -> Measured {
+    fn step(&mut self, now_ns: u64, motion: &Motion) -> Measured {
         let running = self.control.as_ref().is_some_and(|c| c.is_running());
         if self.control.is_some() && !running {
             // The loop ended by itself: a fault.
@@ -263,13 +278,30 @@ impl RobotBackend for FciArm {
             Motion::Stop => self.finish(),
         }
         if let Some(c) = &self.control {
-            self.last = Self::measure(&c.state(), 0);
+            let state = c.state();
+            let robot_time = state.time.as_millis();
+            if robot_time != self.last_robot_time.0 || self.last_robot_time.1 == 0 {
+                self.last_robot_time = (robot_time, now_ns);
+            } else if now_ns.saturating_sub(self.last_robot_time.1) > self.state_timeout_ns {
+                self.ended = Some(format!(
+                    "no robot state for {} ms: the link to the robot is gone",
+                    now_ns.saturating_sub(self.last_robot_time.1) / 1_000_000
+                ));
+                self.control = None; // the loop thread ends on its own timeouts; do not wait for it
+                self.last.error_flags |= robot_errors::CONNECTION_LOST;
+                return self.last;
+            }
+            self.last = Self::measure(&state, 0);
         }
         self.last
     }
 
     fn name(&self) -> &'static str {
         "fci"
+    }
+
+    fn fault_reason(&self) -> Option<&str> {
+        self.ended.as_deref()
     }
 }
 

@@ -49,4 +49,9 @@ pub trait RobotBackend {
     fn step(&mut self, now_ns: u64, motion: &Motion) -> Measured;
 
     fn name(&self) -> &'static str;
+
+    /// Why the arm faulted, once it has.
+    fn fault_reason(&self) -> Option<&str> {
+        None
+    }
 }

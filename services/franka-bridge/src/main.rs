@@ -105,8 +105,11 @@ fn run() -> Result<()> {
                 bridge.on_verdict(SafetyState::Stop, now);
                 tracing::error!(
                     error_flags = m.error_flags,
+                    reason = arm.fault_reason().unwrap_or("-"),
                     "robot fault: motion stopped, restart the bridge to reset"
                 );
+                // Tell the watchdog now, not at the next heartbeat tick.
+                beat.send(ServiceState::Faulted, last_cycle, &counters, fault)?;
             }
             state_seq += 1;
             let mode = match motion {
@@ -133,12 +136,14 @@ fn run() -> Result<()> {
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            let state = if bridge.stopped() {
+            let state = if fault != 0 {
+                ServiceState::Faulted
+            } else if bridge.stopped() {
                 ServiceState::Degraded
             } else {
                 ServiceState::Running
             };
-            beat.send(state, last_cycle, &counters, 0)?;
+            beat.send(state, last_cycle, &counters, fault)?;
         }
         Ok(())
     })?;

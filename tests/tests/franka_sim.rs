@@ -1,0 +1,714 @@
+//! The controller and the bridge's `fci` backend against franka-sim, a MuJoCo server speaking
+//! the FCI protocol on loopback with the FR3's motion limits and communication constraints
+//! enforced (issue: controller and Franka bridge). The test process plays camera, tracker and
+//! policy (it publishes the KeypointFrames and ActionFrames of each 6 Hz cycle) and, where the
+//! watchdog is not under test, the watchdog's verdicts.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use common::{bin, signal, wait_with_deadline};
+use pp_runtime::ipc::{FramePublisher, FrameSubscriber, Ipc};
+use pp_runtime::monotonic_ns;
+use pp_runtime::testing::TestDeployment;
+use shared_types::{
+    ActionFrame, CycleStamps, Heartbeat, KeypointFrame, Pose, RobotMode, RobotState, SafetyState,
+    SafetyVerdict, ServiceId, ServiceState, TargetCommand, TrackingStatus, command_flags,
+    robot_errors,
+};
+
+const CYCLE: Duration = Duration::from_micros(166_667);
+
+/// A child whose output lines are collected, for assertions on what it said.
+struct Logged {
+    child: Child,
+    lines: Arc<Mutex<Vec<String>>>,
+}
+
+impl Logged {
+    fn spawn(mut cmd: Command) -> Logged {
+        let mut child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        for stream in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let lines = lines.clone();
+            std::thread::spawn(move || {
+                for l in BufReader::new(stream).lines().map_while(Result::ok) {
+                    lines.lock().unwrap().push(l);
+                }
+            });
+        }
+        Logged { child, lines }
+    }
+
+    fn text(&self) -> String {
+        self.lines.lock().unwrap().join("\n")
+    }
+
+    fn wait_for_line(&self, timeout: Duration, what: &str) -> bool {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if self.lines.lock().unwrap().iter().any(|l| l.contains(what)) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    fn stop(&mut self) -> std::process::ExitStatus {
+        signal(&self.child, libc::SIGTERM);
+        wait_with_deadline(&mut self.child, Duration::from_secs(10))
+    }
+}
+
+impl Drop for Logged {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn franka_sim_program() -> PathBuf {
+    let default = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../.deps/franka-sim/bin/run-franka-sim-server");
+    let p = std::env::var_os("FRANKA_SIM")
+        .map(PathBuf::from)
+        .unwrap_or(default);
+    assert!(p.exists(), "{} missing: run scripts/setup.sh", p.display());
+    p
+}
+
+fn fr3_model() -> PathBuf {
+    let default = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.deps/fr3.xml");
+    std::env::var_os("FR3_MJCF")
+        .map(PathBuf::from)
+        .unwrap_or(default)
+}
+
+/// A free TCP port on loopback (the FCI command port of this test's franka-sim).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn start_franka_sim(port: u16) -> Logged {
+    // The real FCI controller is a machine of its own: give the simulated one real-time
+    // priority, so that the test's other processes on this small machine do not stall it.
+    let mut cmd = if std::path::Path::new("/usr/bin/chrt").exists() {
+        let mut c = Command::new("/usr/bin/chrt");
+        c.args(["-r", "10"]).arg(franka_sim_program());
+        c
+    } else {
+        Command::new(franka_sim_program())
+    };
+    cmd.args([
+        "--enforce-motion-limits",
+        "--enforce-comm-constraints",
+        "--no-gripper",
+        "--port",
+    ])
+    .arg(port.to_string())
+    .env("FR3_MJCF", fr3_model())
+    .env("FRANKA_REALTIME", "ignore");
+    let sim = Logged::spawn(cmd);
+    assert!(
+        sim.wait_for_line(
+            Duration::from_secs(60),
+            "Server ready for new client connection"
+        ),
+        "franka-sim did not start:\n{}",
+        sim.text()
+    );
+    sim
+}
+
+fn start_service(name: &str, config: &std::path::Path) -> Logged {
+    let mut cmd = Command::new(bin(&format!("pp-{name}")));
+    cmd.arg("--config").arg(config);
+    Logged::spawn(cmd)
+}
+
+/// The test's own ports: it publishes what camera, tracker and policy would, and watches
+/// what controller, bridge and watchdog do.
+struct Rig {
+    keypoints: FramePublisher<KeypointFrame>,
+    actions: FramePublisher<ActionFrame>,
+    verdicts_out: FramePublisher<SafetyVerdict>,
+    robot: FrameSubscriber<RobotState>,
+    commands: FrameSubscriber<TargetCommand>,
+    verdicts: FrameSubscriber<SafetyVerdict>,
+    heartbeats: FrameSubscriber<Heartbeat>,
+    _ipc: Ipc,
+    cycle: u64,
+    verdict_seq: u64,
+    pub last_robot: Option<RobotState>,
+    pub commands_seen: Vec<TargetCommand>,
+    pub verdicts_seen: Vec<(u64, SafetyVerdict)>,
+    pub beats: Vec<Heartbeat>,
+}
+
+impl Rig {
+    fn new(t: &TestDeployment) -> Rig {
+        let ipc = Ipc::open(&t.deployment(), "test-rig").unwrap();
+        Rig {
+            keypoints: ipc.publisher().unwrap(),
+            actions: ipc.publisher().unwrap(),
+            verdicts_out: ipc.publisher().unwrap(),
+            robot: ipc.subscriber().unwrap(),
+            commands: ipc.subscriber().unwrap(),
+            verdicts: ipc.subscriber().unwrap(),
+            heartbeats: ipc.subscriber().unwrap(),
+            _ipc: ipc,
+            cycle: 0,
+            verdict_seq: 0,
+            last_robot: None,
+            commands_seen: Vec::new(),
+            verdicts_seen: Vec::new(),
+            beats: Vec::new(),
+        }
+    }
+
+    fn poll(&mut self) {
+        let now = monotonic_ns();
+        if let Some(r) = self.robot.latest().unwrap() {
+            self.last_robot = Some(r);
+        }
+        let c = &mut self.commands_seen;
+        self.commands.drain(|cmd| c.push(*cmd)).unwrap();
+        let v = &mut self.verdicts_seen;
+        self.verdicts.drain(|x| v.push((now, *x))).unwrap();
+        let b = &mut self.beats;
+        self.heartbeats.drain(|h| b.push(*h)).unwrap();
+    }
+
+    fn wait_robot(&mut self, timeout: Duration) -> RobotState {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            self.poll();
+            if let Some(r) = self.last_robot {
+                return r;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        panic!("no RobotState from the bridge");
+    }
+
+    /// Acts as the watchdog (for tests where it is not under test).
+    fn send_verdict(&mut self, state: SafetyState) {
+        self.verdict_seq += 1;
+        let v = SafetyVerdict {
+            seq: self.verdict_seq,
+            t_ns: monotonic_ns(),
+            cycle_id: self.cycle,
+            state: state as u32,
+            reason: 0,
+            source: 0,
+            _reserved: 0,
+        };
+        self.verdicts_out.publish(&v).unwrap();
+    }
+
+    /// One cycle: a KeypointFrame (what the watchdog times) and the policy's ActionFrame.
+    fn send_cycle(&mut self, target: Pose, captured_ns: u64) {
+        self.cycle += 1;
+        let stamps = CycleStamps {
+            t_capture_ns: [captured_ns; 2],
+            t_camera_publish_ns: captured_ns,
+            t_tracked_ns: monotonic_ns(),
+            ..Default::default()
+        };
+        let cycle = self.cycle;
+        self.keypoints
+            .publish_in_place(|k| {
+                *k = KeypointFrame {
+                    cycle_id: cycle,
+                    frame_seq: cycle,
+                    stamps,
+                    robot_state_seq: 0,
+                    robot_points_m: [[0.0; 3]; 9],
+                    object_points_m: [[0.0; 3]; 16],
+                    object_reprojection_px: [0.0; 16],
+                    object_count: 0,
+                    object_visible_mask: 0,
+                    tracking: TrackingStatus::Ok as u32,
+                    gripper_closed: 0,
+                };
+                true
+            })
+            .unwrap();
+        self.send_action(cycle, target, stamps);
+    }
+
+    fn send_action(&mut self, cycle: u64, target: Pose, mut stamps: CycleStamps) {
+        stamps.t_action_ns = monotonic_ns();
+        self.actions
+            .publish_in_place(|a| {
+                *a = ActionFrame {
+                    cycle_id: cycle,
+                    stamps,
+                    target_pose: target,
+                    gripper_close: 0,
+                    _reserved: 0,
+                    chunk_robot_points_m: [[[0.0; 3]; 9]; 20],
+                    chunk_gripper: [0.0; 20],
+                };
+                true
+            })
+            .unwrap();
+    }
+}
+
+fn config(t: &TestDeployment, port: u16, home: [f64; 3], watchdog_services: &str) -> PathBuf {
+    let lo = [home[0] - 0.12, home[1] - 0.12, home[2] - 0.10];
+    let hi = [home[0] + 0.12, home[1] + 0.12, home[2] + 0.10];
+    t.write_config(&format!(
+        r#"
+[controller]
+workspace_min_m = [{:.4}, {:.4}, {:.4}]
+workspace_max_m = [{:.4}, {:.4}, {:.4}]
+max_translation_step_m = 0.05
+max_rotation_step_rad = 0.2
+
+[franka-bridge]
+backend = "fci"
+deadman_ms = 300.0
+[franka-bridge.fci]
+host = "127.0.0.1:{port}"
+realtime = "ignore"
+
+[watchdog]
+services = [{watchdog_services}]
+camera_timeout_ms = 1000.0
+heartbeat_timeout_ms = 300.0
+"#,
+        lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+    ))
+}
+
+fn position(p: &Pose) -> [f64; 3] {
+    p.position_m
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn offset(home: &Pose, d: [f64; 3]) -> Pose {
+    Pose {
+        position_m: [
+            home.position_m[0] + d[0],
+            home.position_m[1] + d[1],
+            home.position_m[2] + d[2],
+        ],
+        orientation_xyzw: home.orientation_xyzw,
+    }
+}
+
+fn franka_sim_refused_nothing(sim: &Logged) {
+    let log = sim.text().to_lowercase();
+    for bad in ["communication_constraints_violation", "reflex", "violation"] {
+        assert!(
+            !log.contains(bad),
+            "franka-sim reported {bad:?}:\n{}",
+            sim.text()
+        );
+    }
+}
+
+/// A boot: franka-sim, the bridge (fci) to read the start pose, then the config around it.
+fn boot(tag: &str, watchdog_services: &str) -> (TestDeployment, Logged, u16, Rig, Pose) {
+    let t = TestDeployment::new(tag);
+    let port = free_port();
+    let sim = start_franka_sim(port);
+    // A first config with a placeholder box, only to learn the start pose.
+    let cfg = config(&t, port, [0.3, 0.0, 0.5], watchdog_services);
+    let mut rig = Rig::new(&t);
+    let mut probe = start_service("franka-bridge", &cfg);
+    let home = rig.wait_robot(Duration::from_secs(20)).ee_pose;
+    assert_eq!(probe.stop().code(), Some(0), "{}", probe.text());
+    rig.last_robot = None;
+    (t, sim, port, rig, home)
+}
+
+#[test]
+fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
+    let (t, sim, port, mut rig, home) = boot("fsimstream", r#""controller", "franka-bridge""#);
+    let cfg = config(
+        &t,
+        port,
+        home.position_m,
+        r#""controller", "franka-bridge""#,
+    );
+    let mut bridge = start_service("franka-bridge", &cfg);
+    let mut controller = start_service("controller", &cfg);
+    let mut watchdog = start_service("watchdog", &cfg);
+    rig.wait_robot(Duration::from_secs(20));
+
+    // Policy-like targets: a walk with steps up to the envelope's limit (5 cm per cycle), kept
+    // in a 10 cm box around the start, for 60 s at 6 Hz.
+    let mut d = [0.0f64; 3];
+    let mut rng = 12345u64;
+    let mut next = || {
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((rng >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
+    };
+    let start = Instant::now();
+    let mut k = 0u32;
+    while start.elapsed() < Duration::from_secs(60) {
+        let due = start + CYCLE * k;
+        if let Some(w) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(w);
+        }
+        k += 1;
+        let step = [next() * 0.03, next() * 0.03, next() * 0.02];
+        for a in 0..3 {
+            d[a] = (d[a] + step[a]).clamp(-0.1, 0.1);
+        }
+        rig.send_cycle(offset(&home, d), monotonic_ns());
+        rig.poll();
+    }
+    // Let the arm settle on the last target.
+    std::thread::sleep(Duration::from_secs(4));
+    rig.poll();
+    let robot = rig.last_robot.expect("robot state");
+    let accepted: Vec<&TargetCommand> = rig
+        .commands_seen
+        .iter()
+        .filter(|c| c.flags & command_flags::REJECTED == 0)
+        .collect();
+    assert!(
+        accepted.len() > 300,
+        "only {} of {} commands accepted (the watchdog must run the cycle)",
+        accepted.len(),
+        rig.commands_seen.len()
+    );
+    let last_target = accepted.last().unwrap().pose;
+    let off = distance(position(&robot.ee_pose), position(&last_target));
+    assert!(
+        off < 0.002,
+        "final pose {:.1} mm from the last target",
+        off * 1000.0
+    );
+    assert_eq!(robot.error_flags, 0);
+    assert_ne!(robot.mode, RobotMode::Faulted as u32);
+    assert!(
+        rig.beats
+            .iter()
+            .all(|b| b.state != ServiceState::Faulted as u32),
+        "a service faulted"
+    );
+    assert!(
+        rig.verdicts_seen
+            .iter()
+            .all(|(_, v)| v.state != SafetyState::Stop as u32),
+        "the watchdog stopped"
+    );
+
+    assert_eq!(watchdog.stop().code(), Some(0));
+    assert_eq!(controller.stop().code(), Some(0));
+    assert_eq!(bridge.stop().code(), Some(0), "{}", bridge.text());
+    let out = bridge.text();
+    let stats = out
+        .lines()
+        .find(|l| l.contains("loop cycles"))
+        .unwrap_or_else(|| panic!("no loop statistics:\n{out}"));
+    println!("bridge: {stats}");
+    franka_sim_refused_nothing(&sim);
+}
+
+#[test]
+fn killing_franka_sim_mid_motion_is_a_bridge_fault_and_stop_within_100_ms() {
+    let (t, mut sim, port, mut rig, home) = boot("fsimkill", r#""controller", "franka-bridge""#);
+    let cfg = config(
+        &t,
+        port,
+        home.position_m,
+        r#""controller", "franka-bridge""#,
+    );
+    let bridge = start_service("franka-bridge", &cfg);
+    let _controller = start_service("controller", &cfg);
+    let watchdog = start_service("watchdog", &cfg);
+    rig.wait_robot(Duration::from_secs(20));
+    // Move for 3 s so the kill lands mid-motion.
+    let start = Instant::now();
+    let mut k = 0u32;
+    while start.elapsed() < Duration::from_secs(3) {
+        let due = start + CYCLE * k;
+        if let Some(w) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(w);
+        }
+        let x = 0.08 * ((k as f64) * 0.4).sin();
+        rig.send_cycle(offset(&home, [x, 0.0, 0.0]), monotonic_ns());
+        rig.poll();
+        k += 1;
+    }
+    assert!(
+        rig.verdicts_seen
+            .iter()
+            .any(|(_, v)| v.state == SafetyState::Run as u32),
+        "never ran"
+    );
+    let killed_at = monotonic_ns();
+    signal(&sim.child, libc::SIGKILL);
+    let _ = sim.child.wait();
+    let mut stop_at = None;
+    let end = Instant::now() + Duration::from_secs(3);
+    while stop_at.is_none() && Instant::now() < end {
+        rig.send_cycle(offset(&home, [0.0; 3]), monotonic_ns());
+        for _ in 0..20 {
+            rig.poll();
+            if let Some((t, _)) = rig
+                .verdicts_seen
+                .iter()
+                .find(|(t, v)| *t >= killed_at && v.state == SafetyState::Stop as u32)
+            {
+                stop_at = Some(*t);
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    let stop_at = stop_at.unwrap_or_else(|| {
+        let beats: Vec<_> = rig.beats.iter().filter(|b| b.service == ServiceId::FrankaBridge as u32).rev().take(3).collect();
+        let verdicts: Vec<_> = rig.verdicts_seen.iter().rev().take(3).collect();
+        panic!(
+            "the watchdog never stopped after franka-sim died\nbridge beats {beats:?}\nverdicts {verdicts:?}\nbridge:\n{}\nwatchdog:\n{}",
+            bridge.text(),
+            watchdog.text()
+        )
+    });
+    let latency_ms = (stop_at - killed_at) as f64 / 1e6;
+    println!("franka-sim killed -> Stop verdict: {latency_ms:.1} ms");
+    let fault = rig.beats.iter().find(|b| {
+        b.service == ServiceId::FrankaBridge as u32 && b.state == ServiceState::Faulted as u32
+    });
+    assert!(fault.is_some(), "the bridge did not report a fault");
+    assert!(rig.last_robot.unwrap().error_flags & robot_errors::CONNECTION_LOST != 0);
+    assert!(
+        latency_ms <= 100.0,
+        "Stop came {latency_ms:.1} ms after the kill"
+    );
+    // Stop latches: later healthy cycles change nothing.
+    std::thread::sleep(Duration::from_millis(300));
+    rig.poll();
+    assert_eq!(
+        rig.verdicts_seen.last().unwrap().1.state,
+        SafetyState::Stop as u32
+    );
+}
+
+#[test]
+fn the_envelope_rejects_or_clamps_bad_actions_before_they_reach_franka_sim() {
+    // The test gives the Run verdicts itself: the envelope, not the watchdog, is under test.
+    let (t, sim, port, mut rig, home) = boot("fsimenv", r#""franka-bridge""#);
+    let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
+    let bridge = start_service("franka-bridge", &cfg);
+    let controller = start_service("controller", &cfg);
+    rig.wait_robot(Duration::from_secs(20));
+    let run = |rig: &mut Rig, n: u32, target: Pose| {
+        for _ in 0..n {
+            rig.send_verdict(SafetyState::Run);
+            rig.send_cycle(target, monotonic_ns());
+            std::thread::sleep(CYCLE);
+            rig.poll();
+        }
+    };
+    // Reach Run with good cycles.
+    run(&mut rig, 12, offset(&home, [0.0, 0.0, 0.0]));
+    let bad = |p: [f64; 3]| Pose {
+        position_m: p,
+        orientation_xyzw: home.orientation_xyzw,
+    };
+    let h = home.position_m;
+    let cases: [(&str, Pose, u32); 4] = [
+        (
+            "NaN",
+            bad([f64::NAN, h[1], h[2]]),
+            command_flags::REJECTED_NON_FINITE,
+        ),
+        (
+            "inf",
+            bad([h[0], f64::INFINITY, h[2]]),
+            command_flags::REJECTED_NON_FINITE,
+        ),
+        (
+            "50 cm jump",
+            bad([h[0], h[1], h[2] + 0.5]),
+            command_flags::CLAMPED_TRANSLATION_STEP,
+        ),
+        (
+            "outside the box",
+            bad([h[0] + 0.3, h[1], h[2]]),
+            command_flags::CLAMPED_WORKSPACE,
+        ),
+    ];
+    for (what, pose, flag) in cases {
+        let before = rig.commands_seen.len();
+        rig.send_verdict(SafetyState::Run);
+        rig.send_cycle(pose, monotonic_ns());
+        std::thread::sleep(CYCLE);
+        rig.poll();
+        let cmd = rig.commands_seen[before..]
+            .iter()
+            .find(|c| c.cycle_id == rig.cycle)
+            .unwrap_or_else(|| panic!("{what}: no command"));
+        assert!(
+            cmd.flags & flag != 0,
+            "{what}: flags {:#x}\nbridge:\n{}",
+            cmd.flags,
+            bridge.text()
+        );
+        assert!(
+            cmd.pose.is_finite(),
+            "{what}: a non-finite pose left the controller"
+        );
+        let p = cmd.pose.position_m;
+        assert!(
+            distance(p, h) <= 0.12 * 3f64.sqrt() + 1e-9,
+            "{what}: {p:?} outside the box"
+        );
+        // Back to safe cycles before the next case.
+        run(&mut rig, 4, offset(&home, [0.0; 3]));
+    }
+    // A stale action (captured a second ago), then an accepted cycle whose action comes twice.
+    let before = rig.commands_seen.len();
+    rig.send_verdict(SafetyState::Run);
+    rig.send_cycle(
+        offset(&home, [0.02, 0.0, 0.0]),
+        monotonic_ns() - 1_000_000_000,
+    );
+    std::thread::sleep(CYCLE);
+    rig.send_verdict(SafetyState::Run);
+    rig.send_cycle(offset(&home, [0.02, 0.0, 0.0]), monotonic_ns());
+    let repeated = rig.cycle;
+    std::thread::sleep(CYCLE);
+    rig.send_verdict(SafetyState::Run);
+    let stamps = CycleStamps {
+        t_capture_ns: [monotonic_ns(); 2],
+        ..Default::default()
+    };
+    rig.send_action(repeated, offset(&home, [0.03, 0.0, 0.0]), stamps);
+    std::thread::sleep(CYCLE);
+    rig.poll();
+    let recent = &rig.commands_seen[before..];
+    assert!(
+        recent
+            .iter()
+            .any(|c| c.flags & command_flags::REJECTED_STALE != 0),
+        "stale action not rejected: {recent:?}"
+    );
+    assert!(
+        recent
+            .iter()
+            .any(|c| c.flags & command_flags::REJECTED_OUT_OF_ORDER != 0),
+        "repeated cycle not rejected: {:?}",
+        recent
+            .iter()
+            .map(|c| (c.cycle_id, c.flags))
+            .collect::<Vec<_>>()
+    );
+    // The controller counted them.
+    std::thread::sleep(Duration::from_millis(100));
+    rig.poll();
+    let beat = rig
+        .beats
+        .iter()
+        .rev()
+        .find(|b| b.service == ServiceId::Controller as u32)
+        .unwrap();
+    assert!(
+        beat.counters.rejected >= 4 && beat.counters.clamped >= 2,
+        "{:?}",
+        beat.counters
+    );
+    // Nothing unsafe reached the arm: it stayed in the box, and franka-sim refused nothing.
+    let robot = rig.last_robot.unwrap();
+    assert!(
+        distance(robot.ee_pose.position_m, h) < 0.2,
+        "{:?}",
+        robot.ee_pose
+    );
+    assert_eq!(
+        robot.error_flags,
+        0,
+        "bridge:\n{}\nfranka-sim:\n{}",
+        bridge.text(),
+        sim.text()
+    );
+    drop(controller);
+    franka_sim_refused_nothing(&sim);
+}
+
+#[test]
+fn the_dead_man_timer_holds_the_arm_when_the_controller_is_sigstopped() {
+    // No watchdog here: the test sends Run verdicts itself, so only the bridge's own timer
+    // can hold the arm.
+    let (t, sim, port, mut rig, home) = boot("fsimdead", r#""franka-bridge""#);
+    let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
+    let _bridge = start_service("franka-bridge", &cfg);
+    let mut controller = start_service("controller", &cfg);
+    rig.wait_robot(Duration::from_secs(20));
+    let mut moving_seen = false;
+    for k in 0..30 {
+        for _ in 0..8 {
+            rig.send_verdict(SafetyState::Run);
+            std::thread::sleep(CYCLE / 8);
+        }
+        rig.send_cycle(
+            offset(&home, [0.03 * ((k as f64) * 0.3).sin(), 0.0, 0.0]),
+            monotonic_ns(),
+        );
+        rig.poll();
+        moving_seen |= rig
+            .last_robot
+            .is_some_and(|r| r.mode == RobotMode::Moving as u32);
+    }
+    assert!(moving_seen, "the arm never followed targets");
+    signal(&controller.child, libc::SIGSTOP);
+    let stopped_at = Instant::now();
+    let mut held_after = None;
+    while stopped_at.elapsed() < Duration::from_secs(2) {
+        rig.send_verdict(SafetyState::Run);
+        rig.send_cycle(offset(&home, [0.05, 0.0, 0.0]), monotonic_ns());
+        std::thread::sleep(Duration::from_millis(20));
+        rig.poll();
+        if held_after.is_none()
+            && rig
+                .last_robot
+                .is_some_and(|r| r.mode == RobotMode::Holding as u32)
+        {
+            held_after = Some(stopped_at.elapsed());
+        }
+    }
+    signal(&controller.child, libc::SIGCONT);
+    let held_after = held_after.unwrap_or_else(|| {
+        panic!(
+            "the bridge never held after the controller stopped: {:?}",
+            rig.last_robot.map(|r| (r.mode, r.error_flags))
+        )
+    });
+    // deadman_ms = 300 in the config, plus a state tick.
+    assert!(
+        held_after < Duration::from_millis(450),
+        "held only after {held_after:?}"
+    );
+    assert_eq!(controller.stop().code(), Some(0));
+    franka_sim_refused_nothing(&sim);
+}
