@@ -290,6 +290,7 @@ deadman_ms = 300.0
 [franka-bridge.fci]
 host = "127.0.0.1:{port}"
 realtime = "ignore"
+state_timeout_ms = 250.0
 
 [watchdog]
 services = [{watchdog_services}]
@@ -371,7 +372,11 @@ fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
     };
     let start = Instant::now();
     let mut k = 0u32;
-    while start.elapsed() < Duration::from_secs(60) {
+    let seconds = std::env::var("PP_STREAM_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(60);
+    while start.elapsed() < Duration::from_secs(seconds) {
         let due = start + CYCLE * k;
         if let Some(w) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(w);
@@ -394,17 +399,24 @@ fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
         .filter(|c| c.flags & command_flags::REJECTED == 0)
         .collect();
     assert!(
-        accepted.len() > 300,
-        "only {} of {} commands accepted (the watchdog must run the cycle)",
+        accepted.len() as u64 > seconds * 5,
+        "only {} of {} commands accepted (the watchdog must run the cycle)\nwatchdog:\n{}\nbridge:\n{}",
         accepted.len(),
-        rig.commands_seen.len()
+        rig.commands_seen.len(),
+        watchdog.text(),
+        bridge.text()
     );
     let last_target = accepted.last().unwrap().pose;
     let off = distance(position(&robot.ee_pose), position(&last_target));
     assert!(
         off < 0.002,
-        "final pose {:.1} mm from the last target",
-        off * 1000.0
+        "final pose {:.1} mm from the last target: robot {:?} mode {} errors {:#x}, target {:?}\nbridge:\n{}",
+        off * 1000.0,
+        robot.ee_pose.position_m,
+        robot.mode,
+        robot.error_flags,
+        last_target.position_m,
+        bridge.text()
     );
     assert_eq!(robot.error_flags, 0);
     assert_ne!(robot.mode, RobotMode::Faulted as u32);
@@ -496,6 +508,9 @@ fn killing_franka_sim_mid_motion_is_a_bridge_fault_and_stop_within_100_ms() {
     });
     let latency_ms = (stop_at - killed_at) as f64 / 1e6;
     println!("franka-sim killed -> Stop verdict: {latency_ms:.1} ms");
+    if let Some(l) = bridge.text().lines().find(|l| l.contains("robot fault")) {
+        println!("bridge: {l}");
+    }
     let fault = rig.beats.iter().find(|b| {
         b.service == ServiceId::FrankaBridge as u32 && b.state == ServiceState::Faulted as u32
     });

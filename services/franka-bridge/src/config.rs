@@ -93,6 +93,15 @@ impl Validate for BridgeConfig {
                         ));
                     }
                 }
+                if f.tracking != "robot" && f.tracking != "impedance" {
+                    return Err(FieldError::new(
+                        "fci.tracking",
+                        format!(
+                            "expected \"robot\" or \"impedance\", found {:?}",
+                            f.tracking
+                        ),
+                    ));
+                }
                 check_range("fci.state_timeout_ms", f.state_timeout_ms, 5.0, 1000.0)?;
                 // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3.
                 check_range("fci.limits[0]", f.limits[0], 0.0, 3.0)?;

@@ -34,6 +34,11 @@ pub struct FciConfig {
     /// The rotational budget: rad/s, rad/s^2, rad/s^3.
     #[serde(default = "default_rotation_limits")]
     pub rotation_limits: [f64; 3],
+    /// Who tracks the generator's pose: `robot` streams it to the arm's own Cartesian
+    /// impedance controller (libfranka's pose interface); `impedance` sends franka-rs' own
+    /// Cartesian impedance torques.
+    #[serde(default = "default_tracking")]
+    pub tracking: String,
     /// Loop thread `SCHED_FIFO` priority (franka-rs' default, the highest, when unset).
     #[serde(default)]
     pub loop_priority: Option<i32>,
@@ -54,6 +59,9 @@ fn default_state_timeout() -> f64 {
 
 fn default_realtime() -> String {
     "enforce".into()
+}
+fn default_tracking() -> String {
+    "robot".into()
 }
 fn default_limits() -> [f64; 3] {
     [0.3, 0.5, 20.0]
@@ -135,8 +143,17 @@ impl LoopStats {
     }
 }
 
+/// State standing still this long makes the bridge ask whether the robot's command port still
+/// answers: a refused connection means the controller is gone (a killed process, a rebooted
+/// arm), which is a fault at once, well before `state_timeout_ms`.
+const PROBE_AFTER_NS: u64 = 15_000_000;
+
 pub struct FciArm {
     control: Option<CartesianTargetControl>,
+    /// The robot's command address, for the liveness probe.
+    address: Option<std::net::SocketAddr>,
+    /// Whether the current stall was probed already (once per stall).
+    probed: bool,
     state_timeout_ns: u64,
     /// The robot's last state time and when (monotonic) it last changed.
     last_robot_time: (u64, u64),
@@ -201,6 +218,15 @@ impl FciArm {
             .with_rotation_limits(limits(cfg.rotation_limits))
             .with_realtime_priority(cfg.loop_priority)
             .with_cpu(cfg.loop_cpu);
+        options = match cfg.tracking.as_str() {
+            "robot" => options.with_backend(franka::Backend::RobotController),
+            "impedance" => options,
+            other => {
+                return Err(format!(
+                    "fci.tracking: expected \"robot\" or \"impedance\", found {other:?}"
+                ));
+            }
+        };
         options.observer = Some(Box::new(move |state, _sent| {
             observed.observe(state.control_command_success_rate)
         }));
@@ -208,8 +234,19 @@ impl FciArm {
             .start_cartesian_target_control(options)
             .map_err(|e| format!("cannot start target control: {e}"))?;
         let first = Self::measure(&control.state(), 0);
+        let address = {
+            use std::net::ToSocketAddrs;
+            let with_port = if cfg.host.contains(':') {
+                cfg.host.clone()
+            } else {
+                format!("{}:1337", cfg.host)
+            };
+            with_port.to_socket_addrs().ok().and_then(|mut a| a.next())
+        };
         Ok(FciArm {
             control: Some(control),
+            address,
+            probed: false,
             state_timeout_ns: (cfg.state_timeout_ms * 1e6) as u64,
             last_robot_time: (u64::MAX, 0),
             last_target: None,
@@ -247,6 +284,21 @@ impl FciArm {
     }
 }
 
+impl FciArm {
+    /// One TCP connection attempt to the command port (5 ms at most): refused means nobody
+    /// listens there any more. Only made when the state already stands still.
+    fn controller_gone(&mut self) -> bool {
+        self.probed = true;
+        let Some(addr) = self.address else {
+            return false;
+        };
+        match std::net::TcpStream::connect_timeout(&addr, std::time::Duration::from_millis(5)) {
+            Err(e) => e.kind() == std::io::ErrorKind::ConnectionRefused,
+            Ok(_) => false,
+        }
+    }
+}
+
 impl RobotBackend for FciArm {
     fn step(&mut self, now_ns: u64, motion: &Motion) -> Measured {
         let running = self.control.as_ref().is_some_and(|c| c.is_running());
@@ -267,7 +319,8 @@ impl RobotBackend for FciArm {
                 if self.last_target != Some(wanted) {
                     if let Some(c) = &self.control {
                         if let Err(e) = c.set_target(wanted.0, wanted.1) {
-                            self.ended = Some(e.to_string());
+                            // Not a fault of the arm: the target is refused and the last one stands.
+                            tracing::warn!("target refused by franka-rs: {e}");
                         }
                     }
                     self.last_target = Some(wanted);
@@ -280,9 +333,19 @@ impl RobotBackend for FciArm {
         if let Some(c) = &self.control {
             let state = c.state();
             let robot_time = state.time.as_millis();
+            let stale_ns = now_ns.saturating_sub(self.last_robot_time.1);
             if robot_time != self.last_robot_time.0 || self.last_robot_time.1 == 0 {
                 self.last_robot_time = (robot_time, now_ns);
-            } else if now_ns.saturating_sub(self.last_robot_time.1) > self.state_timeout_ns {
+                self.probed = false;
+            } else if stale_ns > PROBE_AFTER_NS && !self.probed && self.controller_gone() {
+                self.ended = Some(format!(
+                    "no robot state for {} ms and the robot refuses connections: the controller is gone",
+                    stale_ns / 1_000_000
+                ));
+                self.control = None;
+                self.last.error_flags |= robot_errors::CONNECTION_LOST;
+                return self.last;
+            } else if stale_ns > self.state_timeout_ns {
                 self.ended = Some(format!(
                     "no robot state for {} ms: the link to the robot is gone",
                     now_ns.saturating_sub(self.last_robot_time.1) / 1_000_000
