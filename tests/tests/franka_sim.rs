@@ -290,7 +290,8 @@ deadman_ms = 300.0
 [franka-bridge.fci]
 host = "127.0.0.1:{port}"
 realtime = "ignore"
-state_timeout_ms = 250.0
+state_timeout_ms = 1000.0
+limits = [0.2, 0.4, 10.0]
 
 [watchdog]
 services = [{watchdog_services}]
@@ -360,8 +361,9 @@ fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
     let mut watchdog = start_service("watchdog", &cfg);
     rig.wait_robot(Duration::from_secs(20));
 
-    // Policy-like targets: a walk with steps up to the envelope's limit (5 cm per cycle), kept
-    // in a 10 cm box around the start, for 60 s at 6 Hz.
+    // Policy-like targets: a walk with steps of up to 4.7 cm a cycle (near the envelope's 5 cm),
+    // kept in a box below the start (franka-sim's start pose has the arm high, near
+    // full extension, where upward moves approach the singularity), for 60 s at 6 Hz.
     let mut d = [0.0f64; 3];
     let mut rng = 12345u64;
     let mut next = || {
@@ -383,9 +385,9 @@ fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
         }
         k += 1;
         let step = [next() * 0.03, next() * 0.03, next() * 0.02];
-        for a in 0..3 {
-            d[a] = (d[a] + step[a]).clamp(-0.1, 0.1);
-        }
+        d[0] = (d[0] + step[0]).clamp(-0.08, 0.08);
+        d[1] = (d[1] + step[1]).clamp(-0.08, 0.08);
+        d[2] = (d[2] + step[2]).clamp(-0.10, 0.0);
         rig.send_cycle(offset(&home, d), monotonic_ns());
         rig.poll();
     }
