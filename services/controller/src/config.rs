@@ -24,6 +24,9 @@ pub struct ControllerConfig {
     /// An action older than this (from capture) is stale; default one control period.
     #[serde(default)]
     pub stale_after_ms: Option<f64>,
+    /// Consecutive actions that must ask for a gripper change before it is sent.
+    #[serde(default = "default_debounce")]
+    pub gripper_debounce_cycles: u32,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -40,6 +43,9 @@ fn default_step() -> f64 {
 fn default_rot() -> f64 {
     0.3
 }
+fn default_debounce() -> u32 {
+    2
+}
 
 impl ControllerConfig {
     pub fn limits(&self, control_period_s: f64) -> EnvelopeLimits {
@@ -50,6 +56,7 @@ impl ControllerConfig {
             max_translation_step_m: self.max_translation_step_m,
             max_rotation_step_rad: self.max_rotation_step_rad,
             stale_after_ns: (stale_ms * 1e6) as u64,
+            gripper_debounce_cycles: self.gripper_debounce_cycles,
         }
     }
 }
@@ -81,6 +88,12 @@ impl Validate for ControllerConfig {
             self.max_rotation_step_rad,
             0.0,
             1.0,
+        )?;
+        check_range(
+            "gripper_debounce_cycles",
+            self.gripper_debounce_cycles,
+            1,
+            60,
         )?;
         if let Some(ms) = self.stale_after_ms {
             check_range("stale_after_ms", ms, 1.0, 2000.0)?;

@@ -14,6 +14,9 @@ pub struct EnvelopeLimits {
     pub max_rotation_step_rad: f64,
     /// An action whose capture is older than this when it arrives is stale.
     pub stale_after_ns: u64,
+    /// A gripper change goes out only once this many consecutive actions ask for it, so one
+    /// noisy prediction does not open a grasp.
+    pub gripper_debounce_cycles: u32,
 }
 
 /// What the envelope made of one action.
@@ -39,6 +42,8 @@ pub struct SafetyEnvelope {
     limits: EnvelopeLimits,
     last_target: Option<Isometry3<f64>>,
     last_gripper: u32,
+    /// Consecutive accepted actions asking for the other gripper state.
+    gripper_requests: u32,
     last_cycle: Option<u64>,
     stopped: bool,
 }
@@ -49,6 +54,7 @@ impl SafetyEnvelope {
             limits,
             last_target: None,
             last_gripper: 0,
+            gripper_requests: 0,
             last_cycle: None,
             stopped: false,
         }
@@ -140,7 +146,18 @@ impl SafetyEnvelope {
         );
         self.last_target = Some(target);
         self.last_cycle = Some(action.cycle_id);
-        self.last_gripper = action.gripper_close.min(1);
+        let wanted = action.gripper_close.min(1);
+        if wanted == self.last_gripper {
+            self.gripper_requests = 0;
+        } else {
+            self.gripper_requests += 1;
+            if self.gripper_requests >= self.limits.gripper_debounce_cycles.max(1) {
+                self.last_gripper = wanted;
+                self.gripper_requests = 0;
+            } else {
+                flags |= GRIPPER_DEBOUNCED;
+            }
+        }
         Decision {
             pose: pose_from_isometry(&target),
             gripper_close: self.last_gripper,
@@ -161,6 +178,7 @@ mod tests {
             max_translation_step_m: 0.05,
             max_rotation_step_rad: 0.3,
             stale_after_ns: 200_000_000,
+            gripper_debounce_cycles: 2,
         }
     }
 
@@ -262,6 +280,31 @@ mod tests {
             NOW,
         );
         assert_eq!(held.flags, REJECTED | REJECTED_NOT_RUNNING);
+    }
+
+    #[test]
+    fn a_single_gripper_flip_is_held_back_two_in_a_row_go_through() {
+        let mut e = SafetyEnvelope::new(limits());
+        let mut a = action(1, [0.45, 0.0, 0.35], NOW);
+        a.gripper_close = 1;
+        let d = e.decide(&a, SafetyState::Run, Some(&home()), NOW);
+        assert_eq!(
+            (d.gripper_close, d.flags & GRIPPER_DEBOUNCED),
+            (0, GRIPPER_DEBOUNCED)
+        );
+        let mut b = action(2, [0.45, 0.0, 0.35], NOW);
+        b.gripper_close = 0;
+        assert_eq!(
+            e.decide(&b, SafetyState::Run, Some(&home()), NOW)
+                .gripper_close,
+            0
+        );
+        let mut c = action(3, [0.45, 0.0, 0.35], NOW);
+        c.gripper_close = 1;
+        e.decide(&c, SafetyState::Run, Some(&home()), NOW);
+        c.cycle_id = 4;
+        let d = e.decide(&c, SafetyState::Run, Some(&home()), NOW);
+        assert_eq!((d.gripper_close, d.flags), (1, 0));
     }
 
     #[test]

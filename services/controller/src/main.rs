@@ -63,7 +63,9 @@ fn run() -> Result<()> {
                 };
                 counters.handled += 1;
                 counters.rejected += d.rejected() as u64;
-                counters.clamped += d.clamped() as u64;
+                counters.clamped += (d.clamped()
+                    || d.flags & shared_types::command_flags::GRIPPER_DEBOUNCED != 0)
+                    as u64;
                 last_cycle = action.cycle_id;
                 if let Err(e) = out.publish(&cmd) {
                     failure = Some(e);
