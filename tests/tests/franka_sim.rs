@@ -107,6 +107,11 @@ fn free_port() -> u16 {
 }
 
 fn start_franka_sim(port: u16) -> Logged {
+    start_franka_sim_with(port, false)
+}
+
+/// With `hand`, franka-sim also serves a Franka Hand on its fixed port 1338.
+fn start_franka_sim_with(port: u16, hand: bool) -> Logged {
     // The real FCI controller is a machine of its own: give the simulated one real-time
     // priority, so that the test's other processes on this small machine do not stall it.
     let mut cmd = if std::path::Path::new("/usr/bin/chrt").exists() {
@@ -728,4 +733,80 @@ fn the_dead_man_timer_holds_the_arm_when_the_controller_is_sigstopped() {
     );
     assert_eq!(controller.stop().code(), Some(0));
     franka_sim_refused_nothing(&sim);
+}
+
+#[test]
+fn the_franka_hand_closes_and_opens_on_command() {
+    let t = TestDeployment::new("fsimhand");
+    let port = free_port();
+    let sim = start_franka_sim_with(port, true);
+    let mut rig = Rig::new(&t);
+    let probe_cfg = config(&t, port, [0.3, 0.0, 0.5], r#""franka-bridge""#);
+    let mut probe = start_service("franka-bridge", &probe_cfg);
+    let home = rig.wait_robot(Duration::from_secs(20)).ee_pose;
+    assert_eq!(probe.stop().code(), Some(0));
+    let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
+    let mut text = std::fs::read_to_string(&cfg).unwrap();
+    text.push_str("\n[franka-bridge.fci.hand]\nhost = \"127.0.0.1:1338\"\n");
+    std::fs::write(&cfg, text).unwrap();
+    let bridge = start_service("franka-bridge", &cfg);
+    let _controller = start_service("controller", &cfg);
+    rig.last_robot = None;
+    let end = Instant::now() + Duration::from_secs(20);
+    while rig.last_robot.is_none() && Instant::now() < end {
+        rig.poll();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        rig.last_robot.is_some(),
+        "no RobotState from the bridge with a hand:\n{}",
+        bridge.text()
+    );
+    let open_width = rig.last_robot.unwrap().gripper_width_m;
+    // Close for 3 s (two actions in a row pass the controller's debounce), then open for 3 s.
+    let mut widths = Vec::new();
+    for close in [true, false] {
+        let start = Instant::now();
+        while start.elapsed() < Duration::from_secs(3) {
+            rig.send_verdict(SafetyState::Run);
+            rig.cycle += 1;
+            let cycle = rig.cycle;
+            let stamps = CycleStamps {
+                t_capture_ns: [monotonic_ns(); 2],
+                ..Default::default()
+            };
+            rig.actions
+                .publish_in_place(|a| {
+                    *a = ActionFrame {
+                        cycle_id: cycle,
+                        stamps,
+                        target_pose: home,
+                        gripper_close: close as u32,
+                        _reserved: 0,
+                        chunk_robot_points_m: [[[0.0; 3]; 9]; 20],
+                        chunk_gripper: [0.0; 20],
+                    };
+                    true
+                })
+                .unwrap();
+            std::thread::sleep(CYCLE);
+            rig.poll();
+        }
+        widths.push(rig.last_robot.unwrap().gripper_width_m);
+    }
+    println!(
+        "hand width: open {open_width:.4} m, after closing {:.4} m, after opening {:.4} m",
+        widths[0], widths[1]
+    );
+    assert!(
+        widths[0] < open_width - 0.03,
+        "the hand did not close: {widths:?} from {open_width}\n{}",
+        bridge.text()
+    );
+    assert!(
+        widths[1] > widths[0] + 0.03,
+        "the hand did not open again: {widths:?}"
+    );
+    assert_eq!(rig.last_robot.unwrap().error_flags, 0);
+    drop(sim);
 }

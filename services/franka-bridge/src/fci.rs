@@ -45,6 +45,9 @@ pub struct FciConfig {
     /// CPU the loop thread is pinned to.
     #[serde(default)]
     pub loop_cpu: Option<usize>,
+    /// The Franka Hand, if one is mounted and driven from here.
+    #[serde(default)]
+    pub hand: Option<crate::hand::HandConfig>,
     /// The robot's state time standing still this long means the link is gone (the FCI sends
     /// a state every millisecond): a fault, well before the loop's own timeouts.
     #[serde(default = "default_state_timeout")]
@@ -150,6 +153,8 @@ const PROBE_AFTER_NS: u64 = 15_000_000;
 
 pub struct FciArm {
     control: Option<CartesianTargetControl>,
+    hand: Option<crate::hand::Hand>,
+    hand_closed: Option<bool>,
     /// The robot's command address, for the liveness probe.
     address: Option<std::net::SocketAddr>,
     /// Whether the current stall was probed already (once per stall).
@@ -243,8 +248,14 @@ impl FciArm {
             };
             with_port.to_socket_addrs().ok().and_then(|mut a| a.next())
         };
+        let hand = match &cfg.hand {
+            Some(h) => Some(crate::hand::Hand::connect(h)?),
+            None => None,
+        };
         Ok(FciArm {
             control: Some(control),
+            hand,
+            hand_closed: None,
             address,
             probed: false,
             state_timeout_ns: (cfg.state_timeout_ms * 1e6) as u64,
@@ -312,7 +323,16 @@ impl RobotBackend for FciArm {
             return self.last;
         }
         match motion {
-            Motion::Follow { target, .. } => {
+            Motion::Follow {
+                target,
+                gripper_close,
+            } => {
+                if let Some(h) = &self.hand {
+                    if self.hand_closed != Some(*gripper_close) {
+                        h.command(*gripper_close);
+                        self.hand_closed = Some(*gripper_close);
+                    }
+                }
                 let p = target.translation.vector;
                 let q = target.rotation.coords; // [x, y, z, w]
                 let wanted = ([p.x, p.y, p.z], [q[0], q[1], q[2], q[3]]);
@@ -355,6 +375,13 @@ impl RobotBackend for FciArm {
                 return self.last;
             }
             self.last = Self::measure(&state, 0);
+            if let Some(h) = &self.hand {
+                self.last.gripper_width_m = h.width_m();
+                self.last.gripper_grasped = h.grasped();
+                if h.failed() {
+                    self.last.error_flags |= robot_errors::GRIPPER;
+                }
+            }
         }
         self.last
     }

@@ -11,6 +11,7 @@
 pub mod bridge;
 pub mod config;
 pub mod fci;
+pub mod hand;
 pub mod loopback;
 
 pub use bridge::Bridge;
