@@ -121,16 +121,22 @@ fn start_franka_sim_with(port: u16, hand: bool) -> Logged {
     } else {
         Command::new(franka_sim_program())
     };
-    cmd.args([
-        "--enforce-motion-limits",
-        "--enforce-comm-constraints",
-        "--no-gripper",
-        "--port",
-    ])
-    .arg(port.to_string())
-    .env("FR3_MJCF", fr3_model())
-    .env("FRANKA_REALTIME", "ignore");
+    cmd.args(["--enforce-motion-limits", "--enforce-comm-constraints"]);
+    if !hand {
+        cmd.arg("--no-gripper");
+    }
+    cmd.arg("--port")
+        .arg(port.to_string())
+        .env("FR3_MJCF", fr3_model())
+        .env("FRANKA_REALTIME", "ignore");
     let sim = Logged::spawn(cmd);
+    if hand {
+        assert!(
+            sim.wait_for_line(Duration::from_secs(60), "Gripper server listening"),
+            "franka-sim's hand did not start:\n{}",
+            sim.text()
+        );
+    }
     assert!(
         sim.wait_for_line(
             Duration::from_secs(60),
