@@ -35,9 +35,7 @@ fn default_fps() -> f64 {
 impl Validate for CameraConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("fps", self.fps, 1.0, 120.0)?;
-        self.realtime
-            .validate()
-            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime.validate_nested()
     }
 }
 

@@ -98,9 +98,7 @@ impl Validate for ControllerConfig {
         if let Some(ms) = self.stale_after_ms {
             check_range("stale_after_ms", ms, 1.0, 2000.0)?;
         }
-        self.realtime
-            .validate()
-            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime.validate_nested()
     }
 }
 

@@ -113,9 +113,7 @@ impl Validate for BridgeConfig {
         for (i, c) in self.home_position_m.iter().enumerate() {
             check_range(&format!("home_position_m[{i}]"), *c, -1.5, 1.5)?;
         }
-        self.realtime
-            .validate()
-            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime.validate_nested()
     }
 }
 

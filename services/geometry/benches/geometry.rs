@@ -19,18 +19,17 @@ use pp_geometry::triangulate::{TriangulationSettings, triangulate};
 use pp_geometry::{GripperState, robot_points};
 
 fn camera(eye: Vector3<f64>) -> Camera {
-    let target = Vector3::new(0.5, 0.0, 0.1);
-    let f = (target - eye).normalize();
-    let x = f.cross(&Vector3::z()).normalize();
-    let y = f.cross(&x);
-    let rot = UnitQuaternion::from_matrix(&Matrix3::from_columns(&[x, y, f]));
-    Camera {
-        name: "c".into(),
-        image_size: [640, 480],
-        k: Matrix3::new(615.0, 0.0, 320.0, 0.0, 615.0, 240.0, 0.0, 0.0, 1.0),
-        dist: [0.02, -0.01, 0.0005, -0.0003, 0.0],
-        base_to_camera: Isometry3::from_parts(Translation3::from(eye), rot).inverse(),
-    }
+    let k = Matrix3::new(615.0, 0.0, 320.0, 0.0, 615.0, 240.0, 0.0, 0.0, 1.0);
+    let dist = [0.02, -0.01, 0.0005, -0.0003, 0.0];
+    Camera::looking_at(
+        "c",
+        [640, 480],
+        k,
+        dist,
+        eye,
+        Vector3::new(0.5, 0.0, 0.1),
+        Vector3::z(),
+    )
 }
 
 fn benches(c: &mut Criterion) {

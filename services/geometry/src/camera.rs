@@ -25,6 +25,31 @@ pub struct Projection {
 }
 
 impl Camera {
+    /// A camera at `eye` (base frame) looking at `target`, its image y axis pointing as close to
+    /// `-up` as the view allows (OpenCV's frame: z forward, x right, y down).
+    pub fn looking_at(
+        name: &str,
+        image_size: [u32; 2],
+        k: Matrix3<f64>,
+        dist: [f64; 5],
+        eye: Vector3<f64>,
+        target: Vector3<f64>,
+        up: Vector3<f64>,
+    ) -> Camera {
+        let forward = (target - eye).normalize();
+        let x = forward.cross(&up).normalize();
+        let y = forward.cross(&x);
+        let rot = nalgebra::UnitQuaternion::from_matrix(&Matrix3::from_columns(&[x, y, forward]));
+        let camera_to_base = Isometry3::from_parts(nalgebra::Translation3::from(eye), rot);
+        Camera {
+            name: name.to_owned(),
+            image_size,
+            k,
+            dist,
+            base_to_camera: camera_to_base.inverse(),
+        }
+    }
+
     /// The point in this camera's frame.
     pub fn to_camera(&self, base_point: &Vector3<f64>) -> Vector3<f64> {
         (self.base_to_camera * Point3::from(*base_point)).coords

@@ -4,7 +4,7 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Isometry3, Matrix3, Translation3, Vector2, Vector3};
 use pp_geometry::backtrack::BackTracker;
 use pp_geometry::camera::Camera;
 use pp_geometry::ensemble::{Chunk, TemporalEnsembler};
@@ -41,18 +41,16 @@ fn allocations_in(f: impl FnOnce()) -> usize {
 }
 
 fn camera(eye: Vector3<f64>) -> Camera {
-    let target = Vector3::new(0.5, 0.0, 0.1);
-    let f = (target - eye).normalize();
-    let x = f.cross(&Vector3::z()).normalize();
-    let y = f.cross(&x);
-    let rot = UnitQuaternion::from_matrix(&Matrix3::from_columns(&[x, y, f]));
-    Camera {
-        name: "c".into(),
-        image_size: [640, 480],
-        k: Matrix3::new(615.0, 0.0, 320.0, 0.0, 615.0, 240.0, 0.0, 0.0, 1.0),
-        dist: [0.02, -0.01, 0.0, 0.0, 0.0],
-        base_to_camera: Isometry3::from_parts(Translation3::from(eye), rot).inverse(),
-    }
+    let k = Matrix3::new(615.0, 0.0, 320.0, 0.0, 615.0, 240.0, 0.0, 0.0, 1.0);
+    Camera::looking_at(
+        "c",
+        [640, 480],
+        k,
+        [0.02, -0.01, 0.0, 0.0, 0.0],
+        eye,
+        Vector3::new(0.5, 0.0, 0.1),
+        Vector3::z(),
+    )
 }
 
 #[test]

@@ -40,9 +40,7 @@ impl Validate for PolicyConfig {
         for (i, c) in self.scripted.center_m.iter().enumerate() {
             check_range(&format!("scripted.center_m[{i}]"), *c, -1.5, 1.5)?;
         }
-        self.realtime
-            .validate()
-            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime.validate_nested()
     }
 }
 

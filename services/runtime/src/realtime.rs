@@ -60,6 +60,15 @@ impl Validate for RealtimeConfig {
     }
 }
 
+impl RealtimeConfig {
+    /// [`Validate::validate`] for the `realtime` sub-table of a service section: the key comes
+    /// back as `realtime.<key>`.
+    pub fn validate_nested(&self) -> Result<(), FieldError> {
+        self.validate()
+            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+    }
+}
+
 /// What [`apply`] achieved, for the start-up log line and the report.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RealtimeReport {

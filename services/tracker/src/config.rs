@@ -18,9 +18,7 @@ pub struct TrackerConfig {
 impl Validate for TrackerConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("object_points", self.object_points, 0, 0)?;
-        self.realtime
-            .validate()
-            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime.validate_nested()
     }
 }
 

@@ -99,9 +99,7 @@ impl Validate for WatchdogConfig {
         check_range("stop_after_misses", self.stop_after_misses, 1, 1000)?;
         check_range("recover_after_cycles", self.recover_after_cycles, 1, 1000)?;
         check_range("verdict_hz", self.verdict_hz, 50.0, 1000.0)?;
-        self.realtime
-            .validate()
-            .map_err(|e| FieldError::new(format!("realtime.{}", e.key), e.message))
+        self.realtime.validate_nested()
     }
 }
 

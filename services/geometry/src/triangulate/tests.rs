@@ -1,5 +1,5 @@
 use super::*;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use nalgebra::Isometry3;
 use opencv::core::{Mat, MatTraitConst, Point2d, TermCriteria, Vector};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
@@ -11,36 +11,24 @@ fn camera_at(
     target: Vector3<f64>,
     dist: [f64; 5],
 ) -> Camera {
-    let forward = (target - eye).normalize();
     let up = Vector3::new(
         rng.random_range(-0.2..0.2),
         rng.random_range(-0.2..0.2),
         1.0,
     )
     .normalize();
-    // Camera axes in the base frame: z forward, x right, y down.
-    let x = forward.cross(&up).normalize();
-    let y = forward.cross(&x);
-    let r_cam_in_base = Matrix3::from_columns(&[x, y, forward]);
-    let rot = UnitQuaternion::from_matrix(&r_cam_in_base);
-    let camera_to_base = Isometry3::from_parts(Translation3::from(eye), rot);
-    Camera {
-        name: "cam".into(),
-        image_size: [640, 480],
-        k: Matrix3::new(
-            rng.random_range(550.0..700.0),
-            0.0,
-            rng.random_range(300.0..340.0),
-            0.0,
-            rng.random_range(550.0..700.0),
-            rng.random_range(220.0..260.0),
-            0.0,
-            0.0,
-            1.0,
-        ),
-        dist,
-        base_to_camera: camera_to_base.inverse(),
-    }
+    let k = Matrix3::new(
+        rng.random_range(550.0..700.0),
+        0.0,
+        rng.random_range(300.0..340.0),
+        0.0,
+        rng.random_range(550.0..700.0),
+        rng.random_range(220.0..260.0),
+        0.0,
+        0.0,
+        1.0,
+    );
+    Camera::looking_at("cam", [640, 480], k, dist, eye, target, up)
 }
 
 fn stereo(rng: &mut impl Rng, dist: [f64; 5]) -> (Camera, Camera) {
