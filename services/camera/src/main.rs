@@ -5,7 +5,8 @@ use std::time::Duration;
 use pp_camera::config::Backend;
 use pp_camera::pattern::TestPattern;
 use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into};
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use pp_runtime::ipc::attach_tick;
+use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
 use shared_types::{ServiceCounters, ServiceId, ServiceState, StereoFrame};
 
 fn main() {
@@ -21,12 +22,8 @@ fn run() -> Result<()> {
     let mut beat = ctx.heartbeat()?;
     let mut marker = CycleMarker::new(cfg.fps, ctx.deployment.control_rate_hz);
     let waitset = ctx.ipc.waitset()?;
-    let frame_tick = waitset
-        .attach_interval(Duration::from_secs_f64(1.0 / cfg.fps))
-        .map_err(|e| RuntimeError::ipc("frame interval", e))?;
-    let beat_tick = waitset
-        .attach_interval(ctx.deployment.heartbeat_period())
-        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    let frame_tick = attach_tick(&waitset, Duration::from_secs_f64(1.0 / cfg.fps), "frame")?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
     tracing::info!(
         backend = backend.name(),

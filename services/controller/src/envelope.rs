@@ -33,8 +33,14 @@ impl Decision {
         self.flags & REJECTED != 0
     }
 
+    /// Altered on its way: clamped into the envelope or a gripper change held back.
     pub fn clamped(&self) -> bool {
-        self.flags & (CLAMPED_WORKSPACE | CLAMPED_TRANSLATION_STEP | CLAMPED_ROTATION_STEP) != 0
+        self.flags
+            & (CLAMPED_WORKSPACE
+                | CLAMPED_TRANSLATION_STEP
+                | CLAMPED_ROTATION_STEP
+                | GRIPPER_DEBOUNCED)
+            != 0
     }
 }
 

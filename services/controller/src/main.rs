@@ -2,7 +2,8 @@
 
 use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_geometry::isometry_from_pose;
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
+use pp_runtime::ipc::attach_tick;
+use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use shared_types::{
     ActionFrame, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
     ServiceState, TargetCommand,
@@ -22,15 +23,9 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<TargetCommand>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_action = waitset
-        .attach_notification(actions.listener())
-        .map_err(|e| RuntimeError::ipc("attach action", e))?;
-    let on_verdict = waitset
-        .attach_notification(verdicts.listener())
-        .map_err(|e| RuntimeError::ipc("attach verdict", e))?;
-    let beat_tick = waitset
-        .attach_interval(ctx.deployment.heartbeat_period())
-        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    let on_action = actions.attach_to(&waitset)?;
+    let on_verdict = verdicts.attach_to(&waitset)?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
 
     // Until the watchdog speaks, the system holds.
@@ -47,8 +42,7 @@ fn run() -> Result<()> {
         }
         if id.has_event_from(&on_action) {
             let measured = robot.latest()?.map(|r| isometry_from_pose(&r.ee_pose));
-            let mut failure = None;
-            actions.drain(|action| {
+            actions.try_drain(|action| {
                 let d = envelope.decide(action, verdict, measured.as_ref(), monotonic_ns());
                 seq += 1;
                 let mut stamps = action.stamps;
@@ -63,17 +57,10 @@ fn run() -> Result<()> {
                 };
                 counters.handled += 1;
                 counters.rejected += d.rejected() as u64;
-                counters.clamped += (d.clamped()
-                    || d.flags & shared_types::command_flags::GRIPPER_DEBOUNCED != 0)
-                    as u64;
+                counters.clamped += d.clamped() as u64;
                 last_cycle = action.cycle_id;
-                if let Err(e) = out.publish(&cmd) {
-                    failure = Some(e);
-                }
+                out.publish(&cmd)
             })?;
-            if let Some(e) = failure {
-                return Err(e);
-            }
         }
         if id.has_event_from(&beat_tick) {
             let state = if envelope.stopped() {

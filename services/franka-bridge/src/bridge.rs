@@ -25,8 +25,6 @@ pub struct Bridge {
     stopped: bool,
     pub last_command_seq: u64,
     pub last_command_stamps: CycleStamps,
-    pub accepted: u64,
-    pub refused: u64,
 }
 
 impl Bridge {
@@ -40,8 +38,6 @@ impl Bridge {
             stopped: false,
             last_command_seq: 0,
             last_command_stamps: CycleStamps::default(),
-            accepted: 0,
-            refused: 0,
         }
     }
 
@@ -65,14 +61,12 @@ impl Bridge {
             || self.verdict != SafetyState::Run
             || cmd.seq <= self.last_command_seq
         {
-            self.refused += 1;
             return false;
         }
         self.target = Some((isometry_from_pose(&cmd.pose), cmd.gripper_close != 0));
         self.last_command_seq = cmd.seq;
         self.last_command_stamps = cmd.stamps;
         self.last_command_stamps.t_bridge_ns = now_ns;
-        self.accepted += 1;
         true
     }
 

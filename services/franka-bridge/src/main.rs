@@ -9,6 +9,7 @@ use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::{Bridge, BridgeConfig, Motion, RobotBackend};
 use pp_geometry::pose_from_isometry;
+use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use shared_types::{
     NO_CYCLE, RobotMode, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
@@ -46,18 +47,14 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<RobotState>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_command = waitset
-        .attach_notification(commands.listener())
-        .map_err(|e| RuntimeError::ipc("attach target", e))?;
-    let on_verdict = waitset
-        .attach_notification(verdicts.listener())
-        .map_err(|e| RuntimeError::ipc("attach verdict", e))?;
-    let state_tick = waitset
-        .attach_interval(Duration::from_secs_f64(1.0 / cfg.state_rate_hz))
-        .map_err(|e| RuntimeError::ipc("state interval", e))?;
-    let beat_tick = waitset
-        .attach_interval(ctx.deployment.heartbeat_period())
-        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    let on_command = commands.attach_to(&waitset)?;
+    let on_verdict = verdicts.attach_to(&waitset)?;
+    let state_tick = attach_tick(
+        &waitset,
+        Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
+        "state",
+    )?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
     tracing::info!(
         backend = arm.name(),

@@ -20,6 +20,7 @@ use pp_launcher::report::{final_report, status_lines};
 use pp_launcher::supervisor::{ChildSpec, Supervisor};
 use pp_runtime::config::ConfigFile;
 use pp_runtime::ipc::Ipc;
+use pp_runtime::ipc::attach_tick;
 use pp_runtime::service::EXIT_CONFIG;
 use pp_runtime::{Result, RuntimeError};
 use shared_types::ServiceId;
@@ -144,9 +145,7 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
     }
 
     let waitset = ipc.waitset()?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(100))
-        .map_err(|e| RuntimeError::ipc("tick", e))?;
+    let tick = attach_tick(&waitset, Duration::from_millis(100), "tick")?;
     let mut guards = Vec::new();
     for l in monitor.listeners() {
         guards.push(

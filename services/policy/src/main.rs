@@ -3,7 +3,8 @@
 use pp_policy::config::Backend;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use pp_runtime::ipc::attach_tick;
+use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
 use shared_types::{
     ActionFrame, KeypointFrame, NO_CYCLE, ServiceCounters, ServiceId, ServiceState,
 };
@@ -21,12 +22,8 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<ActionFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_keypoints = waitset
-        .attach_notification(keypoints.listener())
-        .map_err(|e| RuntimeError::ipc("attach keypoints", e))?;
-    let beat_tick = waitset
-        .attach_interval(ctx.deployment.heartbeat_period())
-        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    let on_keypoints = keypoints.attach_to(&waitset)?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
     tracing::info!(backend = backend.name(), "acting on cycle frames");
 
@@ -34,25 +31,18 @@ fn run() -> Result<()> {
     let mut last_cycle = NO_CYCLE;
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_keypoints) {
-            let mut failure = None;
-            keypoints.drain(|obs| {
+            keypoints.try_drain(|obs| {
                 if obs.cycle_id == NO_CYCLE {
-                    return; // tracked frames between cycles feed the tracker, not the policy
+                    return Ok(()); // tracked frames between cycles feed the tracker, not the policy
                 }
-                match out.publish_in_place(|action| {
+                out.publish_in_place(|action| {
                     act_on(backend.as_mut(), obs, action);
                     true
-                }) {
-                    Ok(_) => {
-                        counters.handled += 1;
-                        last_cycle = obs.cycle_id;
-                    }
-                    Err(e) => failure = Some(e),
-                }
+                })?;
+                counters.handled += 1;
+                last_cycle = obs.cycle_id;
+                Ok(())
             })?;
-            if let Some(e) = failure {
-                return Err(e);
-            }
         }
         if id.has_event_from(&beat_tick) {
             beat.send(ServiceState::Running, last_cycle, &counters, 0)?;

@@ -345,6 +345,43 @@ impl<T: PlainData> FrameSubscriber<T> {
         Ok(n)
     }
 
+    /// Like [`Self::drain`], for handlers that can fail: stops at the first error and returns it
+    /// (the frames after it stay queued for the next wake-up).
+    pub fn try_drain(&self, mut on_frame: impl FnMut(&T) -> Result<()>) -> Result<usize> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| RuntimeError::ipc("listener", e))?;
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| RuntimeError::ipc("receive", e))?
+        {
+            on_frame(sample.payload())?;
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Wakes `waitset` whenever a frame arrives.
+    pub fn attach_to<'w>(
+        &self,
+        waitset: &'w WaitSet<IpcService>,
+    ) -> Result<WaitSetGuard<'w, '_, IpcService>> {
+        waitset.attach_notification(&self.listener).map_err(|e| {
+            RuntimeError::ipc(
+                format!(
+                    "attach {}",
+                    core::any::type_name::<T>()
+                        .rsplit("::")
+                        .next()
+                        .unwrap_or("frame")
+                ),
+                e,
+            )
+        })
+    }
+
     /// Like [`Self::drain`] but keeps only the newest frame (for inputs where only the latest
     /// matters, such as the robot state), copied out.
     pub fn latest(&self) -> Result<Option<T>>
@@ -355,4 +392,15 @@ impl<T: PlainData> FrameSubscriber<T> {
         self.drain(|f| latest = Some(*f))?;
         Ok(latest)
     }
+}
+
+/// Wakes `waitset` every `period` (frame rate, state rate, heartbeats); `what` names it in errors.
+pub fn attach_tick<'w>(
+    waitset: &'w WaitSet<IpcService>,
+    period: core::time::Duration,
+    what: &str,
+) -> Result<WaitSetGuard<'w, 'static, IpcService>> {
+    waitset
+        .attach_interval(period)
+        .map_err(|e| RuntimeError::ipc(format!("{what} interval"), e))
 }

@@ -1,6 +1,7 @@
 //! `pp-tracker`: StereoFrame + RobotState -> KeypointFrame.
 
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use pp_runtime::ipc::attach_tick;
+use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
 use pp_tracker::{TrackerConfig, build_keypoints};
 use shared_types::{
     KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame,
@@ -17,15 +18,9 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<KeypointFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_stereo = waitset
-        .attach_notification(stereo.listener())
-        .map_err(|e| RuntimeError::ipc("attach stereo", e))?;
-    let on_robot = waitset
-        .attach_notification(robot.listener())
-        .map_err(|e| RuntimeError::ipc("attach robot", e))?;
-    let beat_tick = waitset
-        .attach_interval(ctx.deployment.heartbeat_period())
-        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    let on_stereo = stereo.attach_to(&waitset)?;
+    let on_robot = robot.attach_to(&waitset)?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
 
     let mut latest_robot: Option<RobotState> = None;
@@ -42,29 +37,21 @@ fn run() -> Result<()> {
             if let Some(r) = robot.latest()? {
                 latest_robot = Some(r);
             }
-            let mut failure = None;
-            stereo.drain(|frame| {
+            stereo.try_drain(|frame| {
                 let Some(r) = latest_robot.as_ref() else {
                     counters.rejected += 1; // no robot state yet: robot points unknown
-                    return;
+                    return Ok(());
                 };
-                let sent = out.publish_in_place(|kp| {
+                out.publish_in_place(|kp| {
                     build_keypoints(frame, r, kp);
                     true
-                });
-                match sent {
-                    Ok(_) => {
-                        counters.handled += 1;
-                        if frame.header.cycle_id != NO_CYCLE {
-                            last_cycle = frame.header.cycle_id;
-                        }
-                    }
-                    Err(e) => failure = Some(e),
+                })?;
+                counters.handled += 1;
+                if frame.header.cycle_id != NO_CYCLE {
+                    last_cycle = frame.header.cycle_id;
                 }
+                Ok(())
             })?;
-            if let Some(e) = failure {
-                return Err(e);
-            }
         }
         if id.has_event_from(&beat_tick) {
             let state = if latest_robot.is_some() {

@@ -2,7 +2,8 @@
 
 use std::time::Duration;
 
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
+use pp_runtime::ipc::attach_tick;
+use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use pp_watchdog::{Judge, WatchdogConfig};
 use shared_types::{
     Heartbeat, KeypointFrame, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
@@ -22,20 +23,15 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<SafetyVerdict>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let attach = |l, what: &str| {
-        waitset
-            .attach_notification(l)
-            .map_err(|e| RuntimeError::ipc(format!("attach {what}"), e))
-    };
-    let on_heartbeat = attach(heartbeats.listener(), "heartbeat")?;
-    let on_keypoints = attach(keypoints.listener(), "keypoints")?;
-    let on_command = attach(commands.listener(), "target")?;
-    let verdict_tick = waitset
-        .attach_interval(Duration::from_secs_f64(1.0 / cfg.verdict_hz))
-        .map_err(|e| RuntimeError::ipc("verdict interval", e))?;
-    let beat_tick = waitset
-        .attach_interval(ctx.deployment.heartbeat_period())
-        .map_err(|e| RuntimeError::ipc("heartbeat interval", e))?;
+    let on_heartbeat = heartbeats.attach_to(&waitset)?;
+    let on_keypoints = keypoints.attach_to(&waitset)?;
+    let on_command = commands.attach_to(&waitset)?;
+    let verdict_tick = attach_tick(
+        &waitset,
+        Duration::from_secs_f64(1.0 / cfg.verdict_hz),
+        "verdict",
+    )?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
 
     let mut seq = 0u64;
