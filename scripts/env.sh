@@ -4,4 +4,9 @@ export ORT_DYLIB_PATH="$(ls -d "$_pp_root"/.deps/onnxruntime-*/lib/libonnxruntim
 # franka-sim, the FCI peer of the bridge's tests, and the FR3 model it simulates.
 export FRANKA_SIM="$_pp_root/.deps/franka-sim/bin/run-franka-sim-server"
 export FR3_MJCF="$_pp_root/.deps/fr3.xml"
-unset _pp_root
+# MuJoCo for the simulator: linked at build time, loaded at run time; EGL renders off-screen.
+_pp_mj="$(ls -d "$_pp_root"/.deps/mujoco-*/lib 2>/dev/null | head -1)"
+export MUJOCO_DYNAMIC_LINK_DIR="$_pp_mj"
+case ":${LD_LIBRARY_PATH:-}:" in *":$_pp_mj:"*) ;; *) export LD_LIBRARY_PATH="$_pp_mj${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;; esac
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+unset _pp_root _pp_mj

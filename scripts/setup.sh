@@ -11,12 +11,14 @@ cd "$(dirname "$0")/.."
 root=$(pwd)
 
 # Debian packages. clang/libclang: bindgen for the opencv crate; libzmq: the ZeroMQ peer of the
-# IPC benchmark (the reference Python stack's transport); libopencv-dev: images and classical vision.
+# IPC benchmark (the reference Python stack's transport); libopencv-dev: images and classical vision;
+# EGL + Mesa: the simulator's off-screen rendering (Mesa's software device where there is no GPU).
 apt_packages=(
   build-essential pkg-config clang libclang-dev
   libopencv-dev
   libzmq3-dev
   python3-venv
+  libegl1 libegl-mesa0 libgl1-mesa-dri
 )
 
 missing=()
@@ -55,6 +57,32 @@ with zipfile.ZipFile(wheel) as z:
 PY
   so=$(ls "$ort_dir"/lib/libonnxruntime.so.* | head -1)
   ln -sf "$(basename "$so")" "$ort_dir/lib/libonnxruntime.so"
+  rm -rf "$tmp"
+fi
+
+# MuJoCo: mujoco-rs 7.0.0 binds MuJoCo 3.17.0; the PyPI wheel ships libmujoco.so, linked at build
+# time (MUJOCO_DYNAMIC_LINK_DIR) and loaded at run time (LD_LIBRARY_PATH), see scripts/env.sh.
+MUJOCO_VERSION=3.17.0
+mj_dir="$root/.deps/mujoco-$MUJOCO_VERSION"
+if [ ! -f "$mj_dir/lib/libmujoco.so" ]; then
+  echo "setup: fetching MuJoCo $MUJOCO_VERSION (PyPI wheel)"
+  tmp=$(mktemp -d)
+  python3 -m pip download --quiet --no-deps --only-binary=:all: \
+    --python-version 3.11 --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+    -d "$tmp" "mujoco==$MUJOCO_VERSION"
+  mkdir -p "$mj_dir/lib"
+  python3 - "$tmp" "$mj_dir/lib" <<'PY'
+import sys, zipfile, glob, os, shutil
+wheel = glob.glob(os.path.join(sys.argv[1], "mujoco-*.whl"))[0]
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        base = os.path.basename(name)
+        if name.startswith("mujoco/") and base.startswith("libmujoco.so"):
+            with z.open(name) as src, open(os.path.join(sys.argv[2], base), "wb") as dst:
+                shutil.copyfileobj(src, dst)
+PY
+  so=$(ls "$mj_dir"/lib/libmujoco.so.* | head -1)
+  ln -sf "$(basename "$so")" "$mj_dir/lib/libmujoco.so"
   rm -rf "$tmp"
 fi
 

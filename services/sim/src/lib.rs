@@ -1,0 +1,10 @@
+//! The MuJoCo simulator of the Point Policy runtime (DESIGN 8): a table with the paper's three
+//! tasks, a Franka Hand that follows end-effector targets under the FR3's Cartesian limits, two
+//! calibrated cameras, and scripted human demonstrations.
+
+pub mod cameras;
+pub mod human;
+pub mod motion;
+pub mod scene;
+pub mod tasks;
+pub mod world;
