@@ -3,8 +3,10 @@
 //! calibrated cameras, and scripted human demonstrations.
 
 pub mod cameras;
+pub mod episode;
 pub mod human;
 pub mod motion;
 pub mod scene;
+pub mod script;
 pub mod tasks;
 pub mod world;

@@ -227,7 +227,7 @@ fn actuators_xml(embodiment: Embodiment) -> String {
     };
     format!(
         r#"  <equality>
-    <weld name="ee_follow" body1="ee_target" body2="{body}" solref="0.01 1" solimp="0.99 0.999 0.001"/>
+    <weld name="ee_follow" body1="ee_target" body2="{body}" solref="0.003 1" solimp="0.99 0.999 0.001"/>
   </equality>
   <contact>
     <exclude body1="{body}" body2="{left}"/>

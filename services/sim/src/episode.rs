@@ -1,0 +1,76 @@
+//! Episodes: the world advanced one control cycle at a time, and what is reported at the end.
+
+use crate::script::PlanPlayer;
+use crate::tasks::Task;
+use crate::world::World;
+
+/// The policy's control rate (DESIGN 4).
+pub const CYCLE_HZ: u32 = 6;
+
+/// Physics steps (1 ms) in control cycle `k`: 167 or 166, so that cycles keep exact time.
+pub fn steps_in_cycle(k: u64) -> u32 {
+    let edge = |k: u64| (k * 1000).div_ceil(u64::from(CYCLE_HZ));
+    (edge(k + 1) - edge(k)) as u32
+}
+
+/// The end-of-episode report.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    pub task: Task,
+    pub seed: u64,
+    pub success: bool,
+    /// The detector's figure (drawer opening m, bread-plate distance m, bottle tilt rad).
+    pub measure: f64,
+    pub time_s: f64,
+    pub cycles: u64,
+    pub collisions: u32,
+    /// Grasps helped by anything but contact and friction: none; the field keeps it stated.
+    pub grasp_assists: u32,
+}
+
+impl Summary {
+    pub fn of(world: &World, cycles: u64) -> Summary {
+        let j = world.judge();
+        let e = world.episode();
+        Summary {
+            task: world.spec().task,
+            seed: e.seed,
+            success: j.success,
+            measure: j.measure,
+            time_s: e.time_s,
+            cycles,
+            collisions: e.collisions,
+            grasp_assists: 0,
+        }
+    }
+}
+
+/// Plays `player` on `world` at the control rate, then lets the world settle for `settle_s`;
+/// `on_cycle` sees the world after each cycle (logging, rendering).
+pub fn run_plan(
+    world: &mut World,
+    player: &PlanPlayer,
+    settle_s: f64,
+    mut on_cycle: impl FnMut(&mut World, u64),
+) -> Summary {
+    let cycles = ((player.duration_s() + settle_s) * f64::from(CYCLE_HZ)).ceil() as u64;
+    for k in 0..cycles {
+        let (pose, close) = player.at(k as f64 / f64::from(CYCLE_HZ));
+        world.command(pose, close);
+        world.step(steps_in_cycle(k));
+        on_cycle(world, k);
+    }
+    Summary::of(world, cycles)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn six_cycles_are_exactly_one_second() {
+        let total: u32 = (0..6).map(steps_in_cycle).sum();
+        assert_eq!(total, 1000);
+        assert!((0..600).all(|k| matches!(steps_in_cycle(k), 166 | 167)));
+    }
+}
