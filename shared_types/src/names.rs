@@ -17,10 +17,16 @@ pub enum Topic {
     Target,
     Verdict,
     Heartbeat,
+    /// The simulator's rendered views (StereoFrame layout), read by the camera's `sim` backend.
+    SimStereo,
+    /// The simulated hand's state (RobotState layout), read by the bridge's `sim` backend.
+    SimRobotState,
+    /// The bridge's `sim` backend to the simulator (TargetCommand layout, see `pp_sim::service`).
+    SimCommand,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 7] = [
+    pub const ALL: [Topic; 10] = [
         Topic::Stereo,
         Topic::RobotState,
         Topic::Keypoints,
@@ -28,6 +34,9 @@ impl Topic {
         Topic::Target,
         Topic::Verdict,
         Topic::Heartbeat,
+        Topic::SimStereo,
+        Topic::SimRobotState,
+        Topic::SimCommand,
     ];
 
     pub const fn as_str(self) -> &'static str {
@@ -39,6 +48,9 @@ impl Topic {
             Topic::Target => "target",
             Topic::Verdict => "verdict",
             Topic::Heartbeat => "heartbeat",
+            Topic::SimStereo => "sim_stereo",
+            Topic::SimRobotState => "sim_robot_state",
+            Topic::SimCommand => "sim_command",
         }
     }
 }

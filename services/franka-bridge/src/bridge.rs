@@ -96,6 +96,7 @@ impl Bridge {
             (None, Some((target, gripper_close))) => Motion::Follow {
                 target,
                 gripper_close,
+                command_seq: self.last_command_seq,
             },
             _ => Motion::Hold,
         }

@@ -326,6 +326,7 @@ impl RobotBackend for FciArm {
             Motion::Follow {
                 target,
                 gripper_close,
+                ..
             } => {
                 if let Some(h) = &self.hand {
                     if self.hand_closed != Some(*gripper_close) {

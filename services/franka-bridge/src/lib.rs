@@ -26,6 +26,9 @@ pub enum Motion {
     Follow {
         target: Isometry3<f64>,
         gripper_close: bool,
+        /// The accepted TargetCommand this target came from (the simulator's lockstep advances
+        /// once per command).
+        command_seq: u64,
     },
     /// Come to rest and stay.
     Hold,

@@ -42,6 +42,7 @@ impl RobotBackend for LoopbackArm {
         if let Motion::Follow {
             target,
             gripper_close,
+            ..
         } = motion
         {
             let d = target.translation.vector - self.ee.translation.vector;
@@ -102,6 +103,7 @@ mod tests {
             &Motion::Follow {
                 target,
                 gripper_close: false,
+                command_seq: 1,
             },
         );
         assert!((m.ee.translation.vector - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-12);

@@ -79,7 +79,7 @@ impl Qos {
         match topic {
             // 1.8 MB frames: the data segment holds publishers x subscribers x (buffer + borrowed)
             // frames, so keep the counts small (about 30 MB per publisher).
-            Topic::Stereo => Qos {
+            Topic::Stereo | Topic::SimStereo => Qos {
                 max_publishers: 2,
                 max_subscribers: 4,
                 buffer: 2,
@@ -101,14 +101,14 @@ impl Qos {
                 history: 1,
                 max_nodes: 16,
             },
-            Topic::RobotState => Qos {
+            Topic::RobotState | Topic::SimRobotState => Qos {
                 max_publishers: 2,
                 max_subscribers: 8,
                 buffer: 16,
                 history: 1,
                 max_nodes: 16,
             },
-            Topic::Keypoints | Topic::Action | Topic::Target => Qos {
+            Topic::Keypoints | Topic::Action | Topic::Target | Topic::SimCommand => Qos {
                 max_publishers: 2,
                 max_subscribers: 8,
                 buffer: 16,
@@ -211,6 +211,17 @@ impl Ipc {
     /// The subscriber of a frame's topic.
     pub fn subscriber<T: Frame>(&self) -> Result<FrameSubscriber<T>> {
         self.subscriber_on(&self.topic_name(T::TOPIC), &Qos::of(T::TOPIC))
+    }
+
+    /// A publisher of a frame layout on another topic of the deployment (the simulator's
+    /// topics carry the pipeline's layouts).
+    pub fn publisher_as<T: PlainData>(&self, topic: Topic) -> Result<FramePublisher<T>> {
+        self.publisher_on(&self.topic_name(topic), &Qos::of(topic))
+    }
+
+    /// The subscriber counterpart of [`Self::publisher_as`].
+    pub fn subscriber_as<T: PlainData>(&self, topic: Topic) -> Result<FrameSubscriber<T>> {
+        self.subscriber_on(&self.topic_name(topic), &Qos::of(topic))
     }
 
     /// A publisher on any service name (benchmarks, tools); the pipeline uses [`Self::publisher`].

@@ -50,7 +50,7 @@ pub fn human_hand_xml() -> String {
       <inertial pos="0 0 -0.13" mass="0.4" diaginertia="0.001 0.001 0.0005"/>
       <geom name="palm" type="box" pos="0 0 -0.125" size="0.013 0.042 0.042" material="skin" mass="0"/>
       <geom class="visual" type="capsule" fromto="0 0 -0.17 0 0 -0.33" size="0.027" material="skin"/>
-      <geom class="visual" type="capsule" fromto="0 0 -0.17 0 0 -0.33" size="0.029" rgba="0.25 0.3 0.45 1" pos="0 0 -0.06"/>
+      <geom class="visual" type="capsule" fromto="0 0 -0.27 0 0 -0.40" size="0.029" rgba="0.25 0.3 0.45 1"/>
       <geom class="visual" type="capsule" fromto="0.012 0.012 -0.085 0.03 0.010 -0.075" size="0.008" material="skin"/>
       <geom class="visual" type="capsule" fromto="0.012 -0.004 -0.085 0.03 -0.004 -0.075" size="0.008" material="skin"/>
       <geom class="visual" type="capsule" fromto="0.012 -0.018 -0.088 0.028 -0.018 -0.08" size="0.007" material="skin"/>

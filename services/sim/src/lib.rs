@@ -3,10 +3,13 @@
 //! calibrated cameras, and scripted human demonstrations.
 
 pub mod cameras;
+pub mod config;
+pub mod demo;
 pub mod episode;
 pub mod human;
 pub mod motion;
 pub mod scene;
 pub mod script;
+pub mod service;
 pub mod tasks;
 pub mod world;

@@ -1,29 +1,249 @@
+//! `pp-sim`: the simulator service (`pp-sim --config <file>`, as the launcher starts it) and
+//! its tools: render a scene to PNG, write the calibration, record human demonstrations, run
+//! one episode from a target sequence or a scripted plan.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use opencv::core::Mat;
+use opencv::imgcodecs;
+use opencv::prelude::*;
 use pp_sim::cameras::CameraRig;
-use pp_sim::scene::SceneSpec;
-use pp_sim::tasks::Task;
-use pp_sim::world::World;
+use pp_sim::demo::{Codec, DEFAULT_DEMOS, DemoOptions};
+use pp_sim::episode::{CYCLE_HZ, run_plan};
+use pp_sim::scene::{Instance, SceneSpec};
+use pp_sim::script::{Outcome, PlanPlayer, Variation, Waypoint, plan};
+use pp_sim::tasks::{Split, Task};
+use pp_sim::world::{World, home_pose};
+use shared_types::ServiceId;
+
+#[derive(Parser)]
+#[command(name = "pp-sim", about = "MuJoCo simulator of the Point Policy runtime")]
+struct Cli {
+    /// Run the `sim` service with this deployment file.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[command(subcommand)]
+    tool: Option<Tool>,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TaskArg {
+    CloseDrawer,
+    BreadOnPlate,
+    BottleUpright,
+}
+
+impl From<TaskArg> for Task {
+    fn from(t: TaskArg) -> Task {
+        match t {
+            TaskArg::CloseDrawer => Task::CloseDrawer,
+            TaskArg::BreadOnPlate => Task::BreadOnPlate,
+            TaskArg::BottleUpright => Task::BottleUpright,
+        }
+    }
+}
+
+#[derive(clap::Args, Clone, Copy)]
+struct SceneArgs {
+    #[arg(long, value_enum)]
+    task: TaskArg,
+    /// Use the novel object instances.
+    #[arg(long)]
+    novel: bool,
+    /// Start objects from the held-out positions.
+    #[arg(long)]
+    held_out: bool,
+    #[arg(long)]
+    distractors: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+impl SceneArgs {
+    fn spec(&self) -> SceneSpec {
+        SceneSpec {
+            task: self.task.into(),
+            instance: if self.novel { Instance::Novel } else { Instance::Train },
+            distractors: self.distractors,
+            ..SceneSpec::new(self.task.into())
+        }
+    }
+    fn split(&self) -> Split {
+        if self.held_out { Split::HeldOut } else { Split::Train }
+    }
+}
+
+#[derive(Subcommand)]
+enum Tool {
+    /// Render both views of a scene at reset to PNG files.
+    Render {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[arg(long, default_value = "target/sim/render")]
+        out: PathBuf,
+    },
+    /// Write the cameras' calibration in the project's format.
+    Calibration {
+        #[arg(long, default_value = "target/sim/calibration.json")]
+        out: PathBuf,
+    },
+    /// Record scripted human demonstrations (videos, landmarks, reference annotation).
+    Demos {
+        #[command(flatten)]
+        scene: SceneArgs,
+        #[arg(long, default_value_t = DEFAULT_DEMOS)]
+        count: usize,
+        #[arg(long, default_value = "target/sim/demos")]
+        out: PathBuf,
+        /// Lossless FFV1 videos instead of Motion JPEG (about 10x larger).
+        #[arg(long)]
+        lossless: bool,
+    },
+    /// Run one lockstep episode and print its summary (JSON).
+    Episode {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Targets as CSV lines `t_s,x,y,z,qx,qy,qz,qw,close`; without it, the scripted plan.
+        #[arg(long)]
+        targets: Option<PathBuf>,
+        /// The scripted plan's ending.
+        #[arg(long, default_value = "success")]
+        outcome: String,
+        /// Write the 1 kHz trajectory (commanded and measured) as CSV.
+        #[arg(long)]
+        log: Option<PathBuf>,
+    },
+}
 
 fn main() {
-    let t = std::env::args().nth(1).unwrap_or("close_drawer".into());
-    let mut spec = SceneSpec::new(Task::from_name(&t).unwrap());
-    spec.markers = true;
-    spec.distractors = true;
-    let mut w = World::new(spec, CameraRig::stereo()).unwrap();
-    let mut buf = vec![0u8; 640 * 480 * 3];
-    for v in 0..2 {
-        let t0 = std::time::Instant::now();
-        w.render(v, &mut buf).unwrap();
-        eprintln!("render {v}: {:?}", t0.elapsed());
-        let t0 = std::time::Instant::now();
-        w.render(v, &mut buf).unwrap();
-        eprintln!("render {v}: {:?}", t0.elapsed());
-        let f = std::fs::File::create(format!("/tmp/view{v}.ppm")).unwrap();
-        use std::io::Write;
-        let mut f = std::io::BufWriter::new(f);
-        write!(f, "P6\n640 480\n255\n").unwrap();
-        f.write_all(&buf).unwrap();
+    let cli = Cli::parse();
+    match cli.tool {
+        None if cli.config.is_some() => pp_runtime::exit_on_error(ServiceId::Sim, pp_sim::service::run),
+        None => {
+            eprintln!("error: pp-sim: give --config <file> (the service) or a tool (see --help)");
+            std::process::exit(2)
+        }
+        Some(tool) => {
+            if let Err(e) = run_tool(tool) {
+                eprintln!("error: pp-sim: {e}");
+                std::process::exit(1)
+            }
+        }
     }
-    let t0 = std::time::Instant::now();
-    w.step(1000);
-    eprintln!("1000 steps: {:?} {:?}", t0.elapsed(), w.episode());
+}
+
+fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
+    match tool {
+        Tool::Render { scene, out } => {
+            let mut world = World::new(scene.spec(), CameraRig::stereo())?;
+            world.reset(scene.seed, scene.split());
+            std::fs::create_dir_all(&out)?;
+            let [w, h] = world.rig().image_size;
+            let mut rgb = vec![0u8; (w * h * 3) as usize];
+            for view in 0..2 {
+                world.render(view, &mut rgb)?;
+                let src = Mat::new_rows_cols_with_data(h as i32, 3 * w as i32, &rgb)?.reshape(3, h as i32)?.try_clone()?;
+                let mut bgr = Mat::default();
+                opencv::imgproc::cvt_color_def(&src, &mut bgr, opencv::imgproc::COLOR_RGB2BGR)?;
+                let path = out.join(format!("{}.png", world.rig().cameras[view].name));
+                imgcodecs::imwrite_def(&path, &bgr)?;
+                println!("{}", path.display());
+            }
+        }
+        Tool::Calibration { out } => {
+            if let Some(dir) = out.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            CameraRig::stereo().calibration().save(&out)?;
+            println!("{}", out.display());
+        }
+        Tool::Demos { scene, count, out, lossless } => {
+            let opts = DemoOptions {
+                task: scene.task.into(),
+                instance: scene.spec().instance,
+                distractors: scene.distractors,
+                count,
+                seed: scene.seed,
+                codec: if lossless { Codec::Ffv1 } else { Codec::Mjpg },
+            };
+            for d in pp_sim::demo::record(&out, &opts)? {
+                println!("{} frames={} success={}", d.dir.display(), d.frames, d.success);
+            }
+        }
+        Tool::Episode { scene, targets, outcome, log } => {
+            let mut world = World::new(scene.spec(), CameraRig::stereo())?;
+            let placement = world.reset(scene.seed, scene.split());
+            let player = match targets {
+                Some(path) => PlanPlayer::new(home_pose(), read_targets(&path)?),
+                None => {
+                    let outcome = match outcome.as_str() {
+                        "success" => Outcome::Success,
+                        "failure" => Outcome::Failure,
+                        o => return Err(format!("--outcome: success or failure, found {o:?}").into()),
+                    };
+                    PlanPlayer::new(home_pose(), plan(&placement, scene.spec().instance, outcome, &Variation::none(), &home_pose()))
+                }
+            };
+            let mut rows = String::new();
+            let summary = run_plan(&mut world, &player, 1.0, |w, k| {
+                if log.is_some() {
+                    let (c, m) = (w.commanded_pose().translation.vector, w.ee_pose().translation.vector);
+                    rows.push_str(&format!(
+                        "{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.5}\n",
+                        (k + 1) as f64 / f64::from(CYCLE_HZ), c.x, c.y, c.z, m.x, m.y, m.z, w.gripper_width()
+                    ));
+                }
+            });
+            if let Some(path) = log {
+                std::fs::write(&path, format!("t_s,cmd_x,cmd_y,cmd_z,x,y,z,width_m\n{rows}"))?;
+            }
+            println!(
+                "{}",
+                serde_json::json!({
+                    "task": summary.task.name(), "seed": summary.seed, "placement": format!("{placement:?}"),
+                    "success": summary.success, "measure": summary.measure, "time_s": summary.time_s,
+                    "cycles": summary.cycles, "collisions": summary.collisions, "grasp_assists": summary.grasp_assists,
+                })
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Reads a target sequence: `t_s,x,y,z,qx,qy,qz,qw,close` per line (`#` comments), times
+/// increasing; each line's pose is reached by its time.
+fn read_targets(path: &PathBuf) -> Result<Vec<Waypoint>, Box<dyn std::error::Error>> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut out = Vec::new();
+    let mut last_t = 0.0;
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') || line.starts_with("t_s") {
+            continue;
+        }
+        let bad = |m: &str| format!("{}: line {}: {m}", path.display(), i + 1);
+        let v: Vec<f64> = line.split(',').map(|f| f.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| bad(&e.to_string()))?;
+        if v.len() != 9 || v.iter().any(|x| !x.is_finite()) {
+            return Err(bad("expected 9 finite numbers: t_s,x,y,z,qx,qy,qz,qw,close").into());
+        }
+        if v[0] <= last_t && !out.is_empty() {
+            return Err(bad("times must increase").into());
+        }
+        let q = Quaternion::new(v[7], v[4], v[5], v[6]);
+        if (q.norm() - 1.0).abs() > 1e-3 {
+            return Err(bad("the quaternion is not unit").into());
+        }
+        out.push(Waypoint {
+            pose: Isometry3::from_parts(Translation3::new(v[1], v[2], v[3]), UnitQuaternion::from_quaternion(q)),
+            close: v[8] > 0.5,
+            seconds: v[0] - last_t,
+        });
+        last_t = v[0];
+    }
+    if out.is_empty() {
+        return Err(format!("{}: no targets", path.display()).into());
+    }
+    Ok(out)
 }

@@ -1,0 +1,152 @@
+//! The `[sim]` section.
+//!
+//! ```toml
+//! [sim]
+//! task = "bread_on_plate"     # close_drawer | bread_on_plate | bottle_upright
+//! instance = "train"          # train | novel: the object instance set
+//! split = "train"             # train | held_out: where the objects start
+//! distractors = false
+//! seed = 1                    # episode k starts from seed + k
+//! mode = "lockstep"           # lockstep: one control cycle per command; realtime: wall clock
+//! render_hz = 6.0             # realtime: stereo frames per second
+//! state_rate_hz = 100.0       # realtime: RobotState per second
+//! episode_s = 30.0            # an episode's length; then the next one starts
+//! lockstep_timeout_ms = 2000  # lockstep: advance anyway when no command comes
+//! calibration_path = "target/sim/calibration.json"   # written at start
+//! summary_path = "target/report/sim.json"            # episode summaries, written at exit
+//! ```
+
+use std::path::PathBuf;
+
+use pp_runtime::ServiceSection;
+use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::realtime::RealtimeConfig;
+use serde::Deserialize;
+
+use crate::scene::Instance;
+use crate::tasks::{Split, Task};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    Lockstep,
+    Realtime,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskName {
+    CloseDrawer,
+    BreadOnPlate,
+    BottleUpright,
+}
+
+impl From<TaskName> for Task {
+    fn from(t: TaskName) -> Task {
+        match t {
+            TaskName::CloseDrawer => Task::CloseDrawer,
+            TaskName::BreadOnPlate => Task::BreadOnPlate,
+            TaskName::BottleUpright => Task::BottleUpright,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InstanceName {
+    Train,
+    Novel,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SplitName {
+    Train,
+    HeldOut,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    pub task: TaskName,
+    #[serde(default = "default_instance")]
+    pub instance: InstanceName,
+    #[serde(default = "default_split")]
+    pub split: SplitName,
+    #[serde(default)]
+    pub distractors: bool,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_mode")]
+    pub mode: Mode,
+    #[serde(default = "default_render_hz")]
+    pub render_hz: f64,
+    #[serde(default = "default_state_rate_hz")]
+    pub state_rate_hz: f64,
+    #[serde(default = "default_episode_s")]
+    pub episode_s: f64,
+    #[serde(default = "default_lockstep_timeout_ms")]
+    pub lockstep_timeout_ms: f64,
+    pub calibration_path: Option<PathBuf>,
+    pub summary_path: Option<PathBuf>,
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+fn default_instance() -> InstanceName {
+    InstanceName::Train
+}
+fn default_split() -> SplitName {
+    SplitName::Train
+}
+fn default_mode() -> Mode {
+    Mode::Lockstep
+}
+fn default_render_hz() -> f64 {
+    6.0
+}
+fn default_state_rate_hz() -> f64 {
+    100.0
+}
+fn default_episode_s() -> f64 {
+    30.0
+}
+fn default_lockstep_timeout_ms() -> f64 {
+    2000.0
+}
+
+impl SimConfig {
+    pub fn task(&self) -> Task {
+        self.task.into()
+    }
+
+    pub fn instance(&self) -> Instance {
+        match self.instance {
+            InstanceName::Train => Instance::Train,
+            InstanceName::Novel => Instance::Novel,
+        }
+    }
+
+    pub fn split(&self) -> Split {
+        match self.split {
+            SplitName::Train => Split::Train,
+            SplitName::HeldOut => Split::HeldOut,
+        }
+    }
+}
+
+impl Validate for SimConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        check_range("render_hz", self.render_hz, 0.5, 60.0)?;
+        check_range("state_rate_hz", self.state_rate_hz, 10.0, 1000.0)?;
+        check_range("episode_s", self.episode_s, 1.0, 3600.0)?;
+        check_range("lockstep_timeout_ms", self.lockstep_timeout_ms, 10.0, 60_000.0)?;
+        self.realtime.validate_nested()
+    }
+}
+
+impl ServiceSection for SimConfig {
+    fn realtime(&self) -> &RealtimeConfig {
+        &self.realtime
+    }
+}

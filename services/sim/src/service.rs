@@ -1,0 +1,286 @@
+//! The `sim` service: the world behind iceoryx2, in the pipeline's own layouts.
+//!
+//! - publishes both rendered views on `sim_stereo` (StereoFrame, rendered straight into the
+//!   loaned shared-memory sample) for the camera's `sim` backend;
+//! - publishes the hand's state on `sim_robot_state` (RobotState) for the bridge's `sim` backend;
+//! - takes `sim_command` (TargetCommand layout: `pose`, `gripper_close`, and `seq`, the
+//!   bridge's accepted command it stands for) from that backend.
+//!
+//! Lockstep: the world advances one control cycle (1/6 s of physics) per new command `seq`,
+//! then publishes state and images: deterministic for a seed, whatever the machine's speed. A
+//! command that never comes (a held pipeline) is waited for `lockstep_timeout_ms`, then the
+//! world advances on the last target and counts a stalled cycle.
+//! Real time: physics follows the wall clock in 1 ms steps, state at `state_rate_hz`, images at
+//! `render_hz`; when rendering falls behind, the real-time factor in the summary says so.
+
+use std::time::Duration;
+
+use nalgebra::Isometry3;
+use pp_geometry::{isometry_from_pose, pose_from_isometry};
+use pp_runtime::ipc::attach_tick;
+use pp_runtime::{Result, RuntimeError, ServiceSection, monotonic_ns, run_loop};
+use shared_types::{
+    CycleStamps, NO_CYCLE, RobotMode, RobotState, ServiceCounters, ServiceId, ServiceState,
+    StereoFrame, TargetCommand,
+};
+
+use shared_types::names::Topic;
+
+use crate::cameras::CameraRig;
+use crate::config::{Mode, SimConfig};
+use crate::episode::{CYCLE_HZ, Summary, steps_in_cycle};
+use crate::scene::{Embodiment, SceneSpec};
+use crate::world::World;
+
+fn service_error(what: &str, e: impl std::fmt::Display) -> RuntimeError {
+    RuntimeError::Service(format!("{what}: {e}"))
+}
+
+/// What the service did, for its log line and `summary_path`.
+#[derive(Debug, Default)]
+struct Report {
+    episodes: Vec<Summary>,
+    cycles: u64,
+    stalled_cycles: u64,
+    frames: u64,
+    render_ns: Vec<u64>,
+    wall_start_ns: u64,
+    sim_s: f64,
+}
+
+pub fn run() -> Result<()> {
+    let (ctx, cfg) = pp_runtime::start::<SimConfig>(ServiceId::Sim)?;
+    let spec = SceneSpec {
+        task: cfg.task(),
+        instance: cfg.instance(),
+        distractors: cfg.distractors,
+        embodiment: Embodiment::Robot,
+        markers: false,
+    };
+    let rig = CameraRig::stereo();
+    if let Some(path) = &cfg.calibration_path {
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| service_error(&dir.display().to_string(), e))?;
+        }
+        rig.calibration().save(path).map_err(|e| service_error("calibration", e))?;
+    }
+    let mut world = World::new(spec, rig).map_err(|e| service_error("scene", e))?;
+    let mut episode = 0u64;
+    let placement = world.reset(cfg.seed, cfg.split());
+    // Render once before READY: the EGL context and the texture upload happen here, not in
+    // the first cycle.
+    let mut scratch = vec![0u8; shared_types::method::IMAGE_WIDTH * shared_types::method::IMAGE_HEIGHT * 3];
+    world.render(0, &mut scratch).map_err(|e| service_error("render", e))?;
+    drop(scratch);
+
+    let images = ctx.ipc.publisher_as::<StereoFrame>(Topic::SimStereo)?;
+    let states = ctx.ipc.publisher_as::<RobotState>(Topic::SimRobotState)?;
+    let commands = ctx.ipc.subscriber_as::<TargetCommand>(Topic::SimCommand)?;
+    let mut beat = ctx.heartbeat()?;
+    let waitset = ctx.ipc.waitset()?;
+    let on_command = commands.attach_to(&waitset)?;
+    let tick_period = match cfg.mode {
+        Mode::Realtime => Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
+        Mode::Lockstep => Duration::from_millis(20),
+    };
+    let tick = attach_tick(&waitset, tick_period, "step")?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
+    ctx.ready(cfg.realtime(), &beat);
+    tracing::info!(task = spec.task.name(), mode = ?cfg.mode, seed = cfg.seed, ?placement, "simulating");
+
+    let mut report = Report { wall_start_ns: monotonic_ns(), ..Report::default() };
+    report.render_ns.reserve(1 << 16);
+    let mut counters = ServiceCounters::default();
+    let mut state_seq = 0u64;
+    let mut frame_seq = 0u64;
+    let mut applied_seq = 0u64;
+    let mut pending: Option<TargetCommand> = None;
+    let mut stamps = CycleStamps::default();
+    let mut last_advance_ns = monotonic_ns();
+    let mut next_render_ns = last_advance_ns;
+    let mut cycle = 0u64;
+    let mut rt_steps = 0u64;
+    let timeout_ns = (cfg.lockstep_timeout_ms * 1e6) as u64;
+    let render_period_ns = (1e9 / cfg.render_hz) as u64;
+
+    let mut publish_state = |world: &World, seq: u64, stamps: &CycleStamps| -> Result<()> {
+        state_seq += 1;
+        states.publish(&RobotState {
+            seq: state_seq,
+            t_ns: monotonic_ns(),
+            ee_pose: pose_from_isometry(&world.ee_pose()),
+            q_rad: [0.0; 7],
+            dq_rad_s: [0.0; 7],
+            gripper_width_m: world.gripper_width(),
+            gripper_grasped: world.grasped() as u32,
+            mode: RobotMode::Moving as u32,
+            error_flags: 0,
+            last_command_seq: seq,
+            last_command_stamps: *stamps,
+        })
+    };
+    let mut publish_images = |world: &mut World, report: &mut Report| -> Result<()> {
+        let mut failed = None;
+        let t0 = monotonic_ns();
+        images.publish_in_place(|frame| {
+            for view in 0..2 {
+                if let Err(e) = world.render(view, &mut frame.images[view]) {
+                    failed = Some(e);
+                    return false;
+                }
+            }
+            frame_seq += 1;
+            frame.header.frame_seq = frame_seq;
+            frame.header.cycle_id = NO_CYCLE;
+            frame.header.stamps = CycleStamps { t_capture_ns: [t0; 2], t_camera_publish_ns: monotonic_ns(), ..CycleStamps::default() };
+            frame.header.view_flags = [0; 2];
+            frame.header.width = shared_types::method::IMAGE_WIDTH as u32;
+            frame.header.height = shared_types::method::IMAGE_HEIGHT as u32;
+            true
+        })?;
+        if let Some(e) = failed {
+            return Err(service_error("render", e));
+        }
+        report.frames += 1;
+        if report.render_ns.len() < report.render_ns.capacity() {
+            report.render_ns.push(monotonic_ns() - t0);
+        }
+        Ok(())
+    };
+
+    // Lockstep: the first images and state, so that the pipeline has something to act on.
+    if cfg.mode == Mode::Lockstep {
+        publish_state(&world, 0, &stamps)?;
+        publish_images(&mut world, &mut report)?;
+    }
+    run_loop(&waitset, |id| {
+        let now = monotonic_ns();
+        if id.has_event_from(&on_command) {
+            commands.drain(|c| {
+                if c.seq > applied_seq || pending.is_some_and(|p| c.seq > p.seq) {
+                    pending = Some(*c);
+                }
+            })?;
+        }
+        match cfg.mode {
+            Mode::Lockstep => {
+                let fresh = pending.take().filter(|c| c.seq > applied_seq);
+                let stalled = fresh.is_none() && now.saturating_sub(last_advance_ns) > timeout_ns;
+                if let Some(c) = fresh {
+                    apply(&mut world, &c);
+                    applied_seq = c.seq;
+                    stamps = c.stamps;
+                    counters.handled += 1;
+                }
+                if fresh.is_some() || stalled {
+                    report.stalled_cycles += stalled as u64;
+                    world.step(steps_in_cycle(cycle));
+                    cycle += 1;
+                    report.cycles += 1;
+                    publish_state(&world, applied_seq, &stamps)?;
+                    publish_images(&mut world, &mut report)?;
+                    last_advance_ns = monotonic_ns();
+                }
+            }
+            Mode::Realtime => {
+                if let Some(c) = pending.take() {
+                    apply(&mut world, &c);
+                    applied_seq = c.seq;
+                    stamps = c.stamps;
+                    counters.handled += 1;
+                }
+                if id.has_event_from(&tick) {
+                    // Catch up with the wall clock, at most 0.1 s per wake-up (a slow render
+                    // shows as a real-time factor below 1, not as a burst of physics).
+                    let due = (now - report.wall_start_ns) / 1_000_000;
+                    let steps = due.saturating_sub(rt_steps).min(100) as u32;
+                    world.step(steps);
+                    rt_steps += u64::from(steps);
+                    publish_state(&world, applied_seq, &stamps)?;
+                    if now >= next_render_ns {
+                        publish_images(&mut world, &mut report)?;
+                        next_render_ns = now + render_period_ns;
+                    }
+                }
+            }
+        }
+        if world.episode().time_s >= cfg.episode_s {
+            let s = Summary::of(&world, cycle);
+            tracing::info!(episode, success = s.success, measure = s.measure, collisions = s.collisions, "episode over");
+            report.sim_s += s.time_s;
+            report.episodes.push(s);
+            episode += 1;
+            let placement = world.reset(cfg.seed + episode, cfg.split());
+            cycle = 0;
+            tracing::info!(episode, ?placement, "next episode");
+        }
+        if id.has_event_from(&beat_tick) {
+            beat.send(ServiceState::Running, applied_seq, &counters, 0)?;
+        }
+        Ok(())
+    })?;
+    beat.stopping();
+    let last = Summary::of(&world, cycle);
+    report.sim_s += last.time_s;
+    report.episodes.push(last);
+    finish(&cfg, &report)
+}
+
+/// The hand follows the command's pose; the gripper its close flag.
+fn apply(world: &mut World, c: &TargetCommand) {
+    if c.pose.is_finite() {
+        let target: Isometry3<f64> = isometry_from_pose(&c.pose);
+        world.command(target, c.gripper_close != 0);
+    }
+}
+
+fn percentile(sorted: &[u64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize] as f64 * 1e-6
+}
+
+fn finish(cfg: &SimConfig, report: &Report) -> Result<()> {
+    let wall_s = (monotonic_ns() - report.wall_start_ns) as f64 * 1e-9;
+    let mut render = report.render_ns.clone();
+    render.sort_unstable();
+    let (p50, p99) = (percentile(&render, 0.5), percentile(&render, 0.99));
+    let successes = report.episodes.iter().filter(|e| e.success).count();
+    tracing::info!(
+        episodes = report.episodes.len(),
+        successes,
+        cycles = report.cycles,
+        stalled_cycles = report.stalled_cycles,
+        frames = report.frames,
+        stereo_render_p50_ms = p50,
+        stereo_render_p99_ms = p99,
+        real_time_factor = report.sim_s / wall_s,
+        "simulation over"
+    );
+    let Some(path) = &cfg.summary_path else { return Ok(()) };
+    let episodes: Vec<_> = report
+        .episodes
+        .iter()
+        .map(|e| {
+            serde_json::json!({
+                "task": e.task.name(), "seed": e.seed, "success": e.success, "measure": e.measure,
+                "time_s": e.time_s, "cycles": e.cycles, "collisions": e.collisions,
+                "grasp_assists": e.grasp_assists,
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "mode": format!("{:?}", cfg.mode).to_lowercase(),
+        "cycles_per_s": CYCLE_HZ,
+        "cycles": report.cycles, "stalled_cycles": report.stalled_cycles, "frames": report.frames,
+        "stereo_render_ms": {"p50": p50, "p99": p99},
+        "sim_s": report.sim_s, "wall_s": wall_s,
+        "episodes": episodes,
+    });
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| service_error(&dir.display().to_string(), e))?;
+    }
+    std::fs::write(path, serde_json::to_string_pretty(&json).expect("serialises"))
+        .map_err(|e| service_error(&path.display().to_string(), e))
+}
