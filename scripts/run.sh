@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job: set-up (idempotent), a release build, then every service of the runtime on the
-# skeleton deployment for 20 s (or the seconds given), ending with the report.
+# MuJoCo simulator (deploy/config/sim.toml, lockstep) for 20 s (or the seconds given), ending
+# with the launcher's report and the simulator's episode summary.
 #
 #   scripts/run.sh [SECONDS]
 set -euo pipefail
@@ -9,7 +10,18 @@ bash scripts/setup.sh
 source scripts/env.sh
 cargo build --release --workspace --bins
 mkdir -p target/report
-exec ./target/release/pointpolicy run \
-  --config deploy/config/skeleton.toml \
+./target/release/pointpolicy run \
+  --config deploy/config/sim.toml \
   --duration "${1:-20}" \
-  --report-json target/report/skeleton.json
+  --report-json target/report/sim-pipeline.json
+python3 - target/report/sim.json <<'PY'
+import json, sys
+s = json.load(open(sys.argv[1]))
+print(f"== simulator ({s['mode']}) ==")
+print(f"cycles {s['cycles']} (stalled {s['stalled_cycles']}), frames {s['frames']}, "
+      f"stereo render p50 {s['stereo_render_ms']['p50']:.1f} ms p99 {s['stereo_render_ms']['p99']:.1f} ms, "
+      f"sim {s['sim_s']:.1f} s in {s['wall_s']:.1f} s wall, hand travel {s['hand_travel_m']:.2f} m")
+for e in s["episodes"]:
+    print(f"episode {e['task']} seed {e['seed']}: success {e['success']} measure {e['measure']:.3f} "
+          f"time {e['time_s']:.1f} s collisions {e['collisions']}")
+PY

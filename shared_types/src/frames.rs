@@ -253,6 +253,8 @@ pub mod command_flags {
     pub const REJECTED_STALE: u32 = 1 << 10;
     pub const REJECTED_OUT_OF_ORDER: u32 = 1 << 11;
     pub const REJECTED_NOT_RUNNING: u32 = 1 << 12;
+    /// On the simulator's command topic only: stop where the hand is (the bridge holds or stops).
+    pub const SIM_HOLD_HERE: u32 = 1 << 16;
 }
 
 #[repr(C)]

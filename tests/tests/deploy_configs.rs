@@ -25,6 +25,14 @@ fn check(file: &str) {
 }
 
 #[test]
+fn simulator_deployment_is_valid_for_every_service() {
+    check("sim.toml");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/config/sim.toml");
+    let f = ConfigFile::read(&path).unwrap_or_else(|e| panic!("{e}"));
+    ok(f.section::<pp_sim::config::SimConfig>("sim"));
+}
+
+#[test]
 fn skeleton_deployment_is_valid_for_every_service() {
     check("skeleton.toml");
 }

@@ -10,6 +10,8 @@ use serde::Deserialize;
 pub enum Backend {
     /// Synthetic test pattern (no device).
     Pattern,
+    /// The simulator's rendered views (`pp-sim`); set `fps` to the simulator's `render_hz`.
+    Sim,
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -1,9 +1,10 @@
 //! The camera service: captures two views, pairs them into one [`StereoFrame`] written straight
 //! into shared memory, and marks every k-th frame as the start of a control cycle (DESIGN 4).
 //!
-//! Backends sit behind [`CameraBackend`]; today the `pattern` backend (a synthetic test pattern,
-//! like V4L2's vivid driver) feeds the pipeline; `v4l2`, `file` and `sim` come with the
-//! perception issue.
+//! Device backends sit behind [`CameraBackend`]; today the `pattern` backend (a synthetic test
+//! pattern, like V4L2's vivid driver); `v4l2` and `file` come with the perception issue. The
+//! `sim` backend is event-driven instead: each frame the simulator publishes becomes one
+//! StereoFrame ([`copy_sim_frame`]).
 
 pub mod backend;
 pub mod config;
@@ -15,6 +16,22 @@ pub use config::CameraConfig;
 pub use cycle::CycleMarker;
 
 use shared_types::StereoFrame;
+
+/// Fills `frame` from a simulator frame `src`: both views (one copy each, from one shared-memory
+/// sample into another), their capture stamps and flags, the cycle mark. Allocation-free.
+pub fn copy_sim_frame(src: &StereoFrame, marker: &mut CycleMarker, frame_seq: u64, frame: &mut StereoFrame) {
+    frame.images.copy_from_slice(&src.images);
+    frame.header.stamps = shared_types::CycleStamps {
+        t_capture_ns: src.header.stamps.t_capture_ns,
+        t_camera_publish_ns: pp_runtime::monotonic_ns(),
+        ..shared_types::CycleStamps::default()
+    };
+    frame.header.frame_seq = frame_seq;
+    frame.header.cycle_id = marker.mark(frame_seq);
+    frame.header.view_flags = src.header.view_flags;
+    frame.header.width = src.header.width;
+    frame.header.height = src.header.height;
+}
 
 /// Fills `frame` from `backend`: both views and the header. Allocation-free.
 pub fn capture_into(

@@ -4,9 +4,10 @@ use std::time::Duration;
 
 use pp_camera::config::Backend;
 use pp_camera::pattern::TestPattern;
-use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into};
+use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into, copy_sim_frame};
 use pp_runtime::ipc::attach_tick;
-use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
+use pp_runtime::{Result, ServiceContext, ServiceSection, exit_on_error, run_loop};
+use shared_types::names::Topic;
 use shared_types::{ServiceCounters, ServiceId, ServiceState, StereoFrame};
 
 fn main() {
@@ -15,9 +16,15 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<CameraConfig>(ServiceId::Camera)?;
-    let mut backend: Box<dyn CameraBackend> = match cfg.backend {
+    let backend: Box<dyn CameraBackend> = match cfg.backend {
         Backend::Pattern => Box::new(TestPattern::new()),
+        Backend::Sim => return run_sim(ctx, cfg),
     };
+    run_device(ctx, cfg, backend)
+}
+
+/// A device backend, captured on the frame-rate tick.
+fn run_device(ctx: ServiceContext, cfg: CameraConfig, mut backend: Box<dyn CameraBackend>) -> Result<()> {
     let out = ctx.ipc.publisher::<StereoFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let mut marker = CycleMarker::new(cfg.fps, ctx.deployment.control_rate_hz);
@@ -67,6 +74,44 @@ fn run() -> Result<()> {
         }
         if id.has_event_from(&beat_tick) {
             beat.send(state, last_cycle, &counters, 0)?;
+        }
+        Ok(())
+    })?;
+    beat.stopping();
+    Ok(())
+}
+
+/// The simulator's frames, one StereoFrame each, as they arrive.
+fn run_sim(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
+    let input = ctx.ipc.subscriber_as::<StereoFrame>(Topic::SimStereo)?;
+    let out = ctx.ipc.publisher::<StereoFrame>()?;
+    let mut beat = ctx.heartbeat()?;
+    let mut marker = CycleMarker::new(cfg.fps, ctx.deployment.control_rate_hz);
+    let waitset = ctx.ipc.waitset()?;
+    let on_frame = input.attach_to(&waitset)?;
+    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
+    ctx.ready(cfg.realtime(), &beat);
+    tracing::info!(backend = "sim", frames_per_cycle = marker.frames_per_cycle(), "capturing");
+    let mut counters = ServiceCounters::default();
+    let mut frame_seq = 0u64;
+    let mut last_cycle = shared_types::NO_CYCLE;
+    run_loop(&waitset, |id| {
+        if id.has_event_from(&on_frame) {
+            input.try_drain(|src| {
+                out.publish_in_place(|frame| {
+                    copy_sim_frame(src, &mut marker, frame_seq, frame);
+                    if frame.header.cycle_id != shared_types::NO_CYCLE {
+                        last_cycle = frame.header.cycle_id;
+                    }
+                    true
+                })?;
+                frame_seq += 1;
+                counters.handled += 1;
+                Ok(())
+            })?;
+        }
+        if id.has_event_from(&beat_tick) {
+            beat.send(ServiceState::Running, last_cycle, &counters, 0)?;
         }
         Ok(())
     })?;

@@ -10,6 +10,8 @@ use serde::Deserialize;
 pub enum Backend {
     Loopback,
     Fci,
+    /// The simulator's hand (`pp-sim`), over the deployment's `sim_*` topics.
+    Sim,
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -13,6 +13,7 @@ pub mod config;
 pub mod fci;
 pub mod hand;
 pub mod loopback;
+pub mod sim;
 
 pub use bridge::Bridge;
 pub use config::BridgeConfig;

@@ -7,6 +7,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use pp_franka_bridge::config::Backend;
 use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
+use pp_franka_bridge::sim::SimArm;
 use pp_franka_bridge::{Bridge, BridgeConfig, Motion, RobotBackend};
 use pp_geometry::pose_from_isometry;
 use pp_runtime::ipc::attach_tick;
@@ -33,6 +34,7 @@ fn run() -> Result<()> {
             cfg.max_speed_m_s,
             cfg.max_rate_rad_s,
         )),
+        Backend::Sim => Box::new(SimArm::new(&ctx.ipc, home)?),
         Backend::Fci => {
             let fci = cfg.fci.as_ref().expect("validated: fci section present");
             tracing::warn!(host = %fci.host, "connecting to the arm: it holds its pose, then follows accepted targets");

@@ -11,7 +11,7 @@
 //! render_hz = 6.0             # realtime: stereo frames per second
 //! state_rate_hz = 100.0       # realtime: RobotState per second
 //! episode_s = 30.0            # an episode's length; then the next one starts
-//! lockstep_timeout_ms = 2000  # lockstep: advance anyway when no command comes
+//! lockstep_timeout_ms = 300   # lockstep: advance anyway when no command comes (counted)
 //! calibration_path = "target/sim/calibration.json"   # written at start
 //! summary_path = "target/report/sim.json"            # episode summaries, written at exit
 //! ```
@@ -111,8 +111,10 @@ fn default_state_rate_hz() -> f64 {
 fn default_episode_s() -> f64 {
     30.0
 }
+/// Two control periods: a pipeline in Run answers a frame within milliseconds; one that holds
+/// (no new command) still sees the world go on, at about the control rate.
 fn default_lockstep_timeout_ms() -> f64 {
-    2000.0
+    300.0
 }
 
 impl SimConfig {

@@ -120,7 +120,15 @@ enum Tool {
 fn main() {
     let cli = Cli::parse();
     match cli.tool {
-        None if cli.config.is_some() => pp_runtime::exit_on_error(ServiceId::Sim, pp_sim::service::run),
+        None if cli.config.is_some() => {
+            // Mesa's software renderer takes every core by default; the service leaves the
+            // others to the pipeline it serves (override with LP_NUM_THREADS).
+            if std::env::var_os("LP_NUM_THREADS").is_none() {
+                // SAFETY: no other thread exists yet.
+                unsafe { std::env::set_var("LP_NUM_THREADS", "1") };
+            }
+            pp_runtime::exit_on_error(ServiceId::Sim, pp_sim::service::run)
+        }
         None => {
             eprintln!("error: pp-sim: give --config <file> (the service) or a tool (see --help)");
             std::process::exit(2)

@@ -94,7 +94,7 @@ pub fn scene_xml(spec: &SceneSpec, rig: &CameraRig) -> String {
   <option timestep="{TIMESTEP_S}" cone="elliptic" impratio="10" integrator="implicitfast"/>
   <visual>
     <global offwidth="{w}" offheight="{h}"/>
-    <quality shadowsize="2048"/>
+    <quality shadowsize="1024"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.4 0.4 0.4" specular="0.05 0.05 0.05"/>
   </visual>
   <default>

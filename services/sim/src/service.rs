@@ -8,8 +8,9 @@
 //!
 //! Lockstep: the world advances one control cycle (1/6 s of physics) per new command `seq`,
 //! then publishes state and images: deterministic for a seed, whatever the machine's speed. A
-//! command that never comes (a held pipeline) is waited for `lockstep_timeout_ms`, then the
-//! world advances on the last target and counts a stalled cycle.
+//! command that does not come (a pipeline that holds, or one still starting) is waited for
+//! `lockstep_timeout_ms`, then the world advances on the last target and counts a stalled
+//! cycle: the run is deterministic when no cycle stalled, and the summary says how many did.
 //! Real time: physics follows the wall clock in 1 ms steps, state at `state_rate_hz`, images at
 //! `render_hz`; when rendering falls behind, the real-time factor in the summary says so.
 
@@ -20,7 +21,7 @@ use pp_geometry::{isometry_from_pose, pose_from_isometry};
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, monotonic_ns, run_loop};
 use shared_types::{
-    CycleStamps, NO_CYCLE, RobotMode, RobotState, ServiceCounters, ServiceId, ServiceState,
+    CycleStamps, NO_CYCLE, RobotMode, command_flags, RobotState, ServiceCounters, ServiceId, ServiceState,
     StereoFrame, TargetCommand,
 };
 
@@ -46,6 +47,8 @@ struct Report {
     render_ns: Vec<u64>,
     wall_start_ns: u64,
     sim_s: f64,
+    /// Path length of the hand over the run (m): commands reached it.
+    hand_travel_m: f64,
 }
 
 pub fn run() -> Result<()> {
@@ -103,8 +106,13 @@ pub fn run() -> Result<()> {
     let timeout_ns = (cfg.lockstep_timeout_ms * 1e6) as u64;
     let render_period_ns = (1e9 / cfg.render_hz) as u64;
 
+    let mut last_position = world.ee_pose().translation.vector;
+    let mut travel = 0.0f64;
     let mut publish_state = |world: &World, seq: u64, stamps: &CycleStamps| -> Result<()> {
         state_seq += 1;
+        let p = world.ee_pose().translation.vector;
+        travel += (p - last_position).norm();
+        last_position = p;
         states.publish(&RobotState {
             seq: state_seq,
             t_ns: monotonic_ns(),
@@ -156,11 +164,20 @@ pub fn run() -> Result<()> {
     run_loop(&waitset, |id| {
         let now = monotonic_ns();
         if id.has_event_from(&on_command) {
+            let mut hold = None;
+            // Oldest first: the newest command wins; a hold applies at once and never advances.
             commands.drain(|c| {
-                if c.seq > applied_seq || pending.is_some_and(|p| c.seq > p.seq) {
+                if c.flags & command_flags::SIM_HOLD_HERE != 0 {
+                    hold = Some(c.gripper_close != 0);
+                } else if c.seq > applied_seq {
                     pending = Some(*c);
                 }
             })?;
+            if let Some(close) = hold {
+                let here = world.ee_pose();
+                world.command(here, close);
+                pending = None;
+            }
         }
         match cfg.mode {
             Mode::Lockstep => {
@@ -220,6 +237,8 @@ pub fn run() -> Result<()> {
         Ok(())
     })?;
     beat.stopping();
+    drop(publish_state);
+    report.hand_travel_m = travel;
     let last = Summary::of(&world, cycle);
     report.sim_s += last.time_s;
     report.episodes.push(last);
@@ -256,6 +275,7 @@ fn finish(cfg: &SimConfig, report: &Report) -> Result<()> {
         stereo_render_p50_ms = p50,
         stereo_render_p99_ms = p99,
         real_time_factor = report.sim_s / wall_s,
+        hand_travel_m = report.hand_travel_m,
         "simulation over"
     );
     let Some(path) = &cfg.summary_path else { return Ok(()) };
@@ -275,7 +295,7 @@ fn finish(cfg: &SimConfig, report: &Report) -> Result<()> {
         "cycles_per_s": CYCLE_HZ,
         "cycles": report.cycles, "stalled_cycles": report.stalled_cycles, "frames": report.frames,
         "stereo_render_ms": {"p50": p50, "p99": p99},
-        "sim_s": report.sim_s, "wall_s": wall_s,
+        "sim_s": report.sim_s, "wall_s": wall_s, "hand_travel_m": report.hand_travel_m,
         "episodes": episodes,
     });
     if let Some(dir) = path.parent() {
