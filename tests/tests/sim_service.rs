@@ -1,0 +1,160 @@
+//! The `sim` service on its own, driven over its iceoryx2 topics like the camera's and the
+//! bridge's `sim` backends drive it: lockstep advances once per new command (and after the
+//! timeout without one), real time follows the wall clock.
+
+mod common;
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bin, signal, wait_with_deadline};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use pp_geometry::{isometry_from_pose, pose_from_isometry};
+use pp_runtime::ipc::{FramePublisher, FrameSubscriber, Ipc};
+use pp_runtime::testing::TestDeployment;
+use shared_types::names::Topic;
+use shared_types::{CycleStamps, RobotState, StereoFrame, TargetCommand};
+
+fn start(config: &std::path::Path) -> Child {
+    Command::new(bin("pp-sim"))
+        .arg("--config")
+        .arg(config)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start pp-sim")
+}
+
+fn home() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Vector3::new(0.45, 0.0, 0.30).into(),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+    )
+}
+
+fn command(seq: u64, target: &Isometry3<f64>) -> TargetCommand {
+    TargetCommand {
+        seq,
+        cycle_id: seq,
+        stamps: CycleStamps::default(),
+        pose: pose_from_isometry(target),
+        gripper_close: 0,
+        flags: 0,
+    }
+}
+
+struct Probe {
+    frames: FrameSubscriber<StereoFrame>,
+    states: FrameSubscriber<RobotState>,
+    commands: FramePublisher<TargetCommand>,
+}
+
+impl Probe {
+    /// New frames (their sequence numbers) and the newest state, over `window`.
+    fn watch(&self, window: Duration) -> (Vec<u64>, usize, Option<RobotState>) {
+        let end = Instant::now() + window;
+        let (mut frames, mut states, mut last) = (Vec::new(), 0, None);
+        while Instant::now() < end {
+            self.frames.drain(|f| frames.push(f.header.frame_seq)).unwrap();
+            self.states
+                .drain(|s| {
+                    states += 1;
+                    last = Some(*s);
+                })
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        (frames, states, last)
+    }
+
+    /// Waits up to `timeout` for the first frame; returns how long it took.
+    fn first_frame(&self, timeout: Duration) -> Option<Duration> {
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            let mut got = false;
+            self.frames.drain(|_| got = true).unwrap();
+            if got {
+                return Some(t0.elapsed());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        None
+    }
+}
+
+fn stop(mut child: Child) {
+    signal(&child, libc::SIGTERM);
+    let status = wait_with_deadline(&mut child, Duration::from_secs(10));
+    assert_eq!(status.code(), Some(0), "pp-sim stops cleanly on SIGTERM");
+}
+
+#[test]
+fn lockstep_advances_once_per_new_command_and_after_the_timeout() {
+    let t = TestDeployment::new("simlock");
+    let config = t.write_config("[sim]\ntask = \"bread_on_plate\"\nmode = \"lockstep\"\nlockstep_timeout_ms = 1500\n");
+    {
+        let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
+        let p = Probe {
+            frames: ipc.subscriber_as(Topic::SimStereo).unwrap(),
+            states: ipc.subscriber_as(Topic::SimRobotState).unwrap(),
+            commands: ipc.publisher_as(Topic::SimCommand).unwrap(),
+        };
+        let child = start(&config);
+        // The first advance without a command comes after the timeout (the service's opening
+        // frame may go out before this probe's subscriber exists).
+        let waited = p.first_frame(Duration::from_secs(20)).expect("a frame after the timeout");
+        let (_, _, state) = p.watch(Duration::from_millis(300));
+        let start_y = state.map_or(0.0, |s| s.ee_pose.position_m[1]);
+
+        let target = Isometry3::from_parts((home().translation.vector + Vector3::new(0.0, 0.1, 0.0)).into(), home().rotation);
+        p.commands.publish(&command(1, &target)).unwrap();
+        let t0 = Instant::now();
+        let (frames, _, state) = p.watch(Duration::from_millis(1000));
+        assert_eq!(frames.len(), 1, "one cycle per command (first frame after {waited:?})");
+        let s = state.expect("a state with the frame");
+        assert_eq!(s.last_command_seq, 1);
+        let moved = s.ee_pose.position_m[1] - start_y;
+        assert!(moved > 0.01 && moved < 0.1, "one cycle moves the hand part of the way: {moved} m");
+        assert!(t0.elapsed() < Duration::from_millis(1400));
+
+        // The same command again: no new cycle before the timeout.
+        p.commands.publish(&command(1, &target)).unwrap();
+        let (frames, _, _) = p.watch(Duration::from_millis(700));
+        assert!(frames.is_empty(), "a repeated command does not advance the world");
+
+        // Without a command, the world advances after the timeout, on the last target.
+        let (frames, _, state) = p.watch(Duration::from_millis(2500));
+        assert!(!frames.is_empty(), "the timeout advances the world");
+        let s = state.unwrap();
+        assert!(isometry_from_pose(&s.ee_pose).translation.y > start_y + moved);
+        stop(child);
+    }
+    assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn real_time_follows_the_wall_clock() {
+    let t = TestDeployment::new("simrt");
+    let config = t.write_config("[sim]\ntask = \"close_drawer\"\nmode = \"realtime\"\nrender_hz = 4.0\nstate_rate_hz = 100.0\n");
+    {
+        let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
+        let p = Probe {
+            frames: ipc.subscriber_as(Topic::SimStereo).unwrap(),
+            states: ipc.subscriber_as(Topic::SimRobotState).unwrap(),
+            commands: ipc.publisher_as(Topic::SimCommand).unwrap(),
+        };
+        let child = start(&config);
+        p.first_frame(Duration::from_secs(20)).expect("frames in real time");
+        let target = Isometry3::from_parts((home().translation.vector + Vector3::new(0.05, 0.0, -0.1)).into(), home().rotation);
+        p.commands.publish(&command(1, &target)).unwrap();
+        let (frames, states, state) = p.watch(Duration::from_secs(3));
+        assert!(frames.len() >= 6, "about 4 frames a second: {}", frames.len());
+        assert!(frames.windows(2).all(|w| w[1] > w[0]));
+        assert!(states >= 100, "state at about 100 Hz: {states} in 3 s");
+        let s = state.unwrap();
+        let err = (isometry_from_pose(&s.ee_pose).translation.vector - target.translation.vector).norm();
+        assert!(err < 0.01, "the hand reaches the target in real time: {err} m off");
+        stop(child);
+    }
+    assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
+}
