@@ -9,4 +9,6 @@ _pp_mj="$(ls -d "$_pp_root"/.deps/mujoco-*/lib 2>/dev/null | head -1)"
 export MUJOCO_DYNAMIC_LINK_DIR="$_pp_mj"
 case ":${LD_LIBRARY_PATH:-}:" in *":$_pp_mj:"*) ;; *) export LD_LIBRARY_PATH="$_pp_mj${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}" ;; esac
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
+# MuJoCo's own Python bindings, same version: the simulator benchmark's peer.
+export MUJOCO_PYTHON="$(ls -d "$_pp_root"/.deps/mujoco-*/venv/bin/python 2>/dev/null | head -1)"
 unset _pp_root _pp_mj

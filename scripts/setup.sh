@@ -85,6 +85,12 @@ PY
   ln -sf "$(basename "$so")" "$mj_dir/lib/libmujoco.so"
   rm -rf "$tmp"
 fi
+# The same MuJoCo's Python bindings: sim-bench's peer (mujoco.Renderer on the same scene).
+if [ ! -x "$mj_dir/venv/bin/python" ] || ! "$mj_dir/venv/bin/python" -c "import mujoco" 2>/dev/null; then
+  echo "setup: installing the mujoco $MUJOCO_VERSION Python package (benchmark peer)"
+  python3 -m venv "$mj_dir/venv"
+  "$mj_dir/venv/bin/pip" install --quiet "mujoco==$MUJOCO_VERSION"
+fi
 
 # franka-sim: a MuJoCo server speaking the FCI protocol on loopback, the bridge's test peer.
 # Its FR3 model comes from the franky-sim wheel; the MJCF's meshdir is pointed at the wheel's

@@ -239,9 +239,11 @@ pub fn run() -> Result<()> {
     beat.stopping();
     drop(publish_state);
     report.hand_travel_m = travel;
-    let last = Summary::of(&world, cycle);
-    report.sim_s += last.time_s;
-    report.episodes.push(last);
+    if cycle > 0 || report.episodes.is_empty() {
+        let last = Summary::of(&world, cycle);
+        report.sim_s += last.time_s;
+        report.episodes.push(last);
+    }
     finish(&cfg, &report)
 }
 

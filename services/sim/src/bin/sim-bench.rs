@@ -4,11 +4,11 @@
 //! - lockstep cycle: one control cycle of physics (1/6 s at 1 ms steps, the hand following a
 //!   moving target) plus the stereo render, i.e. what the `sim` service does per command;
 //! - physics cycle: the same without rendering;
-//! - peer: MuJoCo's own Python renderer (`mujoco.Renderer`, the reference stack's way) on the
-//!   same scene file, in the same run, when a Python with `mujoco` is given (`--python`;
-//!   scripts/env.sh's franka-sim venv has one).
+//! - peer: MuJoCo's own Python renderer (`mujoco.Renderer`, the reference stack's way) of the
+//!   same MuJoCo version on the same scene file, in the same run (`--python`, by default
+//!   `$MUJOCO_PYTHON`, the venv scripts/setup.sh makes).
 //!
-//!   sim-bench [--renders 40] [--cycles 40] [--python .deps/franka-sim/bin/python]
+//!   sim-bench [--renders 40] [--cycles 40] [--python PATH]
 
 use std::process::Command;
 use std::time::Instant;
@@ -51,7 +51,7 @@ for _ in range(int(sys.argv[2])):
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let renders: usize = arg("--renders", 40);
     let cycles: u64 = arg("--cycles", 40);
-    let python: String = arg("--python", String::new());
+    let python: String = arg("--python", std::env::var("MUJOCO_PYTHON").unwrap_or_default());
     let spec = SceneSpec::new(Task::BreadOnPlate);
     let rig = CameraRig::stereo();
     let mut world = World::new(spec, rig.clone())?;
