@@ -12,4 +12,5 @@ pub mod scene;
 pub mod script;
 pub mod service;
 pub mod tasks;
+pub mod textures;
 pub mod world;

@@ -83,6 +83,14 @@ pub const MARKERS: [(&str, [f64; 3]); 6] = [
 ];
 pub const MARKER_RADIUS_M: f64 = 0.006;
 
+/// The texture files the MJCF of `spec` names, generated (PNG bytes by file name). A model
+/// loads them from memory (World) or from files beside the XML (sim-bench's peer).
+pub fn scene_assets(spec: &SceneSpec) -> Vec<(String, Vec<u8>)> {
+    let mut files = vec![("table.png".to_owned(), crate::textures::noise_png(11, [0.62, 0.48, 0.33], 0.3))];
+    files.extend(crate::tasks::texture_files(spec.task, spec.instance));
+    files
+}
+
 /// The MJCF of `spec` seen by `rig`.
 pub fn scene_xml(spec: &SceneSpec, rig: &CameraRig) -> String {
     let mut x = String::with_capacity(16 * 1024);
@@ -105,8 +113,8 @@ pub fn scene_xml(spec: &SceneSpec, rig: &CameraRig) -> String {
   <asset>
     <texture name="floor" type="2d" builtin="checker" rgb1="0.32 0.33 0.35" rgb2="0.26 0.27 0.29" width="256" height="256" mark="random" random="0.04" markrgb="0.5 0.5 0.5"/>
     <material name="floor" texture="floor" texrepeat="6 6"/>
-    <texture name="wood" type="2d" builtin="gradient" rgb1="0.62 0.48 0.33" rgb2="0.50 0.37 0.24" width="128" height="128" mark="random" random="0.08" markrgb="0.30 0.20 0.12"/>
-    <material name="table" texture="wood" texrepeat="5 5" specular="0.1"/>
+    <texture name="wood" type="2d" file="table.png"/>
+    <material name="table" texture="wood" texrepeat="3 3" specular="0.1"/>
     <material name="metal" rgba="0.55 0.56 0.58 1" specular="0.5" shininess="0.6"/>
     <material name="white" rgba="0.92 0.92 0.90 1" specular="0.2"/>
     <material name="dark" rgba="0.12 0.12 0.13 1"/>
@@ -115,7 +123,9 @@ pub fn scene_xml(spec: &SceneSpec, rig: &CameraRig) -> String {
     <material name="skin" rgba="0.87 0.68 0.56 1" specular="0.05"/>
 {assets}  </asset>
   <worldbody>
-    <light name="key" pos="0.9 0.6 1.6" dir="-0.4 -0.3 -1" diffuse="0.55 0.55 0.55" castshadow="true"/>
+    <!-- No cast shadows: a hand's moving shadow on a textured object breaks the brightness
+         constancy point trackers rely on, a lab's diffuse lighting mostly does not. -->
+    <light name="key" pos="0.9 0.6 1.6" dir="-0.4 -0.3 -1" diffuse="0.55 0.55 0.55" castshadow="false"/>
     <light name="fill" pos="0.2 -0.8 1.2" dir="0.3 0.6 -1" diffuse="0.25 0.25 0.25" castshadow="false"/>
     <geom name="floor" type="plane" pos="0 0 -0.76" size="3 3 0.1" material="floor"/>
     <body name="table" pos="0.6 0 -0.02">

@@ -38,16 +38,27 @@ impl Task {
     pub fn object_points(self) -> &'static [&'static str] {
         match self {
             Task::CloseDrawer => &[
-                "kp_front_tl", "kp_front_tr", "kp_front_bl", "kp_front_br", "kp_handle_l", "kp_handle_r",
+                "kp_front_tl", "kp_front_tr", "kp_front_bl", "kp_front_br", "kp_front_l", "kp_front_r",
             ],
             Task::BreadOnPlate => &[
-                "kp_bread_0", "kp_bread_1", "kp_bread_2", "kp_bread_3", "kp_plate_0", "kp_plate_1",
-                "kp_plate_2", "kp_plate_3",
+                "kp_bread_0", "kp_bread_1", "kp_bread_2", "kp_bread_3", "kp_bread_4", "kp_bread_5",
+                "kp_plate_0", "kp_plate_1", "kp_plate_2", "kp_plate_3",
             ],
             Task::BottleUpright => &[
                 "kp_bottle_base_0", "kp_bottle_base_1", "kp_bottle_mid_0", "kp_bottle_mid_1",
-                "kp_bottle_shoulder_0", "kp_bottle_shoulder_1", "kp_bottle_cap",
+                "kp_bottle_shoulder_0", "kp_bottle_shoulder_1", "kp_bottle_top",
             ],
+        }
+    }
+}
+
+impl Task {
+    /// Which object points belong to one rigid body (indices into [`Task::object_points`]).
+    pub fn rigid_groups(self) -> Vec<Vec<usize>> {
+        match self {
+            Task::CloseDrawer => vec![(0..6).collect()],
+            Task::BreadOnPlate => vec![(0..6).collect(), (6..10).collect()],
+            Task::BottleUpright => vec![(0..7).collect()],
         }
     }
 }
@@ -161,27 +172,43 @@ pub fn dims(instance: Instance) -> Dims {
     }
 }
 
+/// The task's object textures: (file name, seed, base colour, contrast). Every surface a point
+/// is annotated on has its own pattern (see [`crate::textures`]).
+fn texture_specs(task: Task, instance: Instance) -> Vec<(&'static str, u64, [f64; 3], f64)> {
+    let novel = instance == Instance::Novel;
+    let pick = |train: [f64; 3], other: [f64; 3]| if novel { other } else { train };
+    let seed = |s: u64| if novel { s + 100 } else { s };
+    match task {
+        Task::CloseDrawer => vec![
+            ("cabinet.png", seed(21), pick([0.78, 0.78, 0.74], [0.30, 0.48, 0.36]), 0.45),
+            ("drawer_front.png", seed(22), pick([0.72, 0.70, 0.64], [0.26, 0.40, 0.52]), 0.6),
+        ],
+        Task::BreadOnPlate => vec![
+            ("bread.png", seed(23), pick([0.82, 0.58, 0.30], [0.58, 0.36, 0.18]), 0.6),
+            ("plate.png", seed(24), pick([0.85, 0.85, 0.82], [0.45, 0.60, 0.85]), 0.7),
+        ],
+        Task::BottleUpright => vec![("bottle.png", seed(25), pick([0.25, 0.60, 0.35], [0.62, 0.25, 0.58]), 0.6)],
+    }
+}
+
+/// The PNG files the task's MJCF refers to (by name), generated.
+pub fn texture_files(task: Task, instance: Instance) -> Vec<(String, Vec<u8>)> {
+    texture_specs(task, instance)
+        .into_iter()
+        .map(|(name, seed, base, contrast)| (name.to_owned(), crate::textures::noise_png(seed, base, contrast)))
+        .collect()
+}
+
 /// Textures and materials of the task objects.
 pub fn assets_xml(task: Task, instance: Instance) -> String {
-    let (a, b, m) = match (task, instance) {
-        (Task::CloseDrawer, Instance::Train) => ("0.80 0.80 0.76", "0.70 0.70 0.66", "0.25 0.25 0.3"),
-        (Task::CloseDrawer, Instance::Novel) => ("0.30 0.45 0.35", "0.22 0.36 0.28", "0.9 0.9 0.8"),
-        (Task::BreadOnPlate, Instance::Train) => ("0.80 0.58 0.30", "0.62 0.40 0.18", "0.95 0.85 0.6"),
-        (Task::BreadOnPlate, Instance::Novel) => ("0.55 0.35 0.18", "0.40 0.24 0.10", "0.9 0.8 0.6"),
-        (Task::BottleUpright, Instance::Train) => ("0.20 0.55 0.30", "0.10 0.40 0.20", "0.95 0.95 0.9"),
-        (Task::BottleUpright, Instance::Novel) => ("0.60 0.20 0.55", "0.45 0.10 0.40", "0.95 0.9 0.3"),
-    };
-    let plate = match instance {
-        Instance::Train => "0.95 0.95 0.95",
-        Instance::Novel => "0.45 0.60 0.85",
-    };
-    format!(
-        r#"    <texture name="object" type="2d" builtin="checker" rgb1="{a}" rgb2="{b}" width="64" height="64" mark="random" random="0.12" markrgb="{m}"/>
-    <material name="object" texture="object" texrepeat="2 2" specular="0.15"/>
-    <texture name="plate" type="2d" builtin="flat" rgb1="{plate}" width="64" height="64" mark="random" random="0.06" markrgb="0.3 0.3 0.35"/>
-    <material name="plate" texture="plate" specular="0.4"/>
-"#
-    )
+    let mut x = String::new();
+    for (file, ..) in texture_specs(task, instance) {
+        let name = file.trim_end_matches(".png");
+        x.push_str(&format!(
+            "    <texture name=\"{name}\" type=\"2d\" file=\"{file}\"/>\n    <material name=\"{name}\" texture=\"{name}\" specular=\"0.15\"/>\n"
+        ));
+    }
+    x
 }
 
 /// The task's bodies, at nominal positions (reset moves them).
@@ -200,11 +227,13 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
             format!(
                 r#"    <body name="bread" pos="0.5 -0.15 {bz}">
       <freejoint name="bread"/>
-      <geom name="bread" type="box" size="{bl} {bw} {bh}" material="object" mass="0.06" friction="1.2 0.01 0.0005" condim="4"/>
-      <site name="kp_bread_0" pos="{bl} {bw} {bh}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bread_1" pos="-{bl} {bw} {bh}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bread_2" pos="-{bl} -{bw} {bh}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bread_3" pos="{bl} -{bw} {bh}" size="0.003" rgba="0 0 0 0"/>
+      <geom name="bread" type="box" size="{bl} {bw} {bh}" material="bread" mass="0.06" friction="1.2 0.01 0.0005" condim="4"/>
+      <site name="kp_bread_0" pos="{kx} {ky} {bh}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bread_1" pos="-{kx} {ky} {bh}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bread_2" pos="-{kx} -{ky} {bh}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bread_3" pos="{kx} -{ky} {bh}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bread_4" pos="{ex} 0 {bh}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bread_5" pos="-{ex} 0 {bh}" size="0.003" rgba="0 0 0 0"/>
     </body>
     <body name="plate" pos="0.52 0.12 {ph}">
       <freejoint name="plate"/>
@@ -216,6 +245,9 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
     </body>
 "#,
                 bz = bh + 0.0005,
+                kx = 0.6 * bl,
+                ex = 0.85 * bl,
+                ky = 0.5 * bw,
             )
         }
         Task::BottleUpright => {
@@ -226,22 +258,25 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
             format!(
                 r#"    <body name="bottle" pos="0.53 0 {r}" quat="0.70710678 -0.70710678 0 0">
       <freejoint name="bottle"/>
-      <geom name="bottle" type="cylinder" size="{r} {l}" material="object" mass="0.15" friction="1.2 0.01 0.0005" condim="4"/>
-      <geom name="bottle_neck" type="cylinder" pos="0 0 {nz}" size="{neck_r} 0.02" material="object" mass="0.01" condim="4"/>
+      <geom name="bottle" type="cylinder" size="{r} {l}" material="bottle" mass="0.15" friction="1.2 0.01 0.0005" condim="4"/>
+      <geom name="bottle_neck" type="cylinder" pos="0 0 {nz}" size="{neck_r} 0.02" material="bottle" mass="0.01" condim="4"/>
       <geom name="bottle_cap" type="cylinder" pos="0 0 {cz}" size="{cap_r} 0.006" rgba="0.9 0.9 0.2 1" mass="0.002"/>
-      <site name="kp_bottle_base_0" pos="{r} 0 -{l}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bottle_base_1" pos="-{r} 0 -{l}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bottle_mid_0" pos="{r} 0 0" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bottle_mid_1" pos="-{r} 0 0" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bottle_shoulder_0" pos="{r} 0 {l}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bottle_shoulder_1" pos="-{r} 0 {l}" size="0.003" rgba="0 0 0 0"/>
-      <site name="kp_bottle_cap" pos="0 0 {cap_top}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_base_0" pos="{sx} -{sy} -{zb}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_base_1" pos="-{sx} -{sy} -{zb}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_mid_0" pos="{sx} -{sy} 0" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_mid_1" pos="-{sx} -{sy} 0" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_shoulder_0" pos="{sx} -{sy} {zb}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_shoulder_1" pos="-{sx} -{sy} {zb}" size="0.003" rgba="0 0 0 0"/>
+      <site name="kp_bottle_top" pos="0 -{r} 0" size="0.003" rgba="0 0 0 0"/>
     </body>
 "#,
                 nz = l + 0.02,
                 cz = l + 0.046,
                 cap_r = neck_r + 0.002,
-                cap_top = l + 0.052,
+                // On the label, 40 deg either side of the top line, and along it.
+                sx = r * 0.643,
+                sy = r * 0.766,
+                zb = 0.75 * l,
             )
         }
     }
@@ -265,32 +300,30 @@ fn drawer_xml(d: &Dims, instance: Instance) -> String {
         <geom class="visual" type="cylinder" fromto="-0.03 0 0 -0.005 0 0" size="0.006" material="metal"/>"#
             .to_owned(),
     };
-    let (hl, hr) = match instance {
-        Instance::Train => ("-0.035 -0.06 0", "-0.035 0.06 0"),
-        Instance::Novel => ("-0.03 0 0.015", "-0.03 0 -0.015"),
-    };
     let fh = cz - 0.012; // drawer front half height
     let fw = cy - 0.008; // drawer front half width
+    // Object points on the front panel, clear of its edges and of the handle.
+    let (kw, kh) = (0.75 * fw, 0.6 * fh);
     format!(
         r#"    <body name="cabinet" mocap="true" pos="0.64 0 0">
-      <geom name="cabinet_top" type="box" pos="{cx} 0 {top}" size="{cx} {cy} {wall}" material="object"/>
-      <geom name="cabinet_bottom" type="box" pos="{cx} 0 {wall}" size="{cx} {cy} {wall}" material="object"/>
-      <geom name="cabinet_left" type="box" pos="{cx} {side} {cz}" size="{cx} {wall} {cz}" material="object"/>
-      <geom name="cabinet_right" type="box" pos="{cx} -{side} {cz}" size="{cx} {wall} {cz}" material="object"/>
-      <geom name="cabinet_back" type="box" pos="{back} 0 {cz}" size="{wall} {cy} {cz}" material="object"/>
+      <geom name="cabinet_top" type="box" pos="{cx} 0 {top}" size="{cx} {cy} {wall}" material="cabinet"/>
+      <geom name="cabinet_bottom" type="box" pos="{cx} 0 {wall}" size="{cx} {cy} {wall}" material="cabinet"/>
+      <geom name="cabinet_left" type="box" pos="{cx} {side} {cz}" size="{cx} {wall} {cz}" material="cabinet"/>
+      <geom name="cabinet_right" type="box" pos="{cx} -{side} {cz}" size="{cx} {wall} {cz}" material="cabinet"/>
+      <geom name="cabinet_back" type="box" pos="{back} 0 {cz}" size="{wall} {cy} {cz}" material="cabinet"/>
       <body name="drawer" pos="0 0 {cz}">
         <joint name="drawer" type="slide" axis="-1 0 0" range="0 0.18" damping="8" frictionloss="1.5" armature="0.5"/>
-        <geom name="drawer_front" type="box" pos="0 0 0" size="{wall} {fw} {fh}" material="object" mass="0.4"/>
+        <geom name="drawer_front" type="box" pos="0 0 0" size="{wall} {fw} {fh}" material="drawer_front" mass="0.4"/>
         <geom name="drawer_bottom" type="box" pos="{dx} 0 -{dz}" size="{dxh} {dw} 0.005" material="white" mass="0.3"/>
         <geom name="drawer_side_l" type="box" pos="{dx} {dw} -0.02" size="{dxh} 0.005 {sz}" material="white" mass="0.1"/>
         <geom name="drawer_side_r" type="box" pos="{dx} -{dw} -0.02" size="{dxh} 0.005 {sz}" material="white" mass="0.1"/>
         {handle}
-        <site name="kp_front_tl" pos="-{wall} {fw} {fh}" size="0.003" rgba="0 0 0 0"/>
-        <site name="kp_front_tr" pos="-{wall} -{fw} {fh}" size="0.003" rgba="0 0 0 0"/>
-        <site name="kp_front_bl" pos="-{wall} {fw} -{fh}" size="0.003" rgba="0 0 0 0"/>
-        <site name="kp_front_br" pos="-{wall} -{fw} -{fh}" size="0.003" rgba="0 0 0 0"/>
-        <site name="kp_handle_l" pos="{hl}" size="0.003" rgba="0 0 0 0"/>
-        <site name="kp_handle_r" pos="{hr}" size="0.003" rgba="0 0 0 0"/>
+        <site name="kp_front_tl" pos="-{wall} {kw} {kh}" size="0.003" rgba="0 0 0 0"/>
+        <site name="kp_front_tr" pos="-{wall} -{kw} {kh}" size="0.003" rgba="0 0 0 0"/>
+        <site name="kp_front_bl" pos="-{wall} {kw} -{kh}" size="0.003" rgba="0 0 0 0"/>
+        <site name="kp_front_br" pos="-{wall} -{kw} -{kh}" size="0.003" rgba="0 0 0 0"/>
+        <site name="kp_front_l" pos="-{wall} {kw} 0" size="0.003" rgba="0 0 0 0"/>
+        <site name="kp_front_r" pos="-{wall} -{kw} 0" size="0.003" rgba="0 0 0 0"/>
       </body>
     </body>
 "#,

@@ -96,7 +96,13 @@ impl World {
     /// Compiles the scene of `spec` seen by `rig`. Rendering starts on the first render call.
     pub fn new(spec: SceneSpec, rig: CameraRig) -> Result<World, SimError> {
         let xml = scene::scene_xml(&spec, &rig);
-        let model = Rc::new(MjModel::from_xml_string(&xml).map_err(|e| SimError::Model(e.to_string()))?);
+        let mut vfs = mujoco_rs::wrappers::mj_auxiliary::MjVfs::new();
+        let model_error = |e: &dyn std::fmt::Display| SimError::Model(e.to_string());
+        vfs.add_from_buffer("scene.xml", xml.as_bytes()).map_err(|e| model_error(&e))?;
+        for (name, png) in scene::scene_assets(&spec) {
+            vfs.add_from_buffer(&name, &png).map_err(|e| model_error(&e))?;
+        }
+        let model = Rc::new(MjModel::from_xml_vfs("scene.xml", &vfs).map_err(|e| model_error(&e))?);
         let ids = Self::resolve(&model, &spec, &rig)?;
         let data = MjData::new(model);
         let mut w = World {

@@ -5,7 +5,12 @@
 //! with the perception issue; until then a task is configured with `object_points = 0` and the
 //! frames carry robot points only.
 
+pub mod annotation;
 pub mod config;
+pub mod correspond;
+pub mod lk;
+pub mod objects;
+pub mod tracking;
 
 use pp_geometry::{GripperState, isometry_from_pose, robot_points};
 use shared_types::{KeypointFrame, RobotState, StereoFrame, TrackingStatus};

@@ -16,7 +16,7 @@ use std::time::Instant;
 use nalgebra::{Isometry3, Vector3};
 use pp_sim::cameras::CameraRig;
 use pp_sim::episode::steps_in_cycle;
-use pp_sim::scene::{SceneSpec, scene_xml};
+use pp_sim::scene::{SceneSpec, scene_assets, scene_xml};
 use pp_sim::tasks::{Split, Task};
 use pp_sim::world::{World, home_pose};
 
@@ -101,6 +101,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         std::fs::create_dir_all(&dir)?;
         let xml = dir.join("scene.xml");
         std::fs::write(&xml, scene_xml(&spec, &rig))?;
+        for (name, png) in scene_assets(&spec) {
+            std::fs::write(dir.join(name), png)?;
+        }
         let out = Command::new(&python)
             .args(["-c", PEER, &xml.to_string_lossy(), &renders.to_string()])
             .env("MUJOCO_GL", "egl")

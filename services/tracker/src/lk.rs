@@ -1,0 +1,216 @@
+//! Online point tracking per view: OpenCV's pyramidal Lucas-Kanade with a forward-backward
+//! check (track forward, track the result back, keep the point only if it comes home within
+//! `fb_max_px`) and an appearance check (the patch at the new position must still look like the
+//! point's template, normalised cross-correlation at least `min_ncc`: a hand passing in front
+//! drags LK along consistently, forward and back, but does not look like the drawer). A point
+//! that fails stays where it was last seen and is tried again on the next frame, so a point
+//! occluded for a while is picked up when it reappears. The template follows the point while it
+//! matches well (`refresh_ncc`), so slow changes of view (a bottle turning) are not losses.
+//!
+//! Allocation-free per frame after the first: the pyramids, point vectors and status buffers
+//! are kept and reused (OpenCV reallocates a Mat only when its size changes).
+
+use opencv::core::{Mat, Point2f, Size, TermCriteria, TermCriteria_Type, Vector};
+use opencv::prelude::*;
+use opencv::video;
+
+use crate::tracking::{PointTracker, TrackedPoint, VisionError};
+
+/// Lucas-Kanade settings (`[tracker.lk]`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LkParams {
+    /// Side of the search window, pixels (odd).
+    #[serde(default = "default_window")]
+    pub window_px: i32,
+    /// Pyramid levels above the full image.
+    #[serde(default = "default_levels")]
+    pub levels: i32,
+    /// Largest forward-backward disagreement that still counts as tracked, pixels.
+    #[serde(default = "default_fb")]
+    pub fb_max_px: f32,
+    /// Least normalised cross-correlation with the point's template that counts as seen.
+    #[serde(default = "default_min_ncc")]
+    pub min_ncc: f32,
+    /// Correlation above which the template is renewed from the current frame.
+    #[serde(default = "default_refresh_ncc")]
+    pub refresh_ncc: f32,
+}
+
+/// Side of the appearance templates, pixels.
+const PATCH: i32 = 15;
+
+fn default_min_ncc() -> f32 {
+    0.7
+}
+fn default_refresh_ncc() -> f32 {
+    0.9
+}
+
+fn default_window() -> i32 {
+    21
+}
+fn default_levels() -> i32 {
+    3
+}
+fn default_fb() -> f32 {
+    1.0
+}
+
+impl Default for LkParams {
+    fn default() -> Self {
+        LkParams {
+            window_px: default_window(),
+            levels: default_levels(),
+            fb_max_px: default_fb(),
+            min_ncc: default_min_ncc(),
+            refresh_ncc: default_refresh_ncc(),
+        }
+    }
+}
+
+/// The LK tracker of one view.
+pub struct LkTracker {
+    params: LkParams,
+    prev: Vector<Mat>,
+    next: Vector<Mat>,
+    points: Vector<Point2f>,
+    forward: Vector<Point2f>,
+    backward: Vector<Point2f>,
+    status_f: Vector<u8>,
+    status_b: Vector<u8>,
+    err: Vector<f32>,
+    out: Vec<TrackedPoint>,
+    criteria: TermCriteria,
+    started: bool,
+    templates: Vec<Mat>,
+    score: Mat,
+}
+
+impl LkTracker {
+    pub fn new(params: LkParams) -> Result<LkTracker, VisionError> {
+        Ok(LkTracker {
+            params,
+            prev: Vector::new(),
+            next: Vector::new(),
+            points: Vector::new(),
+            forward: Vector::new(),
+            backward: Vector::new(),
+            status_f: Vector::new(),
+            status_b: Vector::new(),
+            err: Vector::new(),
+            out: Vec::with_capacity(shared_types::method::MAX_OBJECT_POINTS),
+            criteria: TermCriteria::new(
+                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+                30,
+                0.01,
+            )?,
+            started: false,
+            templates: Vec::new(),
+            score: Mat::default(),
+        })
+    }
+
+    /// The patch around (x, y), or None near the border.
+    fn patch(gray: &Mat, x: f32, y: f32) -> Option<opencv::core::Rect> {
+        let (cx, cy) = (x.round() as i32, y.round() as i32);
+        let r = opencv::core::Rect::new(cx - PATCH / 2, cy - PATCH / 2, PATCH, PATCH);
+        (r.x >= 0 && r.y >= 0 && r.x + r.width <= gray.cols() && r.y + r.height <= gray.rows()).then_some(r)
+    }
+
+    /// Correlation of the patch at (x, y) with template `i`.
+    fn ncc(&mut self, gray: &Mat, i: usize, x: f32, y: f32) -> Result<f32, VisionError> {
+        let Some(r) = Self::patch(gray, x, y) else { return Ok(-1.0) };
+        if self.templates[i].empty() {
+            return Ok(-1.0);
+        }
+        let roi = Mat::roi(gray, r)?;
+        opencv::imgproc::match_template_def(&roi, &self.templates[i], &mut self.score, opencv::imgproc::TM_CCOEFF_NORMED)?;
+        Ok(*self.score.at_2d::<f32>(0, 0)?)
+    }
+
+    fn set_template(&mut self, gray: &Mat, i: usize, x: f32, y: f32) -> Result<(), VisionError> {
+        if let Some(r) = Self::patch(gray, x, y) {
+            Mat::roi(gray, r)?.copy_to(&mut self.templates[i])?;
+        }
+        Ok(())
+    }
+
+    fn pyramid(&self, gray: &Mat, into: &mut Vector<Mat>) -> Result<(), VisionError> {
+        let w = self.params.window_px;
+        video::build_optical_flow_pyramid(gray, into, Size::new(w, w), self.params.levels, true, opencv::core::BORDER_REFLECT_101, opencv::core::BORDER_CONSTANT, true)?;
+        Ok(())
+    }
+}
+
+impl PointTracker for LkTracker {
+    fn start(&mut self, gray: &Mat, points: &[TrackedPoint]) -> Result<(), VisionError> {
+        let mut prev = std::mem::take(&mut self.prev);
+        self.pyramid(gray, &mut prev)?;
+        self.prev = prev;
+        self.points.clear();
+        self.out.clear();
+        self.templates.clear();
+        for (i, p) in points.iter().enumerate() {
+            self.points.push(Point2f::new(p.x, p.y));
+            self.out.push(*p);
+            self.templates.push(Mat::default());
+            self.set_template(gray, i, p.x, p.y)?;
+        }
+        self.started = true;
+        Ok(())
+    }
+
+    fn track(&mut self, gray: &Mat) -> Result<&[TrackedPoint], VisionError> {
+        if !self.started {
+            return Err(VisionError::NotStarted);
+        }
+        let mut next = std::mem::take(&mut self.next);
+        self.pyramid(gray, &mut next)?;
+        self.next = next;
+        let w = Size::new(self.params.window_px, self.params.window_px);
+        let flags = video::OPTFLOW_USE_INITIAL_FLOW;
+        self.forward.clear();
+        for p in self.points.iter() {
+            self.forward.push(p);
+        }
+        video::calc_optical_flow_pyr_lk(&self.prev, &self.next, &self.points, &mut self.forward, &mut self.status_f, &mut self.err, w, self.params.levels, self.criteria, flags, 1e-4)?;
+        self.backward.clear();
+        for p in self.points.iter() {
+            self.backward.push(p);
+        }
+        video::calc_optical_flow_pyr_lk(&self.next, &self.prev, &self.forward, &mut self.backward, &mut self.status_b, &mut self.err, w, self.params.levels, self.criteria, flags, 1e-4)?;
+        let (cols, rows) = (gray.cols() as f32, gray.rows() as f32);
+        for i in 0..self.points.len() {
+            let (p, f, b) = (self.points.get(i)?, self.forward.get(i)?, self.backward.get(i)?);
+            let fb = ((p.x - b.x).powi(2) + (p.y - b.y).powi(2)).sqrt();
+            let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
+            let flow_ok = self.status_f.get(i)? == 1 && self.status_b.get(i)? == 1 && fb <= self.params.fb_max_px && inside;
+            let ncc = if flow_ok { self.ncc(gray, i, f.x, f.y)? } else { -1.0 };
+            if flow_ok && ncc >= self.params.min_ncc {
+                self.points.set(i, f)?;
+                self.out[i] = TrackedPoint { x: f.x, y: f.y, visible: true };
+                if ncc >= self.params.refresh_ncc {
+                    self.set_template(gray, i, f.x, f.y)?;
+                }
+            } else {
+                self.out[i].visible = false;
+            }
+        }
+        std::mem::swap(&mut self.prev, &mut self.next);
+        Ok(&self.out)
+    }
+
+    fn reseed(&mut self, index: usize, x: f32, y: f32) {
+        if index < self.points.len() {
+            // Infallible for an index inside the vector.
+            let _ = self.points.set(index, Point2f::new(x, y));
+            self.out[index].x = x;
+            self.out[index].y = y;
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        "lk"
+    }
+}

@@ -1,0 +1,55 @@
+//! The two vision backends behind traits, so that nothing above them knows which runs:
+//! [`Correspondence`] places the annotated points on an episode's first frame, [`PointTracker`]
+//! follows them frame to frame. OpenCV's features + RANSAC and Lucas-Kanade are the defaults;
+//! learned backends (DIFT-like features, CoTracker3 online) implement the same traits.
+
+use opencv::core::Mat;
+use opencv::prelude::*;
+use opencv::imgproc;
+
+/// A point in one view: pixel position (OpenCV convention) and whether it is currently seen.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrackedPoint {
+    pub x: f32,
+    pub y: f32,
+    pub visible: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum VisionError {
+    #[error("opencv: {0}")]
+    OpenCv(#[from] opencv::Error),
+    #[error("the tracker was not started on a first frame")]
+    NotStarted,
+    #[error("{path}: {message}")]
+    Image { path: String, message: String },
+    #[error("onnx: {0}")]
+    Onnx(String),
+}
+
+/// Follows points from frame to frame in one view.
+pub trait PointTracker: Send {
+    /// Starts on `gray` (the first frame) with `points`.
+    fn start(&mut self, gray: &Mat, points: &[TrackedPoint]) -> Result<(), VisionError>;
+    /// The points in the next frame.
+    fn track(&mut self, gray: &Mat) -> Result<&[TrackedPoint], VisionError>;
+    /// Moves point `index` to (x, y) for the next frame (a prediction from its rigid body, for a
+    /// point that was lost or judged an outlier).
+    fn reseed(&mut self, index: usize, x: f32, y: f32);
+    fn name(&self) -> &'static str;
+}
+
+/// Transfers one view's annotated points from its reference image to a new frame.
+pub trait Correspondence: Send {
+    /// Each annotated point's position in `gray`, or `None` where it could not be placed.
+    fn transfer(&mut self, view: usize, gray: &Mat) -> Result<Vec<Option<[f32; 2]>>, VisionError>;
+    fn name(&self) -> &'static str;
+}
+
+/// Converts a row-major RGB8 image into `gray` (reused: no allocation once sized).
+pub fn rgb_to_gray(rgb: &[u8], width: usize, height: usize, gray: &mut Mat) -> Result<(), VisionError> {
+    let flat = Mat::new_rows_cols_with_data(height as i32, (width * 3) as i32, rgb)?;
+    let colour = flat.reshape(3, height as i32)?;
+    imgproc::cvt_color_def(&colour, gray, imgproc::COLOR_RGB2GRAY)?;
+    Ok(())
+}

@@ -1,0 +1,168 @@
+//! Object points on simulator episodes with ground truth: the tracker's triangulated points
+//! against the simulator's object-point sites, per task; correspondence initialisation from a
+//! training reference onto held-out positions and novel instances.
+//!
+//! Not yet met (issue 5 is open): these run with `--run-ignored only` and say how far off they are.
+
+use nalgebra::Vector3;
+use opencv::core::Mat;
+use pp_geometry::camera::Camera;
+use pp_sim::cameras::CameraRig;
+use pp_sim::scene::{Instance, SceneSpec};
+use pp_sim::script::{Outcome, PlanPlayer, Variation, plan};
+use pp_sim::tasks::{Split, Task};
+use pp_sim::world::{World, home_pose};
+use pp_tracker::correspond::{CorrespondenceParams, FeatureCorrespondence};
+use pp_tracker::lk::{LkParams, LkTracker};
+use pp_tracker::objects::{ObjectTracker, Thresholds};
+use pp_tracker::tracking::rgb_to_gray;
+use shared_types::TrackingStatus;
+
+const W: usize = 640;
+const H: usize = 480;
+
+/// The reference a user would annotate: the scene at reset of `seed` (training instance),
+/// its object points projected in each view.
+fn reference(task: Task, seed: u64) -> Vec<(Mat, Vec<[f32; 2]>)> {
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    let mut world = World::new(SceneSpec::new(task), rig).unwrap();
+    world.reset(seed, Split::Train);
+    let mut rgb = vec![0u8; W * H * 3];
+    (0..2)
+        .map(|view| {
+            world.render(view, &mut rgb).unwrap();
+            let mut gray = Mat::default();
+            rgb_to_gray(&rgb, W, H, &mut gray).unwrap();
+            let pts = world
+                .object_points()
+                .iter()
+                .map(|p| {
+                    let px = cams[view].project(&Vector3::from(*p)).unwrap();
+                    [px.x as f32, px.y as f32]
+                })
+                .collect();
+            (gray, pts)
+        })
+        .collect()
+}
+
+fn tracker(task: Task, cams: &[Camera], reference: &[(Mat, Vec<[f32; 2]>)]) -> ObjectTracker {
+    let n = task.object_points().len();
+    let c = FeatureCorrespondence::new(CorrespondenceParams::default(), reference).unwrap();
+    ObjectTracker::new(
+        [cams[0].clone(), cams[1].clone()],
+        n,
+        Thresholds { max_reprojection_px: 2.5, min_visible: n.div_ceil(2), rigid_tolerance_m: 0.006, reacquire_every: 5 },
+        Box::new(c),
+        [Box::new(LkTracker::new(LkParams::default()).unwrap()), Box::new(LkTracker::new(LkParams::default()).unwrap())],
+        [&reference[0].1, &reference[1].1],
+        &task.rigid_groups(),
+    )
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Runs the scripted episode of `task` at `fps`, tracking; returns 3D errors (m) of the points
+/// reported visible, and the share of point-frames reported visible.
+fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    let reference = reference(task, 1000);
+    let mut t = tracker(task, &cams, &reference);
+    let spec = SceneSpec::new(task);
+    let mut world = World::new(spec, rig).unwrap();
+    let placement = world.reset(seed, Split::Train);
+    let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, Outcome::Success, &Variation::none(), &home_pose()));
+    let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+    let steps = (1000.0 / fps) as u32;
+    let frames = (player.duration_s() * fps) as usize;
+    let n = task.object_points().len();
+    let (mut errors, mut visible) = (Vec::new(), 0usize);
+    for k in 0..frames {
+        world.render(0, &mut a).unwrap();
+        world.render(1, &mut b).unwrap();
+        let r = *t.process([&a, &b]).unwrap();
+        if k == 0 {
+            assert!(t.is_started(), "{task:?}: correspondence places the points on the first frame");
+        }
+        let truth = world.object_points();
+        for i in 0..n {
+            if r.visible_mask & (1 << i) != 0 {
+                visible += 1;
+                errors.push((Vector3::from(r.points_m[i]) - Vector3::from(truth[i])).norm());
+            }
+        }
+        let (pose, close) = player.at(k as f64 / fps);
+        world.command(pose, close);
+        world.step(steps);
+    }
+    (errors, visible as f64 / (frames * n) as f64)
+}
+
+fn check_accuracy(task: Task) {
+    let (mut e, share) = episode_errors(task, 7, 15.0);
+    let (median, p95) = (percentile(&mut e, 0.5), percentile(&mut e, 0.95));
+    eprintln!("{task:?}: {} point-frames visible ({:.0} %), median {:.2} mm, p95 {:.2} mm, max {:.2} mm", e.len(), 100.0 * share, median * 1e3, p95 * 1e3, e.last().unwrap() * 1e3);
+    assert!(share > 0.6, "{task:?}: only {:.0} % of point-frames visible", 100.0 * share);
+    assert!(median <= 0.005, "{task:?}: median 3D error {:.2} mm", median * 1e3);
+    assert!(p95 <= 0.015, "{task:?}: p95 3D error {:.2} mm", p95 * 1e3);
+}
+
+#[test]
+#[ignore = "issue 5 in progress: accurate where visible (median 1.2-3.9 mm, p95 3.6-5.0 mm) but only 11-28 % of point-frames visible: lost bodies are not re-acquired yet"]
+fn close_drawer_points_within_5_mm_median_15_mm_p95() {
+    check_accuracy(Task::CloseDrawer);
+}
+
+#[test]
+#[ignore = "issue 5 in progress: accurate where visible (median 1.2-3.9 mm, p95 3.6-5.0 mm) but only 11-28 % of point-frames visible: lost bodies are not re-acquired yet"]
+fn bread_on_plate_points_within_5_mm_median_15_mm_p95() {
+    check_accuracy(Task::BreadOnPlate);
+}
+
+#[test]
+#[ignore = "issue 5 in progress: accurate where visible (median 1.2-3.9 mm, p95 3.6-5.0 mm) but only 11-28 % of point-frames visible: lost bodies are not re-acquired yet"]
+fn bottle_upright_points_within_5_mm_median_15_mm_p95() {
+    check_accuracy(Task::BottleUpright);
+}
+
+/// Initialisation from the training reference onto a held-out placement and onto the novel
+/// instances: every point placed within 4 px (held out) / 8 px (novel) of its true pixel in
+/// both views, and the first triangulation within 1 cm.
+#[test]
+#[ignore = "issue 5 in progress: a held-out drawer point is not placed in one view yet"]
+fn correspondence_initialises_on_held_out_positions_and_novel_instances() {
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    for task in Task::ALL {
+        let reference = reference(task, 1000);
+        for (instance, split, tol_px) in [(Instance::Train, Split::HeldOut, 4.0), (Instance::Novel, Split::Train, 8.0), (Instance::Novel, Split::HeldOut, 8.0)] {
+            let mut t = tracker(task, &cams, &reference);
+            let spec = SceneSpec { instance, ..SceneSpec::new(task) };
+            let mut world = World::new(spec, rig.clone()).unwrap();
+            world.reset(21, split);
+            let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+            world.render(0, &mut a).unwrap();
+            world.render(1, &mut b).unwrap();
+            let r = *t.process([&a, &b]).unwrap();
+            let what = format!("{task:?} {instance:?} {split:?}");
+            assert!(t.is_started(), "{what}: not initialised");
+            let truth = world.object_points();
+            let mut worst = 0.0f64;
+            for (view, cam) in cams.iter().enumerate() {
+                for (i, p) in truth.iter().enumerate() {
+                    let px = cam.project(&Vector3::from(*p)).unwrap();
+                    let got = r.pixels[view][i];
+                    assert!(got.visible, "{what}: point {i} not placed in view {view}");
+                    worst = worst.max((f64::from(got.x) - px.x).hypot(f64::from(got.y) - px.y));
+                }
+            }
+            eprintln!("{what}: worst transfer {worst:.2} px, status {:?}", TrackingStatus::try_from(r.status as u32));
+            assert!(worst <= tol_px, "{what}: a point lands {worst:.2} px from its place");
+        }
+    }
+}
