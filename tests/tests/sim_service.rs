@@ -91,7 +91,7 @@ fn stop(mut child: Child) {
 #[test]
 fn lockstep_advances_once_per_new_command_and_after_the_timeout() {
     let t = TestDeployment::new("simlock");
-    let config = t.write_config("[sim]\ntask = \"bread_on_plate\"\nmode = \"lockstep\"\nlockstep_timeout_ms = 1500\n");
+    let config = t.write_config("[sim]\ntask = \"bread_on_plate\"\nmode = \"lockstep\"\nlockstep_timeout_ms = 3000\n");
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let p = Probe {
@@ -109,21 +109,21 @@ fn lockstep_advances_once_per_new_command_and_after_the_timeout() {
         let target = Isometry3::from_parts((home().translation.vector + Vector3::new(0.0, 0.1, 0.0)).into(), home().rotation);
         p.commands.publish(&command(1, &target)).unwrap();
         let t0 = Instant::now();
-        let (frames, _, state) = p.watch(Duration::from_millis(1000));
+        let (frames, _, state) = p.watch(Duration::from_millis(800));
         assert_eq!(frames.len(), 1, "one cycle per command (first frame after {waited:?})");
         let s = state.expect("a state with the frame");
         assert_eq!(s.last_command_seq, 1);
         let moved = s.ee_pose.position_m[1] - start_y;
         assert!(moved > 0.01 && moved < 0.1, "one cycle moves the hand part of the way: {moved} m");
-        assert!(t0.elapsed() < Duration::from_millis(1400));
+        assert!(t0.elapsed() < Duration::from_millis(1000));
 
-        // The same command again: no new cycle before the timeout.
+        // The same command again: no new cycle before the timeout (3 s after the last one).
         p.commands.publish(&command(1, &target)).unwrap();
-        let (frames, _, _) = p.watch(Duration::from_millis(700));
+        let (frames, _, _) = p.watch(Duration::from_millis(1200));
         assert!(frames.is_empty(), "a repeated command does not advance the world");
 
         // Without a command, the world advances after the timeout, on the last target.
-        let (frames, _, state) = p.watch(Duration::from_millis(2500));
+        let (frames, _, state) = p.watch(Duration::from_millis(3000));
         assert!(!frames.is_empty(), "the timeout advances the world");
         let s = state.unwrap();
         assert!(isometry_from_pose(&s.ee_pose).translation.y > start_y + moved);
