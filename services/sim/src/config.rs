@@ -12,6 +12,7 @@
 //! state_rate_hz = 100.0       # realtime: RobotState per second
 //! episode_s = 30.0            # an episode's length; then the next one starts
 //! lockstep_timeout_ms = 300   # lockstep: advance anyway when no command comes (counted)
+//! lockstep_max_hz = 6.0       # lockstep: at most this many cycles a second (0: no limit)
 //! calibration_path = "target/sim/calibration.json"   # written at start
 //! summary_path = "target/report/sim.json"            # episode summaries, written at exit
 //! ```
@@ -87,6 +88,10 @@ pub struct SimConfig {
     pub episode_s: f64,
     #[serde(default = "default_lockstep_timeout_ms")]
     pub lockstep_timeout_ms: f64,
+    /// Lockstep cycles per second at most (0: as fast as commands come). The control rate
+    /// keeps a deployment's timing what it is on the robot; 0 is for evaluation runs.
+    #[serde(default)]
+    pub lockstep_max_hz: f64,
     pub calibration_path: Option<PathBuf>,
     pub summary_path: Option<PathBuf>,
     #[serde(default)]
@@ -143,6 +148,7 @@ impl Validate for SimConfig {
         check_range("state_rate_hz", self.state_rate_hz, 10.0, 1000.0)?;
         check_range("episode_s", self.episode_s, 1.0, 3600.0)?;
         check_range("lockstep_timeout_ms", self.lockstep_timeout_ms, 10.0, 60_000.0)?;
+        check_range("lockstep_max_hz", self.lockstep_max_hz, 0.0, 1000.0)?;
         self.realtime.validate_nested()
     }
 }

@@ -84,7 +84,7 @@ pub fn run() -> Result<()> {
     let on_command = commands.attach_to(&waitset)?;
     let tick_period = match cfg.mode {
         Mode::Realtime => Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
-        Mode::Lockstep => Duration::from_millis(20),
+        Mode::Lockstep => Duration::from_millis(5),
     };
     let tick = attach_tick(&waitset, tick_period, "step")?;
     let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
@@ -100,11 +100,13 @@ pub fn run() -> Result<()> {
     let mut pending: Option<TargetCommand> = None;
     let mut stamps = CycleStamps::default();
     let mut last_advance_ns = monotonic_ns();
+    let mut cycle_start_ns = 0u64;
     let mut next_render_ns = last_advance_ns;
     let mut cycle = 0u64;
     let mut rt_steps = 0u64;
     let timeout_ns = (cfg.lockstep_timeout_ms * 1e6) as u64;
     let render_period_ns = (1e9 / cfg.render_hz) as u64;
+    let min_period_ns = if cfg.lockstep_max_hz > 0.0 { (1e9 / cfg.lockstep_max_hz) as u64 } else { 0 };
 
     let mut last_position = world.ee_pose().translation.vector;
     let mut travel = 0.0f64;
@@ -181,7 +183,10 @@ pub fn run() -> Result<()> {
         }
         match cfg.mode {
             Mode::Lockstep => {
-                let fresh = pending.take().filter(|c| c.seq > applied_seq);
+                // At most `lockstep_max_hz` cycles a second: a command that comes sooner waits
+                // (for the next tick) in `pending`.
+                let paced = now >= cycle_start_ns + min_period_ns;
+                let fresh = if paced { pending.take().filter(|c| c.seq > applied_seq) } else { None };
                 let stalled = fresh.is_none() && now.saturating_sub(last_advance_ns) > timeout_ns;
                 if let Some(c) = fresh {
                     apply(&mut world, &c);
@@ -190,6 +195,7 @@ pub fn run() -> Result<()> {
                     counters.handled += 1;
                 }
                 if fresh.is_some() || stalled {
+                    cycle_start_ns = now;
                     report.stalled_cycles += stalled as u64;
                     world.step(steps_in_cycle(cycle));
                     cycle += 1;
