@@ -4,8 +4,9 @@
 //! point's template, normalised cross-correlation at least `min_ncc`: a hand passing in front
 //! drags LK along consistently, forward and back, but does not look like the drawer). A point
 //! that fails stays where it was last seen and is tried again on the next frame, so a point
-//! occluded for a while is picked up when it reappears. The template follows the point while it
-//! matches well (`refresh_ncc`), so slow changes of view (a bottle turning) are not losses.
+//! occluded for a while is picked up when it reappears. The template is renewed (when it still
+//! matches at `refresh_ncc`) only for points their rigid body confirms, so slow changes of view
+//! (a bottle turning) are followed but a finger creeping over a point is not.
 //!
 //! Allocation-free per frame after the first: the pyramids, point vectors and status buffers
 //! are kept and reused (OpenCV reallocates a Mat only when its size changes).
@@ -85,6 +86,9 @@ pub struct LkTracker {
     started: bool,
     templates: Vec<Mat>,
     score: Mat,
+    /// The frame last tracked, and each point's correlation in it.
+    current: Mat,
+    ncc: Vec<f32>,
 }
 
 impl LkTracker {
@@ -108,6 +112,8 @@ impl LkTracker {
             started: false,
             templates: Vec::new(),
             score: Mat::default(),
+            current: Mat::default(),
+            ncc: Vec::with_capacity(shared_types::method::MAX_OBJECT_POINTS),
         })
     }
 
@@ -151,7 +157,10 @@ impl PointTracker for LkTracker {
         self.points.clear();
         self.out.clear();
         self.templates.clear();
+        self.ncc.clear();
+        gray.copy_to(&mut self.current)?;
         for (i, p) in points.iter().enumerate() {
+            self.ncc.push(1.0);
             self.points.push(Point2f::new(p.x, p.y));
             self.out.push(*p);
             self.templates.push(Mat::default());
@@ -187,17 +196,16 @@ impl PointTracker for LkTracker {
             let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
             let flow_ok = self.status_f.get(i)? == 1 && self.status_b.get(i)? == 1 && fb <= self.params.fb_max_px && inside;
             let ncc = if flow_ok { self.ncc(gray, i, f.x, f.y)? } else { -1.0 };
+            self.ncc[i] = ncc;
             if flow_ok && ncc >= self.params.min_ncc {
                 self.points.set(i, f)?;
                 self.out[i] = TrackedPoint { x: f.x, y: f.y, visible: true };
-                if ncc >= self.params.refresh_ncc {
-                    self.set_template(gray, i, f.x, f.y)?;
-                }
             } else {
                 self.out[i].visible = false;
             }
         }
         std::mem::swap(&mut self.prev, &mut self.next);
+        gray.copy_to(&mut self.current)?;
         Ok(&self.out)
     }
 
@@ -207,6 +215,16 @@ impl PointTracker for LkTracker {
             let _ = self.points.set(index, Point2f::new(x, y));
             self.out[index].x = x;
             self.out[index].y = y;
+        }
+    }
+
+    fn confirm(&mut self, index: usize) {
+        if index < self.out.len() && self.out[index].visible && self.ncc[index] >= self.params.refresh_ncc {
+            let (x, y) = (self.out[index].x, self.out[index].y);
+            let current = std::mem::take(&mut self.current);
+            // A failed copy leaves the old template, which is still a valid one.
+            let _ = self.set_template(&current, index, x, y);
+            self.current = current;
         }
     }
 

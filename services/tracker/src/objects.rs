@@ -232,6 +232,9 @@ impl ObjectTracker {
             let mut inliers = 0u32;
             for &i in &members[..n] {
                 inliers |= 1 << i;
+                for t in &mut self.trackers {
+                    t.confirm(i);
+                }
             }
             for i in 0..self.count {
                 if self.group_of[i] != Some(g) {

@@ -36,6 +36,10 @@ pub trait PointTracker: Send {
     /// Moves point `index` to (x, y) for the next frame (a prediction from its rigid body, for a
     /// point that was lost or judged an outlier).
     fn reseed(&mut self, index: usize, x: f32, y: f32);
+    /// Point `index` was confirmed this frame by its rigid body: a tracker that keeps an
+    /// appearance model may renew it from the current frame (never on its own say: an occluder
+    /// that creeps over a point would otherwise become the point).
+    fn confirm(&mut self, _index: usize) {}
     fn name(&self) -> &'static str;
 }
 
