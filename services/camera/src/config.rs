@@ -12,6 +12,19 @@ pub enum Backend {
     Pattern,
     /// The simulator's rendered views (`pp-sim`); set `fps` to the simulator's `render_hz`.
     Sim,
+    /// One recording per view (`[camera.file]`), one frame per tick.
+    File,
+}
+
+/// `[camera.file]`: the recordings of the `file` backend.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FileConfig {
+    /// One per view: a video file or an image-sequence pattern (`frames/%04d.png`).
+    pub paths: Vec<String>,
+    /// Start again at the end (otherwise the last image repeats, flagged DROPPED).
+    #[serde(default, rename = "loop")]
+    pub loop_playback: bool,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -22,6 +35,9 @@ pub struct CameraConfig {
     /// Frames per second of the stereo stream (30 for a RealSense D435 colour stream).
     #[serde(default = "default_fps")]
     pub fps: f64,
+    /// The `file` backend's recordings (required with `backend = "file"`).
+    #[serde(default)]
+    pub file: Option<FileConfig>,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -37,6 +53,15 @@ fn default_fps() -> f64 {
 impl Validate for CameraConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("fps", self.fps, 1.0, 120.0)?;
+        match (&self.backend, &self.file) {
+            (Backend::File, None) => {
+                return Err(FieldError::new("file", "expected a [camera.file] section with `paths` for backend \"file\""));
+            }
+            (_, Some(f)) if f.paths.len() != shared_types::method::VIEWS => {
+                return Err(FieldError::new("file.paths", format!("expected {} paths, one per view, found {}", shared_types::method::VIEWS, f.paths.len())));
+            }
+            _ => {}
+        }
         self.realtime.validate_nested()
     }
 }

@@ -9,6 +9,7 @@
 pub mod backend;
 pub mod config;
 pub mod cycle;
+pub mod file;
 pub mod pattern;
 
 pub use backend::CameraBackend;
@@ -16,6 +17,17 @@ pub use config::CameraConfig;
 pub use cycle::CycleMarker;
 
 use shared_types::StereoFrame;
+
+/// Flags LATE the view captured more than `tolerance_ns` after the other: the pair does not show
+/// one instant. Returns whether any view of the frame carries a flag (dropped, frozen, late).
+pub fn flag_pairing(frame: &mut StereoFrame, tolerance_ns: u64) -> bool {
+    let [a, b] = frame.header.stamps.t_capture_ns;
+    if a.abs_diff(b) > tolerance_ns {
+        let later = usize::from(b > a);
+        frame.header.view_flags[later] |= shared_types::view_flags::LATE;
+    }
+    frame.header.view_flags.iter().any(|f| *f != 0)
+}
 
 /// Fills `frame` from a simulator frame `src`: both views (one copy each, from one shared-memory
 /// sample into another), their capture stamps and flags, the cycle mark. Allocation-free.
@@ -55,4 +67,21 @@ pub fn capture_into(
     (s.t_tracked_ns, s.t_action_ns, s.t_command_ns, s.t_bridge_ns) = (0, 0, 0, 0);
     s.t_camera_publish_ns = pp_runtime::monotonic_ns();
     Ok(())
+}
+
+#[cfg(test)]
+mod pairing_tests {
+    use super::*;
+    use shared_types::view_flags;
+
+    #[test]
+    fn the_later_view_of_a_split_pair_is_late() {
+        // SAFETY: StereoFrame is PlainData (integers only), for which all-zero bytes are valid.
+        let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+        frame.header.stamps.t_capture_ns = [1_000_000, 1_000_000 + 10_000_000];
+        assert!(!flag_pairing(&mut frame, 16_000_000), "10 ms apart at 30 fps is one instant");
+        frame.header.stamps.t_capture_ns = [40_000_000, 1_000_000];
+        assert!(flag_pairing(&mut frame, 16_000_000));
+        assert_eq!(frame.header.view_flags, [view_flags::LATE, 0]);
+    }
 }

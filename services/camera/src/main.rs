@@ -4,7 +4,11 @@ use std::time::Duration;
 
 use pp_camera::config::Backend;
 use pp_camera::pattern::TestPattern;
-use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into, copy_sim_frame};
+use pp_camera::backend::CaptureError;
+use pp_camera::file::FileCamera;
+use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into, copy_sim_frame, flag_pairing};
+use pp_runtime::RuntimeError;
+use pp_runtime::config::ConfigError;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, ServiceContext, ServiceSection, exit_on_error, run_loop};
 use shared_types::names::Topic;
@@ -19,6 +23,20 @@ fn run() -> Result<()> {
     let backend: Box<dyn CameraBackend> = match cfg.backend {
         Backend::Pattern => Box::new(TestPattern::new()),
         Backend::Sim => return run_sim(ctx, cfg),
+        Backend::File => {
+            let f = cfg.file.as_ref().expect("validated: file section present");
+            match FileCamera::open(&f.paths, f.loop_playback) {
+                Ok(c) => Box::new(c),
+                // A recording that cannot be played is a mistake in the file: exit 2, no restart.
+                Err(CaptureError::Device { view, message }) => {
+                    return Err(RuntimeError::Config(ConfigError {
+                        path: config_path(),
+                        key: Some(format!("camera.file.paths[{view}]")),
+                        message,
+                    }));
+                }
+            }
+        }
     };
     run_device(ctx, cfg, backend)
 }
@@ -28,6 +46,8 @@ fn run_device(ctx: ServiceContext, cfg: CameraConfig, mut backend: Box<dyn Camer
     let out = ctx.ipc.publisher::<StereoFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let mut marker = CycleMarker::new(cfg.fps, ctx.deployment.control_rate_hz);
+    // Two views more than half a frame period apart do not show one instant.
+    let pairing_tolerance_ns = (0.5e9 / cfg.fps) as u64;
     let waitset = ctx.ipc.waitset()?;
     let frame_tick = attach_tick(&waitset, Duration::from_secs_f64(1.0 / cfg.fps), "frame")?;
     let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
@@ -46,9 +66,11 @@ fn run_device(ctx: ServiceContext, cfg: CameraConfig, mut backend: Box<dyn Camer
     run_loop(&waitset, |id| {
         if id.has_event_from(&frame_tick) {
             let mut failed = None;
+            let mut flawed = false;
             out.publish_in_place(|frame| {
                 match capture_into(backend.as_mut(), &mut marker, frame_seq, frame) {
                     Ok(()) => {
+                        flawed = flag_pairing(frame, pairing_tolerance_ns);
                         if frame.header.cycle_id != shared_types::NO_CYCLE {
                             last_cycle = frame.header.cycle_id;
                         }
@@ -61,6 +83,16 @@ fn run_device(ctx: ServiceContext, cfg: CameraConfig, mut backend: Box<dyn Camer
                 }
             })?;
             frame_seq += 1;
+            if flawed {
+                // Dropped, frozen or late: counted, and the heartbeat says Degraded until a
+                // clean frame comes.
+                counters.rejected += 1;
+                if state == ServiceState::Running {
+                    state = ServiceState::Degraded;
+                }
+            } else if failed.is_none() && state == ServiceState::Degraded {
+                state = ServiceState::Running;
+            }
             match failed {
                 None => counters.handled += 1,
                 Some(e) => {
@@ -117,4 +149,10 @@ fn run_sim(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
     })?;
     beat.stopping();
     Ok(())
+}
+
+/// The deployment file this service was started with (for messages).
+fn config_path() -> std::path::PathBuf {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == "--config").and_then(|i| args.get(i + 1)).map(Into::into).unwrap_or_default()
 }
