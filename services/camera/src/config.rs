@@ -14,6 +14,16 @@ pub enum Backend {
     Sim,
     /// One recording per view (`[camera.file]`), one frame per tick.
     File,
+    /// A V4L2 capture node per view (`[camera.v4l2]`).
+    V4l2,
+}
+
+/// `[camera.v4l2]`: the devices of the `v4l2` backend.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct V4l2Config {
+    /// One per view, e.g. `["/dev/video0", "/dev/video2"]`.
+    pub devices: Vec<String>,
 }
 
 /// `[camera.file]`: the recordings of the `file` backend.
@@ -38,6 +48,9 @@ pub struct CameraConfig {
     /// The `file` backend's recordings (required with `backend = "file"`).
     #[serde(default)]
     pub file: Option<FileConfig>,
+    /// The `v4l2` backend's devices (required with `backend = "v4l2"`).
+    #[serde(default)]
+    pub v4l2: Option<V4l2Config>,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -59,6 +72,15 @@ impl Validate for CameraConfig {
             }
             (_, Some(f)) if f.paths.len() != shared_types::method::VIEWS => {
                 return Err(FieldError::new("file.paths", format!("expected {} paths, one per view, found {}", shared_types::method::VIEWS, f.paths.len())));
+            }
+            _ => {}
+        }
+        match (&self.backend, &self.v4l2) {
+            (Backend::V4l2, None) => {
+                return Err(FieldError::new("v4l2", "expected a [camera.v4l2] section with `devices` for backend \"v4l2\""));
+            }
+            (_, Some(v)) if v.devices.len() != shared_types::method::VIEWS => {
+                return Err(FieldError::new("v4l2.devices", format!("expected {} devices, one per view, found {}", shared_types::method::VIEWS, v.devices.len())));
             }
             _ => {}
         }

@@ -11,6 +11,7 @@ pub mod config;
 pub mod cycle;
 pub mod file;
 pub mod pattern;
+pub mod v4l2;
 
 pub use backend::CameraBackend;
 pub use config::CameraConfig;

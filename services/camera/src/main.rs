@@ -6,6 +6,7 @@ use pp_camera::config::Backend;
 use pp_camera::pattern::TestPattern;
 use pp_camera::backend::CaptureError;
 use pp_camera::file::FileCamera;
+use pp_camera::v4l2::{V4l2Camera, V4l2Opener};
 use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into, copy_sim_frame, flag_pairing};
 use pp_runtime::RuntimeError;
 use pp_runtime::config::ConfigError;
@@ -23,6 +24,12 @@ fn run() -> Result<()> {
     let backend: Box<dyn CameraBackend> = match cfg.backend {
         Backend::Pattern => Box::new(TestPattern::new()),
         Backend::Sim => return run_sim(ctx, cfg),
+        Backend::V4l2 => {
+            let v = cfg.v4l2.as_ref().expect("validated: v4l2 section present");
+            let opener = V4l2Opener { fps: cfg.fps };
+            // A device missing or busy at start: exit 1, restarted with back-off (it may come).
+            Box::new(V4l2Camera::open(opener, &v.devices).map_err(|e| RuntimeError::Service(e.to_string()))?)
+        }
         Backend::File => {
             let f = cfg.file.as_ref().expect("validated: file section present");
             match FileCamera::open(&f.paths, f.loop_playback) {
