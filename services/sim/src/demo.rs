@@ -163,6 +163,7 @@ fn write_reference(world: &mut World, calibration: &Calibration, dir: &Path, see
     let annotation = json!({
         "format": ANNOTATION_FORMAT, "version": 1, "task": task.name(),
         "point_names": task.object_points(),
+        "groups": task.rigid_groups(),
         "views": views,
         "ground_truth_3d": points,
     });

@@ -5,6 +5,7 @@
 //! {
 //!   "format": "pointpolicy-annotation", "version": 1, "task": "bread_on_plate",
 //!   "point_names": ["bread_left", "bread_right", "..."],
+//!   "groups": [[0, 1, 2, 3, 4, 5], [6, 7, 8, 9]],
 //!   "views": [
 //!     {"camera": "cam_left",  "image": "cam_left.png",  "points": [[348.4, 215.7], "..."]},
 //!     {"camera": "cam_right", "image": "cam_right.png", "points": [[301.0, 198.2], "..."]}
@@ -12,7 +13,9 @@
 //! }
 //! ```
 //!
-//! One point list per view, in the same order; `camera` names the calibration's camera. Extra
+//! One point list per view, in the same order; `camera` names the calibration's camera. `groups`
+//! (optional) lists the points of each rigid body (the tracker checks and predicts points by
+//! their body); without it, all points form one body. Extra
 //! keys (the simulator adds `ground_truth_3d`) are ignored. Every mistake is one line naming the
 //! file and the field.
 
@@ -56,6 +59,7 @@ pub struct Annotation {
     pub task: String,
     pub point_names: Vec<String>,
     pub views: Vec<ViewAnnotation>,
+    pub groups: Vec<Vec<usize>>,
 }
 
 #[derive(Deserialize)]
@@ -65,6 +69,8 @@ struct FileRepr {
     task: String,
     point_names: Vec<String>,
     views: Vec<ViewRepr>,
+    #[serde(default)]
+    groups: Option<Vec<Vec<usize>>>,
 }
 
 #[derive(Deserialize)]
@@ -125,7 +131,23 @@ impl Annotation {
             }
             views.push(ViewAnnotation { camera: v.camera, image, points: v.points });
         }
-        Ok(Annotation { task: f.task, point_names: f.point_names, views })
+        let groups = match f.groups {
+            None => vec![(0..n).collect()],
+            Some(groups) => {
+                let mut seen = vec![false; n];
+                for (g, members) in groups.iter().enumerate() {
+                    for (k, &i) in members.iter().enumerate() {
+                        if i >= n || seen[i] {
+                            let why = if i >= n { format!("point {i} does not exist ({n} points)") } else { format!("point {i} is in two groups") };
+                            return Err(err(&format!("groups[{g}][{k}]"), why));
+                        }
+                        seen[i] = true;
+                    }
+                }
+                groups
+            }
+        };
+        Ok(Annotation { task: f.task, point_names: f.point_names, views, groups })
     }
 
     pub fn len(&self) -> usize {
@@ -163,6 +185,7 @@ mod tests {
         assert_eq!(a.len(), 2);
         assert_eq!(a.views[1].points[1], [7.0, 8.0]);
         assert_eq!(a.views[0].image, d.join("a.png"));
+        assert_eq!(a.groups, vec![vec![0, 1]], "no groups: one body");
     }
 
     #[test]
@@ -175,6 +198,8 @@ mod tests {
             (GOOD.replace("\"version\":1", "\"version\":2"), "field `version`: expected 1, found 2"),
             (GOOD.replace("[[1,2]", "[[1,\"x\"]"), "field `views[0].points[0][1]`"),
             ("{".to_owned(), "annotation.json"),
+            (GOOD.replace("\"views\"", "\"groups\":[[0],[0,1]],\"views\""), "field `groups[1][0]`: point 0 is in two groups"),
+            (GOOD.replace("\"views\"", "\"groups\":[[2]],\"views\""), "field `groups[0][0]`: point 2 does not exist"),
         ];
         for (text, want) in cases {
             let e = Annotation::load(&write(&d, &text)).unwrap_err().to_string();

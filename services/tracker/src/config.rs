@@ -1,23 +1,85 @@
 //! The `[tracker]` section.
+//!
+//! ```toml
+//! [tracker]
+//! object_points = 10                          # 0: robot points only
+//! calibration = "/etc/pointpolicy/calibration.json"
+//! annotation = "/etc/pointpolicy/task/annotation.json"
+//! max_reprojection_px = 2.5
+//! rigid_tolerance_m = 0.006
+//! reacquire_every = 5
+//! [tracker.lk]                                # window_px, levels, fb_max_px, min_ncc, refresh_ncc
+//! [tracker.correspondence]                    # features = "sift" | "orb", ratio, radius_px, ...
+//! ```
+
+use std::path::PathBuf;
 
 use pp_runtime::ServiceSection;
 use pp_runtime::config::{FieldError, Validate, check_range};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
+use crate::correspond::CorrespondenceParams;
+use crate::lk::LkParams;
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrackerConfig {
-    /// Object points of the task; 0 until object tracking is built.
+    /// Object points of the task (the annotation's count); 0 tracks robot points only.
     #[serde(default)]
     pub object_points: u32,
+    /// The cameras' calibration (the project's format); required with object points.
+    #[serde(default)]
+    pub calibration: Option<PathBuf>,
+    /// The task's annotation file; required with object points.
+    #[serde(default)]
+    pub annotation: Option<PathBuf>,
+    #[serde(default = "default_max_reprojection")]
+    pub max_reprojection_px: f64,
+    /// Visible points under which tracking is Lost (default: half of them, rounded up).
+    #[serde(default)]
+    pub min_visible: Option<u32>,
+    #[serde(default = "default_rigid_tolerance")]
+    pub rigid_tolerance_m: f64,
+    #[serde(default = "default_reacquire_every")]
+    pub reacquire_every: u32,
+    #[serde(default)]
+    pub lk: LkParams,
+    #[serde(default)]
+    pub correspondence: CorrespondenceParams,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
 
+fn default_max_reprojection() -> f64 {
+    2.5
+}
+fn default_rigid_tolerance() -> f64 {
+    0.006
+}
+fn default_reacquire_every() -> u32 {
+    5
+}
+
 impl Validate for TrackerConfig {
     fn validate(&self) -> Result<(), FieldError> {
-        check_range("object_points", self.object_points, 0, 0)?;
+        check_range("object_points", self.object_points, 0, shared_types::method::MAX_OBJECT_POINTS as u32)?;
+        if self.object_points > 0 {
+            if self.calibration.is_none() {
+                return Err(FieldError::new("calibration", "expected the calibration file for object points"));
+            }
+            if self.annotation.is_none() {
+                return Err(FieldError::new("annotation", "expected the annotation file for object points"));
+            }
+        }
+        if let Some(m) = self.min_visible {
+            check_range("min_visible", m, 1, self.object_points.max(1))?;
+        }
+        check_range("max_reprojection_px", self.max_reprojection_px, 0.1, 50.0)?;
+        check_range("rigid_tolerance_m", self.rigid_tolerance_m, 0.0005, 0.1)?;
+        check_range("reacquire_every", self.reacquire_every, 1, 10_000)?;
+        check_range("lk.window_px", self.lk.window_px, 5, 101)?;
+        check_range("lk.levels", self.lk.levels, 0, 6)?;
         self.realtime.validate_nested()
     }
 }

@@ -1,15 +1,16 @@
 //! The tracker service: one [`KeypointFrame`] per [`StereoFrame`], with the robot points computed
 //! from the latest [`RobotState`] and the stamps of the camera frame carried on.
 //!
-//! Object points (initialisation by correspondence, Lucas-Kanade tracking, triangulation) come
-//! with the perception issue; until then a task is configured with `object_points = 0` and the
-//! frames carry robot points only.
+//! With `object_points > 0`, the object points come from [`objects::ObjectTracker`]
+//! (correspondence with the annotated reference on the first frame, Lucas-Kanade per view,
+//! triangulation, rigid bodies), built from the configuration by [`setup::object_tracker`].
 
 pub mod annotation;
 pub mod config;
 pub mod correspond;
 pub mod lk;
 pub mod objects;
+pub mod setup;
 pub mod tracking;
 
 use pp_geometry::{GripperState, isometry_from_pose, robot_points};
@@ -40,5 +41,15 @@ pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut Keypoi
     out.object_visible_mask = 0;
     out.tracking = TrackingStatus::Ok as u32;
     out.gripper_closed = closed as u32;
+    out.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
+}
+
+/// Writes the object points of `report` into `out` (after [`build_keypoints`]).
+pub fn fill_objects(report: &objects::ObjectReport, out: &mut KeypointFrame) {
+    out.object_points_m = report.points_m;
+    out.object_reprojection_px = report.reprojection_px;
+    out.object_count = report.count as u32;
+    out.object_visible_mask = report.visible_mask;
+    out.tracking = report.status as u32;
     out.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
 }

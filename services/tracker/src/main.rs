@@ -1,10 +1,11 @@
 //! `pp-tracker`: StereoFrame + RobotState -> KeypointFrame.
 
 use pp_runtime::ipc::attach_tick;
-use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
-use pp_tracker::{TrackerConfig, build_keypoints};
+use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use pp_tracker::{TrackerConfig, build_keypoints, fill_objects, setup};
 use shared_types::{
     KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame,
+    TrackingStatus,
 };
 
 fn main() {
@@ -13,6 +14,7 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<TrackerConfig>(ServiceId::Tracker)?;
+    let mut objects = if cfg.object_points > 0 { Some(setup::object_tracker(&config_path(), &cfg)?) } else { None };
     let stereo = ctx.ipc.subscriber::<StereoFrame>()?;
     let robot = ctx.ipc.subscriber::<RobotState>()?;
     let out = ctx.ipc.publisher::<KeypointFrame>()?;
@@ -24,6 +26,7 @@ fn run() -> Result<()> {
     ctx.ready(cfg.realtime(), &beat);
 
     let mut latest_robot: Option<RobotState> = None;
+    let mut lost = false;
     let mut counters = ServiceCounters::default();
     let mut last_cycle = NO_CYCLE;
     run_loop(&waitset, |id| {
@@ -42,10 +45,26 @@ fn run() -> Result<()> {
                     counters.rejected += 1; // no robot state yet: robot points unknown
                     return Ok(());
                 };
+                let mut failed = None;
                 out.publish_in_place(|kp| {
                     build_keypoints(frame, r, kp);
+                    if let Some(o) = objects.as_mut() {
+                        match o.process([&frame.images[0], &frame.images[1]]) {
+                            Ok(report) => {
+                                lost = report.status == TrackingStatus::Lost;
+                                fill_objects(report, kp);
+                            }
+                            Err(e) => {
+                                failed = Some(e);
+                                return false;
+                            }
+                        }
+                    }
                     true
                 })?;
+                if let Some(e) = failed {
+                    return Err(RuntimeError::Service(format!("object tracking: {e}")));
+                }
                 counters.handled += 1;
                 if frame.header.cycle_id != NO_CYCLE {
                     last_cycle = frame.header.cycle_id;
@@ -54,7 +73,7 @@ fn run() -> Result<()> {
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            let state = if latest_robot.is_some() {
+            let state = if latest_robot.is_some() && !lost {
                 ServiceState::Running
             } else {
                 ServiceState::Degraded
@@ -65,4 +84,10 @@ fn run() -> Result<()> {
     })?;
     beat.stopping();
     Ok(())
+}
+
+/// The deployment file this service was started with (for messages).
+fn config_path() -> std::path::PathBuf {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter().position(|a| a == "--config").and_then(|i| args.get(i + 1)).map(Into::into).unwrap_or_default()
 }
