@@ -8,6 +8,7 @@
 pub mod annotation;
 pub mod config;
 pub mod correspond;
+pub mod history;
 pub mod lk;
 pub mod objects;
 pub mod setup;

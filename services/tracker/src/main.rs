@@ -2,6 +2,7 @@
 
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use pp_tracker::history::RobotHistory;
 use pp_tracker::{TrackerConfig, build_keypoints, fill_objects, setup};
 use shared_types::{
     KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame,
@@ -25,26 +26,24 @@ fn run() -> Result<()> {
     let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
 
-    let mut latest_robot: Option<RobotState> = None;
+    let mut history = RobotHistory::new();
     let mut lost = false;
     let mut counters = ServiceCounters::default();
     let mut last_cycle = NO_CYCLE;
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_robot) {
-            if let Some(r) = robot.latest()? {
-                latest_robot = Some(r);
-            }
+            robot.drain(|r| history.push(*r))?;
         }
         if id.has_event_from(&on_stereo) {
             // The robot state may have arrived in the same wake-up: read it first.
-            if let Some(r) = robot.latest()? {
-                latest_robot = Some(r);
-            }
+            robot.drain(|r| history.push(*r))?;
             stereo.try_drain(|frame| {
-                let Some(r) = latest_robot.as_ref() else {
+                // The arm at the capture time of the frame.
+                let Some(state) = history.at(frame.header.stamps.t_capture_latest_ns()) else {
                     counters.rejected += 1; // no robot state yet: robot points unknown
                     return Ok(());
                 };
+                let r = &state;
                 let mut failed = None;
                 out.publish_in_place(|kp| {
                     build_keypoints(frame, r, kp);
@@ -73,7 +72,7 @@ fn run() -> Result<()> {
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            let state = if latest_robot.is_some() && !lost {
+            let state = if history.newest().is_some() && !lost {
                 ServiceState::Running
             } else {
                 ServiceState::Degraded
