@@ -2,7 +2,8 @@
 //! against the simulator's object-point sites, per task; correspondence initialisation from a
 //! training reference onto held-out positions and novel instances.
 //!
-//! Not yet met (issue 5 is open): these run with `--run-ignored only` and say how far off they are.
+//! The accuracy and initialisation goals are not met yet (issue 5 is open): those tests are
+//! ignored, run them with `--run-ignored only` to see how far off they are.
 
 use nalgebra::Vector3;
 use opencv::core::Mat;
@@ -165,4 +166,29 @@ fn correspondence_initialises_on_held_out_positions_and_novel_instances() {
             assert!(worst <= tol_px, "{what}: a point lands {worst:.2} px from its place");
         }
     }
+}
+
+/// Objects that leave the view are reported Lost, never hidden: tracking starts on a simulator
+/// frame, then the views go blank (a covered lens, a cable pulled with the last image dropped).
+#[test]
+fn a_lost_object_is_reported_lost() {
+    let task = Task::BreadOnPlate;
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    let reference = reference(task, 1000);
+    let mut t = tracker(task, &cams, &reference);
+    let mut world = World::new(SceneSpec::new(task), rig).unwrap();
+    world.reset(1000, Split::Train);
+    let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+    world.render(0, &mut a).unwrap();
+    world.render(1, &mut b).unwrap();
+    let first = *t.process([&a, &b]).unwrap();
+    assert_eq!(first.status, TrackingStatus::Ok, "every point seen on the reference scene");
+    let blank = vec![90u8; W * H * 3];
+    let mut last = first;
+    for _ in 0..3 {
+        last = *t.process([&blank, &blank]).unwrap();
+    }
+    assert_eq!(last.status, TrackingStatus::Lost);
+    assert_eq!(last.visible_mask, 0, "no point claims to be seen");
 }
