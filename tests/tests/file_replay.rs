@@ -17,13 +17,27 @@ fn the_file_backend_replays_the_simulators_demo_videos() {
     let t = TestDeployment::new("replay");
     let demos = t.dir.join("demos");
     let out = Command::new(bin("pp-sim"))
-        .args(["demos", "--task", "close-drawer", "--count", "1", "--seed", "5", "--out"])
+        .args([
+            "demos",
+            "--task",
+            "close-drawer",
+            "--count",
+            "1",
+            "--seed",
+            "5",
+            "--out",
+        ])
         .arg(&demos)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let demo = demos.join("close_drawer/demo_000");
-    let lm: serde_json::Value = serde_json::from_slice(&std::fs::read(demo.join("landmarks.json")).unwrap()).unwrap();
+    let lm: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(demo.join("landmarks.json")).unwrap()).unwrap();
     let frames = lm["frames"].as_array().unwrap().len();
 
     let config = t.write_config(&format!(
@@ -34,7 +48,13 @@ fn the_file_backend_replays_the_simulators_demo_videos() {
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let sub = ipc.subscriber::<StereoFrame>().unwrap();
-        let mut camera = Command::new(bin("pp-camera")).arg("--config").arg(&config).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        let mut camera = Command::new(bin("pp-camera"))
+            .arg("--config")
+            .arg(&config)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
         let (mut fresh, mut dropped, mut last_seq) = (0usize, 0usize, None);
         let mut distinct = 0usize;
         let mut previous = vec![0u8; shared_types::method::IMAGE_BYTES];
@@ -60,10 +80,19 @@ fn the_file_backend_replays_the_simulators_demo_videos() {
             std::thread::sleep(Duration::from_millis(3));
         }
         signal(&camera, libc::SIGTERM);
-        assert_eq!(wait_with_deadline(&mut camera, Duration::from_secs(5)).code(), Some(0));
+        assert_eq!(
+            wait_with_deadline(&mut camera, Duration::from_secs(5)).code(),
+            Some(0)
+        );
         // The subscriber joins after the first frames may have gone out, and keeps the newest 2.
-        assert!(fresh + 10 >= frames && fresh <= frames, "{fresh} fresh frames of a {frames}-frame recording");
-        assert!(distinct > frames / 2, "the replay shows the demo moving: {distinct} distinct of {fresh}");
+        assert!(
+            fresh + 10 >= frames && fresh <= frames,
+            "{fresh} fresh frames of a {frames}-frame recording"
+        );
+        assert!(
+            distinct > frames / 2,
+            "the replay shows the demo moving: {distinct} distinct of {fresh}"
+        );
         assert!(dropped >= 5, "after the end, frames are flagged DROPPED");
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());

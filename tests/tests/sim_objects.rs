@@ -18,24 +18,59 @@ fn the_tracker_service_triangulates_the_annotated_object_points() {
     let t = TestDeployment::new("simobj");
     let demos = t.dir.join("demos");
     let out = Command::new(bin("pp-sim"))
-        .args(["demos", "--task", "bread-on-plate", "--count", "0", "--seed", "3", "--out"])
+        .args([
+            "demos",
+            "--task",
+            "bread-on-plate",
+            "--count",
+            "0",
+            "--seed",
+            "3",
+            "--out",
+        ])
         .arg(&demos)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let annotation = demos.join("bread_on_plate/reference/annotation.json");
-    let ann: serde_json::Value = serde_json::from_slice(&std::fs::read(&annotation).unwrap()).unwrap();
+    let ann: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&annotation).unwrap()).unwrap();
     let truth: Vec<[f64; 3]> = serde_json::from_value(ann["ground_truth_3d"].clone()).unwrap();
 
-    let mut table: toml::Table = include_str!("../../deploy/config/sim.toml").parse().unwrap();
+    let mut table: toml::Table = include_str!("../../deploy/config/sim.toml")
+        .parse()
+        .unwrap();
     table.remove("deployment");
-    table["sim"].as_table_mut().unwrap().insert("seed".into(), 3.into());
-    table["sim"].as_table_mut().unwrap().insert("summary_path".into(), t.dir.join("sim.json").to_string_lossy().into_owned().into());
-    table["sim"].as_table_mut().unwrap().insert("calibration_path".into(), t.dir.join("cal.json").to_string_lossy().into_owned().into());
+    table["sim"]
+        .as_table_mut()
+        .unwrap()
+        .insert("seed".into(), 3.into());
+    table["sim"].as_table_mut().unwrap().insert(
+        "summary_path".into(),
+        t.dir.join("sim.json").to_string_lossy().into_owned().into(),
+    );
+    table["sim"].as_table_mut().unwrap().insert(
+        "calibration_path".into(),
+        t.dir.join("cal.json").to_string_lossy().into_owned().into(),
+    );
     let tracker = table["tracker"].as_table_mut().unwrap();
     tracker.insert("object_points".into(), 10.into());
-    tracker.insert("calibration".into(), demos.join("calibration.json").to_string_lossy().into_owned().into());
-    tracker.insert("annotation".into(), annotation.to_string_lossy().into_owned().into());
+    tracker.insert(
+        "calibration".into(),
+        demos
+            .join("calibration.json")
+            .to_string_lossy()
+            .into_owned()
+            .into(),
+    );
+    tracker.insert(
+        "annotation".into(),
+        annotation.to_string_lossy().into_owned().into(),
+    );
     let config = t.write_config(&toml::to_string(&table).unwrap());
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
@@ -59,19 +94,32 @@ fn the_tracker_service_triangulates_the_annotated_object_points() {
                         tracked += 1;
                         for (i, p) in truth.iter().enumerate() {
                             if k.object_visible_mask & (1 << i) != 0 {
-                                let d = ((k.object_points_m[i][0] - p[0]).powi(2) + (k.object_points_m[i][1] - p[1]).powi(2) + (k.object_points_m[i][2] - p[2]).powi(2)).sqrt();
+                                let d = ((k.object_points_m[i][0] - p[0]).powi(2)
+                                    + (k.object_points_m[i][1] - p[1]).powi(2)
+                                    + (k.object_points_m[i][2] - p[2]).powi(2))
+                                .sqrt();
                                 worst = worst.max(d);
                             }
                         }
-                        assert!(k.object_visible_mask.count_ones() >= 5, "most points seen at the start: {:010b}", k.object_visible_mask);
+                        assert!(
+                            k.object_visible_mask.count_ones() >= 5,
+                            "most points seen at the start: {:010b}",
+                            k.object_visible_mask
+                        );
                     }
                 })
                 .unwrap();
             std::thread::sleep(Duration::from_millis(5));
         }
         assert!(tracked >= 8, "{frames} keypoint frames, {tracked} tracked");
-        assert!(worst < 0.01, "object points at rest within 1 cm of the truth: worst {worst} m");
-        assert_eq!(wait_with_deadline(&mut launcher, Duration::from_secs(30)).code(), Some(0));
+        assert!(
+            worst < 0.01,
+            "object points at rest within 1 cm of the truth: worst {worst} m"
+        );
+        assert_eq!(
+            wait_with_deadline(&mut launcher, Duration::from_secs(30)).code(),
+            Some(0)
+        );
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }
@@ -80,26 +128,49 @@ fn the_tracker_service_triangulates_the_annotated_object_points() {
 fn a_bad_calibration_or_annotation_stops_the_tracker_naming_key_and_file() {
     let t = TestDeployment::new("trkerr");
     let cal = t.dir.join("cal.json");
-    assert!(Command::new(bin("pp-sim")).args(["calibration", "--out"]).arg(&cal).status().unwrap().success());
+    assert!(
+        Command::new(bin("pp-sim"))
+            .args(["calibration", "--out"])
+            .arg(&cal)
+            .status()
+            .unwrap()
+            .success()
+    );
     let run = |calibration: &std::path::Path, annotation: &std::path::Path| {
         let config = t.write_config(&format!(
             "[tracker]\nobject_points = 10\ncalibration = \"{}\"\nannotation = \"{}\"\n",
             calibration.display(),
             annotation.display()
         ));
-        let out = Command::new(bin("pp-tracker")).arg("--config").arg(&config).output().unwrap();
-        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+        let out = Command::new(bin("pp-tracker"))
+            .arg("--config")
+            .arg(&config)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
     };
     let missing = t.dir.join("nowhere.json");
     let (code, err) = run(&missing, &missing);
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("key `tracker.calibration`") && err.contains("nowhere.json: cannot read"), "{err}");
+    assert!(
+        err.contains("key `tracker.calibration`") && err.contains("nowhere.json: cannot read"),
+        "{err}"
+    );
     let (code, err) = run(&cal, &missing);
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("key `tracker.annotation`") && err.contains("nowhere.json: cannot read"), "{err}");
+    assert!(
+        err.contains("key `tracker.annotation`") && err.contains("nowhere.json: cannot read"),
+        "{err}"
+    );
     let bad = t.dir.join("annotation.json");
     std::fs::write(&bad, r#"{"format":"pointpolicy-annotation","version":1,"task":"t","point_names":["a"],"views":[]}"#).unwrap();
     let (code, err) = run(&cal, &bad);
     assert_eq!(code, Some(2), "{err}");
-    assert!(err.contains("annotation.json: field `views`: expected 2 views, found 0"), "{err}");
+    assert!(
+        err.contains("annotation.json: field `views`: expected 2 views, found 0"),
+        "{err}"
+    );
 }

@@ -13,13 +13,21 @@ use pp_runtime::testing::TestDeployment;
 #[test]
 fn the_pipeline_runs_on_the_simulator_in_lockstep() {
     let t = TestDeployment::new("simpipe");
-    let mut table: toml::Table = include_str!("../../deploy/config/sim.toml").parse().unwrap();
+    let mut table: toml::Table = include_str!("../../deploy/config/sim.toml")
+        .parse()
+        .unwrap();
     table.remove("deployment");
     let summary = t.dir.join("sim.json");
     let calibration = t.dir.join("calibration.json");
     let sim = table["sim"].as_table_mut().unwrap();
-    sim.insert("summary_path".into(), summary.to_string_lossy().into_owned().into());
-    sim.insert("calibration_path".into(), calibration.to_string_lossy().into_owned().into());
+    sim.insert(
+        "summary_path".into(),
+        summary.to_string_lossy().into_owned().into(),
+    );
+    sim.insert(
+        "calibration_path".into(),
+        calibration.to_string_lossy().into_owned().into(),
+    );
     let config = t.write_config(&toml::to_string(&table).unwrap());
     let report = t.dir.join("report.json");
     let out = Command::new(bin("pointpolicy"))
@@ -32,25 +40,47 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(0), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     for s in r["services"].as_array().unwrap() {
         assert_eq!(s["restarts"], 0, "{s}\n{stdout}");
         assert_eq!(s["exit"], "exit 0", "{s}");
     }
     let run_s = r["verdict_time_s"]["run"].as_f64().unwrap();
-    assert!(run_s > 5.0, "the watchdog let the pipeline run only {run_s} s\n{stdout}");
+    assert!(
+        run_s > 5.0,
+        "the watchdog let the pipeline run only {run_s} s\n{stdout}"
+    );
 
-    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
     let cycles = s["cycles"].as_u64().unwrap();
     let stalled = s["stalled_cycles"].as_u64().unwrap();
     assert!(cycles >= 30, "{s}");
-    assert!(stalled * 3 < cycles, "most cycles advance on a command, not on the timeout: {s}\n{stdout}");
-    assert!(s["hand_travel_m"].as_f64().unwrap() > 0.1, "the scripted policy's circle moves the simulated hand: {s}");
+    assert!(
+        stalled * 3 < cycles,
+        "most cycles advance on a command, not on the timeout: {s}\n{stdout}"
+    );
+    assert!(
+        s["hand_travel_m"].as_f64().unwrap() > 0.1,
+        "the scripted policy's circle moves the simulated hand: {s}"
+    );
     assert!(s["episodes"][0]["task"] == "bread_on_plate", "{s}");
-    let cal = Calibration::load(&calibration).expect("the simulator writes its cameras' calibration");
+    let cal =
+        Calibration::load(&calibration).expect("the simulator writes its cameras' calibration");
     assert_eq!(cal.cameras.len(), 2);
-    assert!(r["latency"]["capture->command"]["samples"].as_u64().unwrap() >= 20);
+    assert!(
+        r["latency"]["capture->command"]["samples"]
+            .as_u64()
+            .unwrap()
+            >= 20
+    );
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }

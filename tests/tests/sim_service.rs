@@ -55,7 +55,9 @@ impl Probe {
         let end = Instant::now() + window;
         let (mut frames, mut states, mut last) = (Vec::new(), 0, None);
         while Instant::now() < end {
-            self.frames.drain(|f| frames.push(f.header.frame_seq)).unwrap();
+            self.frames
+                .drain(|f| frames.push(f.header.frame_seq))
+                .unwrap();
             self.states
                 .drain(|s| {
                     states += 1;
@@ -91,7 +93,9 @@ fn stop(mut child: Child) {
 #[test]
 fn lockstep_advances_once_per_new_command_and_after_the_timeout() {
     let t = TestDeployment::new("simlock");
-    let config = t.write_config("[sim]\ntask = \"bread_on_plate\"\nmode = \"lockstep\"\nlockstep_timeout_ms = 3000\n");
+    let config = t.write_config(
+        "[sim]\ntask = \"bread_on_plate\"\nmode = \"lockstep\"\nlockstep_timeout_ms = 3000\n",
+    );
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let p = Probe {
@@ -102,25 +106,40 @@ fn lockstep_advances_once_per_new_command_and_after_the_timeout() {
         let child = start(&config);
         // The first advance without a command comes after the timeout (the service's opening
         // frame may go out before this probe's subscriber exists).
-        let waited = p.first_frame(Duration::from_secs(20)).expect("a frame after the timeout");
+        let waited = p
+            .first_frame(Duration::from_secs(20))
+            .expect("a frame after the timeout");
         let (_, _, state) = p.watch(Duration::from_millis(300));
         let start_y = state.map_or(0.0, |s| s.ee_pose.position_m[1]);
 
-        let target = Isometry3::from_parts((home().translation.vector + Vector3::new(0.0, 0.1, 0.0)).into(), home().rotation);
+        let target = Isometry3::from_parts(
+            (home().translation.vector + Vector3::new(0.0, 0.1, 0.0)).into(),
+            home().rotation,
+        );
         p.commands.publish(&command(1, &target)).unwrap();
         let t0 = Instant::now();
         let (frames, _, state) = p.watch(Duration::from_millis(800));
-        assert_eq!(frames.len(), 1, "one cycle per command (first frame after {waited:?})");
+        assert_eq!(
+            frames.len(),
+            1,
+            "one cycle per command (first frame after {waited:?})"
+        );
         let s = state.expect("a state with the frame");
         assert_eq!(s.last_command_seq, 1);
         let moved = s.ee_pose.position_m[1] - start_y;
-        assert!(moved > 0.01 && moved < 0.1, "one cycle moves the hand part of the way: {moved} m");
+        assert!(
+            moved > 0.01 && moved < 0.1,
+            "one cycle moves the hand part of the way: {moved} m"
+        );
         assert!(t0.elapsed() < Duration::from_millis(1000));
 
         // The same command again: no new cycle before the timeout (3 s after the last one).
         p.commands.publish(&command(1, &target)).unwrap();
         let (frames, _, _) = p.watch(Duration::from_millis(1200));
-        assert!(frames.is_empty(), "a repeated command does not advance the world");
+        assert!(
+            frames.is_empty(),
+            "a repeated command does not advance the world"
+        );
 
         // Without a command, the world advances after the timeout, on the last target.
         let (frames, _, state) = p.watch(Duration::from_millis(3000));
@@ -144,16 +163,28 @@ fn real_time_follows_the_wall_clock() {
             commands: ipc.publisher_as(Topic::SimCommand).unwrap(),
         };
         let child = start(&config);
-        p.first_frame(Duration::from_secs(20)).expect("frames in real time");
-        let target = Isometry3::from_parts((home().translation.vector + Vector3::new(0.05, 0.0, -0.1)).into(), home().rotation);
+        p.first_frame(Duration::from_secs(20))
+            .expect("frames in real time");
+        let target = Isometry3::from_parts(
+            (home().translation.vector + Vector3::new(0.05, 0.0, -0.1)).into(),
+            home().rotation,
+        );
         p.commands.publish(&command(1, &target)).unwrap();
         let (frames, states, state) = p.watch(Duration::from_secs(3));
-        assert!(frames.len() >= 6, "about 4 frames a second: {}", frames.len());
+        assert!(
+            frames.len() >= 6,
+            "about 4 frames a second: {}",
+            frames.len()
+        );
         assert!(frames.windows(2).all(|w| w[1] > w[0]));
         assert!(states >= 100, "state at about 100 Hz: {states} in 3 s");
         let s = state.unwrap();
-        let err = (isometry_from_pose(&s.ee_pose).translation.vector - target.translation.vector).norm();
-        assert!(err < 0.01, "the hand reaches the target in real time: {err} m off");
+        let err =
+            (isometry_from_pose(&s.ee_pose).translation.vector - target.translation.vector).norm();
+        assert!(
+            err < 0.01,
+            "the hand reaches the target in real time: {err} m off"
+        );
         stop(child);
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());

@@ -68,19 +68,39 @@ impl Validate for CameraConfig {
         check_range("fps", self.fps, 1.0, 120.0)?;
         match (&self.backend, &self.file) {
             (Backend::File, None) => {
-                return Err(FieldError::new("file", "expected a [camera.file] section with `paths` for backend \"file\""));
+                return Err(FieldError::new(
+                    "file",
+                    "expected a [camera.file] section with `paths` for backend \"file\"",
+                ));
             }
             (_, Some(f)) if f.paths.len() != shared_types::method::VIEWS => {
-                return Err(FieldError::new("file.paths", format!("expected {} paths, one per view, found {}", shared_types::method::VIEWS, f.paths.len())));
+                return Err(FieldError::new(
+                    "file.paths",
+                    format!(
+                        "expected {} paths, one per view, found {}",
+                        shared_types::method::VIEWS,
+                        f.paths.len()
+                    ),
+                ));
             }
             _ => {}
         }
         match (&self.backend, &self.v4l2) {
             (Backend::V4l2, None) => {
-                return Err(FieldError::new("v4l2", "expected a [camera.v4l2] section with `devices` for backend \"v4l2\""));
+                return Err(FieldError::new(
+                    "v4l2",
+                    "expected a [camera.v4l2] section with `devices` for backend \"v4l2\"",
+                ));
             }
             (_, Some(v)) if v.devices.len() != shared_types::method::VIEWS => {
-                return Err(FieldError::new("v4l2.devices", format!("expected {} devices, one per view, found {}", shared_types::method::VIEWS, v.devices.len())));
+                return Err(FieldError::new(
+                    "v4l2.devices",
+                    format!(
+                        "expected {} devices, one per view, found {}",
+                        shared_types::method::VIEWS,
+                        v.devices.len()
+                    ),
+                ));
             }
             _ => {}
         }

@@ -27,7 +27,10 @@ pub struct FileCamera {
 }
 
 fn opencv_error(view: usize, path: &str, e: opencv::Error) -> CaptureError {
-    CaptureError::Device { view, message: format!("{path}: {e}") }
+    CaptureError::Device {
+        view,
+        message: format!("{path}: {e}"),
+    }
 }
 
 impl FileCamera {
@@ -36,24 +39,45 @@ impl FileCamera {
     pub fn open(paths: &[String], loop_playback: bool) -> Result<FileCamera, CaptureError> {
         let mut views = Vec::new();
         for (view, path) in paths.iter().enumerate() {
-            let capture = videoio::VideoCapture::from_file(path, videoio::CAP_ANY).map_err(|e| opencv_error(view, path, e))?;
-            if !capture.is_opened().map_err(|e| opencv_error(view, path, e))? {
+            let capture = videoio::VideoCapture::from_file(path, videoio::CAP_ANY)
+                .map_err(|e| opencv_error(view, path, e))?;
+            if !capture
+                .is_opened()
+                .map_err(|e| opencv_error(view, path, e))?
+            {
                 return Err(CaptureError::Device {
                     view,
-                    message: format!("{path}: OpenCV cannot open it (missing, unreadable, or a format without a decoder)"),
+                    message: format!(
+                        "{path}: OpenCV cannot open it (missing, unreadable, or a format without a decoder)"
+                    ),
                 });
             }
-            let w = capture.get(videoio::CAP_PROP_FRAME_WIDTH).map_err(|e| opencv_error(view, path, e))? as usize;
-            let h = capture.get(videoio::CAP_PROP_FRAME_HEIGHT).map_err(|e| opencv_error(view, path, e))? as usize;
+            let w = capture
+                .get(videoio::CAP_PROP_FRAME_WIDTH)
+                .map_err(|e| opencv_error(view, path, e))? as usize;
+            let h = capture
+                .get(videoio::CAP_PROP_FRAME_HEIGHT)
+                .map_err(|e| opencv_error(view, path, e))? as usize;
             if (w, h) != (IMAGE_WIDTH, IMAGE_HEIGHT) {
                 return Err(CaptureError::Device {
                     view,
-                    message: format!("{path}: frames are {w}x{h}, the pipeline takes {IMAGE_WIDTH}x{IMAGE_HEIGHT}"),
+                    message: format!(
+                        "{path}: frames are {w}x{h}, the pipeline takes {IMAGE_WIDTH}x{IMAGE_HEIGHT}"
+                    ),
                 });
             }
-            views.push(Recording { path: path.clone(), capture, bgr: Mat::default(), last: vec![0; IMAGE_BYTES], delivered: 0 });
+            views.push(Recording {
+                path: path.clone(),
+                capture,
+                bgr: Mat::default(),
+                last: vec![0; IMAGE_BYTES],
+                delivered: 0,
+            });
         }
-        Ok(FileCamera { views, loop_playback })
+        Ok(FileCamera {
+            views,
+            loop_playback,
+        })
     }
 
     /// Frames delivered from view `view`'s recording so far.
@@ -65,34 +89,65 @@ impl FileCamera {
 impl CameraBackend for FileCamera {
     fn capture(&mut self, view: usize, out: &mut [u8]) -> Result<Shot, CaptureError> {
         let loop_playback = self.loop_playback;
-        let r = self.views.get_mut(view).ok_or_else(|| CaptureError::Device { view, message: "no such view".into() })?;
+        let r = self
+            .views
+            .get_mut(view)
+            .ok_or_else(|| CaptureError::Device {
+                view,
+                message: "no such view".into(),
+            })?;
         if out.len() != IMAGE_BYTES {
-            return Err(CaptureError::Device { view, message: format!("expected {IMAGE_BYTES} bytes") });
+            return Err(CaptureError::Device {
+                view,
+                message: format!("expected {IMAGE_BYTES} bytes"),
+            });
         }
         let t_capture_ns = pp_runtime::monotonic_ns();
         let e = |e| opencv_error(view, &r.path, e);
         let mut got = r.capture.read(&mut r.bgr).map_err(e)? && !r.bgr.empty();
         if !got && loop_playback && r.delivered > 0 {
-            r.capture.set(videoio::CAP_PROP_POS_FRAMES, 0.0).map_err(|e| opencv_error(view, &r.path, e))?;
-            got = r.capture.read(&mut r.bgr).map_err(|e| opencv_error(view, &r.path, e))? && !r.bgr.empty();
+            r.capture
+                .set(videoio::CAP_PROP_POS_FRAMES, 0.0)
+                .map_err(|e| opencv_error(view, &r.path, e))?;
+            got = r
+                .capture
+                .read(&mut r.bgr)
+                .map_err(|e| opencv_error(view, &r.path, e))?
+                && !r.bgr.empty();
         }
         if !got {
             out.copy_from_slice(&r.last);
-            return Ok(Shot { t_capture_ns, flags: view_flags::DROPPED });
+            return Ok(Shot {
+                t_capture_ns,
+                flags: view_flags::DROPPED,
+            });
         }
         if (r.bgr.cols() as usize, r.bgr.rows() as usize) != (IMAGE_WIDTH, IMAGE_HEIGHT) {
-            return Err(CaptureError::Device { view, message: format!("{}: a frame of {}x{}", r.path, r.bgr.cols(), r.bgr.rows()) });
+            return Err(CaptureError::Device {
+                view,
+                message: format!("{}: a frame of {}x{}", r.path, r.bgr.cols(), r.bgr.rows()),
+            });
         }
         {
-            let mut rgb = Mat::new_rows_cols_with_data_mut(IMAGE_HEIGHT as i32, (IMAGE_WIDTH * 3) as i32, out)
+            let mut rgb = Mat::new_rows_cols_with_data_mut(
+                IMAGE_HEIGHT as i32,
+                (IMAGE_WIDTH * 3) as i32,
+                out,
+            )
+            .map_err(|e| opencv_error(view, &r.path, e))?;
+            let mut rgb = rgb
+                .reshape_mut(3, IMAGE_HEIGHT as i32)
                 .map_err(|e| opencv_error(view, &r.path, e))?;
-            let mut rgb = rgb.reshape_mut(3, IMAGE_HEIGHT as i32).map_err(|e| opencv_error(view, &r.path, e))?;
-            imgproc::cvt_color_def(&r.bgr, &mut rgb, imgproc::COLOR_BGR2RGB).map_err(|e| opencv_error(view, &r.path, e))?;
+            imgproc::cvt_color_def(&r.bgr, &mut rgb, imgproc::COLOR_BGR2RGB)
+                .map_err(|e| opencv_error(view, &r.path, e))?;
         }
         let frozen = r.delivered > 0 && r.last.as_slice() == &*out;
         r.last.copy_from_slice(out);
         r.delivered += 1;
-        Ok(Shot { t_capture_ns, flags: if frozen { view_flags::FROZEN } else { 0 } })
+        Ok(Shot {
+            t_capture_ns,
+            flags: if frozen { view_flags::FROZEN } else { 0 },
+        })
     }
 
     fn name(&self) -> &'static str {

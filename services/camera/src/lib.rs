@@ -32,7 +32,12 @@ pub fn flag_pairing(frame: &mut StereoFrame, tolerance_ns: u64) -> bool {
 
 /// Fills `frame` from a simulator frame `src`: both views (one copy each, from one shared-memory
 /// sample into another), their capture stamps and flags, the cycle mark. Allocation-free.
-pub fn copy_sim_frame(src: &StereoFrame, marker: &mut CycleMarker, frame_seq: u64, frame: &mut StereoFrame) {
+pub fn copy_sim_frame(
+    src: &StereoFrame,
+    marker: &mut CycleMarker,
+    frame_seq: u64,
+    frame: &mut StereoFrame,
+) {
     frame.images.copy_from_slice(&src.images);
     frame.header.stamps = shared_types::CycleStamps {
         t_capture_ns: src.header.stamps.t_capture_ns,
@@ -80,7 +85,10 @@ mod pairing_tests {
         // SAFETY: StereoFrame is PlainData (integers only), for which all-zero bytes are valid.
         let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
         frame.header.stamps.t_capture_ns = [1_000_000, 1_000_000 + 10_000_000];
-        assert!(!flag_pairing(&mut frame, 16_000_000), "10 ms apart at 30 fps is one instant");
+        assert!(
+            !flag_pairing(&mut frame, 16_000_000),
+            "10 ms apart at 30 fps is one instant"
+        );
         frame.header.stamps.t_capture_ns = [40_000_000, 1_000_000];
         assert!(flag_pairing(&mut frame, 16_000_000));
         assert_eq!(frame.header.view_flags, [view_flags::LATE, 0]);

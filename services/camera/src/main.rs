@@ -2,12 +2,14 @@
 
 use std::time::Duration;
 
-use pp_camera::config::Backend;
-use pp_camera::pattern::TestPattern;
 use pp_camera::backend::CaptureError;
+use pp_camera::config::Backend;
 use pp_camera::file::FileCamera;
+use pp_camera::pattern::TestPattern;
 use pp_camera::v4l2::{V4l2Camera, V4l2Opener};
-use pp_camera::{CameraBackend, CameraConfig, CycleMarker, capture_into, copy_sim_frame, flag_pairing};
+use pp_camera::{
+    CameraBackend, CameraConfig, CycleMarker, capture_into, copy_sim_frame, flag_pairing,
+};
 use pp_runtime::RuntimeError;
 use pp_runtime::config::ConfigError;
 use pp_runtime::ipc::attach_tick;
@@ -28,7 +30,10 @@ fn run() -> Result<()> {
             let v = cfg.v4l2.as_ref().expect("validated: v4l2 section present");
             let opener = V4l2Opener { fps: cfg.fps };
             // A device missing or busy at start: exit 1, restarted with back-off (it may come).
-            Box::new(V4l2Camera::open(opener, &v.devices).map_err(|e| RuntimeError::Service(e.to_string()))?)
+            Box::new(
+                V4l2Camera::open(opener, &v.devices)
+                    .map_err(|e| RuntimeError::Service(e.to_string()))?,
+            )
         }
         Backend::File => {
             let f = cfg.file.as_ref().expect("validated: file section present");
@@ -49,7 +54,11 @@ fn run() -> Result<()> {
 }
 
 /// A device backend, captured on the frame-rate tick.
-fn run_device(ctx: ServiceContext, cfg: CameraConfig, mut backend: Box<dyn CameraBackend>) -> Result<()> {
+fn run_device(
+    ctx: ServiceContext,
+    cfg: CameraConfig,
+    mut backend: Box<dyn CameraBackend>,
+) -> Result<()> {
     let out = ctx.ipc.publisher::<StereoFrame>()?;
     let mut beat = ctx.heartbeat()?;
     let mut marker = CycleMarker::new(cfg.fps, ctx.deployment.control_rate_hz);
@@ -130,7 +139,11 @@ fn run_sim(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
     let on_frame = input.attach_to(&waitset)?;
     let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
-    tracing::info!(backend = "sim", frames_per_cycle = marker.frames_per_cycle(), "capturing");
+    tracing::info!(
+        backend = "sim",
+        frames_per_cycle = marker.frames_per_cycle(),
+        "capturing"
+    );
     let mut counters = ServiceCounters::default();
     let mut frame_seq = 0u64;
     let mut last_cycle = shared_types::NO_CYCLE;
@@ -161,5 +174,9 @@ fn run_sim(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
 /// The deployment file this service was started with (for messages).
 fn config_path() -> std::path::PathBuf {
     let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == "--config").and_then(|i| args.get(i + 1)).map(Into::into).unwrap_or_default()
+    args.iter()
+        .position(|a| a == "--config")
+        .and_then(|i| args.get(i + 1))
+        .map(Into::into)
+        .unwrap_or_default()
 }

@@ -27,7 +27,12 @@ pub struct Backoff {
 
 impl Backoff {
     pub const fn new(first_ns: u64, max_ns: u64) -> Backoff {
-        Backoff { first_ns, max_ns, next_ns: first_ns, due_ns: 0 }
+        Backoff {
+            first_ns,
+            max_ns,
+            next_ns: first_ns,
+            due_ns: 0,
+        }
     }
 
     /// A failure at `now_ns`: the next attempt is due after the current delay, which doubles.
@@ -60,22 +65,35 @@ pub struct V4l2Opener {
 impl Opener for V4l2Opener {
     fn open(&mut self, device: &str) -> Result<videoio::VideoCapture, String> {
         if !Path::new(device).exists() {
-            return Err(format!("{device}: no such device (is the camera plugged in? `v4l2-ctl --list-devices`)"));
+            return Err(format!(
+                "{device}: no such device (is the camera plugged in? `v4l2-ctl --list-devices`)"
+            ));
         }
-        let mut cap = videoio::VideoCapture::from_file(device, videoio::CAP_V4L2).map_err(|e| format!("{device}: {e}"))?;
+        let mut cap = videoio::VideoCapture::from_file(device, videoio::CAP_V4L2)
+            .map_err(|e| format!("{device}: {e}"))?;
         if !cap.is_opened().map_err(|e| format!("{device}: {e}"))? {
-            return Err(format!("{device}: cannot be opened for capture (busy in another process, or not a capture node)"));
+            return Err(format!(
+                "{device}: cannot be opened for capture (busy in another process, or not a capture node)"
+            ));
         }
-        let set = |cap: &mut videoio::VideoCapture, prop, v: f64| cap.set(prop, v).map_err(|e| format!("{device}: {e}"));
+        let set = |cap: &mut videoio::VideoCapture, prop, v: f64| {
+            cap.set(prop, v).map_err(|e| format!("{device}: {e}"))
+        };
         set(&mut cap, videoio::CAP_PROP_FRAME_WIDTH, IMAGE_WIDTH as f64)?;
-        set(&mut cap, videoio::CAP_PROP_FRAME_HEIGHT, IMAGE_HEIGHT as f64)?;
+        set(
+            &mut cap,
+            videoio::CAP_PROP_FRAME_HEIGHT,
+            IMAGE_HEIGHT as f64,
+        )?;
         set(&mut cap, videoio::CAP_PROP_FPS, self.fps)?;
         let (w, h) = (
             cap.get(videoio::CAP_PROP_FRAME_WIDTH).unwrap_or(0.0) as usize,
             cap.get(videoio::CAP_PROP_FRAME_HEIGHT).unwrap_or(0.0) as usize,
         );
         if (w, h) != (IMAGE_WIDTH, IMAGE_HEIGHT) {
-            return Err(format!("{device}: delivers {w}x{h}, not {IMAGE_WIDTH}x{IMAGE_HEIGHT}"));
+            return Err(format!(
+                "{device}: delivers {w}x{h}, not {IMAGE_WIDTH}x{IMAGE_HEIGHT}"
+            ));
         }
         Ok(cap)
     }
@@ -100,7 +118,9 @@ impl<O: Opener> V4l2Camera<O> {
     pub fn open(mut opener: O, paths: &[String]) -> Result<V4l2Camera<O>, CaptureError> {
         let mut devices = Vec::new();
         for (view, path) in paths.iter().enumerate() {
-            let capture = opener.open(path).map_err(|message| CaptureError::Device { view, message })?;
+            let capture = opener
+                .open(path)
+                .map_err(|message| CaptureError::Device { view, message })?;
             devices.push(Device {
                 path: path.clone(),
                 capture: Some(capture),
@@ -124,10 +144,24 @@ impl<O: Opener> V4l2Camera<O> {
     }
 
     /// Captures at a given time (the trait method passes the monotonic clock).
-    pub fn capture_at(&mut self, view: usize, out: &mut [u8], now_ns: u64) -> Result<Shot, CaptureError> {
-        let d = self.devices.get_mut(view).ok_or_else(|| CaptureError::Device { view, message: "no such view".into() })?;
+    pub fn capture_at(
+        &mut self,
+        view: usize,
+        out: &mut [u8],
+        now_ns: u64,
+    ) -> Result<Shot, CaptureError> {
+        let d = self
+            .devices
+            .get_mut(view)
+            .ok_or_else(|| CaptureError::Device {
+                view,
+                message: "no such view".into(),
+            })?;
         if out.len() != IMAGE_BYTES {
-            return Err(CaptureError::Device { view, message: format!("expected {IMAGE_BYTES} bytes") });
+            return Err(CaptureError::Device {
+                view,
+                message: format!("expected {IMAGE_BYTES} bytes"),
+            });
         }
         if d.capture.is_none() && d.backoff.due(now_ns) {
             match self.opener.open(&d.path) {
@@ -143,7 +177,12 @@ impl<O: Opener> V4l2Camera<O> {
             }
         }
         let got = match d.capture.as_mut() {
-            Some(c) => c.read(&mut d.bgr).unwrap_or(false) && !d.bgr.empty() && d.bgr.cols() as usize == IMAGE_WIDTH && d.bgr.rows() as usize == IMAGE_HEIGHT,
+            Some(c) => {
+                c.read(&mut d.bgr).unwrap_or(false)
+                    && !d.bgr.empty()
+                    && d.bgr.cols() as usize == IMAGE_WIDTH
+                    && d.bgr.rows() as usize == IMAGE_HEIGHT
+            }
             None => false,
         };
         if !got {
@@ -152,19 +191,42 @@ impl<O: Opener> V4l2Camera<O> {
                 d.backoff.failed(now_ns);
             }
             out.copy_from_slice(&d.last);
-            return Ok(Shot { t_capture_ns: now_ns, flags: view_flags::DROPPED });
+            return Ok(Shot {
+                t_capture_ns: now_ns,
+                flags: view_flags::DROPPED,
+            });
         }
         {
-            let mut rgb = Mat::new_rows_cols_with_data_mut(IMAGE_HEIGHT as i32, (IMAGE_WIDTH * 3) as i32, out)
-                .map_err(|e| CaptureError::Device { view, message: e.to_string() })?;
-            let mut rgb = rgb.reshape_mut(3, IMAGE_HEIGHT as i32).map_err(|e| CaptureError::Device { view, message: e.to_string() })?;
-            imgproc::cvt_color_def(&d.bgr, &mut rgb, imgproc::COLOR_BGR2RGB).map_err(|e| CaptureError::Device { view, message: e.to_string() })?;
+            let mut rgb = Mat::new_rows_cols_with_data_mut(
+                IMAGE_HEIGHT as i32,
+                (IMAGE_WIDTH * 3) as i32,
+                out,
+            )
+            .map_err(|e| CaptureError::Device {
+                view,
+                message: e.to_string(),
+            })?;
+            let mut rgb =
+                rgb.reshape_mut(3, IMAGE_HEIGHT as i32)
+                    .map_err(|e| CaptureError::Device {
+                        view,
+                        message: e.to_string(),
+                    })?;
+            imgproc::cvt_color_def(&d.bgr, &mut rgb, imgproc::COLOR_BGR2RGB).map_err(|e| {
+                CaptureError::Device {
+                    view,
+                    message: e.to_string(),
+                }
+            })?;
         }
         // A frame, not just an open: only now do the reopen delays start again from the first.
         d.backoff.succeeded();
         let frozen = d.last.as_slice() == &*out;
         d.last.copy_from_slice(out);
-        Ok(Shot { t_capture_ns: now_ns, flags: if frozen { view_flags::FROZEN } else { 0 } })
+        Ok(Shot {
+            t_capture_ns: now_ns,
+            flags: if frozen { view_flags::FROZEN } else { 0 },
+        })
     }
 }
 
@@ -200,7 +262,9 @@ mod tests {
 
     #[test]
     fn a_missing_device_is_named() {
-        let e = V4l2Opener { fps: 30.0 }.open("/dev/video-pp-missing").unwrap_err();
+        let e = V4l2Opener { fps: 30.0 }
+            .open("/dev/video-pp-missing")
+            .unwrap_err();
         assert!(e.contains("/dev/video-pp-missing: no such device"), "{e}");
     }
 
@@ -208,7 +272,10 @@ mod tests {
     fn a_node_that_is_not_a_camera_cannot_be_opened() {
         // /dev/null exists but is no V4L2 capture node: the message says so, not "missing".
         let e = V4l2Opener { fps: 30.0 }.open("/dev/null").unwrap_err();
-        assert!(e.contains("/dev/null") && !e.contains("no such device"), "{e}");
+        assert!(
+            e.contains("/dev/null") && !e.contains("no such device"),
+            "{e}"
+        );
     }
 
     /// An opener that fails a set number of times, counting attempts (the camera hardware is
@@ -231,16 +298,36 @@ mod tests {
 
     #[test]
     fn a_lost_device_is_reopened_on_the_back_off_schedule() {
-        let mut cam = V4l2Camera::open(Flaky { attempts: 0, fail_first: 1 }, &["/dev/video7".into()])
-            .err()
-            .map(|e| e.to_string());
-        assert_eq!(cam.take().unwrap(), "view 0: /dev/video7: busy", "a busy device at start is an error");
+        let mut cam = V4l2Camera::open(
+            Flaky {
+                attempts: 0,
+                fail_first: 1,
+            },
+            &["/dev/video7".into()],
+        )
+        .err()
+        .map(|e| e.to_string());
+        assert_eq!(
+            cam.take().unwrap(),
+            "view 0: /dev/video7: busy",
+            "a busy device at start is an error"
+        );
 
-        let mut cam = V4l2Camera::open(Flaky { attempts: 0, fail_first: 0 }, &["/dev/video7".into()]).unwrap();
+        let mut cam = V4l2Camera::open(
+            Flaky {
+                attempts: 0,
+                fail_first: 0,
+            },
+            &["/dev/video7".into()],
+        )
+        .unwrap();
         let mut out = vec![0u8; IMAGE_BYTES];
         let ms = 1_000_000;
         // The (dead) device delivers nothing: DROPPED, closed, reopen due in 100 ms.
-        assert_eq!(cam.capture_at(0, &mut out, 0).unwrap().flags, view_flags::DROPPED);
+        assert_eq!(
+            cam.capture_at(0, &mut out, 0).unwrap().flags,
+            view_flags::DROPPED
+        );
         assert!(!cam.is_open(0));
         cam.capture_at(0, &mut out, 50 * ms).unwrap();
         assert_eq!(cam.opener.attempts, 1, "no attempt before the delay");

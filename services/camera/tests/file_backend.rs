@@ -22,13 +22,25 @@ fn dir(tag: &str) -> PathBuf {
 /// A 640x480 MJPG recording whose frame k shows a square at x = 40 k; `repeat` repeats frame 2.
 fn record(path: &Path, frames: usize, repeat: bool, size: (i32, i32)) {
     let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
-    let mut w = videoio::VideoWriter::new(path, fourcc, 30.0, Size::new(size.0, size.1), true).unwrap();
+    let mut w =
+        videoio::VideoWriter::new(path, fourcc, 30.0, Size::new(size.0, size.1), true).unwrap();
     assert!(w.is_opened().unwrap());
     let mut k = 0;
     for i in 0..frames {
-        let mut img = Mat::new_rows_cols_with_default(size.1, size.0, opencv::core::CV_8UC3, Scalar::new(30.0, 60.0, 90.0, 0.0)).unwrap();
+        let mut img = Mat::new_rows_cols_with_default(
+            size.1,
+            size.0,
+            opencv::core::CV_8UC3,
+            Scalar::new(30.0, 60.0, 90.0, 0.0),
+        )
+        .unwrap();
         let x = 40 * k as i32;
-        imgproc::rectangle_def(&mut img, opencv::core::Rect::new(x, 100, 60, 60), Scalar::new(250.0, 250.0, 250.0, 0.0)).unwrap();
+        imgproc::rectangle_def(
+            &mut img,
+            opencv::core::Rect::new(x, 100, 60, 60),
+            Scalar::new(250.0, 250.0, 250.0, 0.0),
+        )
+        .unwrap();
         w.write(&img).unwrap();
         if !(repeat && i == 2) {
             k += 1;
@@ -43,7 +55,10 @@ fn frames_advance_a_repeat_is_frozen_and_the_end_is_dropped_or_loops() {
     let (a, b) = (d.join("left.avi"), d.join("right.avi"));
     record(&a, 5, true, (640, 480));
     record(&b, 5, false, (640, 480));
-    let paths = [a.to_string_lossy().into_owned(), b.to_string_lossy().into_owned()];
+    let paths = [
+        a.to_string_lossy().into_owned(),
+        b.to_string_lossy().into_owned(),
+    ];
     let mut cam = FileCamera::open(&paths, false).unwrap();
     let mut img = vec![0u8; IMAGE_BYTES];
     let mut prev = vec![0u8; IMAGE_BYTES];
@@ -56,7 +71,11 @@ fn frames_advance_a_repeat_is_frozen_and_the_end_is_dropped_or_loops() {
         }
         prev.copy_from_slice(&img);
     }
-    assert_eq!(flags, vec![0, 0, 0, view_flags::FROZEN, 0], "the repeated frame is flagged");
+    assert_eq!(
+        flags,
+        vec![0, 0, 0, view_flags::FROZEN, 0],
+        "the repeated frame is flagged"
+    );
     let end = cam.capture(0, &mut img).unwrap();
     assert_eq!(end.flags, view_flags::DROPPED);
     assert_eq!(img, prev, "the last image repeats at the end");
@@ -82,17 +101,43 @@ fn a_missing_or_wrongly_sized_recording_is_named() {
     let good = d.join("good.avi");
     record(&good, 3, false, (640, 480));
     let missing = d.join("missing.avi").to_string_lossy().into_owned();
-    let err = FileCamera::open(&[missing.clone(), good.to_string_lossy().into_owned()], false).err().unwrap().to_string();
-    assert!(err.contains("missing.avi") && err.contains("cannot open"), "{err}");
-    let err = FileCamera::open(&[good.to_string_lossy().into_owned(), small.to_string_lossy().into_owned()], false).err().unwrap().to_string();
+    let err = FileCamera::open(
+        &[missing.clone(), good.to_string_lossy().into_owned()],
+        false,
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(
+        err.contains("missing.avi") && err.contains("cannot open"),
+        "{err}"
+    );
+    let err = FileCamera::open(
+        &[
+            good.to_string_lossy().into_owned(),
+            small.to_string_lossy().into_owned(),
+        ],
+        false,
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(err.contains("small.avi: frames are 320x240"), "{err}");
 
     // The service: exit 2 with the file and the key.
     let config = d.join("deploy.toml");
     std::fs::write(&config, format!("[deployment]\nname = \"fileerr{}\"\n[camera]\nbackend = \"file\"\n[camera.file]\npaths = [\"{missing}\", \"{}\"]\n", std::process::id(), good.display())).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_pp-camera")).arg("--config").arg(&config).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_pp-camera"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("deploy.toml: key `camera.file.paths[0]`") && stderr.contains("missing.avi"), "{stderr}");
+    assert!(
+        stderr.contains("deploy.toml: key `camera.file.paths[0]`")
+            && stderr.contains("missing.avi"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&d).ok();
 }

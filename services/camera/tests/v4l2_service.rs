@@ -16,9 +16,20 @@ fn a_missing_device_stops_the_service_naming_it() {
         ),
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_pp-camera")).arg("--config").arg(&config).output().unwrap();
-    assert_eq!(out.status.code(), Some(1), "a device may come back: exit 1, restarted with back-off");
+    let out = Command::new(env!("CARGO_BIN_EXE_pp-camera"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "a device may come back: exit 1, restarted with back-off"
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("/dev/video-pp-none0: no such device"), "{stderr}");
+    assert!(
+        stderr.contains("/dev/video-pp-none0: no such device"),
+        "{stderr}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -76,11 +76,19 @@ impl RobotBackend for SimArm {
             Ok(None) => {}
             Err(e) => self.fault = Some(format!("sim_robot_state: {e}")),
         }
-        if self.heard_ns.is_some_and(|t| now_ns.saturating_sub(t) > SILENCE_FAULT_NS) && self.fault.is_none() {
+        if self
+            .heard_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) > SILENCE_FAULT_NS)
+            && self.fault.is_none()
+        {
             self.fault = Some("the simulator fell silent".into());
         }
         match *motion {
-            Motion::Follow { target, gripper_close, command_seq } => {
+            Motion::Follow {
+                target,
+                gripper_close,
+                command_seq,
+            } => {
                 if command_seq != self.sent_seq {
                     self.send(command_seq, &target, gripper_close, 0);
                     self.sent_seq = command_seq;

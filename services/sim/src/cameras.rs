@@ -44,12 +44,27 @@ impl SimCamera {
     /// The MJCF `<camera>`: MuJoCo's camera frame has x right, y up and looks along -z, so its
     /// axes are OpenCV's x and -y.
     pub fn mjcf(&self) -> String {
-        let r = self.camera().base_to_camera.rotation.inverse().to_rotation_matrix();
+        let r = self
+            .camera()
+            .base_to_camera
+            .rotation
+            .inverse()
+            .to_rotation_matrix();
         let x = r.matrix().column(0);
         let y = -r.matrix().column(1);
         format!(
             r#"<camera name="{}" pos="{:.6} {:.6} {:.6}" xyaxes="{:.9} {:.9} {:.9} {:.9} {:.9} {:.9}" fovy="{}"/>"#,
-            self.name, self.eye.x, self.eye.y, self.eye.z, x[0], x[1], x[2], y[0], y[1], y[2], self.fovy_deg
+            self.name,
+            self.eye.x,
+            self.eye.y,
+            self.eye.z,
+            x[0],
+            x[1],
+            x[2],
+            y[0],
+            y[1],
+            y[2],
+            self.fovy_deg
         )
     }
 }
@@ -75,11 +90,16 @@ impl CameraRig {
             fovy_deg: 45.0,
             image_size,
         };
-        CameraRig { image_size, cameras: vec![cam("cam_left", 0.75), cam("cam_right", -0.75)] }
+        CameraRig {
+            image_size,
+            cameras: vec![cam("cam_left", 0.75), cam("cam_right", -0.75)],
+        }
     }
 
     pub fn calibration(&self) -> Calibration {
-        Calibration { cameras: self.cameras.iter().map(SimCamera::camera).collect() }
+        Calibration {
+            cameras: self.cameras.iter().map(SimCamera::camera).collect(),
+        }
     }
 }
 
@@ -92,9 +112,14 @@ mod tests {
         for cam in CameraRig::stereo().cameras {
             let c = cam.camera();
             let px = c.project(&cam.target).expect("in front");
-            assert!((px.x - 319.5).abs() < 1e-9 && (px.y - 239.5).abs() < 1e-9, "{px}");
+            assert!(
+                (px.x - 319.5).abs() < 1e-9 && (px.y - 239.5).abs() < 1e-9,
+                "{px}"
+            );
             // A point above the target appears higher in the image (smaller v).
-            let up = c.project(&(cam.target + Vector3::new(0.0, 0.0, 0.1))).unwrap();
+            let up = c
+                .project(&(cam.target + Vector3::new(0.0, 0.0, 0.1)))
+                .unwrap();
             assert!(up.y < px.y);
         }
     }

@@ -147,7 +147,12 @@ impl Validate for SimConfig {
         check_range("render_hz", self.render_hz, 0.5, 60.0)?;
         check_range("state_rate_hz", self.state_rate_hz, 10.0, 1000.0)?;
         check_range("episode_s", self.episode_s, 1.0, 3600.0)?;
-        check_range("lockstep_timeout_ms", self.lockstep_timeout_ms, 10.0, 60_000.0)?;
+        check_range(
+            "lockstep_timeout_ms",
+            self.lockstep_timeout_ms,
+            10.0,
+            60_000.0,
+        )?;
         check_range("lockstep_max_hz", self.lockstep_max_hz, 0.0, 1000.0)?;
         self.realtime.validate_nested()
     }

@@ -48,7 +48,10 @@ pub enum DemoError {
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> DemoError {
-    DemoError::Io { path: path.to_owned(), message: e.to_string() }
+    DemoError::Io {
+        path: path.to_owned(),
+        message: e.to_string(),
+    }
 }
 
 /// What one recorded demonstration was.
@@ -89,7 +92,9 @@ impl Codec {
 }
 
 fn rgb_to_bgr_mat(rgb: &[u8], w: i32, h: i32) -> Result<Mat, DemoError> {
-    let src = Mat::new_rows_cols_with_data(h, 3 * w, rgb)?.reshape(3, h)?.try_clone()?;
+    let src = Mat::new_rows_cols_with_data(h, 3 * w, rgb)?
+        .reshape(3, h)?
+        .try_clone()?;
     let mut bgr = Mat::default();
     imgproc::cvt_color_def(&src, &mut bgr, imgproc::COLOR_RGB2BGR)?;
     Ok(bgr)
@@ -100,7 +105,9 @@ pub fn record(out: &Path, opts: &DemoOptions) -> Result<Vec<DemoRecord>, DemoErr
     let rig = CameraRig::stereo();
     let calibration = rig.calibration();
     std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
-    calibration.save(&out.join("calibration.json")).map_err(|e| io_err(out, e))?;
+    calibration
+        .save(&out.join("calibration.json"))
+        .map_err(|e| io_err(out, e))?;
     let spec = SceneSpec {
         task: opts.task,
         instance: opts.instance,
@@ -110,16 +117,30 @@ pub fn record(out: &Path, opts: &DemoOptions) -> Result<Vec<DemoRecord>, DemoErr
     };
     let mut world = World::new(spec, rig.clone())?;
     let task_dir = out.join(opts.task.name());
-    write_reference(&mut world, &calibration, &task_dir.join("reference"), opts.seed)?;
+    write_reference(
+        &mut world,
+        &calibration,
+        &task_dir.join("reference"),
+        opts.seed,
+    )?;
     (0..opts.count)
         .map(|i| {
             let dir = task_dir.join(format!("demo_{i:03}"));
-            record_one(&mut world, &calibration, &dir, opts.seed + 1 + i as u64, opts.codec)
+            record_one(
+                &mut world,
+                &calibration,
+                &dir,
+                opts.seed + 1 + i as u64,
+                opts.codec,
+            )
         })
         .collect()
 }
 
-fn project_all(calibration: &Calibration, points: &[[f64; 3]]) -> (Vec<Vec<[f64; 2]>>, Vec<Vec<bool>>) {
+fn project_all(
+    calibration: &Calibration,
+    points: &[[f64; 3]],
+) -> (Vec<Vec<[f64; 2]>>, Vec<Vec<bool>>) {
     let mut uv = Vec::new();
     let mut visible = Vec::new();
     for cam in &calibration.cameras {
@@ -144,7 +165,12 @@ fn project_all(calibration: &Calibration, points: &[[f64; 3]]) -> (Vec<Vec<[f64;
 }
 
 /// The reference frame: the scene at reset of `seed`, the object points projected.
-fn write_reference(world: &mut World, calibration: &Calibration, dir: &Path, seed: u64) -> Result<(), DemoError> {
+fn write_reference(
+    world: &mut World,
+    calibration: &Calibration,
+    dir: &Path,
+    seed: u64,
+) -> Result<(), DemoError> {
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
     world.reset(seed, Split::Train);
     let [w, h] = world.rig().image_size;
@@ -168,16 +194,35 @@ fn write_reference(world: &mut World, calibration: &Calibration, dir: &Path, see
         "ground_truth_3d": points,
     });
     let path = dir.join("annotation.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&annotation).expect("json")).map_err(|e| io_err(&path, e))
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&annotation).expect("json"),
+    )
+    .map_err(|e| io_err(&path, e))
 }
 
-fn record_one(world: &mut World, calibration: &Calibration, dir: &Path, seed: u64, codec: Codec) -> Result<DemoRecord, DemoError> {
+fn record_one(
+    world: &mut World,
+    calibration: &Calibration,
+    dir: &Path,
+    seed: u64,
+    codec: Codec,
+) -> Result<DemoRecord, DemoError> {
     std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
     let placement = world.reset(seed, Split::Train);
     let mut rng = StdRng::seed_from_u64(seed ^ 0x5eed_de70);
     let variation = Variation::sample(&mut rng);
     let spec = *world.spec();
-    let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, Outcome::Success, &variation, &home_pose()));
+    let player = PlanPlayer::new(
+        home_pose(),
+        plan(
+            &placement,
+            spec.instance,
+            Outcome::Success,
+            &variation,
+            &home_pose(),
+        ),
+    );
     let [w, h] = world.rig().image_size;
     let fourcc = codec.fourcc()?;
     let mut writers = calibration
@@ -185,9 +230,18 @@ fn record_one(world: &mut World, calibration: &Calibration, dir: &Path, seed: u6
         .iter()
         .map(|cam| {
             let path = dir.join(format!("{}.avi", cam.name));
-            let writer = videoio::VideoWriter::new(&path, fourcc, DEMO_FPS, Size::new(w as i32, h as i32), true)?;
+            let writer = videoio::VideoWriter::new(
+                &path,
+                fourcc,
+                DEMO_FPS,
+                Size::new(w as i32, h as i32),
+                true,
+            )?;
             if !writer.is_opened()? {
-                return Err(io_err(&path, format!("OpenCV cannot open a {codec:?} video writer")));
+                return Err(io_err(
+                    &path,
+                    format!("OpenCV cannot open a {codec:?} video writer"),
+                ));
             }
             Ok(writer)
         })
@@ -223,6 +277,11 @@ fn record_one(world: &mut World, calibration: &Calibration, dir: &Path, seed: u6
         "image_size": [w, h], "success": success, "frames": frames,
     });
     let path = dir.join("landmarks.json");
-    std::fs::write(&path, serde_json::to_string(&file).expect("json")).map_err(|e| io_err(&path, e))?;
-    Ok(DemoRecord { dir: dir.to_owned(), frames: frames_total, success })
+    std::fs::write(&path, serde_json::to_string(&file).expect("json"))
+        .map_err(|e| io_err(&path, e))?;
+    Ok(DemoRecord {
+        dir: dir.to_owned(),
+        frames: frames_total,
+        success,
+    })
 }

@@ -10,8 +10,15 @@
 
 /// Landmark sites in MediaPipe order.
 pub const LANDMARKS: [&str; 9] = [
-    "lm_wrist", "lm_thumb_cmc", "lm_thumb_mcp", "lm_thumb_ip", "lm_thumb_tip", "lm_index_mcp",
-    "lm_index_pip", "lm_index_dip", "lm_index_tip",
+    "lm_wrist",
+    "lm_thumb_cmc",
+    "lm_thumb_mcp",
+    "lm_thumb_ip",
+    "lm_thumb_tip",
+    "lm_index_mcp",
+    "lm_index_pip",
+    "lm_index_dip",
+    "lm_index_tip",
 ];
 
 /// Curl range of the thumb and index hinges (rad): 0 open, 0.6 fingertips together.
@@ -36,11 +43,27 @@ pub fn human_hand_xml() -> String {
             my = s * 0.03,
             py = s * 0.012,
             dy = s * 0.016,
-            mcp = if s > 0.0 { "lm_index_mcp" } else { "lm_thumb_mcp" },
+            mcp = if s > 0.0 {
+                "lm_index_mcp"
+            } else {
+                "lm_thumb_mcp"
+            },
             // The thumb has one joint fewer: its IP sits where the index finger's PIP does.
-            pip = if s > 0.0 { "lm_index_pip" } else { "lm_thumb_ip" },
-            dip = if s > 0.0 { "lm_index_dip" } else { "thumb_distal" },
-            tip = if s > 0.0 { "lm_index_tip" } else { "lm_thumb_tip" },
+            pip = if s > 0.0 {
+                "lm_index_pip"
+            } else {
+                "lm_thumb_ip"
+            },
+            dip = if s > 0.0 {
+                "lm_index_dip"
+            } else {
+                "thumb_distal"
+            },
+            tip = if s > 0.0 {
+                "lm_index_tip"
+            } else {
+                "lm_thumb_tip"
+            },
         )
     };
     format!(

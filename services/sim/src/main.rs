@@ -19,7 +19,10 @@ use pp_sim::world::{World, home_pose};
 use shared_types::ServiceId;
 
 #[derive(Parser)]
-#[command(name = "pp-sim", about = "MuJoCo simulator of the Point Policy runtime")]
+#[command(
+    name = "pp-sim",
+    about = "MuJoCo simulator of the Point Policy runtime"
+)]
 struct Cli {
     /// Run the `sim` service with this deployment file.
     #[arg(long)]
@@ -65,13 +68,21 @@ impl SceneArgs {
     fn spec(&self) -> SceneSpec {
         SceneSpec {
             task: self.task.into(),
-            instance: if self.novel { Instance::Novel } else { Instance::Train },
+            instance: if self.novel {
+                Instance::Novel
+            } else {
+                Instance::Train
+            },
             distractors: self.distractors,
             ..SceneSpec::new(self.task.into())
         }
     }
     fn split(&self) -> Split {
-        if self.held_out { Split::HeldOut } else { Split::Train }
+        if self.held_out {
+            Split::HeldOut
+        } else {
+            Split::Train
+        }
     }
 }
 
@@ -152,7 +163,9 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
             let mut rgb = vec![0u8; (w * h * 3) as usize];
             for view in 0..2 {
                 world.render(view, &mut rgb)?;
-                let src = Mat::new_rows_cols_with_data(h as i32, 3 * w as i32, &rgb)?.reshape(3, h as i32)?.try_clone()?;
+                let src = Mat::new_rows_cols_with_data(h as i32, 3 * w as i32, &rgb)?
+                    .reshape(3, h as i32)?
+                    .try_clone()?;
                 let mut bgr = Mat::default();
                 opencv::imgproc::cvt_color_def(&src, &mut bgr, opencv::imgproc::COLOR_RGB2BGR)?;
                 let path = out.join(format!("{}.png", world.rig().cameras[view].name));
@@ -167,7 +180,12 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
             CameraRig::stereo().calibration().save(&out)?;
             println!("{}", out.display());
         }
-        Tool::Demos { scene, count, out, lossless } => {
+        Tool::Demos {
+            scene,
+            count,
+            out,
+            lossless,
+        } => {
             let opts = DemoOptions {
                 task: scene.task.into(),
                 instance: scene.spec().instance,
@@ -177,10 +195,20 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
                 codec: if lossless { Codec::Ffv1 } else { Codec::Mjpg },
             };
             for d in pp_sim::demo::record(&out, &opts)? {
-                println!("{} frames={} success={}", d.dir.display(), d.frames, d.success);
+                println!(
+                    "{} frames={} success={}",
+                    d.dir.display(),
+                    d.frames,
+                    d.success
+                );
             }
         }
-        Tool::Episode { scene, targets, outcome, log } => {
+        Tool::Episode {
+            scene,
+            targets,
+            outcome,
+            log,
+        } => {
             let mut world = World::new(scene.spec(), CameraRig::stereo())?;
             let placement = world.reset(scene.seed, scene.split());
             let player = match targets {
@@ -189,23 +217,47 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
                     let outcome = match outcome.as_str() {
                         "success" => Outcome::Success,
                         "failure" => Outcome::Failure,
-                        o => return Err(format!("--outcome: success or failure, found {o:?}").into()),
+                        o => {
+                            return Err(format!("--outcome: success or failure, found {o:?}").into());
+                        }
                     };
-                    PlanPlayer::new(home_pose(), plan(&placement, scene.spec().instance, outcome, &Variation::none(), &home_pose()))
+                    PlanPlayer::new(
+                        home_pose(),
+                        plan(
+                            &placement,
+                            scene.spec().instance,
+                            outcome,
+                            &Variation::none(),
+                            &home_pose(),
+                        ),
+                    )
                 }
             };
             let mut rows = String::new();
             let summary = run_plan(&mut world, &player, 1.0, |w, k| {
                 if log.is_some() {
-                    let (c, m) = (w.commanded_pose().translation.vector, w.ee_pose().translation.vector);
+                    let (c, m) = (
+                        w.commanded_pose().translation.vector,
+                        w.ee_pose().translation.vector,
+                    );
                     rows.push_str(&format!(
                         "{:.4},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.5}\n",
-                        (k + 1) as f64 / f64::from(CYCLE_HZ), c.x, c.y, c.z, m.x, m.y, m.z, w.gripper_width()
+                        (k + 1) as f64 / f64::from(CYCLE_HZ),
+                        c.x,
+                        c.y,
+                        c.z,
+                        m.x,
+                        m.y,
+                        m.z,
+                        w.gripper_width()
                     ));
                 }
             });
             if let Some(path) = log {
-                std::fs::write(&path, format!("t_s,cmd_x,cmd_y,cmd_z,x,y,z,width_m\n{rows}"))?;
+                std::fs::write(
+                    &path,
+                    format!("t_s,cmd_x,cmd_y,cmd_z,x,y,z,width_m\n{rows}"),
+                )?;
             }
             println!(
                 "{}",
@@ -232,7 +284,11 @@ fn read_targets(path: &PathBuf) -> Result<Vec<Waypoint>, Box<dyn std::error::Err
             continue;
         }
         let bad = |m: &str| format!("{}: line {}: {m}", path.display(), i + 1);
-        let v: Vec<f64> = line.split(',').map(|f| f.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| bad(&e.to_string()))?;
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|f| f.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| bad(&e.to_string()))?;
         if v.len() != 9 || v.iter().any(|x| !x.is_finite()) {
             return Err(bad("expected 9 finite numbers: t_s,x,y,z,qx,qy,qz,qw,close").into());
         }
@@ -244,7 +300,10 @@ fn read_targets(path: &PathBuf) -> Result<Vec<Waypoint>, Box<dyn std::error::Err
             return Err(bad("the quaternion is not unit").into());
         }
         out.push(Waypoint {
-            pose: Isometry3::from_parts(Translation3::new(v[1], v[2], v[3]), UnitQuaternion::from_quaternion(q)),
+            pose: Isometry3::from_parts(
+                Translation3::new(v[1], v[2], v[3]),
+                UnitQuaternion::from_quaternion(q),
+            ),
             close: v[8] > 0.5,
             seconds: v[0] - last_t,
         });

@@ -34,8 +34,16 @@ pub struct CartesianLimits {
 
 impl CartesianLimits {
     pub const FR3: CartesianLimits = CartesianLimits {
-        translation: Bounds { velocity: 3.0, acceleration: 9.0, jerk: 4500.0 },
-        rotation: Bounds { velocity: 2.5, acceleration: 17.0, jerk: 8500.0 },
+        translation: Bounds {
+            velocity: 3.0,
+            acceleration: 9.0,
+            jerk: 4500.0,
+        },
+        rotation: Bounds {
+            velocity: 2.5,
+            acceleration: 17.0,
+            jerk: 8500.0,
+        },
     };
 
     /// Every bound scaled by `factor` (0, 1]: the follower plans under a margin so that
@@ -46,7 +54,10 @@ impl CartesianLimits {
             acceleration: b.acceleration * factor,
             jerk: b.jerk * factor,
         };
-        CartesianLimits { translation: s(self.translation), rotation: s(self.rotation) }
+        CartesianLimits {
+            translation: s(self.translation),
+            rotation: s(self.rotation),
+        }
     }
 }
 
@@ -71,13 +82,21 @@ impl Axis3 {
         let speed = (GAINS[0] * distance)
             .min((2.0 * 0.5 * b.acceleration * distance).sqrt())
             .min(b.velocity);
-        let v_des = if distance > 0.0 { error * (speed / distance) } else { Vector3::zeros() };
+        let v_des = if distance > 0.0 {
+            error * (speed / distance)
+        } else {
+            Vector3::zeros()
+        };
         let dv = v_des - self.velocity;
         let dv_norm = dv.norm();
         let accel = (GAINS[1] * dv_norm)
             .min((2.0 * 0.5 * b.jerk * dv_norm).sqrt())
             .min(b.acceleration);
-        let a_des = if dv_norm > 0.0 { dv * (accel / dv_norm) } else { Vector3::zeros() };
+        let a_des = if dv_norm > 0.0 {
+            dv * (accel / dv_norm)
+        } else {
+            Vector3::zeros()
+        };
         let mut jerk = (a_des - self.acceleration) * GAINS[2];
         let j = jerk.norm();
         if j > b.jerk {
@@ -176,12 +195,17 @@ impl Observed {
             .windows(2)
             .map(|w| (w[1].rotation * w[0].rotation.inverse()).scaled_axis() / dt)
             .collect();
-        Observed { translation: maxima(&vel_t, dt), rotation: maxima(&vel_r, dt) }
+        Observed {
+            translation: maxima(&vel_t, dt),
+            rotation: maxima(&vel_r, dt),
+        }
     }
 
     /// Whether every figure is within `limits`.
     pub fn within(&self, limits: &CartesianLimits) -> bool {
-        let ok = |o: &[f64; 3], b: &Bounds| o[0] <= b.velocity && o[1] <= b.acceleration && o[2] <= b.jerk;
+        let ok = |o: &[f64; 3], b: &Bounds| {
+            o[0] <= b.velocity && o[1] <= b.acceleration && o[2] <= b.jerk
+        };
         ok(&self.translation, &limits.translation) && ok(&self.rotation, &limits.rotation)
     }
 }
@@ -204,7 +228,10 @@ mod tests {
     const DT: f64 = 0.001;
 
     fn run(target: Isometry3<f64>, seconds: f64) -> Vec<Isometry3<f64>> {
-        let mut f = CartesianFollower::new(Isometry3::identity(), CartesianLimits::FR3.scaled(PLANNING_MARGIN));
+        let mut f = CartesianFollower::new(
+            Isometry3::identity(),
+            CartesianLimits::FR3.scaled(PLANNING_MARGIN),
+        );
         let mut log = vec![f.pose()];
         for _ in 0..(seconds / DT) as usize {
             log.push(f.step(&target, DT));
@@ -219,14 +246,24 @@ mod tests {
         let o = Observed::of(&log, DT);
         assert!(o.within(&CartesianLimits::FR3), "{o:?}");
         let end = log.last().unwrap().translation.vector;
-        assert!((end - target.translation.vector).norm() < 1e-4, "ends at {end}");
+        assert!(
+            (end - target.translation.vector).norm() < 1e-4,
+            "ends at {end}"
+        );
         // And it is not a crawl: at least half the planned velocity limit is reached.
-        assert!(o.translation[0] > 0.5 * 2.4 * 0.5, "peak speed {}", o.translation[0]);
+        assert!(
+            o.translation[0] > 0.5 * 2.4 * 0.5,
+            "peak speed {}",
+            o.translation[0]
+        );
     }
 
     #[test]
     fn a_rotation_step_and_a_retarget_mid_motion_stay_within_limits() {
-        let mut f = CartesianFollower::new(Isometry3::identity(), CartesianLimits::FR3.scaled(PLANNING_MARGIN));
+        let mut f = CartesianFollower::new(
+            Isometry3::identity(),
+            CartesianLimits::FR3.scaled(PLANNING_MARGIN),
+        );
         let a = Isometry3::new(Vector3::new(0.1, -0.05, 0.02), Vector3::new(0.0, 0.0, 1.2));
         let b = Isometry3::new(Vector3::new(-0.05, 0.1, 0.0), Vector3::new(0.8, 0.0, -0.4));
         let mut log = vec![f.pose()];
@@ -243,7 +280,11 @@ mod tests {
 
     #[test]
     fn the_observed_figures_catch_a_teleport() {
-        let log = vec![Isometry3::identity(), Isometry3::identity(), Isometry3::translation(0.01, 0.0, 0.0)];
+        let log = vec![
+            Isometry3::identity(),
+            Isometry3::identity(),
+            Isometry3::translation(0.01, 0.0, 0.0),
+        ];
         let o = Observed::of(&log, DT);
         assert!(!o.within(&CartesianLimits::FR3));
     }

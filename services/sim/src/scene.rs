@@ -86,7 +86,10 @@ pub const MARKER_RADIUS_M: f64 = 0.006;
 /// The texture files the MJCF of `spec` names, generated (PNG bytes by file name). A model
 /// loads them from memory (World) or from files beside the XML (sim-bench's peer).
 pub fn scene_assets(spec: &SceneSpec) -> Vec<(String, Vec<u8>)> {
-    let mut files = vec![("table.png".to_owned(), crate::textures::noise_png(11, [0.62, 0.48, 0.33], 0.3))];
+    let mut files = vec![(
+        "table.png".to_owned(),
+        crate::textures::noise_png(11, [0.62, 0.48, 0.33], 0.3),
+    )];
     files.extend(crate::tasks::texture_files(spec.task, spec.instance));
     files
 }

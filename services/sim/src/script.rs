@@ -41,7 +41,11 @@ pub struct Variation {
 
 impl Variation {
     pub fn none() -> Variation {
-        Variation { height: 0.0, tempo: 1.0, approach: [0.0; 2] }
+        Variation {
+            height: 0.0,
+            tempo: 1.0,
+            approach: [0.0; 2],
+        }
     }
 
     pub fn sample(rng: &mut StdRng) -> Variation {
@@ -73,7 +77,11 @@ pub fn plan(
 ) -> Vec<Waypoint> {
     let d = tasks::dims(instance);
     let t = |s: f64| s * v.tempo;
-    let wp = |pose, close, seconds| Waypoint { pose, close, seconds };
+    let wp = |pose, close, seconds| Waypoint {
+        pose,
+        close,
+        seconds,
+    };
     let carry = 0.16 + v.height;
     let [ax, ay] = v.approach;
     let mut p = match *placement {
@@ -122,8 +130,10 @@ pub fn plan(
             // Across the lying bottle's diameter, fingers along the yawed x; stood up by a
             // quarter turn about that (pinch) axis, the pads' torsional friction holding it.
             let r = down(yaw + std::f64::consts::FRAC_PI_2);
-            let pinch_axis = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * Vector3::x_axis();
-            let r_up = UnitQuaternion::from_axis_angle(&pinch_axis, std::f64::consts::FRAC_PI_2) * r;
+            let pinch_axis =
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * Vector3::x_axis();
+            let r_up =
+                UnitQuaternion::from_axis_angle(&pinch_axis, std::f64::consts::FRAC_PI_2) * r;
             let grasp_z = d.bottle_radius + 0.001;
             let lift = carry + 0.06;
             let (r_place, place_z) = match outcome {
@@ -142,7 +152,11 @@ pub fn plan(
                 wp(at(bx, by, lift, r_place), true, t(1.6)),
                 wp(at(bx, by, place_z, r_place), true, t(1.3)),
                 wp(at(bx, by, place_z, r_place), false, t(0.7)),
-                wp(at(bx + back.x, by + back.y, place_z + back.z, r_place), false, t(0.8)),
+                wp(
+                    at(bx + back.x, by + back.y, place_z + back.z, r_place),
+                    false,
+                    t(0.8),
+                ),
                 wp(at(bx + back.x, by + back.y, lift, r_place), false, t(0.8)),
             ]
         }
@@ -164,7 +178,11 @@ pub struct PlanPlayer {
 impl PlanPlayer {
     pub fn new(start: Isometry3<f64>, plan: Vec<Waypoint>) -> PlanPlayer {
         let total_s = plan.iter().map(|w| w.seconds).sum();
-        PlanPlayer { start, plan, total_s }
+        PlanPlayer {
+            start,
+            plan,
+            total_s,
+        }
     }
 
     pub fn duration_s(&self) -> f64 {
@@ -186,7 +204,10 @@ impl PlanPlayer {
             from = w.pose;
             t0 += w.seconds;
         }
-        let last = self.plan.last().map_or((self.start, false), |w| (w.pose, w.close));
+        let last = self
+            .plan
+            .last()
+            .map_or((self.start, false), |w| (w.pose, w.close));
         last
     }
 }

@@ -21,8 +21,8 @@ use pp_geometry::{isometry_from_pose, pose_from_isometry};
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, monotonic_ns, run_loop};
 use shared_types::{
-    CycleStamps, NO_CYCLE, RobotMode, command_flags, RobotState, ServiceCounters, ServiceId, ServiceState,
-    StereoFrame, TargetCommand,
+    CycleStamps, NO_CYCLE, RobotMode, RobotState, ServiceCounters, ServiceId, ServiceState,
+    StereoFrame, TargetCommand, command_flags,
 };
 
 use shared_types::names::Topic;
@@ -63,17 +63,23 @@ pub fn run() -> Result<()> {
     let rig = CameraRig::stereo();
     if let Some(path) = &cfg.calibration_path {
         if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| service_error(&dir.display().to_string(), e))?;
+            std::fs::create_dir_all(dir)
+                .map_err(|e| service_error(&dir.display().to_string(), e))?;
         }
-        rig.calibration().save(path).map_err(|e| service_error("calibration", e))?;
+        rig.calibration()
+            .save(path)
+            .map_err(|e| service_error("calibration", e))?;
     }
     let mut world = World::new(spec, rig).map_err(|e| service_error("scene", e))?;
     let mut episode = 0u64;
     let placement = world.reset(cfg.seed, cfg.split());
     // Render once before READY: the EGL context and the texture upload happen here, not in
     // the first cycle.
-    let mut scratch = vec![0u8; shared_types::method::IMAGE_WIDTH * shared_types::method::IMAGE_HEIGHT * 3];
-    world.render(0, &mut scratch).map_err(|e| service_error("render", e))?;
+    let mut scratch =
+        vec![0u8; shared_types::method::IMAGE_WIDTH * shared_types::method::IMAGE_HEIGHT * 3];
+    world
+        .render(0, &mut scratch)
+        .map_err(|e| service_error("render", e))?;
     drop(scratch);
 
     let images = ctx.ipc.publisher_as::<StereoFrame>(Topic::SimStereo)?;
@@ -91,7 +97,10 @@ pub fn run() -> Result<()> {
     ctx.ready(cfg.realtime(), &beat);
     tracing::info!(task = spec.task.name(), mode = ?cfg.mode, seed = cfg.seed, ?placement, "simulating");
 
-    let mut report = Report { wall_start_ns: monotonic_ns(), ..Report::default() };
+    let mut report = Report {
+        wall_start_ns: monotonic_ns(),
+        ..Report::default()
+    };
     report.render_ns.reserve(1 << 16);
     let mut counters = ServiceCounters::default();
     let mut state_seq = 0u64;
@@ -106,7 +115,11 @@ pub fn run() -> Result<()> {
     let mut rt_steps = 0u64;
     let timeout_ns = (cfg.lockstep_timeout_ms * 1e6) as u64;
     let render_period_ns = (1e9 / cfg.render_hz) as u64;
-    let min_period_ns = if cfg.lockstep_max_hz > 0.0 { (1e9 / cfg.lockstep_max_hz) as u64 } else { 0 };
+    let min_period_ns = if cfg.lockstep_max_hz > 0.0 {
+        (1e9 / cfg.lockstep_max_hz) as u64
+    } else {
+        0
+    };
 
     let mut last_position = world.ee_pose().translation.vector;
     let mut travel = 0.0f64;
@@ -142,7 +155,11 @@ pub fn run() -> Result<()> {
             frame_seq += 1;
             frame.header.frame_seq = frame_seq;
             frame.header.cycle_id = NO_CYCLE;
-            frame.header.stamps = CycleStamps { t_capture_ns: [t0; 2], t_camera_publish_ns: monotonic_ns(), ..CycleStamps::default() };
+            frame.header.stamps = CycleStamps {
+                t_capture_ns: [t0; 2],
+                t_camera_publish_ns: monotonic_ns(),
+                ..CycleStamps::default()
+            };
             frame.header.view_flags = [0; 2];
             frame.header.width = shared_types::method::IMAGE_WIDTH as u32;
             frame.header.height = shared_types::method::IMAGE_HEIGHT as u32;
@@ -186,7 +203,11 @@ pub fn run() -> Result<()> {
                 // At most `lockstep_max_hz` cycles a second: a command that comes sooner waits
                 // (for the next tick) in `pending`.
                 let paced = now >= cycle_start_ns + min_period_ns;
-                let fresh = if paced { pending.take().filter(|c| c.seq > applied_seq) } else { None };
+                let fresh = if paced {
+                    pending.take().filter(|c| c.seq > applied_seq)
+                } else {
+                    None
+                };
                 let stalled = fresh.is_none() && now.saturating_sub(last_advance_ns) > timeout_ns;
                 if let Some(c) = fresh {
                     apply(&mut world, &c);
@@ -229,7 +250,13 @@ pub fn run() -> Result<()> {
         }
         if world.episode().time_s >= cfg.episode_s {
             let s = Summary::of(&world, cycle);
-            tracing::info!(episode, success = s.success, measure = s.measure, collisions = s.collisions, "episode over");
+            tracing::info!(
+                episode,
+                success = s.success,
+                measure = s.measure,
+                collisions = s.collisions,
+                "episode over"
+            );
             report.sim_s += s.time_s;
             report.episodes.push(s);
             episode += 1;
@@ -286,7 +313,9 @@ fn finish(cfg: &SimConfig, report: &Report) -> Result<()> {
         hand_travel_m = report.hand_travel_m,
         "simulation over"
     );
-    let Some(path) = &cfg.summary_path else { return Ok(()) };
+    let Some(path) = &cfg.summary_path else {
+        return Ok(());
+    };
     let episodes: Vec<_> = report
         .episodes
         .iter()
@@ -309,6 +338,9 @@ fn finish(cfg: &SimConfig, report: &Report) -> Result<()> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| service_error(&dir.display().to_string(), e))?;
     }
-    std::fs::write(path, serde_json::to_string_pretty(&json).expect("serialises"))
-        .map_err(|e| service_error(&path.display().to_string(), e))
+    std::fs::write(
+        path,
+        serde_json::to_string_pretty(&json).expect("serialises"),
+    )
+    .map_err(|e| service_error(&path.display().to_string(), e))
 }

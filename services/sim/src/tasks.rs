@@ -38,15 +38,33 @@ impl Task {
     pub fn object_points(self) -> &'static [&'static str] {
         match self {
             Task::CloseDrawer => &[
-                "kp_front_tl", "kp_front_tr", "kp_front_bl", "kp_front_br", "kp_front_l", "kp_front_r",
+                "kp_front_tl",
+                "kp_front_tr",
+                "kp_front_bl",
+                "kp_front_br",
+                "kp_front_l",
+                "kp_front_r",
             ],
             Task::BreadOnPlate => &[
-                "kp_bread_0", "kp_bread_1", "kp_bread_2", "kp_bread_3", "kp_bread_4", "kp_bread_5",
-                "kp_plate_0", "kp_plate_1", "kp_plate_2", "kp_plate_3",
+                "kp_bread_0",
+                "kp_bread_1",
+                "kp_bread_2",
+                "kp_bread_3",
+                "kp_bread_4",
+                "kp_bread_5",
+                "kp_plate_0",
+                "kp_plate_1",
+                "kp_plate_2",
+                "kp_plate_3",
             ],
             Task::BottleUpright => &[
-                "kp_bottle_base_0", "kp_bottle_base_1", "kp_bottle_mid_0", "kp_bottle_mid_1",
-                "kp_bottle_shoulder_0", "kp_bottle_shoulder_1", "kp_bottle_top",
+                "kp_bottle_base_0",
+                "kp_bottle_base_1",
+                "kp_bottle_mid_0",
+                "kp_bottle_mid_1",
+                "kp_bottle_shoulder_0",
+                "kp_bottle_shoulder_1",
+                "kp_bottle_top",
             ],
         }
     }
@@ -88,7 +106,11 @@ pub enum Placement {
     /// The cabinet's front-centre on the table (x, y), and how far the drawer is open (m).
     Drawer { cabinet: [f64; 2], opening: f64 },
     /// Bread and plate centres (x, y), the bread's yaw.
-    Bread { bread: [f64; 2], yaw: f64, plate: [f64; 2] },
+    Bread {
+        bread: [f64; 2],
+        yaw: f64,
+        plate: [f64; 2],
+    },
     /// The lying bottle's centre (x, y) and yaw about its upright-to-be axis' lying direction.
     Bottle { bottle: [f64; 2], yaw: f64 },
 }
@@ -113,7 +135,10 @@ impl Placement {
                 opening: uniform(rng, 0.10, 0.14),
             },
             (Task::CloseDrawer, Split::HeldOut) => Placement::Drawer {
-                cabinet: [uniform(rng, 0.58, 0.70), outside(rng, -0.20, -0.10, 0.10, 0.20)],
+                cabinet: [
+                    uniform(rng, 0.58, 0.70),
+                    outside(rng, -0.20, -0.10, 0.10, 0.20),
+                ],
                 opening: uniform(rng, 0.08, 0.15),
             },
             (Task::BreadOnPlate, Split::Train) => Placement::Bread {
@@ -122,16 +147,25 @@ impl Placement {
                 plate: [uniform(rng, 0.48, 0.58), uniform(rng, 0.08, 0.16)],
             },
             (Task::BreadOnPlate, Split::HeldOut) => Placement::Bread {
-                bread: [outside(rng, 0.40, 0.46, 0.56, 0.64), uniform(rng, -0.26, -0.08)],
+                bread: [
+                    outside(rng, 0.40, 0.46, 0.56, 0.64),
+                    uniform(rng, -0.26, -0.08),
+                ],
                 yaw: uniform(rng, -0.5, 0.5),
-                plate: [outside(rng, 0.42, 0.48, 0.58, 0.66), uniform(rng, 0.08, 0.22)],
+                plate: [
+                    outside(rng, 0.42, 0.48, 0.58, 0.66),
+                    uniform(rng, 0.08, 0.22),
+                ],
             },
             (Task::BottleUpright, Split::Train) => Placement::Bottle {
                 bottle: [uniform(rng, 0.48, 0.58), uniform(rng, -0.10, 0.05)],
                 yaw: uniform(rng, -0.2, 0.2),
             },
             (Task::BottleUpright, Split::HeldOut) => Placement::Bottle {
-                bottle: [outside(rng, 0.40, 0.48, 0.58, 0.66), uniform(rng, -0.20, 0.15)],
+                bottle: [
+                    outside(rng, 0.40, 0.48, 0.58, 0.66),
+                    uniform(rng, -0.20, 0.15),
+                ],
                 yaw: uniform(rng, -0.35, 0.35),
             },
         }
@@ -180,14 +214,39 @@ fn texture_specs(task: Task, instance: Instance) -> Vec<(&'static str, u64, [f64
     let seed = |s: u64| if novel { s + 100 } else { s };
     match task {
         Task::CloseDrawer => vec![
-            ("cabinet.png", seed(21), pick([0.78, 0.78, 0.74], [0.30, 0.48, 0.36]), 0.45),
-            ("drawer_front.png", seed(22), pick([0.72, 0.70, 0.64], [0.26, 0.40, 0.52]), 0.6),
+            (
+                "cabinet.png",
+                seed(21),
+                pick([0.78, 0.78, 0.74], [0.30, 0.48, 0.36]),
+                0.45,
+            ),
+            (
+                "drawer_front.png",
+                seed(22),
+                pick([0.72, 0.70, 0.64], [0.26, 0.40, 0.52]),
+                0.6,
+            ),
         ],
         Task::BreadOnPlate => vec![
-            ("bread.png", seed(23), pick([0.82, 0.58, 0.30], [0.58, 0.36, 0.18]), 0.6),
-            ("plate.png", seed(24), pick([0.85, 0.85, 0.82], [0.45, 0.60, 0.85]), 0.7),
+            (
+                "bread.png",
+                seed(23),
+                pick([0.82, 0.58, 0.30], [0.58, 0.36, 0.18]),
+                0.6,
+            ),
+            (
+                "plate.png",
+                seed(24),
+                pick([0.85, 0.85, 0.82], [0.45, 0.60, 0.85]),
+                0.7,
+            ),
         ],
-        Task::BottleUpright => vec![("bottle.png", seed(25), pick([0.25, 0.60, 0.35], [0.62, 0.25, 0.58]), 0.6)],
+        Task::BottleUpright => vec![(
+            "bottle.png",
+            seed(25),
+            pick([0.25, 0.60, 0.35], [0.62, 0.25, 0.58]),
+            0.6,
+        )],
     }
 }
 
@@ -195,7 +254,12 @@ fn texture_specs(task: Task, instance: Instance) -> Vec<(&'static str, u64, [f64
 pub fn texture_files(task: Task, instance: Instance) -> Vec<(String, Vec<u8>)> {
     texture_specs(task, instance)
         .into_iter()
-        .map(|(name, seed, base, contrast)| (name.to_owned(), crate::textures::noise_png(seed, base, contrast)))
+        .map(|(name, seed, base, contrast)| {
+            (
+                name.to_owned(),
+                crate::textures::noise_png(seed, base, contrast),
+            )
+        })
         .collect()
 }
 
@@ -220,8 +284,12 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
             let [bl, bw, bh] = d.bread;
             let (pr, ph) = (d.plate_radius, d.plate_half_height);
             let plate_geom = match instance {
-                Instance::Train => format!(r#"<geom name="plate" type="cylinder" size="{pr} {ph}" material="plate" mass="0.35"/>"#),
-                Instance::Novel => format!(r#"<geom name="plate" type="box" size="{pr} {pr} {ph}" material="plate" mass="0.35"/>"#),
+                Instance::Train => format!(
+                    r#"<geom name="plate" type="cylinder" size="{pr} {ph}" material="plate" mass="0.35"/>"#
+                ),
+                Instance::Novel => format!(
+                    r#"<geom name="plate" type="box" size="{pr} {pr} {ph}" material="plate" mass="0.35"/>"#
+                ),
             };
             let s = 0.7 * pr;
             format!(
@@ -402,6 +470,8 @@ pub fn judge(task: Task, instance: Instance, s: &TaskState) -> Judgement {
 pub fn pose_of(pos: &[f64; 3], quat: &[f64; 4]) -> Isometry3<f64> {
     Isometry3::from_parts(
         Point3::from(*pos).coords.into(),
-        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(quat[0], quat[1], quat[2], quat[3])),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            quat[0], quat[1], quat[2], quat[3],
+        )),
     )
 }

@@ -11,7 +11,10 @@ pub const SIZE: usize = 256;
 
 fn hash(seed: u64, a: u64, b: u64, c: u64) -> f64 {
     // SplitMix64 over the combined inputs: cheap, well mixed, stable across platforms.
-    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xC2B2_AE3D_27D4_EB4F) ^ c.wrapping_mul(0x1656_67B1_9E37_79F9);
+    let mut z = seed
+        ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ b.wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ c.wrapping_mul(0x1656_67B1_9E37_79F9);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^= z >> 31;
@@ -22,7 +25,10 @@ fn hash(seed: u64, a: u64, b: u64, c: u64) -> f64 {
 fn value_noise(seed: u64, octave: u64, x: usize, y: usize, cell: usize) -> f64 {
     let period = (SIZE / cell) as u64;
     let (gx, gy) = (x / cell, y / cell);
-    let (fx, fy) = ((x % cell) as f64 / cell as f64, (y % cell) as f64 / cell as f64);
+    let (fx, fy) = (
+        (x % cell) as f64 / cell as f64,
+        (y % cell) as f64 / cell as f64,
+    );
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
     let (sx, sy) = (s(fx), s(fy));
     let v = |i: u64, j: u64| hash(seed, octave, i % period, j % period);
@@ -38,7 +44,11 @@ pub fn noise_rgb(seed: u64, base: [f64; 3], contrast: f64) -> Vec<u8> {
     let mut rgb = Vec::with_capacity(SIZE * SIZE * 3);
     for y in 0..SIZE {
         for x in 0..SIZE {
-            let mut n: f64 = octaves.iter().enumerate().map(|(o, &(cell, amp))| amp * value_noise(seed, o as u64, x, y, cell)).sum();
+            let mut n: f64 = octaves
+                .iter()
+                .enumerate()
+                .map(|(o, &(cell, amp))| amp * value_noise(seed, o as u64, x, y, cell))
+                .sum();
             // Sparse dark specks, 4x4 texels, on about 3 % of cells.
             let speck = hash(seed, 99, (x / 4) as u64, (y / 4) as u64);
             if speck > 0.94 {
@@ -79,7 +89,9 @@ mod tests {
         let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
         assert!(differ > a.len() / 2, "seeds give different patterns");
         // Contrast enough for features: a spread of grey levels.
-        let (lo, hi) = a.iter().fold((255u8, 0u8), |(l, h), &v| (l.min(v), h.max(v)));
+        let (lo, hi) = a
+            .iter()
+            .fold((255u8, 0u8), |(l, h), &v| (l.min(v), h.max(v)));
         assert!(hi - lo > 100, "levels {lo}..{hi}");
     }
 }

@@ -89,7 +89,9 @@ pub struct World {
 }
 
 fn id(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
-    model.name_to_id(kind, name).ok_or_else(|| SimError::Missing(name.to_owned()))
+    model
+        .name_to_id(kind, name)
+        .ok_or_else(|| SimError::Missing(name.to_owned()))
 }
 
 impl World {
@@ -98,9 +100,11 @@ impl World {
         let xml = scene::scene_xml(&spec, &rig);
         let mut vfs = mujoco_rs::wrappers::mj_auxiliary::MjVfs::new();
         let model_error = |e: &dyn std::fmt::Display| SimError::Model(e.to_string());
-        vfs.add_from_buffer("scene.xml", xml.as_bytes()).map_err(|e| model_error(&e))?;
+        vfs.add_from_buffer("scene.xml", xml.as_bytes())
+            .map_err(|e| model_error(&e))?;
         for (name, png) in scene::scene_assets(&spec) {
-            vfs.add_from_buffer(&name, &png).map_err(|e| model_error(&e))?;
+            vfs.add_from_buffer(&name, &png)
+                .map_err(|e| model_error(&e))?;
         }
         let model = Rc::new(MjModel::from_xml_vfs("scene.xml", &vfs).map_err(|e| model_error(&e))?);
         let ids = Self::resolve(&model, &spec, &rig)?;
@@ -111,7 +115,10 @@ impl World {
             data,
             renderer: None,
             ids,
-            follower: CartesianFollower::new(home_pose(), CartesianLimits::FR3.scaled(PLANNING_MARGIN)),
+            follower: CartesianFollower::new(
+                home_pose(),
+                CartesianLimits::FR3.scaled(PLANNING_MARGIN),
+            ),
             target: home_pose(),
             close: false,
             finger_cmd: 0.0,
@@ -124,26 +131,44 @@ impl World {
     }
 
     fn resolve(model: &MjModel, spec: &SceneSpec, rig: &CameraRig) -> Result<Ids, SimError> {
-        let (hand_name, fingers, pads, hand_geom_names): (_, [&str; 2], [&str; 2], &[&str]) = match spec.embodiment {
-            Embodiment::Robot => (
-                "hand",
-                ["finger_left", "finger_right"],
-                ["pad_left", "pad_right"],
-                &["hand_housing", "finger_left", "finger_right", "pad_left", "pad_right"],
-            ),
-            Embodiment::Human => ("human_hand", ["thumb", "index"], ["thumb_pad", "index_pad"], &["palm", "thumb_pad", "index_pad"]),
-        };
+        let (hand_name, fingers, pads, hand_geom_names): (_, [&str; 2], [&str; 2], &[&str]) =
+            match spec.embodiment {
+                Embodiment::Robot => (
+                    "hand",
+                    ["finger_left", "finger_right"],
+                    ["pad_left", "pad_right"],
+                    &[
+                        "hand_housing",
+                        "finger_left",
+                        "finger_right",
+                        "pad_left",
+                        "pad_right",
+                    ],
+                ),
+                Embodiment::Human => (
+                    "human_hand",
+                    ["thumb", "index"],
+                    ["thumb_pad", "index_pad"],
+                    &["palm", "thumb_pad", "index_pad"],
+                ),
+            };
         let hand_body = id(model, MjtObjBase::mjOBJ_BODY, hand_name)?;
         let mocap = model.body_mocapid()[id(model, MjtObjBase::mjOBJ_BODY, "ee_target")?] as usize;
         let joint = |n: &str| -> Result<(usize, usize), SimError> {
             let j = id(model, MjtObjBase::mjOBJ_JOINT, n)?;
-            Ok((model.jnt_qposadr()[j] as usize, model.jnt_dofadr()[j] as usize))
+            Ok((
+                model.jnt_qposadr()[j] as usize,
+                model.jnt_dofadr()[j] as usize,
+            ))
         };
         let f0 = joint(fingers[0])?;
         let f1 = joint(fingers[1])?;
         let hj = joint(hand_name)?;
         let geoms = |names: &[&str]| -> Result<Vec<usize>, SimError> {
-            names.iter().map(|n| id(model, MjtObjBase::mjOBJ_GEOM, n)).collect()
+            names
+                .iter()
+                .map(|n| id(model, MjtObjBase::mjOBJ_GEOM, n))
+                .collect()
         };
         let mut obstacles = geoms(&["table_top"])?;
         let task_geom_names: &[&str] = match spec.task {
@@ -182,7 +207,10 @@ impl World {
             (None, None)
         };
         let sites = |names: &[&str]| -> Result<Vec<usize>, SimError> {
-            names.iter().map(|n| id(model, MjtObjBase::mjOBJ_SITE, n)).collect()
+            names
+                .iter()
+                .map(|n| id(model, MjtObjBase::mjOBJ_SITE, n))
+                .collect()
         };
         Ok(Ids {
             hand_body,
@@ -191,14 +219,21 @@ impl World {
             fingers_dofadr: [f0.1, f1.1],
             hand_qadr: hj.0,
             hand_dofadr: hj.1,
-            pads: [id(model, MjtObjBase::mjOBJ_GEOM, pads[0])?, id(model, MjtObjBase::mjOBJ_GEOM, pads[1])?],
+            pads: [
+                id(model, MjtObjBase::mjOBJ_GEOM, pads[0])?,
+                id(model, MjtObjBase::mjOBJ_GEOM, pads[1])?,
+            ],
             hand_geoms: geoms(hand_geom_names)?,
             obstacles,
             task_geoms: geoms(task_geom_names)?,
             drawer_qadr,
             cabinet_mocap,
             free,
-            cameras: rig.cameras.iter().map(|c| id(model, MjtObjBase::mjOBJ_CAMERA, &c.name)).collect::<Result<_, _>>()?,
+            cameras: rig
+                .cameras
+                .iter()
+                .map(|c| id(model, MjtObjBase::mjOBJ_CAMERA, &c.name))
+                .collect::<Result<_, _>>()?,
             object_points: sites(spec.task.object_points())?,
             landmarks: match spec.embodiment {
                 Embodiment::Human => sites(&crate::human::LANDMARKS)?,
@@ -240,7 +275,10 @@ impl World {
         self.close = false;
         self.finger_cmd = self.open_cmd();
         self.in_collision = false;
-        self.episode = Episode { seed, ..Episode::default() };
+        self.episode = Episode {
+            seed,
+            ..Episode::default()
+        };
         self.placement = Some(placement);
         let d = tasks::dims(self.spec.instance);
         self.set_free_pose(self.spec.embodiment_body(), &home);
@@ -262,13 +300,28 @@ impl World {
                 self.data.qpos_mut()[self.ids.drawer_qadr.expect("drawer scene")] = opening;
             }
             Placement::Bread { bread, yaw, plate } => {
-                let b = yaw_pose(bread[0], bread[1], d.bread[2] + 0.0005, yaw, UnitQuaternion::identity());
-                let p = yaw_pose(plate[0], plate[1], d.plate_half_height, 0.0, UnitQuaternion::identity());
+                let b = yaw_pose(
+                    bread[0],
+                    bread[1],
+                    d.bread[2] + 0.0005,
+                    yaw,
+                    UnitQuaternion::identity(),
+                );
+                let p = yaw_pose(
+                    plate[0],
+                    plate[1],
+                    d.plate_half_height,
+                    0.0,
+                    UnitQuaternion::identity(),
+                );
                 self.set_free_pose("bread", &b);
                 self.set_free_pose("plate", &p);
             }
             Placement::Bottle { bottle, yaw } => {
-                let lying = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -std::f64::consts::FRAC_PI_2);
+                let lying = UnitQuaternion::from_axis_angle(
+                    &Vector3::x_axis(),
+                    -std::f64::consts::FRAC_PI_2,
+                );
                 let b = yaw_pose(bottle[0], bottle[1], d.bottle_radius + 0.0005, yaw, lying);
                 self.set_free_pose("bottle", &b);
             }
@@ -276,9 +329,16 @@ impl World {
         if self.spec.distractors {
             use rand::Rng;
             for (name, xy) in scene::DISTRACTOR_BODIES {
-                let (dx, dy, yaw) = (rng.random_range(-0.04..0.04), rng.random_range(-0.04..0.04), rng.random_range(-3.1..3.1));
+                let (dx, dy, yaw) = (
+                    rng.random_range(-0.04..0.04),
+                    rng.random_range(-0.04..0.04),
+                    rng.random_range(-3.1..3.1),
+                );
                 let z = self.free_pose(name).translation.z;
-                self.set_free_pose(name, &yaw_pose(xy[0] + dx, xy[1] + dy, z, yaw, UnitQuaternion::identity()));
+                self.set_free_pose(
+                    name,
+                    &yaw_pose(xy[0] + dx, xy[1] + dy, z, yaw, UnitQuaternion::identity()),
+                );
             }
         }
         self.data.forward();
@@ -309,7 +369,12 @@ impl World {
         if name == self.spec.embodiment_body() {
             return (self.ids.hand_qadr, self.ids.hand_dofadr);
         }
-        let (_, q, d) = self.ids.free.iter().find(|(n, _, _)| n == name).expect("free body of this scene");
+        let (_, q, d) = self
+            .ids
+            .free
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .expect("free body of this scene");
         (*q, *d)
     }
 
@@ -343,7 +408,11 @@ impl World {
     /// the fingers move at the hand's speed toward open or closed. Allocation-free.
     pub fn step(&mut self, steps: u32) {
         let dt = scene::TIMESTEP_S;
-        let goal = if self.close { self.closed_cmd() } else { self.open_cmd() };
+        let goal = if self.close {
+            self.closed_cmd()
+        } else {
+            self.open_cmd()
+        };
         let rate = match self.spec.embodiment {
             Embodiment::Robot => 0.5 * hand::WIDTH_SPEED_M_S,
             Embodiment::Human => 3.0, // rad/s: a quick human pinch
@@ -379,7 +448,8 @@ impl World {
         let touches = |pad: usize| {
             self.data.contact().iter().any(|c| {
                 let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
-                (a == pad && self.ids.task_geoms.contains(&b)) || (b == pad && self.ids.task_geoms.contains(&a))
+                (a == pad && self.ids.task_geoms.contains(&b))
+                    || (b == pad && self.ids.task_geoms.contains(&a))
             })
         };
         touches(self.ids.pads[0]) && touches(self.ids.pads[1])
@@ -407,7 +477,12 @@ impl World {
     /// Finger opening: robot, the width between the pads (m); human, the thumb-index tip distance.
     pub fn gripper_width(&self) -> f64 {
         match self.spec.embodiment {
-            Embodiment::Robot => self.ids.fingers_qadr.iter().map(|&q| self.data.qpos()[q]).sum(),
+            Embodiment::Robot => self
+                .ids
+                .fingers_qadr
+                .iter()
+                .map(|&q| self.data.qpos()[q])
+                .sum(),
             Embodiment::Human => {
                 let l = self.landmarks();
                 (Vector3::from(l[4]) - Vector3::from(l[8])).norm()
@@ -425,17 +500,29 @@ impl World {
     }
 
     pub fn finger_velocity(&self) -> f64 {
-        self.ids.fingers_dofadr.iter().map(|&d| self.data.qvel()[d]).sum()
+        self.ids
+            .fingers_dofadr
+            .iter()
+            .map(|&d| self.data.qvel()[d])
+            .sum()
     }
 
     /// Base-frame positions of the task's object points (the annotation's ground truth).
     pub fn object_points(&self) -> Vec<[f64; 3]> {
-        self.ids.object_points.iter().map(|&s| self.data.site_xpos()[s]).collect()
+        self.ids
+            .object_points
+            .iter()
+            .map(|&s| self.data.site_xpos()[s])
+            .collect()
     }
 
     /// The human hand's nine landmarks (MediaPipe order), base frame; empty for the robot.
     pub fn landmarks(&self) -> Vec<[f64; 3]> {
-        self.ids.landmarks.iter().map(|&s| self.data.site_xpos()[s]).collect()
+        self.ids
+            .landmarks
+            .iter()
+            .map(|&s| self.data.site_xpos()[s])
+            .collect()
     }
 
     /// Position of a named site (tests, markers).
@@ -456,9 +543,21 @@ impl World {
             .fold(0.0, f64::max);
         TaskState {
             drawer_opening: self.ids.drawer_qadr.map_or(0.0, |q| self.data.qpos()[q]),
-            bread: if has("bread") { self.free_pose("bread") } else { none },
-            plate: if has("plate") { self.free_pose("plate") } else { none },
-            bottle: if has("bottle") { self.free_pose("bottle") } else { none },
+            bread: if has("bread") {
+                self.free_pose("bread")
+            } else {
+                none
+            },
+            plate: if has("plate") {
+                self.free_pose("plate")
+            } else {
+                none
+            },
+            bottle: if has("bottle") {
+                self.free_pose("bottle")
+            } else {
+                none
+            },
             object_speed: speed,
             held: self.any_pad_touches_object(),
         }
@@ -473,7 +572,10 @@ impl World {
         let [w, h] = self.rig.image_size;
         let need = (w * h * 3) as usize;
         if out.len() != need {
-            return Err(SimError::Buffer { got: out.len(), need });
+            return Err(SimError::Buffer {
+                got: out.len(),
+                need,
+            });
         }
         if self.renderer.is_none() {
             let r = MjRenderer::builder()
@@ -485,8 +587,12 @@ impl World {
         }
         let renderer = self.renderer.as_mut().expect("created above");
         renderer.set_camera(MjvCamera::new_fixed(self.ids.cameras[view]));
-        renderer.sync_data(&mut self.data).map_err(|e| SimError::Render(e.to_string()))?;
-        renderer.render().map_err(|e| SimError::Render(e.to_string()))?;
+        renderer
+            .sync_data(&mut self.data)
+            .map_err(|e| SimError::Render(e.to_string()))?;
+        renderer
+            .render()
+            .map_err(|e| SimError::Render(e.to_string()))?;
         out.copy_from_slice(renderer.rgb_flat().expect("rgb rendering is on"));
         Ok(())
     }

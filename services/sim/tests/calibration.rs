@@ -31,10 +31,18 @@ fn red_blobs(rgb: &[u8], w: usize, h: usize) -> Vec<(f64, f64, usize)> {
                     stack.push(j);
                 }
             };
-            if x > 0 { push(i - 1); }
-            if x + 1 < w { push(i + 1); }
-            if y > 0 { push(i - w); }
-            if y + 1 < h { push(i + w); }
+            if x > 0 {
+                push(i - 1);
+            }
+            if x + 1 < w {
+                push(i + 1);
+            }
+            if y > 0 {
+                push(i - w);
+            }
+            if y + 1 < h {
+                push(i + w);
+            }
         }
         blobs.push((sx / n as f64, sy / n as f64, n));
     }
@@ -58,9 +66,16 @@ fn markers_project_within_one_pixel_through_the_written_calibration() {
     for (view, cam) in calibration.cameras.iter().enumerate() {
         world.render(view, &mut image).unwrap();
         let blobs = red_blobs(&image, w, h);
-        assert!(blobs.len() >= MARKERS.len(), "{}: red regions {blobs:?}, markers at {:?}", cam.name, MARKERS.map(|(_, p)| cam.project(&p.into())));
+        assert!(
+            blobs.len() >= MARKERS.len(),
+            "{}: red regions {blobs:?}, markers at {:?}",
+            cam.name,
+            MARKERS.map(|(_, p)| cam.project(&p.into()))
+        );
         for (name, p) in MARKERS {
-            let px = cam.project(&p.into()).unwrap_or_else(|| panic!("{name} behind {}", cam.name));
+            let px = cam
+                .project(&p.into())
+                .unwrap_or_else(|| panic!("{name} behind {}", cam.name));
             let (bx, by, n) = blobs
                 .iter()
                 .copied()
@@ -72,7 +87,13 @@ fn markers_project_within_one_pixel_through_the_written_calibration() {
                 .unwrap();
             let err = (bx - px.x).hypot(by - px.y);
             assert!(n >= 8, "{name} in {}: only {n} pixels", cam.name);
-            assert!(err < 1.0, "{name} in {}: drawn at ({bx:.2}, {by:.2}), projected at ({:.2}, {:.2}): {err:.2} px", cam.name, px.x, px.y);
+            assert!(
+                err < 1.0,
+                "{name} in {}: drawn at ({bx:.2}, {by:.2}), projected at ({:.2}, {:.2}): {err:.2} px",
+                cam.name,
+                px.x,
+                px.y
+            );
         }
     }
     std::fs::remove_dir_all(&dir).ok();

@@ -16,12 +16,27 @@ fn tmp(name: &str) -> std::path::PathBuf {
 #[test]
 fn render_writes_one_png_per_view() {
     let out = tmp("render");
-    let o = pp_sim().args(["render", "--task", "close-drawer", "--novel", "--distractors", "--out"]).arg(&out).output().unwrap();
+    let o = pp_sim()
+        .args([
+            "render",
+            "--task",
+            "close-drawer",
+            "--novel",
+            "--distractors",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for view in ["cam_left", "cam_right"] {
         let png = std::fs::read(out.join(format!("{view}.png"))).unwrap();
         assert_eq!(&png[1..4], b"PNG");
-        assert!(png.len() > 50_000, "a textured scene, not a blank image: {} bytes", png.len());
+        assert!(
+            png.len() > 50_000,
+            "a textured scene, not a blank image: {} bytes",
+            png.len()
+        );
     }
     std::fs::remove_dir_all(&out).ok();
 }
@@ -42,7 +57,14 @@ fn an_episode_runs_from_a_target_file_and_a_bad_file_is_named() {
     .unwrap();
     let log = dir.join("log.csv");
     let o = pp_sim()
-        .args(["episode", "--task", "close-drawer", "--seed", "1", "--targets"])
+        .args([
+            "episode",
+            "--task",
+            "close-drawer",
+            "--seed",
+            "1",
+            "--targets",
+        ])
         .arg(&targets)
         .arg("--log")
         .arg(&log)
@@ -56,10 +78,17 @@ fn an_episode_runs_from_a_target_file_and_a_bad_file_is_named() {
     assert!(rows > 40, "one log row per cycle: {rows}");
 
     std::fs::write(&targets, "1.0,0.45,0.0,0.3,1,0,0,0\n").unwrap();
-    let o = pp_sim().args(["episode", "--task", "close-drawer", "--targets"]).arg(&targets).output().unwrap();
+    let o = pp_sim()
+        .args(["episode", "--task", "close-drawer", "--targets"])
+        .arg(&targets)
+        .output()
+        .unwrap();
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("targets.csv: line 1: expected 9 finite numbers"), "{err}");
+    assert!(
+        err.contains("targets.csv: line 1: expected 9 finite numbers"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -71,5 +100,8 @@ fn the_benchmark_reports_render_time_and_lockstep_rate() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = String::from_utf8_lossy(&o.stdout);
-    assert!(out.contains("stereo render, pp-sim (ms)") && out.contains("lockstep cycles/s"), "{out}");
+    assert!(
+        out.contains("stereo render, pp-sim (ms)") && out.contains("lockstep cycles/s"),
+        "{out}"
+    );
 }

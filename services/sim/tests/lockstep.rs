@@ -5,7 +5,7 @@ use std::hash::{DefaultHasher, Hasher};
 
 use nalgebra::{Isometry3, Vector3};
 use pp_sim::cameras::CameraRig;
-use pp_sim::episode::{steps_in_cycle, CYCLE_HZ};
+use pp_sim::episode::{CYCLE_HZ, steps_in_cycle};
 use pp_sim::motion::{CartesianLimits, Observed};
 use pp_sim::scene::{SceneSpec, TIMESTEP_S};
 use pp_sim::script::{Outcome, PlanPlayer, Variation, plan};
@@ -17,7 +17,10 @@ fn a_20_cm_step_moves_the_hand_within_every_fr3_limit() {
     let mut world = World::new(SceneSpec::new(Task::BreadOnPlate), CameraRig::stereo()).unwrap();
     world.reset(7, Split::Train);
     let start = home_pose();
-    let target = Isometry3::from_parts((start.translation.vector + Vector3::new(0.0, 0.2, 0.0)).into(), start.rotation);
+    let target = Isometry3::from_parts(
+        (start.translation.vector + Vector3::new(0.0, 0.2, 0.0)).into(),
+        start.rotation,
+    );
     world.command(target, false);
     let mut commanded = vec![world.commanded_pose()];
     let mut measured = vec![world.ee_pose()];
@@ -28,11 +31,22 @@ fn a_20_cm_step_moves_the_hand_within_every_fr3_limit() {
     }
     let o = Observed::of(&commanded, TIMESTEP_S);
     assert!(o.within(&CartesianLimits::FR3), "commanded motion: {o:?}");
-    assert!(o.translation[0] > 0.5, "the step is taken briskly: peak {} m/s", o.translation[0]);
+    assert!(
+        o.translation[0] > 0.5,
+        "the step is taken briskly: peak {} m/s",
+        o.translation[0]
+    );
     let end = measured.last().unwrap().translation.vector;
-    assert!((end - target.translation.vector).norm() < 0.002, "the hand arrives: {end}");
+    assert!(
+        (end - target.translation.vector).norm() < 0.002,
+        "the hand arrives: {end}"
+    );
     // The hand body follows its commanded pose closely all along.
-    let lag = commanded.iter().zip(&measured).map(|(c, m)| (c.translation.vector - m.translation.vector).norm()).fold(0.0, f64::max);
+    let lag = commanded
+        .iter()
+        .zip(&measured)
+        .map(|(c, m)| (c.translation.vector - m.translation.vector).norm())
+        .fold(0.0, f64::max);
     assert!(lag < 0.01, "largest lag {lag} m");
 }
 
@@ -41,7 +55,16 @@ fn fingerprint(seed: u64, cycles: u64) -> (u64, u64) {
     let rig = CameraRig::stereo();
     let mut world = World::new(spec, rig.clone()).unwrap();
     let placement = world.reset(seed, Split::Train);
-    let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, Outcome::Success, &Variation::none(), &home_pose()));
+    let player = PlanPlayer::new(
+        home_pose(),
+        plan(
+            &placement,
+            spec.instance,
+            Outcome::Success,
+            &Variation::none(),
+            &home_pose(),
+        ),
+    );
     let [w, h] = rig.image_size;
     let mut image = vec![0u8; (w * h * 3) as usize];
     let (mut images, mut trajectory) = (DefaultHasher::new(), DefaultHasher::new());

@@ -11,7 +11,16 @@ fn play(task: Task, outcome: Outcome, seed: u64) -> pp_sim::episode::Summary {
     let spec = SceneSpec::new(task);
     let mut world = World::new(spec, CameraRig::stereo()).unwrap();
     let placement = world.reset(seed, Split::Train);
-    let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, outcome, &Variation::none(), &home_pose()));
+    let player = PlanPlayer::new(
+        home_pose(),
+        plan(
+            &placement,
+            spec.instance,
+            outcome,
+            &Variation::none(),
+            &home_pose(),
+        ),
+    );
     let mut max_grasp = false;
     let s = run_plan(&mut world, &player, 1.0, |w, _| max_grasp |= w.grasped());
     eprintln!("{task:?} {outcome:?}: {s:?} placement {placement:?} grasped {max_grasp}");
@@ -44,15 +53,33 @@ fn novel_instances_held_out_positions_and_distractors_are_performable() {
     use pp_sim::scene::Instance;
     use pp_sim::tasks::Placement;
     for (i, task) in Task::ALL.into_iter().enumerate() {
-        let spec = SceneSpec { instance: Instance::Novel, distractors: true, ..SceneSpec::new(task) };
+        let spec = SceneSpec {
+            instance: Instance::Novel,
+            distractors: true,
+            ..SceneSpec::new(task)
+        };
         let mut world = World::new(spec, CameraRig::stereo()).unwrap();
         let placement = world.reset(100 + i as u64, Split::HeldOut);
-        let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, Outcome::Success, &Variation::none(), &home_pose()));
+        let player = PlanPlayer::new(
+            home_pose(),
+            plan(
+                &placement,
+                spec.instance,
+                Outcome::Success,
+                &Variation::none(),
+                &home_pose(),
+            ),
+        );
         let s = run_plan(&mut world, &player, 1.0, |_, _| {});
-        assert!(s.success, "{task:?} novel, held out, distractors: {s:?} at {placement:?}");
+        assert!(
+            s.success,
+            "{task:?} novel, held out, distractors: {s:?} at {placement:?}"
+        );
         let outside = match placement {
             Placement::Drawer { cabinet, .. } => cabinet[1].abs() > 0.10,
-            Placement::Bread { bread, plate, .. } => !(0.46..0.56).contains(&bread[0]) && !(0.48..0.58).contains(&plate[0]),
+            Placement::Bread { bread, plate, .. } => {
+                !(0.46..0.56).contains(&bread[0]) && !(0.48..0.58).contains(&plate[0])
+            }
             Placement::Bottle { bottle, .. } => !(0.48..0.58).contains(&bottle[0]),
         };
         assert!(outside, "{placement:?} is a held-out position");

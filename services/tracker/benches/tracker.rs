@@ -27,19 +27,36 @@ const H: usize = 480;
 
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
-    (v[v.len() / 2], v[((v.len() - 1) as f64 * 0.99).round() as usize])
+    (
+        v[v.len() / 2],
+        v[((v.len() - 1) as f64 * 0.99).round() as usize],
+    )
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let frames: usize = args.iter().position(|a| a == "--frames").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(120);
+    let frames: usize = args
+        .iter()
+        .position(|a| a == "--frames")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(120);
     let task = Task::BreadOnPlate;
     let rig = CameraRig::stereo();
     let cams = rig.calibration().cameras;
     let spec = SceneSpec::new(task);
     let mut world = World::new(spec, rig)?;
     let placement = world.reset(7, Split::Train);
-    let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, Outcome::Success, &Variation::none(), &home_pose()));
+    let player = PlanPlayer::new(
+        home_pose(),
+        plan(
+            &placement,
+            spec.instance,
+            Outcome::Success,
+            &Variation::none(),
+            &home_pose(),
+        ),
+    );
     // Render the episode first: the timing loop then measures tracking only. The reference is
     // the first frame with its true object points (what an annotation of it would hold).
     let mut views: Vec<[Vec<u8>; 2]> = Vec::with_capacity(frames);
@@ -59,7 +76,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         rgb_to_gray(&views[0][v], W, H, &mut g)?;
         let pts = first_points
             .iter()
-            .map(|p| cam.project(&Vector3::from(*p)).map(|px| [px.x as f32, px.y as f32]).ok_or("a point behind a camera"))
+            .map(|p| {
+                cam.project(&Vector3::from(*p))
+                    .map(|px| [px.x as f32, px.y as f32])
+                    .ok_or("a point behind a camera")
+            })
             .collect::<Result<Vec<_>, _>>()?;
         reference.push((g, pts));
     }
@@ -68,9 +89,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut tracker = ObjectTracker::new(
         [cams[0].clone(), cams[1].clone()],
         n,
-        Thresholds { max_reprojection_px: 2.5, min_visible: n.div_ceil(2), rigid_tolerance_m: 0.006, reacquire_every: u32::MAX },
+        Thresholds {
+            max_reprojection_px: 2.5,
+            min_visible: n.div_ceil(2),
+            rigid_tolerance_m: 0.006,
+            reacquire_every: u32::MAX,
+        },
         Box::new(correspondence),
-        [Box::new(LkTracker::new(LkParams::default())?), Box::new(LkTracker::new(LkParams::default())?)],
+        [
+            Box::new(LkTracker::new(LkParams::default())?),
+            Box::new(LkTracker::new(LkParams::default())?),
+        ],
         [&reference[0].1, &reference[1].1],
         &task.rigid_groups(),
     );
@@ -85,30 +114,71 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Peer: bare LK (grey conversion, pyramids and flow in both views, same window and levels).
     let lk = LkParams::default();
     let win = Size::new(lk.window_px, lk.window_px);
-    let criteria = TermCriteria::new(TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32, 30, 0.01)?;
+    let criteria = TermCriteria::new(
+        TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+        30,
+        0.01,
+    )?;
     let mut prev = [Mat::default(), Mat::default()];
-    let mut points: [Vector<Point2f>; 2] = [0, 1].map(|v| reference[v].1.iter().map(|p| Point2f::new(p[0], p[1])).collect());
+    let mut points: [Vector<Point2f>; 2] = [0, 1].map(|v| {
+        reference[v]
+            .1
+            .iter()
+            .map(|p| Point2f::new(p[0], p[1]))
+            .collect()
+    });
     for v in 0..2 {
         rgb_to_gray(&views[0][v], W, H, &mut prev[v])?;
     }
-    let (mut gray, mut next, mut status, mut err) = (Mat::default(), Vector::<Point2f>::new(), Vector::<u8>::new(), Vector::<f32>::new());
+    let (mut gray, mut next, mut status, mut err) = (
+        Mat::default(),
+        Vector::<Point2f>::new(),
+        Vector::<u8>::new(),
+        Vector::<f32>::new(),
+    );
     let mut peer = Vec::with_capacity(frames);
     for f in &views[1..] {
         let t = Instant::now();
         for v in 0..2 {
             rgb_to_gray(&f[v], W, H, &mut gray)?;
-            video::calc_optical_flow_pyr_lk(&prev[v], &gray, &points[v], &mut next, &mut status, &mut err, win, lk.levels, criteria, 0, 1e-4)?;
+            video::calc_optical_flow_pyr_lk(
+                &prev[v],
+                &gray,
+                &points[v],
+                &mut next,
+                &mut status,
+                &mut err,
+                win,
+                lk.levels,
+                criteria,
+                0,
+                1e-4,
+            )?;
             std::mem::swap(&mut points[v], &mut next);
             std::mem::swap(&mut prev[v], &mut gray);
         }
         peer.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let ((o50, o99), (p50, p99)) = (stats(ours), stats(peer));
-    println!("tracker bench: bread_on_plate, {n} object points, 2 views 640x480, {} frames", frames - 1);
+    println!(
+        "tracker bench: bread_on_plate, {n} object points, 2 views 640x480, {} frames",
+        frames - 1
+    );
     println!("{:<36} {:>8} {:>8}", "per stereo frame (ms)", "p50", "p99");
-    println!("{:<36} {:>8.2} {:>8.2}", "pp-tracker objects (LK+FB+NCC+rigid)", o50, o99);
-    println!("{:<36} {:>8.2} {:>8.2}", "bare OpenCV pyramidal LK", p50, p99);
-    println!("{:<36} {:>8.2} {:>8.2}", "ratio ours / bare", o50 / p50, o99 / p99);
+    println!(
+        "{:<36} {:>8.2} {:>8.2}",
+        "pp-tracker objects (LK+FB+NCC+rigid)", o50, o99
+    );
+    println!(
+        "{:<36} {:>8.2} {:>8.2}",
+        "bare OpenCV pyramidal LK", p50, p99
+    );
+    println!(
+        "{:<36} {:>8.2} {:>8.2}",
+        "ratio ours / bare",
+        o50 / p50,
+        o99 / p99
+    );
     println!("{:<36} {:>8} {:>8.2}", "goal p99 (issue 5)", "", 5.0);
     Ok(())
 }

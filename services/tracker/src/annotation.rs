@@ -39,7 +39,13 @@ impl std::fmt::Display for AnnotationError {
         if self.field.is_empty() {
             write!(f, "{}: {}", self.path.display(), self.message)
         } else {
-            write!(f, "{}: field `{}`: {}", self.path.display(), self.field, self.message)
+            write!(
+                f,
+                "{}: field `{}`: {}",
+                self.path.display(),
+                self.field,
+                self.message
+            )
         }
     }
 }
@@ -92,23 +98,42 @@ impl Annotation {
         let mut de = serde_json::Deserializer::from_slice(&bytes);
         let f: FileRepr = serde_path_to_error::deserialize(&mut de).map_err(|e| {
             let field = e.path().to_string();
-            err(if field == "." { "" } else { &field }, e.into_inner().to_string())
+            err(
+                if field == "." { "" } else { &field },
+                e.into_inner().to_string(),
+            )
         })?;
         if f.format != FORMAT {
-            return Err(err("format", format!("expected {FORMAT:?}, found {:?}", f.format)));
+            return Err(err(
+                "format",
+                format!("expected {FORMAT:?}, found {:?}", f.format),
+            ));
         }
         if f.version != VERSION {
-            return Err(err("version", format!("expected {VERSION}, found {}", f.version)));
+            return Err(err(
+                "version",
+                format!("expected {VERSION}, found {}", f.version),
+            ));
         }
         let n = f.point_names.len();
         if n == 0 || n > shared_types::method::MAX_OBJECT_POINTS {
             return Err(err(
                 "point_names",
-                format!("expected 1 to {} points, found {n}", shared_types::method::MAX_OBJECT_POINTS),
+                format!(
+                    "expected 1 to {} points, found {n}",
+                    shared_types::method::MAX_OBJECT_POINTS
+                ),
             ));
         }
         if f.views.len() != shared_types::method::VIEWS {
-            return Err(err("views", format!("expected {} views, found {}", shared_types::method::VIEWS, f.views.len())));
+            return Err(err(
+                "views",
+                format!(
+                    "expected {} views, found {}",
+                    shared_types::method::VIEWS,
+                    f.views.len()
+                ),
+            ));
         }
         let dir = path.parent().unwrap_or(Path::new("."));
         let mut views = Vec::new();
@@ -116,20 +141,41 @@ impl Annotation {
             if v.points.len() != n {
                 return Err(err(
                     &format!("views[{i}].points"),
-                    format!("expected {n} points (one per name), found {}", v.points.len()),
+                    format!(
+                        "expected {n} points (one per name), found {}",
+                        v.points.len()
+                    ),
                 ));
             }
-            let (w, h) = (shared_types::method::IMAGE_WIDTH as f64, shared_types::method::IMAGE_HEIGHT as f64);
+            let (w, h) = (
+                shared_types::method::IMAGE_WIDTH as f64,
+                shared_types::method::IMAGE_HEIGHT as f64,
+            );
             if let Some((j, p)) = v.points.iter().enumerate().find(|(_, p)| {
-                !(p[0].is_finite() && p[1].is_finite() && p[0] >= 0.0 && p[1] >= 0.0 && p[0] < w && p[1] < h)
+                !(p[0].is_finite()
+                    && p[1].is_finite()
+                    && p[0] >= 0.0
+                    && p[1] >= 0.0
+                    && p[0] < w
+                    && p[1] < h)
             }) {
-                return Err(err(&format!("views[{i}].points[{j}]"), format!("{p:?} is outside the {w}x{h} image")));
+                return Err(err(
+                    &format!("views[{i}].points[{j}]"),
+                    format!("{p:?} is outside the {w}x{h} image"),
+                ));
             }
             let image = dir.join(&v.image);
             if !image.is_file() {
-                return Err(err(&format!("views[{i}].image"), format!("{} does not exist", image.display())));
+                return Err(err(
+                    &format!("views[{i}].image"),
+                    format!("{} does not exist", image.display()),
+                ));
             }
-            views.push(ViewAnnotation { camera: v.camera, image, points: v.points });
+            views.push(ViewAnnotation {
+                camera: v.camera,
+                image,
+                points: v.points,
+            });
         }
         let groups = match f.groups {
             None => vec![(0..n).collect()],
@@ -138,7 +184,11 @@ impl Annotation {
                 for (g, members) in groups.iter().enumerate() {
                     for (k, &i) in members.iter().enumerate() {
                         if i >= n || seen[i] {
-                            let why = if i >= n { format!("point {i} does not exist ({n} points)") } else { format!("point {i} is in two groups") };
+                            let why = if i >= n {
+                                format!("point {i} does not exist ({n} points)")
+                            } else {
+                                format!("point {i} is in two groups")
+                            };
                             return Err(err(&format!("groups[{g}][{k}]"), why));
                         }
                         seen[i] = true;
@@ -147,7 +197,12 @@ impl Annotation {
                 groups
             }
         };
-        Ok(Annotation { task: f.task, point_names: f.point_names, views, groups })
+        Ok(Annotation {
+            task: f.task,
+            point_names: f.point_names,
+            views,
+            groups,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -192,20 +247,46 @@ mod tests {
     fn each_mistake_names_the_file_and_field() {
         let d = dir("bad");
         let cases = [
-            (GOOD.replace(",[3,4]]", "]"), "field `views[0].points`: expected 2 points"),
-            (GOOD.replace("[7,8]", "[700,8]"), "field `views[1].points[1]`: [700.0, 8.0] is outside"),
-            (GOOD.replace("a.png\",\"points\":[[5", "b.png\",\"points\":[[5"), "field `views[1].image`"),
-            (GOOD.replace("\"version\":1", "\"version\":2"), "field `version`: expected 1, found 2"),
-            (GOOD.replace("[[1,2]", "[[1,\"x\"]"), "field `views[0].points[0][1]`"),
+            (
+                GOOD.replace(",[3,4]]", "]"),
+                "field `views[0].points`: expected 2 points",
+            ),
+            (
+                GOOD.replace("[7,8]", "[700,8]"),
+                "field `views[1].points[1]`: [700.0, 8.0] is outside",
+            ),
+            (
+                GOOD.replace("a.png\",\"points\":[[5", "b.png\",\"points\":[[5"),
+                "field `views[1].image`",
+            ),
+            (
+                GOOD.replace("\"version\":1", "\"version\":2"),
+                "field `version`: expected 1, found 2",
+            ),
+            (
+                GOOD.replace("[[1,2]", "[[1,\"x\"]"),
+                "field `views[0].points[0][1]`",
+            ),
             ("{".to_owned(), "annotation.json"),
-            (GOOD.replace("\"views\"", "\"groups\":[[0],[0,1]],\"views\""), "field `groups[1][0]`: point 0 is in two groups"),
-            (GOOD.replace("\"views\"", "\"groups\":[[2]],\"views\""), "field `groups[0][0]`: point 2 does not exist"),
+            (
+                GOOD.replace("\"views\"", "\"groups\":[[0],[0,1]],\"views\""),
+                "field `groups[1][0]`: point 0 is in two groups",
+            ),
+            (
+                GOOD.replace("\"views\"", "\"groups\":[[2]],\"views\""),
+                "field `groups[0][0]`: point 2 does not exist",
+            ),
         ];
         for (text, want) in cases {
             let e = Annotation::load(&write(&d, &text)).unwrap_err().to_string();
-            assert!(e.contains("annotation.json") && e.contains(want), "{e} (wanted {want})");
+            assert!(
+                e.contains("annotation.json") && e.contains(want),
+                "{e} (wanted {want})"
+            );
         }
-        let e = Annotation::load(&d.join("missing.json")).unwrap_err().to_string();
+        let e = Annotation::load(&d.join("missing.json"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing.json: cannot read"), "{e}");
     }
 }

@@ -63,13 +63,24 @@ fn default_reacquire_every() -> u32 {
 
 impl Validate for TrackerConfig {
     fn validate(&self) -> Result<(), FieldError> {
-        check_range("object_points", self.object_points, 0, shared_types::method::MAX_OBJECT_POINTS as u32)?;
+        check_range(
+            "object_points",
+            self.object_points,
+            0,
+            shared_types::method::MAX_OBJECT_POINTS as u32,
+        )?;
         if self.object_points > 0 {
             if self.calibration.is_none() {
-                return Err(FieldError::new("calibration", "expected the calibration file for object points"));
+                return Err(FieldError::new(
+                    "calibration",
+                    "expected the calibration file for object points",
+                ));
             }
             if self.annotation.is_none() {
-                return Err(FieldError::new("annotation", "expected the annotation file for object points"));
+                return Err(FieldError::new(
+                    "annotation",
+                    "expected the annotation file for object points",
+                ));
             }
         }
         if let Some(m) = self.min_visible {

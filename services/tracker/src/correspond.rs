@@ -3,10 +3,10 @@
 //! similarity transform (RANSAC) of the matches around it. Local, so that objects that moved
 //! independently (bread and plate to new positions) each get their own transform.
 
+use opencv::calib3d;
 use opencv::core::{DMatch, KeyPoint, Mat, Point2f, Ptr, Vector, no_array};
 use opencv::features2d::{BFMatcher, Feature2D, ORB, SIFT};
 use opencv::prelude::*;
-use opencv::calib3d;
 
 use crate::tracking::{Correspondence, VisionError};
 
@@ -80,9 +80,15 @@ pub struct FeatureCorrespondence {
 
 impl FeatureCorrespondence {
     /// `references`: per view, the reference image (gray) and its annotated points.
-    pub fn new(params: CorrespondenceParams, references: &[(Mat, Vec<[f32; 2]>)]) -> Result<FeatureCorrespondence, VisionError> {
+    pub fn new(
+        params: CorrespondenceParams,
+        references: &[(Mat, Vec<[f32; 2]>)],
+    ) -> Result<FeatureCorrespondence, VisionError> {
         let (detector, norm): (Ptr<Feature2D>, i32) = match params.features {
-            Features::Sift => (SIFT::create(0, 3, 0.02, 10.0, 1.6)?.into(), opencv::core::NORM_L2),
+            Features::Sift => (
+                SIFT::create(0, 3, 0.02, 10.0, 1.6)?.into(),
+                opencv::core::NORM_L2,
+            ),
             Features::Orb => (ORB::create_def()?.into(), opencv::core::NORM_HAMMING),
         };
         let mut c = FeatureCorrespondence {
@@ -93,7 +99,11 @@ impl FeatureCorrespondence {
         };
         for (gray, points) in references {
             let (keypoints, descriptors) = c.describe(gray)?;
-            c.references.push(Reference { keypoints, descriptors, points: points.clone() });
+            c.references.push(Reference {
+                keypoints,
+                descriptors,
+                points: points.clone(),
+            });
         }
         Ok(c)
     }
@@ -101,7 +111,13 @@ impl FeatureCorrespondence {
     fn describe(&mut self, gray: &Mat) -> Result<(Vector<KeyPoint>, Mat), VisionError> {
         let mut keypoints = Vector::new();
         let mut descriptors = Mat::default();
-        self.detector.detect_and_compute(gray, &no_array(), &mut keypoints, &mut descriptors, false)?;
+        self.detector.detect_and_compute(
+            gray,
+            &no_array(),
+            &mut keypoints,
+            &mut descriptors,
+            false,
+        )?;
         Ok((keypoints, descriptors))
     }
 }
@@ -115,7 +131,14 @@ impl Correspondence for FeatureCorrespondence {
             return Ok(out);
         }
         let mut knn: Vector<Vector<DMatch>> = Vector::new();
-        self.matcher.knn_train_match(&r.descriptors, &descriptors, &mut knn, 2, &no_array(), false)?;
+        self.matcher.knn_train_match(
+            &r.descriptors,
+            &descriptors,
+            &mut knn,
+            2,
+            &no_array(),
+            false,
+        )?;
         let mut pairs: Vec<(Point2f, Point2f)> = Vec::new();
         for m in knn.iter() {
             if m.len() < 2 {
@@ -141,7 +164,16 @@ impl Correspondence for FeatureCorrespondence {
                 let from: Vector<Point2f> = near.iter().map(|(f, _)| *f).collect();
                 let to: Vector<Point2f> = near.iter().map(|(_, t)| *t).collect();
                 let mut inliers = Mat::default();
-                let m = calib3d::estimate_affine_partial_2d(&from, &to, &mut inliers, calib3d::RANSAC, self.params.ransac_px, 2000, 0.995, 10)?;
+                let m = calib3d::estimate_affine_partial_2d(
+                    &from,
+                    &to,
+                    &mut inliers,
+                    calib3d::RANSAC,
+                    self.params.ransac_px,
+                    2000,
+                    0.995,
+                    10,
+                )?;
                 if m.empty() {
                     continue;
                 }
@@ -149,7 +181,8 @@ impl Correspondence for FeatureCorrespondence {
                 if count < self.params.min_inliers {
                     continue;
                 }
-                let at = |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
+                let at =
+                    |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
                 let (x, y) = (f64::from(p[0]), f64::from(p[1]));
                 let u = at(0, 0)? * x + at(0, 1)? * y + at(0, 2)?;
                 let v = at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?;

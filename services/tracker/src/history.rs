@@ -22,7 +22,10 @@ impl Default for RobotHistory {
 
 impl RobotHistory {
     pub const fn new() -> RobotHistory {
-        RobotHistory { ring: [None; CAPACITY], next: 0 }
+        RobotHistory {
+            ring: [None; CAPACITY],
+            next: 0,
+        }
     }
 
     /// Adds a state (in arrival order, which is the bridge's time order).
@@ -45,18 +48,24 @@ impl RobotHistory {
         }
         let mut later = newest;
         for k in 2..=CAPACITY {
-            let Some(earlier) = self.ring[(self.next + CAPACITY - k) % CAPACITY] else { break };
+            let Some(earlier) = self.ring[(self.next + CAPACITY - k) % CAPACITY] else {
+                break;
+            };
             if earlier.t_ns <= t_ns {
                 let span = later.t_ns.saturating_sub(earlier.t_ns).max(1) as f64;
                 let s = (t_ns - earlier.t_ns) as f64 / span;
-                let (a, b) = (isometry_from_pose(&earlier.ee_pose), isometry_from_pose(&later.ee_pose));
+                let (a, b) = (
+                    isometry_from_pose(&earlier.ee_pose),
+                    isometry_from_pose(&later.ee_pose),
+                );
                 let pose = Isometry3::from_parts(
                     a.translation.vector.lerp(&b.translation.vector, s).into(),
                     a.rotation.slerp(&b.rotation, s),
                 );
                 let mut out = later;
                 out.ee_pose = pose_from_isometry(&pose);
-                out.gripper_width_m = earlier.gripper_width_m + s * (later.gripper_width_m - earlier.gripper_width_m);
+                out.gripper_width_m =
+                    earlier.gripper_width_m + s * (later.gripper_width_m - earlier.gripper_width_m);
                 return Some(out);
             }
             later = earlier;
@@ -74,7 +83,10 @@ mod tests {
         // SAFETY: RobotState is PlainData (integers and floats), for which zero bytes are valid.
         let mut s: RobotState = unsafe { std::mem::zeroed() };
         s.t_ns = t_ns;
-        s.ee_pose = Pose { position_m: [x, 0.0, 0.3], orientation_xyzw: [1.0, 0.0, 0.0, 0.0] };
+        s.ee_pose = Pose {
+            position_m: [x, 0.0, 0.3],
+            orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        };
         s.gripper_width_m = width;
         s
     }
@@ -87,9 +99,17 @@ mod tests {
         h.push(state(10_000_000, 0.41, 0.06));
         h.push(state(20_000_000, 0.43, 0.04));
         let s = h.at(15_000_000).unwrap();
-        assert!((s.ee_pose.position_m[0] - 0.42).abs() < 1e-12, "{:?}", s.ee_pose);
+        assert!(
+            (s.ee_pose.position_m[0] - 0.42).abs() < 1e-12,
+            "{:?}",
+            s.ee_pose
+        );
         assert!((s.gripper_width_m - 0.05).abs() < 1e-12);
-        assert_eq!(h.at(30_000_000).unwrap().t_ns, 20_000_000, "after the newest: the newest");
+        assert_eq!(
+            h.at(30_000_000).unwrap().t_ns,
+            20_000_000,
+            "after the newest: the newest"
+        );
         assert_eq!(h.at(0).unwrap().ee_pose.position_m[0], 0.40);
     }
 

@@ -121,17 +121,25 @@ impl LkTracker {
     fn patch(gray: &Mat, x: f32, y: f32) -> Option<opencv::core::Rect> {
         let (cx, cy) = (x.round() as i32, y.round() as i32);
         let r = opencv::core::Rect::new(cx - PATCH / 2, cy - PATCH / 2, PATCH, PATCH);
-        (r.x >= 0 && r.y >= 0 && r.x + r.width <= gray.cols() && r.y + r.height <= gray.rows()).then_some(r)
+        (r.x >= 0 && r.y >= 0 && r.x + r.width <= gray.cols() && r.y + r.height <= gray.rows())
+            .then_some(r)
     }
 
     /// Correlation of the patch at (x, y) with template `i`.
     fn ncc(&mut self, gray: &Mat, i: usize, x: f32, y: f32) -> Result<f32, VisionError> {
-        let Some(r) = Self::patch(gray, x, y) else { return Ok(-1.0) };
+        let Some(r) = Self::patch(gray, x, y) else {
+            return Ok(-1.0);
+        };
         if self.templates[i].empty() {
             return Ok(-1.0);
         }
         let roi = Mat::roi(gray, r)?;
-        opencv::imgproc::match_template_def(&roi, &self.templates[i], &mut self.score, opencv::imgproc::TM_CCOEFF_NORMED)?;
+        opencv::imgproc::match_template_def(
+            &roi,
+            &self.templates[i],
+            &mut self.score,
+            opencv::imgproc::TM_CCOEFF_NORMED,
+        )?;
         Ok(*self.score.at_2d::<f32>(0, 0)?)
     }
 
@@ -144,7 +152,16 @@ impl LkTracker {
 
     fn pyramid(&self, gray: &Mat, into: &mut Vector<Mat>) -> Result<(), VisionError> {
         let w = self.params.window_px;
-        video::build_optical_flow_pyramid(gray, into, Size::new(w, w), self.params.levels, true, opencv::core::BORDER_REFLECT_101, opencv::core::BORDER_CONSTANT, true)?;
+        video::build_optical_flow_pyramid(
+            gray,
+            into,
+            Size::new(w, w),
+            self.params.levels,
+            true,
+            opencv::core::BORDER_REFLECT_101,
+            opencv::core::BORDER_CONSTANT,
+            true,
+        )?;
         Ok(())
     }
 }
@@ -183,23 +200,62 @@ impl PointTracker for LkTracker {
         for p in self.points.iter() {
             self.forward.push(p);
         }
-        video::calc_optical_flow_pyr_lk(&self.prev, &self.next, &self.points, &mut self.forward, &mut self.status_f, &mut self.err, w, self.params.levels, self.criteria, flags, 1e-4)?;
+        video::calc_optical_flow_pyr_lk(
+            &self.prev,
+            &self.next,
+            &self.points,
+            &mut self.forward,
+            &mut self.status_f,
+            &mut self.err,
+            w,
+            self.params.levels,
+            self.criteria,
+            flags,
+            1e-4,
+        )?;
         self.backward.clear();
         for p in self.points.iter() {
             self.backward.push(p);
         }
-        video::calc_optical_flow_pyr_lk(&self.next, &self.prev, &self.forward, &mut self.backward, &mut self.status_b, &mut self.err, w, self.params.levels, self.criteria, flags, 1e-4)?;
+        video::calc_optical_flow_pyr_lk(
+            &self.next,
+            &self.prev,
+            &self.forward,
+            &mut self.backward,
+            &mut self.status_b,
+            &mut self.err,
+            w,
+            self.params.levels,
+            self.criteria,
+            flags,
+            1e-4,
+        )?;
         let (cols, rows) = (gray.cols() as f32, gray.rows() as f32);
         for i in 0..self.points.len() {
-            let (p, f, b) = (self.points.get(i)?, self.forward.get(i)?, self.backward.get(i)?);
+            let (p, f, b) = (
+                self.points.get(i)?,
+                self.forward.get(i)?,
+                self.backward.get(i)?,
+            );
             let fb = ((p.x - b.x).powi(2) + (p.y - b.y).powi(2)).sqrt();
             let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
-            let flow_ok = self.status_f.get(i)? == 1 && self.status_b.get(i)? == 1 && fb <= self.params.fb_max_px && inside;
-            let ncc = if flow_ok { self.ncc(gray, i, f.x, f.y)? } else { -1.0 };
+            let flow_ok = self.status_f.get(i)? == 1
+                && self.status_b.get(i)? == 1
+                && fb <= self.params.fb_max_px
+                && inside;
+            let ncc = if flow_ok {
+                self.ncc(gray, i, f.x, f.y)?
+            } else {
+                -1.0
+            };
             self.ncc[i] = ncc;
             if flow_ok && ncc >= self.params.min_ncc {
                 self.points.set(i, f)?;
-                self.out[i] = TrackedPoint { x: f.x, y: f.y, visible: true };
+                self.out[i] = TrackedPoint {
+                    x: f.x,
+                    y: f.y,
+                    visible: true,
+                };
             } else {
                 self.out[i].visible = false;
             }
@@ -219,7 +275,10 @@ impl PointTracker for LkTracker {
     }
 
     fn confirm(&mut self, index: usize) {
-        if index < self.out.len() && self.out[index].visible && self.ncc[index] >= self.params.refresh_ncc {
+        if index < self.out.len()
+            && self.out[index].visible
+            && self.ncc[index] >= self.params.refresh_ncc
+        {
             let (x, y) = (self.out[index].x, self.out[index].y);
             let current = std::mem::take(&mut self.current);
             // A failed copy leaves the old template, which is still a valid one.

@@ -15,7 +15,11 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<TrackerConfig>(ServiceId::Tracker)?;
-    let mut objects = if cfg.object_points > 0 { Some(setup::object_tracker(&config_path(), &cfg)?) } else { None };
+    let mut objects = if cfg.object_points > 0 {
+        Some(setup::object_tracker(&config_path(), &cfg)?)
+    } else {
+        None
+    };
     let stereo = ctx.ipc.subscriber::<StereoFrame>()?;
     let robot = ctx.ipc.subscriber::<RobotState>()?;
     let out = ctx.ipc.publisher::<KeypointFrame>()?;
@@ -88,5 +92,9 @@ fn run() -> Result<()> {
 /// The deployment file this service was started with (for messages).
 fn config_path() -> std::path::PathBuf {
     let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == "--config").and_then(|i| args.get(i + 1)).map(Into::into).unwrap_or_default()
+    args.iter()
+        .position(|a| a == "--config")
+        .and_then(|i| args.get(i + 1))
+        .map(Into::into)
+        .unwrap_or_default()
 }

@@ -12,9 +12,9 @@
 //! Degraded down to `min_visible`, Lost below it; Initialising until correspondence succeeds.
 
 use nalgebra::{Isometry3, Vector2, Vector3};
-use pp_geometry::rigid::kabsch;
 use opencv::core::Mat;
 use pp_geometry::camera::Camera;
+use pp_geometry::rigid::kabsch;
 use pp_geometry::triangulate::{TriangulationSettings, triangulate};
 use shared_types::TrackingStatus;
 use shared_types::method::{IMAGE_HEIGHT, IMAGE_WIDTH, MAX_OBJECT_POINTS, VIEWS};
@@ -84,7 +84,10 @@ impl ObjectTracker {
         let mut shape = [None; MAX_OBJECT_POINTS];
         for (i, s) in shape.iter_mut().enumerate().take(count) {
             let (a, b) = (reference_pixels[0][i], reference_pixels[1][i]);
-            let px = [Vector2::new(f64::from(a[0]), f64::from(a[1])), Vector2::new(f64::from(b[0]), f64::from(b[1]))];
+            let px = [
+                Vector2::new(f64::from(a[0]), f64::from(a[1])),
+                Vector2::new(f64::from(b[0]), f64::from(b[1])),
+            ];
             if let Ok(t) = triangulate(&[&cameras[0], &cameras[1]], &px, &settings) {
                 if t.max_reprojection_px() <= thresholds.max_reprojection_px {
                     *s = Some(t.point);
@@ -164,11 +167,17 @@ impl ObjectTracker {
             let points = self.correspondence.transfer(view, &self.gray[view])?;
             for (i, p) in points.iter().take(self.count).enumerate() {
                 if let Some([x, y]) = p {
-                    row[i] = TrackedPoint { x: *x, y: *y, visible: true };
+                    row[i] = TrackedPoint {
+                        x: *x,
+                        y: *y,
+                        visible: true,
+                    };
                 }
             }
         }
-        let both = (0..self.count).filter(|&i| placed[0][i].visible && placed[1][i].visible).count();
+        let both = (0..self.count)
+            .filter(|&i| placed[0][i].visible && placed[1][i].visible)
+            .count();
         if both < self.thresholds.min_visible {
             self.last.status = TrackingStatus::Initialising;
             self.last.visible_mask = 0;
@@ -189,7 +198,13 @@ impl ObjectTracker {
         self.reacquisitions += 1;
         let mut placed = [[None; MAX_OBJECT_POINTS]; VIEWS];
         for (view, row) in placed.iter_mut().enumerate() {
-            for (i, p) in self.correspondence.transfer(view, &self.gray[view])?.into_iter().take(self.count).enumerate() {
+            for (i, p) in self
+                .correspondence
+                .transfer(view, &self.gray[view])?
+                .into_iter()
+                .take(self.count)
+                .enumerate()
+            {
                 row[i] = p;
             }
         }
@@ -249,7 +264,10 @@ impl ObjectTracker {
                 self.last.points_m[i] = p.coords.into();
                 for view in 0..VIEWS {
                     if let Some(px) = self.cameras[view].project(&p.coords) {
-                        let inside = px.x >= 0.0 && px.y >= 0.0 && px.x < IMAGE_WIDTH as f64 && px.y < IMAGE_HEIGHT as f64;
+                        let inside = px.x >= 0.0
+                            && px.y >= 0.0
+                            && px.x < IMAGE_WIDTH as f64
+                            && px.y < IMAGE_HEIGHT as f64;
                         if inside {
                             self.trackers[view].reseed(i, px.x as f32, px.y as f32);
                             let t = &mut self.last.pixels[view][i];
@@ -266,20 +284,33 @@ impl ObjectTracker {
     /// reference shape), the one that most points agree with (within the tolerance) wins and is
     /// refitted on them. `members[..n]` becomes those points. None unless 3 or more agree:
     /// then nobody can tell the right points from the wrong ones.
-    fn robust_fit(&self, members: &mut [usize; MAX_OBJECT_POINTS], n: &mut usize) -> Option<Isometry3<f64>> {
+    fn robust_fit(
+        &self,
+        members: &mut [usize; MAX_OBJECT_POINTS],
+        n: &mut usize,
+    ) -> Option<Isometry3<f64>> {
         if *n < 3 {
             return None;
         }
         let from = |i: usize| self.shape[i].expect("members have a shape");
         let to = |i: usize| Vector3::from(self.last.points_m[i]);
         let tol = self.thresholds.rigid_tolerance_m;
-        let agree = |fit: &Isometry3<f64>, i: usize| (fit * nalgebra::Point3::from(from(i))).coords.metric_distance(&to(i)) <= tol;
+        let agree = |fit: &Isometry3<f64>, i: usize| {
+            (fit * nalgebra::Point3::from(from(i)))
+                .coords
+                .metric_distance(&to(i))
+                <= tol
+        };
         let mut best: Option<(u32, Isometry3<f64>)> = None;
         for a in 0..*n {
             for b in a + 1..*n {
                 for c in b + 1..*n {
                     let (ia, ib, ic) = (members[a], members[b], members[c]);
-                    let Ok(fit) = kabsch(&[from(ia), from(ib), from(ic)], &[to(ia), to(ib), to(ic)]) else { continue };
+                    let Ok(fit) =
+                        kabsch(&[from(ia), from(ib), from(ic)], &[to(ia), to(ib), to(ic)])
+                    else {
+                        continue;
+                    };
                     let votes = (0..*n).filter(|&k| agree(&fit, members[k])).count() as u32;
                     if best.is_none_or(|(v, _)| votes > v) {
                         best = Some((votes, fit));
@@ -293,7 +324,10 @@ impl ObjectTracker {
         }
         let mut kept = [0usize; MAX_OBJECT_POINTS];
         let mut m = 0;
-        let (mut f, mut t) = ([Vector3::zeros(); MAX_OBJECT_POINTS], [Vector3::zeros(); MAX_OBJECT_POINTS]);
+        let (mut f, mut t) = (
+            [Vector3::zeros(); MAX_OBJECT_POINTS],
+            [Vector3::zeros(); MAX_OBJECT_POINTS],
+        );
         for &i in &members[..*n] {
             if agree(&fit, i) {
                 kept[m] = i;
@@ -315,7 +349,10 @@ impl ObjectTracker {
             if !(a.visible && b.visible) {
                 continue;
             }
-            let px = [Vector2::new(f64::from(a.x), f64::from(a.y)), Vector2::new(f64::from(b.x), f64::from(b.y))];
+            let px = [
+                Vector2::new(f64::from(a.x), f64::from(a.y)),
+                Vector2::new(f64::from(b.x), f64::from(b.y)),
+            ];
             if let Ok(t) = triangulate(&cams, &px, &self.settings) {
                 self.last.reprojection_px[i] = t.mean_reprojection_px() as f32;
                 if t.max_reprojection_px() <= self.thresholds.max_reprojection_px {

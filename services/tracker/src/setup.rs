@@ -15,34 +15,68 @@ use crate::lk::LkTracker;
 use crate::objects::{ObjectTracker, Thresholds};
 
 fn error(config: &Path, key: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError { path: config.to_owned(), key: Some(format!("tracker.{key}")), message: message.into() }
+    ConfigError {
+        path: config.to_owned(),
+        key: Some(format!("tracker.{key}")),
+        message: message.into(),
+    }
 }
 
 /// The object tracker of `cfg` (which has object points), or the mistake that prevents it.
 pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracker, ConfigError> {
     let cal_path = cfg.calibration.as_ref().expect("validated");
     let ann_path = cfg.annotation.as_ref().expect("validated");
-    let calibration = Calibration::load(cal_path).map_err(|e| error(config, "calibration", e.to_string()))?;
-    let annotation = Annotation::load(ann_path).map_err(|e| error(config, "annotation", e.to_string()))?;
+    let calibration =
+        Calibration::load(cal_path).map_err(|e| error(config, "calibration", e.to_string()))?;
+    let annotation =
+        Annotation::load(ann_path).map_err(|e| error(config, "annotation", e.to_string()))?;
     let n = cfg.object_points as usize;
     if annotation.len() != n {
-        return Err(error(config, "object_points", format!("{n}, but {} annotates {} points", ann_path.display(), annotation.len())));
+        return Err(error(
+            config,
+            "object_points",
+            format!(
+                "{n}, but {} annotates {} points",
+                ann_path.display(),
+                annotation.len()
+            ),
+        ));
     }
     let mut cameras = Vec::new();
     let mut references = Vec::new();
     for v in &annotation.views {
         let cam = calibration.camera(&v.camera).ok_or_else(|| {
-            error(config, "annotation", format!("{}: camera {:?} is not in {}", ann_path.display(), v.camera, cal_path.display()))
+            error(
+                config,
+                "annotation",
+                format!(
+                    "{}: camera {:?} is not in {}",
+                    ann_path.display(),
+                    v.camera,
+                    cal_path.display()
+                ),
+            )
         })?;
         cameras.push(cam.clone());
         let gray = imgcodecs::imread(&v.image, imgcodecs::IMREAD_GRAYSCALE)
             .map_err(|e| error(config, "annotation", format!("{}: {e}", v.image.display())))?;
         if gray.empty() {
-            return Err(error(config, "annotation", format!("{}: not an image OpenCV reads", v.image.display())));
+            return Err(error(
+                config,
+                "annotation",
+                format!("{}: not an image OpenCV reads", v.image.display()),
+            ));
         }
-        references.push((gray, v.points.iter().map(|p| [p[0] as f32, p[1] as f32]).collect::<Vec<_>>()));
+        references.push((
+            gray,
+            v.points
+                .iter()
+                .map(|p| [p[0] as f32, p[1] as f32])
+                .collect::<Vec<_>>(),
+        ));
     }
-    let correspondence = FeatureCorrespondence::new(cfg.correspondence, &references).map_err(|e| error(config, "correspondence", e.to_string()))?;
+    let correspondence = FeatureCorrespondence::new(cfg.correspondence, &references)
+        .map_err(|e| error(config, "correspondence", e.to_string()))?;
     let lk = |()| LkTracker::new(cfg.lk).map_err(|e| error(config, "lk", e.to_string()));
     let thresholds = Thresholds {
         max_reprojection_px: cfg.max_reprojection_px,
@@ -50,7 +84,9 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         rigid_tolerance_m: cfg.rigid_tolerance_m,
         reacquire_every: cfg.reacquire_every,
     };
-    let [c0, c1]: [_; 2] = cameras.try_into().map_err(|_| error(config, "annotation", "expected two views"))?;
+    let [c0, c1]: [_; 2] = cameras
+        .try_into()
+        .map_err(|_| error(config, "annotation", "expected two views"))?;
     Ok(ObjectTracker::new(
         [c0, c1],
         n,

@@ -4,8 +4,8 @@
 //! learned backends (DIFT-like features, CoTracker3 online) implement the same traits.
 
 use opencv::core::Mat;
-use opencv::prelude::*;
 use opencv::imgproc;
+use opencv::prelude::*;
 
 /// A point in one view: pixel position (OpenCV convention) and whether it is currently seen.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -51,7 +51,12 @@ pub trait Correspondence: Send {
 }
 
 /// Converts a row-major RGB8 image into `gray` (reused: no allocation once sized).
-pub fn rgb_to_gray(rgb: &[u8], width: usize, height: usize, gray: &mut Mat) -> Result<(), VisionError> {
+pub fn rgb_to_gray(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    gray: &mut Mat,
+) -> Result<(), VisionError> {
     let flat = Mat::new_rows_cols_with_data(height as i32, (width * 3) as i32, rgb)?;
     let colour = flat.reshape(3, height as i32)?;
     imgproc::cvt_color_def(&colour, gray, imgproc::COLOR_RGB2GRAY)?;

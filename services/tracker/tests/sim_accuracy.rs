@@ -54,9 +54,17 @@ fn tracker(task: Task, cams: &[Camera], reference: &[(Mat, Vec<[f32; 2]>)]) -> O
     ObjectTracker::new(
         [cams[0].clone(), cams[1].clone()],
         n,
-        Thresholds { max_reprojection_px: 2.5, min_visible: n.div_ceil(2), rigid_tolerance_m: 0.006, reacquire_every: 5 },
+        Thresholds {
+            max_reprojection_px: 2.5,
+            min_visible: n.div_ceil(2),
+            rigid_tolerance_m: 0.006,
+            reacquire_every: 5,
+        },
         Box::new(c),
-        [Box::new(LkTracker::new(LkParams::default()).unwrap()), Box::new(LkTracker::new(LkParams::default()).unwrap())],
+        [
+            Box::new(LkTracker::new(LkParams::default()).unwrap()),
+            Box::new(LkTracker::new(LkParams::default()).unwrap()),
+        ],
         [&reference[0].1, &reference[1].1],
         &task.rigid_groups(),
     )
@@ -77,7 +85,16 @@ fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
     let spec = SceneSpec::new(task);
     let mut world = World::new(spec, rig).unwrap();
     let placement = world.reset(seed, Split::Train);
-    let player = PlanPlayer::new(home_pose(), plan(&placement, spec.instance, Outcome::Success, &Variation::none(), &home_pose()));
+    let player = PlanPlayer::new(
+        home_pose(),
+        plan(
+            &placement,
+            spec.instance,
+            Outcome::Success,
+            &Variation::none(),
+            &home_pose(),
+        ),
+    );
     let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
     let steps = (1000.0 / fps) as u32;
     let frames = (player.duration_s() * fps) as usize;
@@ -88,7 +105,10 @@ fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
         world.render(1, &mut b).unwrap();
         let r = *t.process([&a, &b]).unwrap();
         if k == 0 {
-            assert!(t.is_started(), "{task:?}: correspondence places the points on the first frame");
+            assert!(
+                t.is_started(),
+                "{task:?}: correspondence places the points on the first frame"
+            );
         }
         let truth = world.object_points();
         for i in 0..n {
@@ -107,9 +127,24 @@ fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
 fn check_accuracy(task: Task) {
     let (mut e, share) = episode_errors(task, 7, 15.0);
     let (median, p95) = (percentile(&mut e, 0.5), percentile(&mut e, 0.95));
-    eprintln!("{task:?}: {} point-frames visible ({:.0} %), median {:.2} mm, p95 {:.2} mm, max {:.2} mm", e.len(), 100.0 * share, median * 1e3, p95 * 1e3, e.last().unwrap() * 1e3);
-    assert!(share > 0.6, "{task:?}: only {:.0} % of point-frames visible", 100.0 * share);
-    assert!(median <= 0.005, "{task:?}: median 3D error {:.2} mm", median * 1e3);
+    eprintln!(
+        "{task:?}: {} point-frames visible ({:.0} %), median {:.2} mm, p95 {:.2} mm, max {:.2} mm",
+        e.len(),
+        100.0 * share,
+        median * 1e3,
+        p95 * 1e3,
+        e.last().unwrap() * 1e3
+    );
+    assert!(
+        share > 0.6,
+        "{task:?}: only {:.0} % of point-frames visible",
+        100.0 * share
+    );
+    assert!(
+        median <= 0.005,
+        "{task:?}: median 3D error {:.2} mm",
+        median * 1e3
+    );
     assert!(p95 <= 0.015, "{task:?}: p95 3D error {:.2} mm", p95 * 1e3);
 }
 
@@ -141,9 +176,16 @@ fn correspondence_initialises_on_held_out_positions_and_novel_instances() {
     let cams = rig.calibration().cameras;
     for task in Task::ALL {
         let reference = reference(task, 1000);
-        for (instance, split, tol_px) in [(Instance::Train, Split::HeldOut, 4.0), (Instance::Novel, Split::Train, 8.0), (Instance::Novel, Split::HeldOut, 8.0)] {
+        for (instance, split, tol_px) in [
+            (Instance::Train, Split::HeldOut, 4.0),
+            (Instance::Novel, Split::Train, 8.0),
+            (Instance::Novel, Split::HeldOut, 8.0),
+        ] {
             let mut t = tracker(task, &cams, &reference);
-            let spec = SceneSpec { instance, ..SceneSpec::new(task) };
+            let spec = SceneSpec {
+                instance,
+                ..SceneSpec::new(task)
+            };
             let mut world = World::new(spec, rig.clone()).unwrap();
             world.reset(21, split);
             let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
@@ -162,8 +204,14 @@ fn correspondence_initialises_on_held_out_positions_and_novel_instances() {
                     worst = worst.max((f64::from(got.x) - px.x).hypot(f64::from(got.y) - px.y));
                 }
             }
-            eprintln!("{what}: worst transfer {worst:.2} px, status {:?}", TrackingStatus::try_from(r.status as u32));
-            assert!(worst <= tol_px, "{what}: a point lands {worst:.2} px from its place");
+            eprintln!(
+                "{what}: worst transfer {worst:.2} px, status {:?}",
+                TrackingStatus::try_from(r.status as u32)
+            );
+            assert!(
+                worst <= tol_px,
+                "{what}: a point lands {worst:.2} px from its place"
+            );
         }
     }
 }
@@ -183,7 +231,11 @@ fn a_lost_object_is_reported_lost() {
     world.render(0, &mut a).unwrap();
     world.render(1, &mut b).unwrap();
     let first = *t.process([&a, &b]).unwrap();
-    assert_eq!(first.status, TrackingStatus::Ok, "every point seen on the reference scene");
+    assert_eq!(
+        first.status,
+        TrackingStatus::Ok,
+        "every point seen on the reference scene"
+    );
     let blank = vec![90u8; W * H * 3];
     let mut last = first;
     for _ in 0..3 {

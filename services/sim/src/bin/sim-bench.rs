@@ -51,7 +51,10 @@ for _ in range(int(sys.argv[2])):
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let renders: usize = arg("--renders", 40);
     let cycles: u64 = arg("--cycles", 40);
-    let python: String = arg("--python", std::env::var("MUJOCO_PYTHON").unwrap_or_default());
+    let python: String = arg(
+        "--python",
+        std::env::var("MUJOCO_PYTHON").unwrap_or_default(),
+    );
     let spec = SceneSpec::new(Task::BreadOnPlate);
     let rig = CameraRig::stereo();
     let mut world = World::new(spec, rig.clone())?;
@@ -72,7 +75,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // A target circling the home pose: the follower and the contacts do real work.
     let target = |k: u64| {
         let phase = k as f64 * 0.3;
-        let p = home_pose().translation.vector + Vector3::new(0.05 * phase.cos(), 0.05 * phase.sin(), 0.0);
+        let p = home_pose().translation.vector
+            + Vector3::new(0.05 * phase.cos(), 0.05 * phase.sin(), 0.0);
         Isometry3::from_parts(p.into(), home_pose().rotation)
     };
     let t = Instant::now();
@@ -95,7 +99,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let threads = std::env::var("LP_NUM_THREADS").unwrap_or_else(|_| "default".into());
     println!("sim-bench: bread_on_plate scene, 640x480 x 2 views, EGL (LP_NUM_THREADS={threads})");
     println!("{:<34} {:>10} {:>10}", "measure", "p50", "p99");
-    println!("{:<34} {:>10.1} {:>10.1}", "stereo render, pp-sim (ms)", r50, r99);
+    println!(
+        "{:<34} {:>10.1} {:>10.1}",
+        "stereo render, pp-sim (ms)", r50, r99
+    );
     if !python.is_empty() {
         let dir = std::env::temp_dir().join(format!("sim-bench-{}", std::process::id()));
         std::fs::create_dir_all(&dir)?;
@@ -110,16 +117,40 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .output()?;
         std::fs::remove_dir_all(&dir).ok();
         if out.status.success() {
-            let ms: Vec<f64> = String::from_utf8_lossy(&out.stdout).lines().filter_map(|l| l.trim().parse().ok()).collect();
+            let ms: Vec<f64> = String::from_utf8_lossy(&out.stdout)
+                .lines()
+                .filter_map(|l| l.trim().parse().ok())
+                .collect();
             let (p50, p99) = stats(ms);
-            println!("{:<34} {:>10.1} {:>10.1}", "stereo render, mujoco.Renderer (ms)", p50, p99);
-            println!("{:<34} {:>10.2} {:>10.2}", "ratio peer / pp-sim", p50 / r50, p99 / r99);
+            println!(
+                "{:<34} {:>10.1} {:>10.1}",
+                "stereo render, mujoco.Renderer (ms)", p50, p99
+            );
+            println!(
+                "{:<34} {:>10.2} {:>10.2}",
+                "ratio peer / pp-sim",
+                p50 / r50,
+                p99 / r99
+            );
         } else {
-            println!("peer failed: {}", String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or(""));
+            println!(
+                "peer failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
         }
     }
-    println!("{:<34} {:>10.2}", "lockstep cycles/s (physics+render)", lockstep_hz);
+    println!(
+        "{:<34} {:>10.2}",
+        "lockstep cycles/s (physics+render)", lockstep_hz
+    );
     println!("{:<34} {:>10.1}", "physics-only cycles/s", physics_hz);
-    println!("{:<34} {:>10.2}", "lockstep vs 6 Hz real time", lockstep_hz / 6.0);
+    println!(
+        "{:<34} {:>10.2}",
+        "lockstep vs 6 Hz real time",
+        lockstep_hz / 6.0
+    );
     Ok(())
 }
