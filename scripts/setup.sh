@@ -34,56 +34,47 @@ if [ ${#missing[@]} -gt 0 ]; then
   $sudo_cmd apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
 
+# A shared library out of a PyPI wheel: `wheel_library PACKAGE VERSION LIBNAME DEST`
+# downloads the manylinux wheel, copies LIBNAME.so* into DEST and links LIBNAME.so to it.
+wheel_library() {
+  local package=$1 version=$2 lib=$3 dest=$4 tmp
+  tmp=$(mktemp -d)
+  python3 -m pip download --quiet --no-deps --only-binary=:all: \
+    --python-version 3.11 --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+    --platform manylinux_2_17_x86_64 -d "$tmp" "$package==$version"
+  mkdir -p "$dest"
+  python3 - "$tmp" "$dest" "$package" "$lib" <<'PY'
+import sys, zipfile, glob, os, shutil
+wheel = glob.glob(os.path.join(sys.argv[1], sys.argv[3] + "-*.whl"))[0]
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        base = os.path.basename(name)
+        if base.startswith(sys.argv[4] + ".so"):
+            with z.open(name) as src, open(os.path.join(sys.argv[2], base), "wb") as dst:
+                shutil.copyfileobj(src, dst)
+PY
+  local so
+  so=$(ls "$dest/$lib".so.* | head -1)
+  ln -sf "$(basename "$so")" "$dest/$lib.so"
+  rm -rf "$tmp"
+}
+
 # ONNX Runtime: ort 2.0.0-rc.15 binds ONNX Runtime 1.31; the PyPI wheel ships libonnxruntime.so,
 # which ort loads at run time (feature load-dynamic) from ORT_DYLIB_PATH.
 ORT_VERSION=1.31.1
 ort_dir="$root/.deps/onnxruntime-$ORT_VERSION"
 if [ ! -f "$ort_dir/lib/libonnxruntime.so" ]; then
   echo "setup: fetching ONNX Runtime $ORT_VERSION (PyPI wheel)"
-  tmp=$(mktemp -d)
-  python3 -m pip download --quiet --no-deps --only-binary=:all: \
-    --python-version 3.11 --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
-    --platform manylinux_2_17_x86_64 -d "$tmp" "onnxruntime==$ORT_VERSION"
-  mkdir -p "$ort_dir/lib"
-  python3 - "$tmp" "$ort_dir/lib" <<'PY'
-import sys, zipfile, glob, os, shutil
-wheel = glob.glob(os.path.join(sys.argv[1], "onnxruntime-*.whl"))[0]
-with zipfile.ZipFile(wheel) as z:
-    for name in z.namelist():
-        base = os.path.basename(name)
-        if base.startswith("libonnxruntime.so"):
-            with z.open(name) as src, open(os.path.join(sys.argv[2], base), "wb") as dst:
-                shutil.copyfileobj(src, dst)
-PY
-  so=$(ls "$ort_dir"/lib/libonnxruntime.so.* | head -1)
-  ln -sf "$(basename "$so")" "$ort_dir/lib/libonnxruntime.so"
-  rm -rf "$tmp"
+  wheel_library onnxruntime "$ORT_VERSION" libonnxruntime "$ort_dir/lib"
 fi
 
 # MuJoCo: mujoco-rs 7.0.0 binds MuJoCo 3.17.0; the PyPI wheel ships libmujoco.so, linked at build
-# time (MUJOCO_DYNAMIC_LINK_DIR) and loaded at run time (LD_LIBRARY_PATH), see scripts/env.sh.
+# time (MUJOCO_DYNAMIC_LINK_DIR) and loaded at run time (rpath, LD_LIBRARY_PATH), scripts/env.sh.
 MUJOCO_VERSION=3.17.0
 mj_dir="$root/.deps/mujoco-$MUJOCO_VERSION"
 if [ ! -f "$mj_dir/lib/libmujoco.so" ]; then
   echo "setup: fetching MuJoCo $MUJOCO_VERSION (PyPI wheel)"
-  tmp=$(mktemp -d)
-  python3 -m pip download --quiet --no-deps --only-binary=:all: \
-    --python-version 3.11 --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
-    -d "$tmp" "mujoco==$MUJOCO_VERSION"
-  mkdir -p "$mj_dir/lib"
-  python3 - "$tmp" "$mj_dir/lib" <<'PY'
-import sys, zipfile, glob, os, shutil
-wheel = glob.glob(os.path.join(sys.argv[1], "mujoco-*.whl"))[0]
-with zipfile.ZipFile(wheel) as z:
-    for name in z.namelist():
-        base = os.path.basename(name)
-        if name.startswith("mujoco/") and base.startswith("libmujoco.so"):
-            with z.open(name) as src, open(os.path.join(sys.argv[2], base), "wb") as dst:
-                shutil.copyfileobj(src, dst)
-PY
-  so=$(ls "$mj_dir"/lib/libmujoco.so.* | head -1)
-  ln -sf "$(basename "$so")" "$mj_dir/lib/libmujoco.so"
-  rm -rf "$tmp"
+  wheel_library mujoco "$MUJOCO_VERSION" libmujoco "$mj_dir/lib"
 fi
 # The same MuJoCo's Python bindings: sim-bench's peer (mujoco.Renderer on the same scene).
 if [ ! -x "$mj_dir/venv/bin/python" ] || ! "$mj_dir/venv/bin/python" -c "import mujoco" 2>/dev/null; then

@@ -50,6 +50,15 @@ struct Probe {
 }
 
 impl Probe {
+    /// The ports the camera's and the bridge's `sim` backends use.
+    fn on(ipc: &Ipc) -> Probe {
+        Probe {
+            frames: ipc.subscriber_as(Topic::SimStereo).unwrap(),
+            states: ipc.subscriber_as(Topic::SimRobotState).unwrap(),
+            commands: ipc.publisher_as(Topic::SimCommand).unwrap(),
+        }
+    }
+
     /// New frames (their sequence numbers) and the newest state, over `window`.
     fn watch(&self, window: Duration) -> (Vec<u64>, usize, Option<RobotState>) {
         let end = Instant::now() + window;
@@ -98,11 +107,7 @@ fn lockstep_advances_once_per_new_command_and_after_the_timeout() {
     );
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
-        let p = Probe {
-            frames: ipc.subscriber_as(Topic::SimStereo).unwrap(),
-            states: ipc.subscriber_as(Topic::SimRobotState).unwrap(),
-            commands: ipc.publisher_as(Topic::SimCommand).unwrap(),
-        };
+        let p = Probe::on(&ipc);
         let child = start(&config);
         // The first advance without a command comes after the timeout (the service's opening
         // frame may go out before this probe's subscriber exists).
@@ -157,11 +162,7 @@ fn real_time_follows_the_wall_clock() {
     let config = t.write_config("[sim]\ntask = \"close_drawer\"\nmode = \"realtime\"\nrender_hz = 4.0\nstate_rate_hz = 100.0\n");
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
-        let p = Probe {
-            frames: ipc.subscriber_as(Topic::SimStereo).unwrap(),
-            states: ipc.subscriber_as(Topic::SimRobotState).unwrap(),
-            commands: ipc.publisher_as(Topic::SimCommand).unwrap(),
-        };
+        let p = Probe::on(&ipc);
         let child = start(&config);
         p.first_frame(Duration::from_secs(20))
             .expect("frames in real time");

@@ -128,19 +128,7 @@ impl CameraBackend for FileCamera {
                 message: format!("{}: a frame of {}x{}", r.path, r.bgr.cols(), r.bgr.rows()),
             });
         }
-        {
-            let mut rgb = Mat::new_rows_cols_with_data_mut(
-                IMAGE_HEIGHT as i32,
-                (IMAGE_WIDTH * 3) as i32,
-                out,
-            )
-            .map_err(|e| opencv_error(view, &r.path, e))?;
-            let mut rgb = rgb
-                .reshape_mut(3, IMAGE_HEIGHT as i32)
-                .map_err(|e| opencv_error(view, &r.path, e))?;
-            imgproc::cvt_color_def(&r.bgr, &mut rgb, imgproc::COLOR_BGR2RGB)
-                .map_err(|e| opencv_error(view, &r.path, e))?;
-        }
+        bgr_into_rgb(&r.bgr, out).map_err(|e| opencv_error(view, &r.path, e))?;
         let frozen = r.delivered > 0 && r.last.as_slice() == &*out;
         r.last.copy_from_slice(out);
         r.delivered += 1;
@@ -153,4 +141,12 @@ impl CameraBackend for FileCamera {
     fn name(&self) -> &'static str {
         "file"
     }
+}
+
+/// Converts a 640x480 BGR frame into `out` (row-major RGB8) in place: no buffer in between.
+pub(crate) fn bgr_into_rgb(bgr: &Mat, out: &mut [u8]) -> opencv::Result<()> {
+    let mut flat =
+        Mat::new_rows_cols_with_data_mut(IMAGE_HEIGHT as i32, (IMAGE_WIDTH * 3) as i32, out)?;
+    let mut rgb = flat.reshape_mut(3, IMAGE_HEIGHT as i32)?;
+    imgproc::cvt_color_def(bgr, &mut rgb, imgproc::COLOR_BGR2RGB)
 }

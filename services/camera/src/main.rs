@@ -42,7 +42,7 @@ fn run() -> Result<()> {
                 // A recording that cannot be played is a mistake in the file: exit 2, no restart.
                 Err(CaptureError::Device { view, message }) => {
                     return Err(RuntimeError::Config(ConfigError {
-                        path: config_path(),
+                        path: ctx.config.clone(),
                         key: Some(format!("camera.file.paths[{view}]")),
                         message,
                     }));
@@ -169,14 +169,4 @@ fn run_sim(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
     })?;
     beat.stopping();
     Ok(())
-}
-
-/// The deployment file this service was started with (for messages).
-fn config_path() -> std::path::PathBuf {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == "--config")
-        .and_then(|i| args.get(i + 1))
-        .map(Into::into)
-        .unwrap_or_default()
 }

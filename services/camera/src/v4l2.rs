@@ -10,7 +10,7 @@ use std::path::Path;
 
 use opencv::core::Mat;
 use opencv::prelude::*;
-use opencv::{imgproc, videoio};
+use opencv::videoio;
 use shared_types::method::{IMAGE_BYTES, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::view_flags;
 
@@ -196,29 +196,10 @@ impl<O: Opener> V4l2Camera<O> {
                 flags: view_flags::DROPPED,
             });
         }
-        {
-            let mut rgb = Mat::new_rows_cols_with_data_mut(
-                IMAGE_HEIGHT as i32,
-                (IMAGE_WIDTH * 3) as i32,
-                out,
-            )
-            .map_err(|e| CaptureError::Device {
-                view,
-                message: e.to_string(),
-            })?;
-            let mut rgb =
-                rgb.reshape_mut(3, IMAGE_HEIGHT as i32)
-                    .map_err(|e| CaptureError::Device {
-                        view,
-                        message: e.to_string(),
-                    })?;
-            imgproc::cvt_color_def(&d.bgr, &mut rgb, imgproc::COLOR_BGR2RGB).map_err(|e| {
-                CaptureError::Device {
-                    view,
-                    message: e.to_string(),
-                }
-            })?;
-        }
+        crate::file::bgr_into_rgb(&d.bgr, out).map_err(|e| CaptureError::Device {
+            view,
+            message: format!("{}: {e}", d.path),
+        })?;
         // A frame, not just an open: only now do the reopen delays start again from the first.
         d.backoff.succeeded();
         let frozen = d.last.as_slice() == &*out;

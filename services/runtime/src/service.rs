@@ -27,6 +27,8 @@ pub trait ServiceSection: DeserializeOwned + Validate {
 /// What a running service holds besides its ports.
 pub struct ServiceContext {
     pub id: ServiceId,
+    /// The deployment file the service was started with (for messages about its settings).
+    pub config: PathBuf,
     pub deployment: Deployment,
     pub ipc: Ipc,
 }
@@ -74,6 +76,7 @@ pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
     Ok((
         ServiceContext {
             id,
+            config: path,
             deployment,
             ipc,
         },

@@ -91,7 +91,8 @@ impl Codec {
     }
 }
 
-fn rgb_to_bgr_mat(rgb: &[u8], w: i32, h: i32) -> Result<Mat, DemoError> {
+/// A BGR Mat (OpenCV's order, for writing images and videos) of a row-major RGB8 image.
+pub fn rgb_to_bgr_mat(rgb: &[u8], w: i32, h: i32) -> Result<Mat, DemoError> {
     let src = Mat::new_rows_cols_with_data(h, 3 * w, rgb)?
         .reshape(3, h)?
         .try_clone()?;

@@ -6,11 +6,9 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use opencv::core::Mat;
 use opencv::imgcodecs;
-use opencv::prelude::*;
 use pp_sim::cameras::CameraRig;
-use pp_sim::demo::{Codec, DEFAULT_DEMOS, DemoOptions};
+use pp_sim::demo::{Codec, DEFAULT_DEMOS, DemoOptions, rgb_to_bgr_mat};
 use pp_sim::episode::{CYCLE_HZ, run_plan};
 use pp_sim::scene::{Instance, SceneSpec};
 use pp_sim::script::{Outcome, PlanPlayer, Variation, Waypoint, plan};
@@ -163,11 +161,7 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
             let mut rgb = vec![0u8; (w * h * 3) as usize];
             for view in 0..2 {
                 world.render(view, &mut rgb)?;
-                let src = Mat::new_rows_cols_with_data(h as i32, 3 * w as i32, &rgb)?
-                    .reshape(3, h as i32)?
-                    .try_clone()?;
-                let mut bgr = Mat::default();
-                opencv::imgproc::cvt_color_def(&src, &mut bgr, opencv::imgproc::COLOR_RGB2BGR)?;
+                let bgr = rgb_to_bgr_mat(&rgb, w as i32, h as i32)?;
                 let path = out.join(format!("{}.png", world.rig().cameras[view].name));
                 imgcodecs::imwrite_def(&path, &bgr)?;
                 println!("{}", path.display());
@@ -218,7 +212,9 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
                         "success" => Outcome::Success,
                         "failure" => Outcome::Failure,
                         o => {
-                            return Err(format!("--outcome: success or failure, found {o:?}").into());
+                            return Err(
+                                format!("--outcome: success or failure, found {o:?}").into()
+                            );
                         }
                     };
                     PlanPlayer::new(

@@ -29,10 +29,6 @@ impl Task {
         }
     }
 
-    pub fn from_name(name: &str) -> Option<Task> {
-        Task::ALL.into_iter().find(|t| t.name() == name)
-    }
-
     /// The sites whose positions are the task's object points (annotated once by a user on a
     /// reference frame; ground truth for the tracker's tests).
     pub fn object_points(self) -> &'static [&'static str] {
@@ -88,16 +84,6 @@ pub enum Split {
     Train,
     /// Positions outside it (the paper's spatial generalisation).
     HeldOut,
-}
-
-impl Split {
-    pub fn from_name(name: &str) -> Option<Split> {
-        match name {
-            "train" => Some(Split::Train),
-            "held_out" => Some(Split::HeldOut),
-            _ => None,
-        }
-    }
 }
 
 /// Where an episode's objects start.

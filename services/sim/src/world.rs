@@ -44,7 +44,6 @@ struct Ids {
     hand_body: usize,
     mocap: usize,
     fingers_qadr: [usize; 2],
-    fingers_dofadr: [usize; 2],
     hand_qadr: usize,
     hand_dofadr: usize,
     pads: [usize; 2],
@@ -68,8 +67,6 @@ pub struct Episode {
     pub steps: u64,
     /// Onsets of contact between the hand and the table, a distractor or the cabinet's walls.
     pub collisions: u32,
-    /// Physics steps the world's contact solver reported a warning on (instability).
-    pub warnings: u32,
 }
 
 pub struct World {
@@ -216,7 +213,6 @@ impl World {
             hand_body,
             mocap,
             fingers_qadr: [f0.0, f1.0],
-            fingers_dofadr: [f0.1, f1.1],
             hand_qadr: hj.0,
             hand_dofadr: hj.1,
             pads: [
@@ -248,10 +244,6 @@ impl World {
 
     pub fn rig(&self) -> &CameraRig {
         &self.rig
-    }
-
-    pub fn placement(&self) -> Option<Placement> {
-        self.placement
     }
 
     pub fn episode(&self) -> Episode {
@@ -495,18 +487,6 @@ impl World {
         self.close && self.pads_hold()
     }
 
-    pub fn gripper_closing(&self) -> bool {
-        self.close
-    }
-
-    pub fn finger_velocity(&self) -> f64 {
-        self.ids
-            .fingers_dofadr
-            .iter()
-            .map(|&d| self.data.qvel()[d])
-            .sum()
-    }
-
     /// Base-frame positions of the task's object points (the annotation's ground truth).
     pub fn object_points(&self) -> Vec<[f64; 3]> {
         self.ids
@@ -523,12 +503,6 @@ impl World {
             .iter()
             .map(|&s| self.data.site_xpos()[s])
             .collect()
-    }
-
-    /// Position of a named site (tests, markers).
-    pub fn site(&self, name: &str) -> Option<[f64; 3]> {
-        let s = self.data.model().name_to_id(MjtObjBase::mjOBJ_SITE, name)?;
-        Some(self.data.site_xpos()[s])
     }
 
     pub fn task_state(&self) -> TaskState {

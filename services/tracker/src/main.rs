@@ -16,7 +16,7 @@ fn main() {
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<TrackerConfig>(ServiceId::Tracker)?;
     let mut objects = if cfg.object_points > 0 {
-        Some(setup::object_tracker(&config_path(), &cfg)?)
+        Some(setup::object_tracker(&ctx.config, &cfg)?)
     } else {
         None
     };
@@ -87,14 +87,4 @@ fn run() -> Result<()> {
     })?;
     beat.stopping();
     Ok(())
-}
-
-/// The deployment file this service was started with (for messages).
-fn config_path() -> std::path::PathBuf {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == "--config")
-        .and_then(|i| args.get(i + 1))
-        .map(Into::into)
-        .unwrap_or_default()
 }
