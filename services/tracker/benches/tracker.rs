@@ -103,11 +103,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         [&reference[0].1, &reference[1].1],
         &task.rigid_groups(),
     );
-    tracker.process([&views[0][0], &views[0][1]])?;
+    tracker.process([&views[0][0], &views[0][1]], None)?;
     let mut ours = Vec::with_capacity(frames);
     for f in &views[1..] {
         let t = Instant::now();
-        tracker.process([&f[0], &f[1]])?;
+        tracker.process([&f[0], &f[1]], None)?;
         ours.push(t.elapsed().as_secs_f64() * 1e3);
     }
 

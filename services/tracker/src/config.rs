@@ -8,8 +8,9 @@
 //! max_reprojection_px = 2.5
 //! rigid_tolerance_m = 0.006
 //! reacquire_every = 5
-//! [tracker.lk]                                # window_px, levels, fb_max_px, min_ncc, refresh_ncc
+//! [tracker.lk]                                # window_px, levels, fb_max_px, min_ncc, refresh_ncc, search_px
 //! [tracker.correspondence]                    # features = "sift" | "orb", ratio, radius_px, ...
+//! [tracker.body]                              # corners (0: none), renew_below, max_miss_px
 //! ```
 
 use std::path::PathBuf;
@@ -19,6 +20,7 @@ use pp_runtime::config::{FieldError, Validate, check_range};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
+use crate::body::BodyParams;
 use crate::correspond::CorrespondenceParams;
 use crate::lk::LkParams;
 
@@ -47,6 +49,8 @@ pub struct TrackerConfig {
     pub lk: LkParams,
     #[serde(default)]
     pub correspondence: CorrespondenceParams,
+    #[serde(default)]
+    pub body: BodyParams,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -91,6 +95,10 @@ impl Validate for TrackerConfig {
         check_range("reacquire_every", self.reacquire_every, 1, 10_000)?;
         check_range("lk.window_px", self.lk.window_px, 5, 101)?;
         check_range("lk.levels", self.lk.levels, 0, 6)?;
+        check_range("lk.search_px", self.lk.search_px, 0, 64)?;
+        check_range("body.corners", self.body.corners, 0, 512)?;
+        check_range("body.renew_below", self.body.renew_below, 0.0, 1.0)?;
+        check_range("body.max_miss_px", self.body.max_miss_px, 0.1, 50.0)?;
         self.realtime.validate_nested()
     }
 }

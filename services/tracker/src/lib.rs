@@ -6,11 +6,13 @@
 //! triangulation, rigid bodies), built from the configuration by [`setup::object_tracker`].
 
 pub mod annotation;
+pub mod body;
 pub mod config;
 pub mod correspond;
 pub mod history;
 pub mod lk;
 pub mod objects;
+pub mod occluder;
 pub mod setup;
 pub mod tracking;
 

@@ -36,6 +36,15 @@ pub struct LkParams {
     /// Correlation above which the template is renewed from the current frame.
     #[serde(default = "default_refresh_ncc")]
     pub refresh_ncc: f32,
+    /// A point not seen is looked for by its template this far around where it is expected
+    /// (its last place, or its body's prediction), pixels; found when it correlates at
+    /// `refresh_ncc`. 0: never.
+    #[serde(default = "default_search")]
+    pub search_px: i32,
+}
+
+fn default_search() -> i32 {
+    12
 }
 
 /// Side of the appearance templates, pixels.
@@ -66,6 +75,7 @@ impl Default for LkParams {
             fb_max_px: default_fb(),
             min_ncc: default_min_ncc(),
             refresh_ncc: default_refresh_ncc(),
+            search_px: default_search(),
         }
     }
 }
@@ -141,6 +151,80 @@ impl LkTracker {
             opencv::imgproc::TM_CCOEFF_NORMED,
         )?;
         Ok(*self.score.at_2d::<f32>(0, 0)?)
+    }
+
+    /// Template `i` searched for within `search_px` of `around`: the best place (sub-pixel, by a
+    /// parabola through the correlation peak) if it correlates at `refresh_ncc`.
+    fn search(
+        &mut self,
+        gray: &Mat,
+        i: usize,
+        around: Point2f,
+    ) -> Result<Option<(Point2f, f32)>, VisionError> {
+        let r = self.params.search_px;
+        if r <= 0 || self.templates[i].empty() {
+            return Ok(None);
+        }
+        let half = PATCH / 2;
+        let (cx, cy) = (around.x.round() as i32, around.y.round() as i32);
+        let area = opencv::core::Rect::new(
+            cx - r - half,
+            cy - r - half,
+            2 * (r + half) + 1,
+            2 * (r + half) + 1,
+        ) & opencv::core::Rect::new(0, 0, gray.cols(), gray.rows());
+        if area.width < PATCH + 2 || area.height < PATCH + 2 {
+            return Ok(None);
+        }
+        let roi = Mat::roi(gray, area)?;
+        opencv::imgproc::match_template_def(
+            &roi,
+            &self.templates[i],
+            &mut self.score,
+            opencv::imgproc::TM_CCOEFF_NORMED,
+        )?;
+        let (mut best, mut at) = (f64::MIN, opencv::core::Point::default());
+        opencv::core::min_max_loc(
+            &self.score,
+            None,
+            Some(&mut best),
+            None,
+            Some(&mut at),
+            &opencv::core::no_array(),
+        )?;
+        if (best as f32) < self.params.refresh_ncc {
+            return Ok(None);
+        }
+        let s = |x: i32, y: i32| -> f32 {
+            self.score
+                .at_2d::<f32>(y, x)
+                .copied()
+                .unwrap_or(best as f32)
+        };
+        let peak = |m: f32, c: f32, p: f32| {
+            let d = m - 2.0 * c + p;
+            if d.abs() > 1e-6 {
+                (0.5 * (m - p) / d).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        };
+        let (w, h) = (self.score.cols(), self.score.rows());
+        let dx = if at.x > 0 && at.x + 1 < w {
+            peak(s(at.x - 1, at.y), best as f32, s(at.x + 1, at.y))
+        } else {
+            0.0
+        };
+        let dy = if at.y > 0 && at.y + 1 < h {
+            peak(s(at.x, at.y - 1), best as f32, s(at.x, at.y + 1))
+        } else {
+            0.0
+        };
+        let q = Point2f::new(
+            (area.x + at.x + half) as f32 + dx,
+            (area.y + at.y + half) as f32 + dy,
+        );
+        Ok(Some((q, best as f32)))
     }
 
     fn set_template(&mut self, gray: &Mat, i: usize, x: f32, y: f32) -> Result<(), VisionError> {
@@ -254,6 +338,14 @@ impl PointTracker for LkTracker {
                 self.out[i] = TrackedPoint {
                     x: f.x,
                     y: f.y,
+                    visible: true,
+                };
+            } else if let Some((q, score)) = self.search(gray, i, p)? {
+                self.ncc[i] = score;
+                self.points.set(i, q)?;
+                self.out[i] = TrackedPoint {
+                    x: q.x,
+                    y: q.y,
                     visible: true,
                 };
             } else {

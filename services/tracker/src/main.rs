@@ -1,8 +1,10 @@
 //! `pp-tracker`: StereoFrame + RobotState -> KeypointFrame.
 
+use pp_geometry::isometry_from_pose;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
 use pp_tracker::history::RobotHistory;
+use pp_tracker::occluder::Hand;
 use pp_tracker::{TrackerConfig, build_keypoints, fill_objects, setup};
 use shared_types::{
     KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame,
@@ -52,7 +54,12 @@ fn run() -> Result<()> {
                 out.publish_in_place(|kp| {
                     build_keypoints(frame, r, kp);
                     if let Some(o) = objects.as_mut() {
-                        match o.process([&frame.images[0], &frame.images[1]]) {
+                        let hand = Hand {
+                            tcp: isometry_from_pose(&r.ee_pose),
+                            width_m: r.gripper_width_m,
+                            grasped: r.gripper_grasped != 0,
+                        };
+                        match o.process([&frame.images[0], &frame.images[1]], Some(&hand)) {
                             Ok(report) => {
                                 lost = report.status == TrackingStatus::Lost;
                                 fill_objects(report, kp);

@@ -13,13 +13,38 @@
 
 use nalgebra::{Isometry3, Vector2, Vector3};
 use opencv::core::Mat;
+use pp_geometry::body_pose::{Observation, Prior, refine_body_pose, reprojection_px};
 use pp_geometry::camera::Camera;
 use pp_geometry::rigid::kabsch;
 use pp_geometry::triangulate::{TriangulationSettings, triangulate};
 use shared_types::TrackingStatus;
 use shared_types::method::{IMAGE_HEIGHT, IMAGE_WIDTH, MAX_OBJECT_POINTS, VIEWS};
 
+use crate::body::{BodyCorners, BodyParams};
+use crate::lk::LkParams;
+use crate::occluder::{Hand, Occlusion};
 use crate::tracking::{Correspondence, PointTracker, TrackedPoint, VisionError, rgb_to_gray};
+
+/// How strongly a body's pose is held to its last one: a millimetre (or a milliradian) of
+/// departure weighs as a tenth of a pixel of reprojection error, nothing against what two views
+/// measure, but it keeps a body that one view alone sees from sliding along that view's line
+/// of sight.
+const POSE_PRIOR_PX_PER_M: f64 = 100.0;
+
+/// A closed hand holds the bodies that have a point within this of its TCP.
+const GRASP_REACH_M: f64 = 0.06;
+
+/// How strongly a carried body is held to where the hand takes it: the arm's state places the
+/// hand to a millimetre, so a millimetre off weighs as a pixel.
+const CARRIED_PRIOR_PX_PER_M: f64 = 1000.0;
+
+/// A body neither seen nor carried is taken to rest where it was for this many frames (a
+/// hand that let go of it, or passes in front), then it is lost.
+pub const REST_FRAMES: u32 = 10;
+
+/// A view that has had no corners on a measured body for this many frames gets them from
+/// the pose however it was measured.
+const RENEW_BLIND_FRAMES: u32 = 15;
 
 /// Judgement thresholds (`[tracker]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,6 +66,10 @@ pub struct ObjectReport {
     pub visible_mask: u32,
     pub count: usize,
     pub status: TrackingStatus,
+    /// Bit i: point i is not seen but placed by prediction: carried by the hand that holds its
+    /// body (the hand's motion applied to the body's last pose), or resting where its body was
+    /// last known, for up to [`REST_FRAMES`] frames.
+    pub predicted_mask: u32,
     /// The per-view pixels of each point (for tests and tools).
     pub pixels: [[TrackedPoint; MAX_OBJECT_POINTS]; VIEWS],
 }
@@ -62,6 +91,23 @@ pub struct ObjectTracker {
     groups: usize,
     /// Bit g: body g could not be fitted on the last frame.
     lost_groups: u32,
+    /// Each body's last measured pose (reference pair -> now).
+    poses: [Option<Isometry3<f64>>; MAX_OBJECT_POINTS],
+    /// The bodies' surfaces (corner features), fitted together with their points.
+    corners: BodyCorners,
+    /// One body's observations (its points' pixels, then its corners'), and which point each
+    /// is (None: a corner); reused every frame.
+    obs: Vec<Observation>,
+    owner: Vec<Option<usize>>,
+    /// The robot's hand on this frame, and what it and the bodies hide.
+    hand: Option<Hand>,
+    occlusion: Occlusion,
+    /// A body the hand holds: its pose relative to the hand's TCP.
+    held: [Option<Isometry3<f64>>; MAX_OBJECT_POINTS],
+    /// Frames since each body was last measured or carried, and since each of its views last
+    /// had corners.
+    since_known: [u32; MAX_OBJECT_POINTS],
+    since_corners: [[u32; VIEWS]; MAX_OBJECT_POINTS],
     since_reacquire: u32,
     /// How many times a lost body was searched for (counted for the service's report).
     pub reacquisitions: u64,
@@ -105,6 +151,23 @@ impl ObjectTracker {
             group_of,
             groups: groups.len(),
             lost_groups: 0,
+            poses: [None; MAX_OBJECT_POINTS],
+            corners: BodyCorners::new(
+                LkParams::default(),
+                BodyParams {
+                    corners: 0,
+                    ..BodyParams::default()
+                },
+                Vec::new(),
+            )
+            .expect("no corners to make"),
+            obs: Vec::new(),
+            owner: Vec::new(),
+            hand: None,
+            occlusion: Occlusion::new(groups.len()),
+            held: [None; MAX_OBJECT_POINTS],
+            since_known: [0; MAX_OBJECT_POINTS],
+            since_corners: [[0; VIEWS]; MAX_OBJECT_POINTS],
             since_reacquire: 0,
             reacquisitions: 0,
             cameras,
@@ -119,6 +182,7 @@ impl ObjectTracker {
                 points_m: [[0.0; 3]; MAX_OBJECT_POINTS],
                 reprojection_px: [0.0; MAX_OBJECT_POINTS],
                 visible_mask: 0,
+                predicted_mask: 0,
                 count,
                 status: TrackingStatus::Initialising,
                 pixels: [[TrackedPoint::default(); MAX_OBJECT_POINTS]; VIEWS],
@@ -126,11 +190,31 @@ impl ObjectTracker {
         }
     }
 
+    /// Fits each body to corner features of its surface too ([`BodyCorners`]), tracked with
+    /// `lk`'s window and checks.
+    pub fn with_corners(mut self, lk: LkParams, params: BodyParams) -> Result<Self, VisionError> {
+        let shapes = (0..self.groups)
+            .map(|g| {
+                (0..self.count)
+                    .filter(|&i| self.group_of[i] == Some(g))
+                    .filter_map(|i| self.shape[i])
+                    .collect()
+            })
+            .collect();
+        self.corners = BodyCorners::new(lk, params, shapes)?;
+        let per_body = 2 * MAX_OBJECT_POINTS + VIEWS * params.corners;
+        self.obs = Vec::with_capacity(per_body);
+        self.owner = Vec::with_capacity(per_body);
+        Ok(self)
+    }
+
     /// Forgets the episode: the next frame is initialised again by correspondence.
     pub fn reset(&mut self) {
         self.started = false;
         self.last.status = TrackingStatus::Initialising;
         self.last.visible_mask = 0;
+        self.poses = [None; MAX_OBJECT_POINTS];
+        self.held = [None; MAX_OBJECT_POINTS];
     }
 
     pub fn is_started(&self) -> bool {
@@ -138,7 +222,30 @@ impl ObjectTracker {
     }
 
     /// Processes one stereo pair (row-major RGB8 views).
-    pub fn process(&mut self, images: [&[u8]; VIEWS]) -> Result<&ObjectReport, VisionError> {
+    /// `hand`: the robot's hand at the frame's capture time, if known: what it hides is not
+    /// taken as a measurement.
+    pub fn process(
+        &mut self,
+        images: [&[u8]; VIEWS],
+        hand: Option<&Hand>,
+    ) -> Result<&ObjectReport, VisionError> {
+        self.hand = hand.copied();
+        // What hides what on this frame: the hand now, the bodies where they were.
+        self.occlusion.set_hand(hand.map(Hand::occluder));
+        for g in 0..self.groups {
+            let mut pts = [Vector3::zeros(); MAX_OBJECT_POINTS];
+            let mut n = 0;
+            if let Some(pose) = self.poses[g] {
+                for i in (0..self.count).filter(|&i| self.group_of[i] == Some(g)) {
+                    if let Some(p) = self.shape[i] {
+                        pts[n] = (pose * nalgebra::Point3::from(p)).coords;
+                        n += 1;
+                    }
+                }
+            }
+            self.occlusion
+                .set_body(g, &[&self.cameras[0], &self.cameras[1]], &pts[..n]);
+        }
         for (view, rgb) in images.iter().enumerate() {
             rgb_to_gray(rgb, IMAGE_WIDTH, IMAGE_HEIGHT, &mut self.gray[view])?;
         }
@@ -148,10 +255,18 @@ impl ObjectTracker {
             for view in 0..VIEWS {
                 let tracked = self.trackers[view].track(&self.gray[view])?;
                 self.last.pixels[view][..self.count].copy_from_slice(&tracked[..self.count]);
+                self.corners.track(view, &self.gray[view])?;
+                for i in 0..self.count {
+                    let body = self.group_of[i].unwrap_or(usize::MAX);
+                    let p = Vector3::from(self.last.points_m[i]);
+                    if self.occlusion.hides(view, &self.cameras[view], body, &p) {
+                        self.last.pixels[view][i].visible = false;
+                    }
+                }
             }
         }
         if self.started {
-            self.triangulate_all();
+            self.triangulate_all()?;
             self.since_reacquire += 1;
             if self.lost_groups != 0 && self.since_reacquire >= self.thresholds.reacquire_every {
                 self.reacquire()?;
@@ -185,7 +300,9 @@ impl ObjectTracker {
         }
         for view in 0..VIEWS {
             self.trackers[view].start(&self.gray[view], &placed[view][..self.count])?;
+            self.corners.start(view, &self.gray[view])?;
         }
+        self.poses = [None; MAX_OBJECT_POINTS];
         self.last.pixels = placed;
         self.started = true;
         Ok(())
@@ -221,49 +338,132 @@ impl ObjectTracker {
         Ok(())
     }
 
-    /// The robust rigid fit of each group: clears the bits of points off their body, predicts
-    /// every point of a fitted body that is not visible, and moves its trackers there.
-    fn enforce_rigidity(&mut self, mut mask: u32) -> u32 {
+    /// Each group's pose, measured from every pixel of its points and corners in either view
+    /// ([`Self::measure`]), or carried by the hand that holds it, or held where it was last.
+    /// A measured body reports all its points, at the pose, as visible (a point hidden behind
+    /// the hand is where its body is); a carried one reports them in `predicted_mask`; a body
+    /// that is neither reports none. Pixels off the pose are moved onto it. Returns the mask.
+    fn enforce_rigidity(&mut self, mut mask: u32) -> Result<u32, VisionError> {
         self.lost_groups = 0;
+        self.last.predicted_mask = 0;
         for g in 0..self.groups {
-            let mut members = [0usize; MAX_OBJECT_POINTS];
-            let mut n = 0;
+            let hand = self.hand.filter(|h| h.grasped);
+            let near = |pose: &Isometry3<f64>, tcp: &Isometry3<f64>| {
+                (0..self.count)
+                    .filter(|&i| self.group_of[i] == Some(g))
+                    .filter_map(|i| self.shape[i])
+                    .any(|p| {
+                        (pose * nalgebra::Point3::from(p))
+                            .coords
+                            .metric_distance(&tcp.translation.vector)
+                            < GRASP_REACH_M
+                    })
+            };
+            // The hand that closed on a body carries it: its pose relative to the hand is taken
+            // on the first frame the hand holds it near, and renewed while it is measured.
+            match hand {
+                Some(h) if self.held[g].is_none() => {
+                    self.held[g] = self.poses[g]
+                        .filter(|p| near(p, &h.tcp))
+                        .map(|p| h.tcp.inverse() * p);
+                }
+                None => self.held[g] = None,
+                _ => {}
+            }
+            let carried = hand.zip(self.held[g]).map(|(h, rel)| h.tcp * rel);
+            // Where the body should be: carried with the hand, or where it was.
+            let predicted = carried.or(self.poses[g]);
+            let weight = if carried.is_some() {
+                CARRIED_PRIOR_PX_PER_M
+            } else {
+                POSE_PRIOR_PX_PER_M
+            };
+            let measured = self.measure(g, mask, predicted, weight)?;
             for i in 0..self.count {
-                if self.group_of[i] == Some(g) && self.shape[i].is_some() && mask & (1 << i) != 0 {
-                    members[n] = i;
-                    n += 1;
+                if self.group_of[i] == Some(g) && self.shape[i].is_some() {
+                    mask &= !(1 << i);
                 }
             }
-            let Some(fit) = self.robust_fit(&mut members, &mut n) else {
-                // No three points agree on where the body is: none of them can be trusted.
-                self.lost_groups |= 1 << g;
-                for i in 0..self.count {
-                    if self.group_of[i] == Some(g) {
-                        mask &= !(1 << i);
-                    }
+            if let (Some((pose, _)), Some(h)) = (measured, hand) {
+                if self.held[g].is_some() {
+                    self.held[g] = Some(h.tcp.inverse() * pose);
                 }
+            }
+            self.since_known[g] = if measured.is_some() || carried.is_some() {
+                0
+            } else {
+                self.since_known[g].saturating_add(1)
+            };
+            // Neither seen nor carried, a body rests where it was, for a while.
+            let resting = self.poses[g].filter(|_| self.since_known[g] <= REST_FRAMES);
+            let Some(pose) = measured.map(|(p, _)| p).or(carried).or(resting) else {
+                self.lost_groups |= 1 << g;
                 continue;
             };
-            let mut inliers = 0u32;
-            for &i in &members[..n] {
-                inliers |= 1 << i;
-                for t in &mut self.trackers {
-                    t.confirm(i);
-                }
+            self.poses[g] = Some(pose);
+            let cams = [&self.cameras[0], &self.cameras[1]];
+            // Corners are placed from the pose, so only where the pose is sure in that view: the
+            // view measured the body itself, or the hand carries it (a pose one view measured
+            // alone is unsure along that view's lines of sight, which the other view sees
+            // across), or that view has been without corners for a long while. Never from a
+            // rest: the body may be moving unseen (a drawer the hand pushes).
+            let mut per_view = [0usize; VIEWS];
+            for o in &self.obs[..measured.map_or(0, |(_, m)| m)] {
+                per_view[o.view] += 1;
             }
+            let renew = [0, 1].map(|v| {
+                per_view[v] >= 4
+                    || carried.is_some()
+                    || (measured.is_some() && self.since_corners[g][v] > RENEW_BLIND_FRAMES)
+            });
+            self.corners.update(
+                g,
+                &pose,
+                &cams,
+                &self.occlusion,
+                [&self.gray[0], &self.gray[1]],
+                renew,
+            )?;
+            for v in 0..VIEWS {
+                self.since_corners[g][v] = if self.corners.count(g, v) > 0 {
+                    0
+                } else {
+                    self.since_corners[g][v].saturating_add(1)
+                };
+            }
+            let inliers = measured.map_or(0, |(_, m)| m);
+            let mean = if inliers > 0 {
+                (self.obs[..inliers]
+                    .iter()
+                    .map(|o| reprojection_px(&cams, o, &pose))
+                    .sum::<f64>()
+                    / inliers as f64) as f32
+            } else {
+                0.0
+            };
             for i in 0..self.count {
+                let Some(model) = self.shape[i] else { continue };
                 if self.group_of[i] != Some(g) {
                     continue;
                 }
-                if inliers & (1 << i) != 0 {
-                    continue;
+                let p = (pose * nalgebra::Point3::from(model)).coords;
+                self.last.points_m[i] = p.into();
+                if measured.is_some() {
+                    mask |= 1 << i;
+                } else {
+                    self.last.predicted_mask |= 1 << i;
                 }
-                mask &= !(1 << i);
-                let Some(p0) = self.shape[i] else { continue };
-                let p = fit * nalgebra::Point3::from(p0);
-                self.last.points_m[i] = p.coords.into();
+                let (mut sum, mut count) = (0.0, 0);
                 for view in 0..VIEWS {
-                    if let Some(px) = self.cameras[view].project(&p.coords) {
+                    let inlier = (0..inliers)
+                        .find(|&j| self.owner[j] == Some(i) && self.obs[j].view == view);
+                    if let Some(j) = inlier {
+                        sum += reprojection_px(&cams, &self.obs[j], &pose);
+                        count += 1;
+                        self.trackers[view].confirm(i);
+                        continue;
+                    }
+                    if let Some(px) = self.cameras[view].project(&p) {
                         let inside = px.x >= 0.0
                             && px.y >= 0.0
                             && px.x < IMAGE_WIDTH as f64
@@ -275,9 +475,79 @@ impl ObjectTracker {
                         }
                     }
                 }
+                self.last.reprojection_px[i] = if count > 0 {
+                    (sum / f64::from(count)) as f32
+                } else {
+                    mean
+                };
             }
         }
-        mask
+        Ok(mask)
+    }
+
+    /// Body `g` measured on this frame: the pose (a triangulated rigid fit of the points that
+    /// `mask` has, or the body's last pose, refined on the reprojection error of every pixel of
+    /// its points and corners, then again on those it explains), and how many observations
+    /// (the first ones of `self.obs`) it explains. None when fewer than 4 agree.
+    fn measure(
+        &mut self,
+        g: usize,
+        mask: u32,
+        predicted: Option<Isometry3<f64>>,
+        weight: f64,
+    ) -> Result<Option<(Isometry3<f64>, usize)>, VisionError> {
+        let mut members = [0usize; MAX_OBJECT_POINTS];
+        let mut n = 0;
+        for i in 0..self.count {
+            if self.group_of[i] == Some(g) && self.shape[i].is_some() && mask & (1 << i) != 0 {
+                members[n] = i;
+                n += 1;
+            }
+        }
+        let initial = self.robust_fit(&mut members, &mut n).or(predicted);
+        self.obs.clear();
+        self.owner.clear();
+        for view in 0..VIEWS {
+            for i in 0..self.count {
+                let (Some(model), px) = (self.shape[i], self.last.pixels[view][i]) else {
+                    continue;
+                };
+                if self.group_of[i] == Some(g) && px.visible {
+                    self.obs.push(Observation {
+                        view,
+                        model,
+                        pixel: Vector2::new(f64::from(px.x), f64::from(px.y)),
+                    });
+                    self.owner.push(Some(i));
+                }
+            }
+        }
+        let cams = [&self.cameras[0], &self.cameras[1]];
+        self.corners
+            .observations(g, &cams, &self.occlusion, predicted.as_ref(), &mut self.obs);
+        self.owner.resize(self.obs.len(), None);
+        let Some(init) = initial else {
+            return Ok(None);
+        };
+        let prior = predicted.map(|pose| Prior { pose, weight });
+        let (obs, owner) = (&mut self.obs, &mut self.owner);
+        let Some(pose) = refine_body_pose(&cams, obs, &init, prior.as_ref(), 10) else {
+            return Ok(None);
+        };
+        // Keep the pixels the pose explains, and fit on those alone.
+        let limit = self.thresholds.max_reprojection_px;
+        let mut k = 0;
+        for j in 0..obs.len() {
+            if reprojection_px(&cams, &obs[j], &pose) <= limit {
+                obs.swap(k, j);
+                owner.swap(k, j);
+                k += 1;
+            }
+        }
+        if k < 4 {
+            return Ok(None);
+        }
+        Ok(refine_body_pose(&cams, &obs[..k], &pose, prior.as_ref(), 5).map(|p| (p, k)))
     }
 
     /// The rigid fit of a body: every triple of its points proposes a fit (Kabsch from the
@@ -341,7 +611,7 @@ impl ObjectTracker {
         Some(refit)
     }
 
-    fn triangulate_all(&mut self) {
+    fn triangulate_all(&mut self) -> Result<(), VisionError> {
         let cams = [&self.cameras[0], &self.cameras[1]];
         let mut mask = 0u32;
         for i in 0..self.count {
@@ -361,15 +631,19 @@ impl ObjectTracker {
                 }
             }
         }
-        let mask = self.enforce_rigidity(mask);
+        let mask = self.enforce_rigidity(mask)?;
+        // Predicted points (carried by the hand, resting) are known though not seen: they keep
+        // tracking from being lost, not from being degraded.
         let visible = mask.count_ones() as usize;
+        let known = (mask | self.last.predicted_mask).count_ones() as usize;
         self.last.visible_mask = mask;
         self.last.status = if visible == self.count {
             TrackingStatus::Ok
-        } else if visible >= self.thresholds.min_visible {
+        } else if known >= self.thresholds.min_visible {
             TrackingStatus::Degraded
         } else {
             TrackingStatus::Lost
         };
+        Ok(())
     }
 }

@@ -95,5 +95,7 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         [Box::new(lk(())?), Box::new(lk(())?)],
         [&references[0].1, &references[1].1],
         &annotation.groups,
-    ))
+    )
+    .with_corners(cfg.lk, cfg.body)
+    .map_err(|e| error(config, "body", e.to_string()))?)
 }

@@ -13,9 +13,11 @@ use pp_sim::scene::{Instance, SceneSpec};
 use pp_sim::script::{Outcome, PlanPlayer, Variation, plan};
 use pp_sim::tasks::{Split, Task};
 use pp_sim::world::{World, home_pose};
+use pp_tracker::body::BodyParams;
 use pp_tracker::correspond::{CorrespondenceParams, FeatureCorrespondence};
 use pp_tracker::lk::{LkParams, LkTracker};
-use pp_tracker::objects::{ObjectTracker, Thresholds};
+use pp_tracker::objects::{ObjectTracker, REST_FRAMES, Thresholds};
+use pp_tracker::occluder::Hand;
 use pp_tracker::tracking::rgb_to_gray;
 use shared_types::TrackingStatus;
 
@@ -68,6 +70,17 @@ fn tracker(task: Task, cams: &[Camera], reference: &[(Mat, Vec<[f32; 2]>)]) -> O
         [&reference[0].1, &reference[1].1],
         &task.rigid_groups(),
     )
+    .with_corners(LkParams::default(), BodyParams::default())
+    .unwrap()
+}
+
+/// The robot's hand as the arm's state tells the tracker.
+fn hand(world: &World) -> Hand {
+    Hand {
+        tcp: world.ee_pose(),
+        width_m: world.gripper_width(),
+        grasped: world.grasped(),
+    }
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
@@ -103,7 +116,7 @@ fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
     for k in 0..frames {
         world.render(0, &mut a).unwrap();
         world.render(1, &mut b).unwrap();
-        let r = *t.process([&a, &b]).unwrap();
+        let r = *t.process([&a, &b], Some(&hand(&world))).unwrap();
         if k == 0 {
             assert!(
                 t.is_started(),
@@ -191,7 +204,7 @@ fn correspondence_initialises_on_held_out_positions_and_novel_instances() {
             let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
             world.render(0, &mut a).unwrap();
             world.render(1, &mut b).unwrap();
-            let r = *t.process([&a, &b]).unwrap();
+            let r = *t.process([&a, &b], Some(&hand(&world))).unwrap();
             let what = format!("{task:?} {instance:?} {split:?}");
             assert!(t.is_started(), "{what}: not initialised");
             let truth = world.object_points();
@@ -230,17 +243,25 @@ fn a_lost_object_is_reported_lost() {
     let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
     world.render(0, &mut a).unwrap();
     world.render(1, &mut b).unwrap();
-    let first = *t.process([&a, &b]).unwrap();
+    let first = *t.process([&a, &b], Some(&hand(&world))).unwrap();
     assert_eq!(
         first.status,
         TrackingStatus::Ok,
         "every point seen on the reference scene"
     );
+    // Nothing to see: the bodies are taken to rest where they were for a while (Degraded,
+    // nothing claimed seen), then they are lost.
     let blank = vec![90u8; W * H * 3];
-    let mut last = first;
-    for _ in 0..3 {
-        last = *t.process([&blank, &blank]).unwrap();
+    for k in 0..REST_FRAMES {
+        let r = *t.process([&blank, &blank], None).unwrap();
+        assert_eq!(r.visible_mask, 0, "frame {k}: no point claims to be seen");
+        assert_eq!(r.status, TrackingStatus::Degraded, "frame {k}: resting");
     }
+    let last = *t.process([&blank, &blank], None).unwrap();
     assert_eq!(last.status, TrackingStatus::Lost);
-    assert_eq!(last.visible_mask, 0, "no point claims to be seen");
+    assert_eq!(
+        last.visible_mask | last.predicted_mask,
+        0,
+        "no point claims to be known"
+    );
 }

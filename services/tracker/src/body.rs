@@ -1,0 +1,527 @@
+//! The surface of each rigid body, as corner features with a place on the body: many more
+//! pixels to fit the body's pose to than its few annotated points.
+//!
+//! A point's own patch is the first thing a hand covers when it reaches for the object, and the
+//! object then moves while that patch is hidden; the body's surface around it is mostly still in
+//! sight. So on each body, in each view, Shi-Tomasi corners are detected inside the hull of its
+//! points (projected at the body's pose, a little enlarged), tracked with Lucas-Kanade with a
+//! forward-backward check and an appearance check against their first patch (a hand that passes
+//! in front drags LK along, consistently forward and back, but does not look like the drawer),
+//! and given a position in the body's frame: where the pixel's ray meets the plane of the body's
+//! points (exact for the drawer's front, the bread's top, the plate; a few millimetres off on a
+//! bottle's side, whose corners the pose then misses and drops as it turns). Refining each
+//! corner's place from the rays it is seen along later was tried: it lets an error of the pose
+//! settle into the corners and drift (worse on the drawer, 5.8 mm median against 2.2). The
+//! object tracker fits the body's pose to the corners and the points together
+//! ([`pp_geometry::body_pose`]) and drops the corners that the pose does not explain (a handle
+//! standing off the plane, an occluder it does not know of) and those that the robot's hand or
+//! another body hides ([`crate::occluder::Occlusion`]).
+//!
+//! Corners are detected again in a view when fewer than `renew_below` of them are left and the
+//! body is measured; a view whose corners are all lost leaves the body to the other view and to
+//! its points.
+//!
+//! Allocation-free per frame once running, except when corners are detected again (OpenCV's
+//! detector allocates its result).
+
+use nalgebra::{Isometry3, Matrix3, Point3, SymmetricEigen, Vector2, Vector3};
+use opencv::core::{
+    Mat, Point, Point2f, Rect, Scalar, Size, TermCriteria, TermCriteria_Type, Vector,
+};
+use opencv::imgproc;
+use opencv::prelude::*;
+use opencv::video;
+use pp_geometry::body_pose::Observation;
+use pp_geometry::camera::Camera;
+use shared_types::method::VIEWS;
+
+use crate::lk::LkParams;
+use crate::occluder::Occlusion;
+use crate::tracking::VisionError;
+
+/// Settings (`[tracker.body]`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyParams {
+    /// Corners detected per body and view; 0 fits bodies to their points alone.
+    #[serde(default = "default_corners")]
+    pub corners: usize,
+    /// Corners are detected again when fewer than this share of them is left.
+    #[serde(default = "default_renew_below")]
+    pub renew_below: f32,
+    /// A corner is dropped when the body's pose misses it by more than this, pixels.
+    #[serde(default = "default_max_miss")]
+    pub max_miss_px: f64,
+}
+
+fn default_corners() -> usize {
+    48
+}
+fn default_renew_below() -> f32 {
+    0.5
+}
+fn default_max_miss() -> f64 {
+    3.0
+}
+
+impl Default for BodyParams {
+    fn default() -> Self {
+        BodyParams {
+            corners: default_corners(),
+            renew_below: default_renew_below(),
+            max_miss_px: default_max_miss(),
+        }
+    }
+}
+
+/// How far the hull is pushed out from its centre, pixels: a thin body (the bottle seen along
+/// its side) still gets an area to find corners in.
+const HULL_MARGIN_PX: f32 = 4.0;
+
+/// A new corner is not measured by until it has followed its body for this many frames: one
+/// detected on something else inside the hull (another object resting on this one) gives itself
+/// away as soon as either moves.
+const PROBATION_FRAMES: u32 = 3;
+
+/// Side of a corner's appearance patch, pixels.
+const PATCH: i32 = 11;
+
+/// Rays meeting the plane at a grazing angle (|cos| below this) give no place: the depth of a
+/// surface seen edge-on is anyone's guess.
+const MIN_RAY_COS: f64 = 0.25;
+
+/// The patch around `p`, or None near the border.
+fn patch_at(gray: &Mat, p: Point2f) -> Option<Rect> {
+    let r = Rect::new(
+        p.x.round() as i32 - PATCH / 2,
+        p.y.round() as i32 - PATCH / 2,
+        PATCH,
+        PATCH,
+    );
+    (r.x >= 0 && r.y >= 0 && r.x + r.width <= gray.cols() && r.y + r.height <= gray.rows())
+        .then_some(r)
+}
+
+/// One corner: its pixel now and its place on the body.
+#[derive(Debug, Clone, Copy)]
+struct Corner {
+    px: Point2f,
+    model: Vector3<f64>,
+    /// Frames the corner has followed the body's pose since it was detected.
+    age: u32,
+    slot: usize,
+}
+
+/// The corners of one body in one view.
+struct ViewCorners {
+    corners: Vec<Corner>,
+    patches: Vec<Mat>,
+    detected: usize,
+}
+
+/// A body's points in its model frame, and their plane.
+struct Shape {
+    points: Vec<Vector3<f64>>,
+    plane: Option<(Vector3<f64>, Vector3<f64>)>,
+}
+
+/// The least-squares plane (centroid, unit normal) of `points`, if they span one.
+fn plane_of(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if points.len() < 3 {
+        return None;
+    }
+    let c = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
+    let cov = points
+        .iter()
+        .map(|p| (p - c) * (p - c).transpose())
+        .sum::<Matrix3<f64>>();
+    let eig = SymmetricEigen::new(cov);
+    let mut order = [0, 1, 2];
+    order.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
+    // A line is no plane: the middle spread must be real.
+    if eig.eigenvalues[order[1]] < 1e-8 {
+        return None;
+    }
+    Some((c, eig.eigenvectors.column(order[0]).normalize()))
+}
+
+pub struct BodyCorners {
+    lk: LkParams,
+    params: BodyParams,
+    shapes: Vec<Shape>,
+    views: Vec<[ViewCorners; VIEWS]>,
+    prev: [Vector<Mat>; VIEWS],
+    next: Vector<Mat>,
+    from: Vector<Point2f>,
+    forward: Vector<Point2f>,
+    backward: Vector<Point2f>,
+    status_f: Vector<u8>,
+    status_b: Vector<u8>,
+    err: Vector<f32>,
+    score: Mat,
+    criteria: TermCriteria,
+}
+
+impl BodyCorners {
+    /// `shapes`: each body's points in its model frame (the frame its poses map from).
+    pub fn new(
+        lk: LkParams,
+        params: BodyParams,
+        shapes: Vec<Vec<Vector3<f64>>>,
+    ) -> Result<BodyCorners, VisionError> {
+        let mut views = Vec::with_capacity(shapes.len());
+        for _ in &shapes {
+            let mut pair = Vec::with_capacity(VIEWS);
+            for _ in 0..VIEWS {
+                let mut patches = Vec::with_capacity(params.corners);
+                for _ in 0..params.corners {
+                    patches.push(Mat::zeros(PATCH, PATCH, opencv::core::CV_8UC1)?.to_mat()?);
+                }
+                pair.push(ViewCorners {
+                    corners: Vec::with_capacity(params.corners),
+                    patches,
+                    detected: 0,
+                });
+            }
+            views.push(
+                pair.try_into()
+                    .unwrap_or_else(|_| unreachable!("VIEWS views")),
+            );
+        }
+        Ok(BodyCorners {
+            lk,
+            params,
+            shapes: shapes
+                .into_iter()
+                .map(|points| Shape {
+                    plane: plane_of(&points),
+                    points,
+                })
+                .collect(),
+            views,
+            prev: [Vector::new(), Vector::new()],
+            next: Vector::new(),
+            from: Vector::new(),
+            forward: Vector::new(),
+            backward: Vector::new(),
+            status_f: Vector::new(),
+            status_b: Vector::new(),
+            err: Vector::new(),
+            score: Mat::default(),
+            criteria: TermCriteria::new(
+                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+                30,
+                0.01,
+            )?,
+        })
+    }
+
+    pub fn enabled(&self) -> bool {
+        self.params.corners > 0
+    }
+
+    fn pyramid(&self, gray: &Mat, into: &mut Vector<Mat>) -> Result<(), VisionError> {
+        let w = self.lk.window_px;
+        video::build_optical_flow_pyramid(
+            gray,
+            into,
+            Size::new(w, w),
+            self.lk.levels,
+            true,
+            opencv::core::BORDER_REFLECT_101,
+            opencv::core::BORDER_CONSTANT,
+            true,
+        )?;
+        Ok(())
+    }
+
+    /// A new episode: no corners; `gray` is each view's first frame.
+    pub fn start(&mut self, view: usize, gray: &Mat) -> Result<(), VisionError> {
+        for pair in &mut self.views {
+            pair[view].corners.clear();
+            pair[view].detected = 0;
+        }
+        if self.enabled() {
+            let mut prev = std::mem::take(&mut self.prev[view]);
+            self.pyramid(gray, &mut prev)?;
+            self.prev[view] = prev;
+        }
+        Ok(())
+    }
+
+    /// Moves the corners of `view` from its last frame to `gray`; drops those that fail the
+    /// forward-backward or the appearance check.
+    pub fn track(&mut self, view: usize, gray: &Mat) -> Result<(), VisionError> {
+        if !self.enabled() {
+            return Ok(());
+        }
+        let mut next = std::mem::take(&mut self.next);
+        self.pyramid(gray, &mut next)?;
+        self.next = next;
+        self.from.clear();
+        for pair in &self.views {
+            for c in &pair[view].corners {
+                self.from.push(c.px);
+            }
+        }
+        if !self.from.is_empty() {
+            self.flow(view)?;
+            self.keep_tracked(view, gray)?;
+        }
+        std::mem::swap(&mut self.prev[view], &mut self.next);
+        Ok(())
+    }
+
+    fn flow(&mut self, view: usize) -> Result<(), VisionError> {
+        let w = Size::new(self.lk.window_px, self.lk.window_px);
+        self.forward.clear();
+        self.backward.clear();
+        for p in self.from.iter() {
+            self.forward.push(p);
+            self.backward.push(p);
+        }
+        let flags = video::OPTFLOW_USE_INITIAL_FLOW;
+        video::calc_optical_flow_pyr_lk(
+            &self.prev[view],
+            &self.next,
+            &self.from,
+            &mut self.forward,
+            &mut self.status_f,
+            &mut self.err,
+            w,
+            self.lk.levels,
+            self.criteria,
+            flags,
+            1e-4,
+        )?;
+        video::calc_optical_flow_pyr_lk(
+            &self.next,
+            &self.prev[view],
+            &self.forward,
+            &mut self.backward,
+            &mut self.status_b,
+            &mut self.err,
+            w,
+            self.lk.levels,
+            self.criteria,
+            flags,
+            1e-4,
+        )?;
+        Ok(())
+    }
+
+    fn keep_tracked(&mut self, view: usize, gray: &Mat) -> Result<(), VisionError> {
+        let (cols, rows) = (gray.cols() as f32, gray.rows() as f32);
+        let mut k = 0;
+        for pair in &mut self.views {
+            let vc = &mut pair[view];
+            let mut kept = 0;
+            for j in 0..vc.corners.len() {
+                let (p, f, b) = (
+                    self.from.get(k)?,
+                    self.forward.get(k)?,
+                    self.backward.get(k)?,
+                );
+                let flow_ok = self.status_f.get(k)? == 1 && self.status_b.get(k)? == 1;
+                k += 1;
+                let fb = (p.x - b.x).hypot(p.y - b.y);
+                let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
+                if !(flow_ok && inside && fb <= self.lk.fb_max_px) {
+                    continue;
+                }
+                let Some(r) = patch_at(gray, f) else { continue };
+                imgproc::match_template_def(
+                    &Mat::roi(gray, r)?,
+                    &vc.patches[vc.corners[j].slot],
+                    &mut self.score,
+                    imgproc::TM_CCOEFF_NORMED,
+                )?;
+                if *self.score.at_2d::<f32>(0, 0)? < self.lk.min_ncc {
+                    continue;
+                }
+                vc.corners[kept] = Corner {
+                    px: f,
+                    ..vc.corners[j]
+                };
+                kept += 1;
+            }
+            vc.corners.truncate(kept);
+        }
+        Ok(())
+    }
+
+    /// Appends the corners of `body` (both views) to `out` as observations, but those that
+    /// `occlusion` hides with the body at `guess` (where it should be).
+    pub fn observations(
+        &self,
+        body: usize,
+        cameras: &[&Camera; VIEWS],
+        occlusion: &Occlusion,
+        guess: Option<&Isometry3<f64>>,
+        out: &mut Vec<Observation>,
+    ) {
+        for (view, vc) in self.views[body].iter().enumerate() {
+            for c in vc.corners.iter().filter(|c| c.age >= PROBATION_FRAMES) {
+                if let Some(pose) = guess {
+                    let p = (pose * Point3::from(c.model)).coords;
+                    if occlusion.hides(view, cameras[view], body, &p) {
+                        continue;
+                    }
+                }
+                out.push(Observation {
+                    view,
+                    model: c.model,
+                    pixel: Vector2::new(f64::from(c.px.x), f64::from(c.px.y)),
+                });
+            }
+        }
+    }
+
+    /// After `body` was placed at `pose`: drops the corners the pose misses or the hand
+    /// covers, and detects new corners in the views of `renew` that have too few (`gray`: this
+    /// frame of each view).
+    pub fn update(
+        &mut self,
+        body: usize,
+        pose: &Isometry3<f64>,
+        cameras: &[&Camera; VIEWS],
+        occlusion: &Occlusion,
+        gray: [&Mat; VIEWS],
+        renew: [bool; VIEWS],
+    ) -> Result<(), VisionError> {
+        if !self.enabled() {
+            return Ok(());
+        }
+        let max_miss = self.params.max_miss_px;
+        for (view, cam) in cameras.iter().enumerate() {
+            let vc = &mut self.views[body][view];
+            vc.corners.retain_mut(|c| {
+                let p = pose * Point3::from(c.model);
+                // Under the hand (or another body), LK follows the occluder: the corner is gone.
+                if occlusion.hides(view, cam, body, &p.coords) {
+                    return false;
+                }
+                let Some(px) = cam.project(&p.coords) else {
+                    return false;
+                };
+                let miss = (px - Vector2::new(f64::from(c.px.x), f64::from(c.px.y))).norm();
+                if miss > max_miss {
+                    return false;
+                }
+                c.age = c.age.saturating_add(1);
+                true
+            });
+            let thin = (vc.corners.len() as f32) < self.params.renew_below * vc.detected as f32
+                || vc.detected == 0;
+            if thin && renew[view] {
+                self.detect(body, view, pose, cam, occlusion, gray[view])?;
+            }
+        }
+        Ok(())
+    }
+
+    /// New corners of `body` in `view`, inside the hull of its points at `pose`, each placed
+    /// where its ray meets the points' plane.
+    fn detect(
+        &mut self,
+        body: usize,
+        view: usize,
+        pose: &Isometry3<f64>,
+        cam: &Camera,
+        occlusion: &Occlusion,
+        gray: &Mat,
+    ) -> Result<(), VisionError> {
+        let shape = &self.shapes[body];
+        let Some((centroid, normal)) = shape.plane else {
+            return Ok(());
+        };
+        let mut pts = Vector::<Point2f>::new();
+        for p in &shape.points {
+            if let Some(px) = cam.project(&(pose * Point3::from(*p)).coords) {
+                pts.push(Point2f::new(px.x as f32, px.y as f32));
+            }
+        }
+        if pts.len() < 3 {
+            return Ok(());
+        }
+        let n = pts.len() as f32;
+        let (cx, cy) = (
+            pts.iter().map(|p| p.x).sum::<f32>() / n,
+            pts.iter().map(|p| p.y).sum::<f32>() / n,
+        );
+        let grown: Vector<Point2f> = pts
+            .iter()
+            .map(|p| {
+                let (dx, dy) = (p.x - cx, p.y - cy);
+                let d = dx.hypot(dy).max(1e-3);
+                Point2f::new(p.x + HULL_MARGIN_PX * dx / d, p.y + HULL_MARGIN_PX * dy / d)
+            })
+            .collect();
+        let mut hull = Vector::<Point2f>::new();
+        imgproc::convex_hull(&grown, &mut hull, false, true)?;
+        let bounds = imgproc::bounding_rect(&hull)? & Rect::new(0, 0, gray.cols(), gray.rows());
+        if bounds.width < PATCH || bounds.height < PATCH {
+            return Ok(());
+        }
+        let local: Vector<Point> = hull
+            .iter()
+            .map(|p| Point::new(p.x.round() as i32 - bounds.x, p.y.round() as i32 - bounds.y))
+            .collect();
+        let mut mask = Mat::zeros(bounds.height, bounds.width, opencv::core::CV_8UC1)?.to_mat()?;
+        imgproc::fill_convex_poly(&mut mask, &local, Scalar::all(255.0), imgproc::LINE_8, 0)?;
+        occlusion.mask_out(view, cam, body, bounds, &mut mask)?;
+        let mut found = Vector::<Point2f>::new();
+        imgproc::good_features_to_track(
+            &Mat::roi(gray, bounds)?,
+            &mut found,
+            self.params.corners as i32,
+            0.01,
+            4.0,
+            &mask,
+            3,
+            false,
+            0.04,
+        )?;
+        let inverse = pose.inverse();
+        let centre = (inverse * Point3::from(cam.centre())).coords;
+        let vc = &mut self.views[body][view];
+        vc.corners.clear();
+        for f in found.iter() {
+            let px = Point2f::new(f.x + bounds.x as f32, f.y + bounds.y as f32);
+            let d = inverse.rotation * ray(cam, px);
+            let cos = normal.dot(&d);
+            if cos.abs() < MIN_RAY_COS {
+                continue;
+            }
+            let t = normal.dot(&(centroid - centre)) / cos;
+            if t <= 0.0 {
+                continue;
+            }
+            let Some(r) = patch_at(gray, px) else {
+                continue;
+            };
+            let slot = vc.corners.len();
+            Mat::roi(gray, r)?.copy_to(&mut vc.patches[slot])?;
+            vc.corners.push(Corner {
+                px,
+                model: centre + t * d,
+                age: 0,
+                slot,
+            });
+        }
+        vc.detected = vc.corners.len();
+        Ok(())
+    }
+
+    /// Corners now in (body, view), for tests and tools.
+    pub fn count(&self, body: usize, view: usize) -> usize {
+        self.views[body][view].corners.len()
+    }
+}
+
+/// The unit ray of a pixel, base frame.
+fn ray(cam: &Camera, px: Point2f) -> Vector3<f64> {
+    let n = cam.undistort(&Vector2::new(f64::from(px.x), f64::from(px.y)));
+    let dir_camera = Vector3::new(n.x, n.y, 1.0).normalize();
+    cam.base_to_camera.rotation.inverse() * dir_camera
+}

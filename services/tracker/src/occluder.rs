@@ -1,0 +1,384 @@
+//! The robot's own hand as an occluder: boxes around the Franka Hand's housing, its two fingers
+//! and the wrist above the flange, placed from the arm's state at the frame's capture time.
+//!
+//! The hand is what covers the objects when it works on them, and it is the one occluder whose
+//! place is known exactly. A pixel whose line of sight from the camera to a point passes through
+//! one of the boxes shows the hand, not the point: neither the point's own track nor a corner of
+//! the body there is taken as a measurement, and no corner is detected where the hand's boxes
+//! project. (The arm's other links are not modelled: at the task they are above the hand, and
+//! the cameras look at the table from the side.)
+//!
+//! Dimensions from the Franka Hand's drawing (housing 0.204 x 0.063 x 0.058 m, flange to TCP
+//! 0.1034 m, fingers 0.054 m long), each box grown by a centimetre.
+
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use opencv::core::{Mat, Point, Point2f, Rect, Scalar, Vector};
+use opencv::imgproc;
+use pp_geometry::camera::Camera;
+use shared_types::method::{MAX_OBJECT_POINTS, VIEWS};
+
+use crate::tracking::VisionError;
+
+/// The robot's hand at a frame's capture time, from the arm's state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hand {
+    /// The TCP in the base frame (libfranka's `O_T_EE`).
+    pub tcp: Isometry3<f64>,
+    pub width_m: f64,
+    /// The gripper holds an object (libfranka's `is_grasped`).
+    pub grasped: bool,
+}
+
+impl Hand {
+    pub fn occluder(&self) -> Occluder {
+        Occluder::franka_hand(&self.tcp, self.width_m)
+    }
+}
+
+/// Margin around every part, metres.
+const MARGIN_M: f64 = 0.01;
+
+/// An oriented box: its frame in the base frame and its half extents.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Part {
+    pose: Isometry3<f64>,
+    half: Vector3<f64>,
+}
+
+/// The hand's parts at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Occluder {
+    parts: [Part; 4],
+}
+
+impl Occluder {
+    /// The Franka Hand with its TCP at `tcp` (base frame, the hand's z axis pointing out of the
+    /// fingertips) and its fingers `width_m` apart.
+    pub fn franka_hand(tcp: &Isometry3<f64>, width_m: f64) -> Occluder {
+        let part = |x: f64, y: f64, z: f64, hx: f64, hy: f64, hz: f64| Part {
+            pose: tcp * Isometry3::from_parts(Translation3::new(x, y, z), Default::default()),
+            half: Vector3::new(hx, hy, hz) + Vector3::repeat(MARGIN_M),
+        };
+        let finger_y = 0.5 * width_m.clamp(0.0, 0.08) + 0.008;
+        Occluder {
+            parts: [
+                // Housing and flange.
+                part(0.0, 0.0, -0.0744, 0.0315, 0.102, 0.032),
+                // Fingers with their pads (from the pad's tip to the housing).
+                part(0.0, finger_y, -0.024, 0.0095, 0.008, 0.024),
+                part(0.0, -finger_y, -0.024, 0.0095, 0.008, 0.024),
+                // The wrist above the flange (link 7), a 12 cm cube.
+                part(0.0, 0.0, -0.1034 - 0.06, 0.06, 0.06, 0.06),
+            ],
+        }
+    }
+
+    /// Whether the hand is on the segment from `eye` to `point` (base frame): the point is
+    /// hidden from a camera at `eye`. Slab test per box.
+    pub fn hides(&self, eye: &Vector3<f64>, point: &Vector3<f64>) -> bool {
+        self.parts.iter().any(|p| {
+            let inv = p.pose.inverse();
+            let a = (inv * Point3::from(*eye)).coords;
+            let b = (inv * Point3::from(*point)).coords;
+            segment_hits_box(&a, &b, &p.half)
+        })
+    }
+
+    /// Blacks out in `mask` (covering `bounds` of the image) where the hand's boxes project.
+    pub fn mask_out(&self, cam: &Camera, bounds: Rect, mask: &mut Mat) -> Result<(), VisionError> {
+        for p in &self.parts {
+            let mut corners = Vector::<Point2f>::new();
+            for i in 0..8 {
+                let s = |bit: usize| if i & bit != 0 { 1.0 } else { -1.0 };
+                let local = Vector3::new(s(1) * p.half.x, s(2) * p.half.y, s(4) * p.half.z);
+                // A part (partly) behind the camera is not in front of anything it sees.
+                let Some(px) = cam.project(&(p.pose * Point3::from(local)).coords) else {
+                    corners.clear();
+                    break;
+                };
+                corners.push(Point2f::new(
+                    px.x as f32 - bounds.x as f32,
+                    px.y as f32 - bounds.y as f32,
+                ));
+            }
+            if corners.len() < 3 {
+                continue;
+            }
+            let mut hull = Vector::<Point2f>::new();
+            imgproc::convex_hull(&corners, &mut hull, false, true)?;
+            let poly: Vector<Point> = hull
+                .iter()
+                .map(|q| Point::new(q.x.round() as i32, q.y.round() as i32))
+                .collect();
+            imgproc::fill_convex_poly(mask, &poly, Scalar::all(0.0), imgproc::LINE_8, 0)?;
+        }
+        Ok(())
+    }
+}
+
+/// How much a body's outline is grown about its centre beyond the hull of its points (the
+/// annotated points lie inside the object, not on its silhouette), and by how many pixels more.
+const OUTLINE_SCALE: f32 = 1.5;
+const OUTLINE_MARGIN_PX: f32 = 8.0;
+
+/// A body's outline in one view: the grown convex hull of its points' pixels, and how far its
+/// centre is from the camera.
+#[derive(Debug, Clone, Copy)]
+struct Outline {
+    pts: [Point2f; MAX_OBJECT_POINTS],
+    n: usize,
+    depth: f64,
+}
+
+impl Outline {
+    const NONE: Outline = Outline {
+        pts: [Point2f { x: 0.0, y: 0.0 }; MAX_OBJECT_POINTS],
+        n: 0,
+        depth: f64::INFINITY,
+    };
+
+    /// Whether `p` is inside (the hull is counter-clockwise in image coordinates, y down).
+    fn contains(&self, p: Point2f) -> bool {
+        self.n >= 3
+            && (0..self.n).all(|k| {
+                let (a, b) = (self.pts[k], self.pts[(k + 1) % self.n]);
+                (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x) >= 0.0
+            })
+    }
+}
+
+/// What hides what on one frame, per view: the robot's hand, and every body placed on the last
+/// frame, in front of what lies behind its outline (the bread over the plate it sits on).
+pub struct Occlusion {
+    hand: Option<Occluder>,
+    outlines: Vec<[Outline; VIEWS]>,
+}
+
+impl Occlusion {
+    pub fn new(bodies: usize) -> Occlusion {
+        Occlusion {
+            hand: None,
+            outlines: vec![[Outline::NONE; VIEWS]; bodies],
+        }
+    }
+
+    pub fn set_hand(&mut self, hand: Option<Occluder>) {
+        self.hand = hand;
+    }
+
+    /// Body `body` has its points at `points` (base frame), or is not placed (empty).
+    pub fn set_body(&mut self, body: usize, cameras: &[&Camera; VIEWS], points: &[Vector3<f64>]) {
+        for (view, cam) in cameras.iter().enumerate() {
+            let o = &mut self.outlines[body][view];
+            *o = Outline::NONE;
+            let mut px = [Point2f::default(); MAX_OBJECT_POINTS];
+            let mut n = 0;
+            let mut centre = Vector3::zeros();
+            for p in points.iter().take(MAX_OBJECT_POINTS) {
+                if let Some(q) = cam.project(p) {
+                    px[n] = Point2f::new(q.x as f32, q.y as f32);
+                    n += 1;
+                    centre += p;
+                }
+            }
+            if n < 3 {
+                continue;
+            }
+            let hull = convex_hull(&mut px[..n], &mut o.pts);
+            let (cx, cy) = (
+                o.pts[..hull].iter().map(|p| p.x).sum::<f32>() / hull as f32,
+                o.pts[..hull].iter().map(|p| p.y).sum::<f32>() / hull as f32,
+            );
+            for p in &mut o.pts[..hull] {
+                let (dx, dy) = (p.x - cx, p.y - cy);
+                let d = dx.hypot(dy).max(1e-3);
+                let grow = (OUTLINE_SCALE - 1.0) * d + OUTLINE_MARGIN_PX;
+                *p = Point2f::new(p.x + grow * dx / d, p.y + grow * dy / d);
+            }
+            o.n = hull;
+            o.depth = cam.to_camera(&(centre / n as f64)).z;
+        }
+    }
+
+    /// Whether `point` (base frame) of `body` is hidden from `view` (camera `cam`): behind the
+    /// hand, or behind another body's outline.
+    pub fn hides(&self, view: usize, cam: &Camera, body: usize, point: &Vector3<f64>) -> bool {
+        if self.hand.is_some_and(|h| h.hides(&cam.centre(), point)) {
+            return true;
+        }
+        let depth = cam.to_camera(point).z;
+        let Some(px) = cam.project(point) else {
+            return true;
+        };
+        let px = Point2f::new(px.x as f32, px.y as f32);
+        self.outlines
+            .iter()
+            .enumerate()
+            .any(|(b, o)| b != body && o[view].depth < depth && o[view].contains(px))
+    }
+
+    /// Blacks out in `mask` (covering `bounds` of view `view`) what hides `body`: the hand's
+    /// boxes and the outlines of the bodies nearer the camera than `body`'s centre.
+    pub fn mask_out(
+        &self,
+        view: usize,
+        cam: &Camera,
+        body: usize,
+        bounds: Rect,
+        mask: &mut Mat,
+    ) -> Result<(), VisionError> {
+        if let Some(h) = &self.hand {
+            h.mask_out(cam, bounds, mask)?;
+        }
+        let own = self.outlines[body][view].depth;
+        for (b, o) in self.outlines.iter().enumerate() {
+            let o = &o[view];
+            if b == body || o.n < 3 || o.depth >= own {
+                continue;
+            }
+            let poly: Vector<Point> = o.pts[..o.n]
+                .iter()
+                .map(|p| Point::new(p.x.round() as i32 - bounds.x, p.y.round() as i32 - bounds.y))
+                .collect();
+            imgproc::fill_convex_poly(mask, &poly, Scalar::all(0.0), imgproc::LINE_8, 0)?;
+        }
+        Ok(())
+    }
+}
+
+/// The convex hull of `pts` into `out` (Andrew's monotone chain; counter-clockwise with y
+/// down, i.e. each edge has the inside on its left as `Outline::contains` reads it); returns
+/// its length. Allocation-free.
+fn convex_hull(pts: &mut [Point2f], out: &mut [Point2f; MAX_OBJECT_POINTS]) -> usize {
+    pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
+    let cross =
+        |o: Point2f, a: Point2f, b: Point2f| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
+    let mut chain = [Point2f::default(); 2 * MAX_OBJECT_POINTS];
+    let mut k = 0;
+    for &p in pts.iter() {
+        while k >= 2 && cross(chain[k - 2], chain[k - 1], p) <= 0.0 {
+            k -= 1;
+        }
+        chain[k] = p;
+        k += 1;
+    }
+    let lower = k + 1;
+    for &p in pts.iter().rev().skip(1) {
+        while k >= lower && cross(chain[k - 2], chain[k - 1], p) <= 0.0 {
+            k -= 1;
+        }
+        chain[k] = p;
+        k += 1;
+    }
+    let n = (k - 1).min(MAX_OBJECT_POINTS);
+    out[..n].copy_from_slice(&chain[..n]);
+    n
+}
+
+/// Whether the segment a-b meets the axis-aligned box of half extents `half` at the origin.
+fn segment_hits_box(a: &Vector3<f64>, b: &Vector3<f64>, half: &Vector3<f64>) -> bool {
+    let d = b - a;
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for k in 0..3 {
+        if d[k].abs() < 1e-12 {
+            if a[k].abs() > half[k] {
+                return false;
+            }
+            continue;
+        }
+        let (mut lo, mut hi) = ((-half[k] - a[k]) / d[k], (half[k] - a[k]) / d[k]);
+        if lo > hi {
+            std::mem::swap(&mut lo, &mut hi);
+        }
+        t0 = t0.max(lo);
+        t1 = t1.min(hi);
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::UnitQuaternion;
+
+    /// The hand pointing down with its TCP at (0.5, 0, 0.1).
+    fn hand() -> Occluder {
+        let tcp = Isometry3::from_parts(
+            Translation3::new(0.5, 0.0, 0.1),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
+        Occluder::franka_hand(&tcp, 0.04)
+    }
+
+    #[test]
+    fn a_point_under_the_housing_is_hidden_from_above_and_seen_from_the_side() {
+        let h = hand();
+        let under = Vector3::new(0.5, 0.0, 0.05);
+        assert!(h.hides(&Vector3::new(0.5, 0.0, 1.0), &under), "from above");
+        assert!(
+            !h.hides(&Vector3::new(0.5, -1.0, 0.05), &under),
+            "from the side, below the fingers"
+        );
+    }
+
+    #[test]
+    fn the_gap_between_open_fingers_is_seen_through() {
+        let h = hand();
+        // Between the fingertips (2 cm each side of the TCP), seen along the hand's x axis.
+        let between = Vector3::new(0.5, 0.0, 0.11);
+        assert!(!h.hides(&Vector3::new(1.5, 0.0, 0.11), &between));
+        // A finger is at y = ±0.028: the line of sight through it is blocked.
+        let behind_finger = Vector3::new(0.45, 0.028, 0.11);
+        assert!(h.hides(&Vector3::new(1.5, 0.028, 0.11), &behind_finger));
+    }
+
+    #[test]
+    fn a_body_hides_what_is_behind_its_outline_and_not_what_is_in_front() {
+        let k = nalgebra::Matrix3::new(580.0, 0.0, 320.0, 0.0, 580.0, 240.0, 0.0, 0.0, 1.0);
+        let cam = Camera::looking_at(
+            "a",
+            [640, 480],
+            k,
+            [0.0; 5],
+            Vector3::new(0.0, 0.0, 1.0),
+            Vector3::zeros(),
+            Vector3::y(),
+        );
+        let cams = [&cam, &cam];
+        let mut occ = Occlusion::new(2);
+        // Body 0: a 4 cm square at z = 0.3 (nearer the camera), body 1 at the table.
+        let square: Vec<_> = [(-0.02, -0.02), (0.02, -0.02), (0.02, 0.02), (-0.02, 0.02)]
+            .iter()
+            .map(|&(x, y)| Vector3::new(x, y, 0.3))
+            .collect();
+        occ.set_body(0, &cams, &square);
+        let under = Vector3::new(0.005, 0.0, 0.0);
+        assert!(
+            occ.hides(0, &cam, 1, &under),
+            "the table point under the square"
+        );
+        assert!(
+            !occ.hides(0, &cam, 0, &under),
+            "a body does not hide itself"
+        );
+        assert!(
+            !occ.hides(0, &cam, 1, &Vector3::new(0.2, 0.0, 0.0)),
+            "far to the side"
+        );
+        assert!(
+            !occ.hides(0, &cam, 1, &Vector3::new(0.0, 0.0, 0.5)),
+            "in front of the square"
+        );
+    }
+
+    #[test]
+    fn a_point_in_front_of_the_hand_is_not_hidden() {
+        let h = hand();
+        let eye = Vector3::new(1.5, 0.0, 0.2);
+        assert!(!h.hides(&eye, &Vector3::new(1.0, 0.0, 0.2)));
+        assert!(h.hides(&eye, &Vector3::new(0.2, 0.0, 0.17)));
+    }
+}
