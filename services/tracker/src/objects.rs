@@ -31,8 +31,16 @@ use crate::tracking::{Correspondence, PointTracker, TrackedPoint, VisionError, r
 /// of sight.
 const POSE_PRIOR_PX_PER_M: f64 = 100.0;
 
+/// The predicted pose of a body is kept over a fit when it explains at least this share of the
+/// pixels the fit explains.
+const PREDICTION_MARGIN: f64 = 0.8;
+
 /// A closed hand holds the bodies that have a point within this of its TCP.
 const GRASP_REACH_M: f64 = 0.06;
+
+/// An open hand pushes the bodies within this of its TCP (the fingers reach 5 cm beyond the
+/// TCP's line, and a push is made with the fingertips).
+const PUSH_REACH_M: f64 = 0.03;
 
 /// How strongly a carried body is held to where the hand takes it: the arm's state places the
 /// hand to a millimetre, so a millimetre off weighs as a pixel.
@@ -99,11 +107,15 @@ pub struct ObjectTracker {
     /// is (None: a corner); reused every frame.
     obs: Vec<Observation>,
     owner: Vec<Option<usize>>,
-    /// The robot's hand on this frame, and what it and the bodies hide.
+    /// The robot's hand on this frame (and its TCP on the last), and what it and the bodies
+    /// hide.
     hand: Option<Hand>,
+    last_tcp: Option<Isometry3<f64>>,
     occlusion: Occlusion,
-    /// A body the hand holds: its pose relative to the hand's TCP.
+    /// A body the hand holds: its pose relative to the hand's TCP; whether the hand held one
+    /// on the last frame.
     held: [Option<Isometry3<f64>>; MAX_OBJECT_POINTS],
+    was_grasped: bool,
     /// Frames since each body was last measured or carried, and since each of its views last
     /// had corners.
     since_known: [u32; MAX_OBJECT_POINTS],
@@ -164,8 +176,10 @@ impl ObjectTracker {
             obs: Vec::new(),
             owner: Vec::new(),
             hand: None,
+            last_tcp: None,
             occlusion: Occlusion::new(groups.len()),
             held: [None; MAX_OBJECT_POINTS],
+            was_grasped: false,
             since_known: [0; MAX_OBJECT_POINTS],
             since_corners: [[0; VIEWS]; MAX_OBJECT_POINTS],
             since_reacquire: 0,
@@ -215,6 +229,7 @@ impl ObjectTracker {
         self.last.visible_mask = 0;
         self.poses = [None; MAX_OBJECT_POINTS];
         self.held = [None; MAX_OBJECT_POINTS];
+        self.was_grasped = false;
     }
 
     pub fn is_started(&self) -> bool {
@@ -229,6 +244,7 @@ impl ObjectTracker {
         images: [&[u8]; VIEWS],
         hand: Option<&Hand>,
     ) -> Result<&ObjectReport, VisionError> {
+        self.last_tcp = self.hand.map(|h| h.tcp);
         self.hand = hand.copied();
         // What hides what on this frame: the hand now, the bodies where they were.
         self.occlusion.set_hand(hand.map(Hand::occluder));
@@ -346,33 +362,27 @@ impl ObjectTracker {
     fn enforce_rigidity(&mut self, mut mask: u32) -> Result<u32, VisionError> {
         self.lost_groups = 0;
         self.last.predicted_mask = 0;
+        self.attach_grasped();
         for g in 0..self.groups {
             let hand = self.hand.filter(|h| h.grasped);
-            let near = |pose: &Isometry3<f64>, tcp: &Isometry3<f64>| {
-                (0..self.count)
-                    .filter(|&i| self.group_of[i] == Some(g))
-                    .filter_map(|i| self.shape[i])
-                    .any(|p| {
-                        (pose * nalgebra::Point3::from(p))
-                            .coords
-                            .metric_distance(&tcp.translation.vector)
-                            < GRASP_REACH_M
-                    })
-            };
-            // The hand that closed on a body carries it: its pose relative to the hand is taken
-            // on the first frame the hand holds it near, and renewed while it is measured.
-            match hand {
-                Some(h) if self.held[g].is_none() => {
-                    self.held[g] = self.poses[g]
-                        .filter(|p| near(p, &h.tcp))
-                        .map(|p| h.tcp.inverse() * p);
-                }
-                None => self.held[g] = None,
-                _ => {}
-            }
             let carried = hand.zip(self.held[g]).map(|(h, rel)| h.tcp * rel);
-            // Where the body should be: carried with the hand, or where it was.
-            let predicted = carried.or(self.poses[g]);
+            // An open hand against a body pushes it along the table (a drawer shut): it moves
+            // as the hand does across the table, when the hand moves towards it (a hand cannot
+            // pull what it does not hold, nor push a body on the table into it).
+            let pushed = match (self.hand, self.last_tcp, self.poses[g]) {
+                (Some(h), Some(before), Some(pose))
+                    if !h.grasped && self.hand_distance(g, &pose, &before) < PUSH_REACH_M =>
+                {
+                    let mut step = h.tcp.translation.vector - before.translation.vector;
+                    step.z = 0.0;
+                    let mut towards = self.centre(g, &pose) - before.translation.vector;
+                    towards.z = 0.0;
+                    (step.dot(&towards) > 0.0).then(|| nalgebra::Translation3::from(step) * pose)
+                }
+                _ => None,
+            };
+            // Where the body should be: carried or pushed by the hand, or where it was.
+            let predicted = carried.or(pushed).or(self.poses[g]);
             let weight = if carried.is_some() {
                 CARRIED_PRIOR_PX_PER_M
             } else {
@@ -389,14 +399,21 @@ impl ObjectTracker {
                     self.held[g] = Some(h.tcp.inverse() * pose);
                 }
             }
-            self.since_known[g] = if measured.is_some() || carried.is_some() {
-                0
-            } else {
-                self.since_known[g].saturating_add(1)
+            // A body the open hand is over (just let go of, or about to take) is hidden by it
+            // and moved by nothing else: it rests for as long as the hand stays.
+            let under_hand = match (self.hand, self.poses[g]) {
+                (Some(h), Some(pose)) => self.hand_distance(g, &pose, &h.tcp) < GRASP_REACH_M,
+                _ => false,
             };
+            self.since_known[g] =
+                if measured.is_some() || carried.is_some() || pushed.is_some() || under_hand {
+                    0
+                } else {
+                    self.since_known[g].saturating_add(1)
+                };
             // Neither seen nor carried, a body rests where it was, for a while.
             let resting = self.poses[g].filter(|_| self.since_known[g] <= REST_FRAMES);
-            let Some(pose) = measured.map(|(p, _)| p).or(carried).or(resting) else {
+            let Some(pose) = measured.map(|(p, _)| p).or(carried).or(pushed).or(resting) else {
                 self.lost_groups |= 1 << g;
                 continue;
             };
@@ -485,6 +502,67 @@ impl ObjectTracker {
         Ok(mask)
     }
 
+    /// The hand that closes on a body carries it: on the frame the gripper reports a grasp,
+    /// the body nearest the TCP (within reach) is attached at its pose relative to the hand;
+    /// when the grasp ends, it is let go.
+    fn attach_grasped(&mut self) {
+        let grasped = self.hand.filter(|h| h.grasped);
+        match grasped {
+            None => self.held = [None; MAX_OBJECT_POINTS],
+            Some(h) if !self.was_grasped => {
+                let nearest = (0..self.groups)
+                    .filter_map(|g| self.poses[g].map(|p| (g, self.hand_distance(g, &p, &h.tcp))))
+                    .filter(|&(_, d)| d < GRASP_REACH_M)
+                    .min_by(|a, b| a.1.total_cmp(&b.1));
+                if let Some((g, _)) = nearest {
+                    self.held[g] = self.poses[g].map(|p| h.tcp.inverse() * p);
+                }
+            }
+            Some(_) => {}
+        }
+        self.was_grasped = grasped.is_some();
+    }
+
+    /// The centre of body `g`'s points at `pose`.
+    fn centre(&self, g: usize, pose: &Isometry3<f64>) -> Vector3<f64> {
+        let (mut sum, mut n) = (Vector3::zeros(), 0.0);
+        for i in (0..self.count).filter(|&i| self.group_of[i] == Some(g)) {
+            if let Some(p) = self.shape[i] {
+                sum += (pose * nalgebra::Point3::from(p)).coords;
+                n += 1.0;
+            }
+        }
+        sum / n
+    }
+
+    /// How far the hand's TCP at `tcp` is from the surface of body `g` at `pose`: from the
+    /// nearest of its points, or from inside their span (a TCP pushing the middle of a drawer's
+    /// front is farther from every corner than from the front).
+    fn hand_distance(&self, g: usize, pose: &Isometry3<f64>, tcp: &Isometry3<f64>) -> f64 {
+        let mut pts = [Vector3::zeros(); MAX_OBJECT_POINTS];
+        let mut n = 0;
+        for i in (0..self.count).filter(|&i| self.group_of[i] == Some(g)) {
+            if let Some(p) = self.shape[i] {
+                pts[n] = (pose * nalgebra::Point3::from(p)).coords;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            return f64::INFINITY;
+        }
+        let t = tcp.translation.vector;
+        let centre = pts[..n].iter().sum::<Vector3<f64>>() / n as f64;
+        let radius = pts[..n]
+            .iter()
+            .map(|p| p.metric_distance(&centre))
+            .fold(0.0, f64::max);
+        let nearest = pts[..n]
+            .iter()
+            .map(|p| p.metric_distance(&t))
+            .fold(f64::INFINITY, f64::min);
+        nearest.min((t.metric_distance(&centre) - radius).max(0.0))
+    }
+
     /// Body `g` measured on this frame: the pose (a triangulated rigid fit of the points that
     /// `mask` has, or the body's last pose, refined on the reprojection error of every pixel of
     /// its points and corners, then again on those it explains), and how many observations
@@ -531,11 +609,32 @@ impl ObjectTracker {
         };
         let prior = predicted.map(|pose| Prior { pose, weight });
         let (obs, owner) = (&mut self.obs, &mut self.owner);
-        let Some(pose) = refine_body_pose(&cams, obs, &init, prior.as_ref(), 10) else {
-            return Ok(None);
+        let limit = self.thresholds.max_reprojection_px;
+        let explained = |pose: &Isometry3<f64>| {
+            obs.iter()
+                .filter(|o| reprojection_px(&cams, o, pose) <= limit)
+                .count()
+        };
+        let fitted = refine_body_pose(&cams, obs, &init, prior.as_ref(), 10);
+        // Two hypotheses: the body moved to where every pixel pulls it, or it is where it
+        // should be (still, carried, pushed). Bodies stay put unless something moves them, and
+        // an occluder that drags some corners along (the bread lowered onto the plate) pulls a
+        // fit off: the prediction wins unless the fit explains clearly more pixels.
+        let fitted_count = fitted.map_or(0, |p| explained(&p));
+        let predicted_count = predicted.map_or(0, |p| explained(&p));
+        let pose = match (fitted, predicted) {
+            (Some(f), Some(p)) => {
+                if predicted_count as f64 >= PREDICTION_MARGIN * fitted_count as f64 {
+                    p
+                } else {
+                    f
+                }
+            }
+            (Some(f), None) => f,
+            (None, Some(p)) if predicted_count >= 4 => p,
+            _ => return Ok(None),
         };
         // Keep the pixels the pose explains, and fit on those alone.
-        let limit = self.thresholds.max_reprojection_px;
         let mut k = 0;
         for j in 0..obs.len() {
             if reprojection_px(&cams, &obs[j], &pose) <= limit {

@@ -36,7 +36,7 @@ impl Hand {
 }
 
 /// Margin around every part, metres.
-const MARGIN_M: f64 = 0.01;
+const MARGIN_M: f64 = 0.005;
 
 /// An oriented box: its frame in the base frame and its half extents.
 #[derive(Debug, Clone, Copy, PartialEq)]

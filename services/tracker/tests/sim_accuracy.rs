@@ -88,9 +88,19 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
     v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
-/// Runs the scripted episode of `task` at `fps`, tracking; returns 3D errors (m) of the points
-/// reported visible, and the share of point-frames reported visible.
-fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
+/// What a tracked episode gave: the 3D errors (m) of the points reported seen, and of those
+/// reported known (seen, or predicted: carried by the hand, resting), per point-frame; how many
+/// point-frames there were, and how many frames were Lost.
+struct Episode {
+    seen: Vec<f64>,
+    known: Vec<f64>,
+    point_frames: usize,
+    lost_frames: usize,
+    frames: usize,
+}
+
+/// Runs the scripted episode of `task` at `fps`, tracking with the arm's hand state.
+fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
     let rig = CameraRig::stereo();
     let cams = rig.calibration().cameras;
     let reference = reference(task, 1000);
@@ -112,7 +122,13 @@ fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
     let steps = (1000.0 / fps) as u32;
     let frames = (player.duration_s() * fps) as usize;
     let n = task.object_points().len();
-    let (mut errors, mut visible) = (Vec::new(), 0usize);
+    let mut e = Episode {
+        seen: Vec::new(),
+        known: Vec::new(),
+        point_frames: frames * n,
+        lost_frames: 0,
+        frames,
+    };
     for k in 0..frames {
         world.render(0, &mut a).unwrap();
         world.render(1, &mut b).unwrap();
@@ -123,35 +139,62 @@ fn episode_errors(task: Task, seed: u64, fps: f64) -> (Vec<f64>, f64) {
                 "{task:?}: correspondence places the points on the first frame"
             );
         }
+        if r.status == TrackingStatus::Lost {
+            e.lost_frames += 1;
+        }
         let truth = world.object_points();
         for i in 0..n {
+            let err = (Vector3::from(r.points_m[i]) - Vector3::from(truth[i])).norm();
             if r.visible_mask & (1 << i) != 0 {
-                visible += 1;
-                errors.push((Vector3::from(r.points_m[i]) - Vector3::from(truth[i])).norm());
+                e.seen.push(err);
+            }
+            if (r.visible_mask | r.predicted_mask) & (1 << i) != 0 {
+                e.known.push(err);
             }
         }
         let (pose, close) = player.at(k as f64 / fps);
         world.command(pose, close);
         world.step(steps);
     }
-    (errors, visible as f64 / (frames * n) as f64)
+    e
 }
 
+/// The issue's goal: over the episode, every point the tracker reports (seen or predicted) is
+/// within 5 mm at the median and 15 mm at the 95th percentile of the truth; and it reports
+/// nearly all of them (at least 90 % of point-frames known, under 10 % of frames Lost), so the
+/// figures cannot be met by reporting little.
 fn check_accuracy(task: Task) {
-    let (mut e, share) = episode_errors(task, 7, 15.0);
-    let (median, p95) = (percentile(&mut e, 0.5), percentile(&mut e, 0.95));
+    let seed = std::env::var("SEED").map_or(7, |s| s.parse().unwrap());
+    let mut e = run_episode(task, seed, 15.0);
+    let known_share = e.known.len() as f64 / e.point_frames as f64;
+    let seen_share = e.seen.len() as f64 / e.point_frames as f64;
+    let (median, p95) = (
+        percentile(&mut e.known, 0.5),
+        percentile(&mut e.known, 0.95),
+    );
+    let (seen_median, seen_p95) = (percentile(&mut e.seen, 0.5), percentile(&mut e.seen, 0.95));
     eprintln!(
-        "{task:?}: {} point-frames visible ({:.0} %), median {:.2} mm, p95 {:.2} mm, max {:.2} mm",
-        e.len(),
-        100.0 * share,
+        "{task:?}: {} frames, {} Lost; known {:.0} % of point-frames: median {:.2} mm, p95 {:.2} mm, max {:.2} mm; seen {:.0} %: median {:.2} mm, p95 {:.2} mm",
+        e.frames,
+        e.lost_frames,
+        100.0 * known_share,
         median * 1e3,
         p95 * 1e3,
-        e.last().unwrap() * 1e3
+        e.known.last().unwrap() * 1e3,
+        100.0 * seen_share,
+        seen_median * 1e3,
+        seen_p95 * 1e3,
     );
     assert!(
-        share > 0.6,
-        "{task:?}: only {:.0} % of point-frames visible",
-        100.0 * share
+        known_share >= 0.9,
+        "{task:?}: only {:.0} % of point-frames known",
+        100.0 * known_share
+    );
+    assert!(
+        (e.lost_frames as f64) < 0.1 * e.frames as f64,
+        "{task:?}: {} of {} frames Lost",
+        e.lost_frames,
+        e.frames
     );
     assert!(
         median <= 0.005,
@@ -162,19 +205,16 @@ fn check_accuracy(task: Task) {
 }
 
 #[test]
-#[ignore = "issue 5 in progress: accurate where visible (median 1.2-3.9 mm, p95 3.6-5.0 mm) but only 11-28 % of point-frames visible: lost bodies are not re-acquired yet"]
 fn close_drawer_points_within_5_mm_median_15_mm_p95() {
     check_accuracy(Task::CloseDrawer);
 }
 
 #[test]
-#[ignore = "issue 5 in progress: accurate where visible (median 1.2-3.9 mm, p95 3.6-5.0 mm) but only 11-28 % of point-frames visible: lost bodies are not re-acquired yet"]
 fn bread_on_plate_points_within_5_mm_median_15_mm_p95() {
     check_accuracy(Task::BreadOnPlate);
 }
 
 #[test]
-#[ignore = "issue 5 in progress: accurate where visible (median 1.2-3.9 mm, p95 3.6-5.0 mm) but only 11-28 % of point-frames visible: lost bodies are not re-acquired yet"]
 fn bottle_upright_points_within_5_mm_median_15_mm_p95() {
     check_accuracy(Task::BottleUpright);
 }
