@@ -36,11 +36,13 @@ pub fn reprojection_px(cameras: &[&Camera], obs: &Observation, pose: &Isometry3<
 
 /// A pull towards a pose the body is expected near (its last one), for the directions the
 /// pixels leave free: one view alone hardly tells how far along its line of sight a small
-/// body is. `weight` is the pixels of residual that a metre (or a radian) of departure counts as.
+/// body is. The weights are the pixels of residual that a metre of displacement and a radian
+/// of rotation count as.
 #[derive(Debug, Clone, Copy)]
 pub struct Prior {
     pub pose: Isometry3<f64>,
-    pub weight: f64,
+    pub translation_weight: f64,
+    pub rotation_weight: f64,
 }
 
 /// Refines `initial` on `observations` (`iterations` Gauss-Newton steps, stopping early once a
@@ -86,13 +88,15 @@ pub fn refine_body_pose(
         if let Some(p) = prior {
             // The departure from the prior as a left perturbation: pose = exp(d) prior.
             let d = pose * p.pose.inverse();
-            let w2 = p.weight * p.weight;
+            let (wr, wt) = (p.rotation_weight.powi(2), p.translation_weight.powi(2));
             let mut r = Vector6::zeros();
             r.fixed_rows_mut::<3>(0)
-                .copy_from(&d.rotation.scaled_axis());
-            r.fixed_rows_mut::<3>(3).copy_from(&d.translation.vector);
-            h += Matrix6::identity() * w2;
-            g += r * w2;
+                .copy_from(&(d.rotation.scaled_axis() * wr));
+            r.fixed_rows_mut::<3>(3)
+                .copy_from(&(d.translation.vector * wt));
+            let diag = Vector6::new(wr, wr, wr, wt, wt, wt);
+            h += Matrix6::from_diagonal(&diag);
+            g += r;
         }
         let step = h.cholesky()?.solve(&(-g));
         let (w, v) = (

@@ -216,6 +216,16 @@ impl BodyCorners {
         })
     }
 
+    /// Body `body`'s points for this episode (its model frame is the episode's first frame).
+    pub fn set_shape(&mut self, body: usize, points: Vec<Vector3<f64>>) {
+        if let Some(shape) = self.shapes.get_mut(body) {
+            *shape = Shape {
+                plane: plane_of(&points),
+                points,
+            };
+        }
+    }
+
     pub fn enabled(&self) -> bool {
         self.params.corners > 0
     }

@@ -35,6 +35,14 @@ const POSE_PRIOR_PX_PER_M: f64 = 100.0;
 /// pixels the fit explains.
 const PREDICTION_MARGIN: f64 = 0.8;
 
+/// A body on the table that the hand does not hold may be pushed along, but it seldom turns:
+/// a degree of turn weighs as 5 pixels.
+const TURN_PRIOR_PX_PER_RAD: f64 = 300.0;
+
+/// A body whose first frame is within this share of its reference size is the annotated
+/// instance, not another one.
+const SAME_SIZE: f64 = 0.03;
+
 /// A closed hand holds the bodies that have a point within this of its TCP.
 const GRASP_REACH_M: f64 = 0.06;
 
@@ -94,10 +102,14 @@ pub struct ObjectTracker {
     last: ObjectReport,
     /// Each point's position in the reference pair (None: it did not triangulate there).
     shape: [Option<Vector3<f64>>; MAX_OBJECT_POINTS],
+    /// The same from the annotated reference pair; `shape` is refitted from it on each
+    /// episode's first frame (another instance of the object has another size).
+    reference_shape: [Option<Vector3<f64>>; MAX_OBJECT_POINTS],
     /// Point index -> its group; points of no group are not fitted.
     group_of: [Option<usize>; MAX_OBJECT_POINTS],
     groups: usize,
-    /// Bit g: body g could not be fitted on the last frame.
+    /// Bit g: body g was neither measured nor carried on the last frame, and not under the
+    /// hand: correspondence looks for it again.
     lost_groups: u32,
     /// Each body's last measured pose (reference pair -> now).
     poses: [Option<Isometry3<f64>>; MAX_OBJECT_POINTS],
@@ -160,6 +172,7 @@ impl ObjectTracker {
         }
         ObjectTracker {
             shape,
+            reference_shape: shape,
             group_of,
             groups: groups.len(),
             lost_groups: 0,
@@ -319,9 +332,69 @@ impl ObjectTracker {
             self.corners.start(view, &self.gray[view])?;
         }
         self.poses = [None; MAX_OBJECT_POINTS];
+        self.fit_shapes(&placed);
         self.last.pixels = placed;
         self.started = true;
         Ok(())
+    }
+
+    /// Each body's shape for this episode, from its points placed on the first frame: where
+    /// three or more triangulate and agree with the reference shape up to a similarity (this
+    /// instance may be larger or smaller), those triangulated places, and the reference shape
+    /// through the similarity for the rest; the body starts at the identity pose. A body that
+    /// does not agree keeps the reference shape and starts unplaced.
+    fn fit_shapes(&mut self, placed: &[[TrackedPoint; MAX_OBJECT_POINTS]; VIEWS]) {
+        self.shape = self.reference_shape;
+        let cams = [&self.cameras[0], &self.cameras[1]];
+        for g in 0..self.groups {
+            let (mut from, mut to, mut idx) = (Vec::new(), Vec::new(), Vec::new());
+            for i in (0..self.count).filter(|&i| self.group_of[i] == Some(g)) {
+                let (a, b) = (placed[0][i], placed[1][i]);
+                let Some(r) = self.reference_shape[i] else {
+                    continue;
+                };
+                if !(a.visible && b.visible) {
+                    continue;
+                }
+                let px = [
+                    Vector2::new(f64::from(a.x), f64::from(a.y)),
+                    Vector2::new(f64::from(b.x), f64::from(b.y)),
+                ];
+                if let Ok(t) = triangulate(&cams, &px, &self.settings) {
+                    if t.max_reprojection_px() <= self.thresholds.max_reprojection_px {
+                        from.push(r);
+                        to.push(t.point);
+                        idx.push(i);
+                    }
+                }
+            }
+            let Some((sim, agree)) =
+                robust_similarity(&from, &to, self.thresholds.rigid_tolerance_m)
+            else {
+                continue;
+            };
+            if (sim.scale - 1.0).abs() < SAME_SIZE {
+                // The annotated instance: its reference shape is the better one (annotated by
+                // hand, not triangulated from one first frame).
+                continue;
+            }
+            for i in (0..self.count).filter(|&i| self.group_of[i] == Some(g)) {
+                if let Some(r) = self.reference_shape[i] {
+                    self.shape[i] = Some(sim.scale * (sim.rotation * r) + sim.translation);
+                }
+            }
+            for (k, &i) in idx.iter().enumerate() {
+                if agree[k] {
+                    self.shape[i] = Some(to[k]);
+                }
+            }
+            self.poses[g] = Some(Isometry3::identity());
+            let body: Vec<_> = (0..self.count)
+                .filter(|&i| self.group_of[i] == Some(g))
+                .filter_map(|i| self.shape[i])
+                .collect();
+            self.corners.set_shape(g, body);
+        }
     }
 
     /// Correspondence again for the points of lost bodies: they are moved to where the
@@ -383,12 +456,12 @@ impl ObjectTracker {
             };
             // Where the body should be: carried or pushed by the hand, or where it was.
             let predicted = carried.or(pushed).or(self.poses[g]);
-            let weight = if carried.is_some() {
-                CARRIED_PRIOR_PX_PER_M
+            let weights = if carried.is_some() {
+                (CARRIED_PRIOR_PX_PER_M, CARRIED_PRIOR_PX_PER_M)
             } else {
-                POSE_PRIOR_PX_PER_M
+                (POSE_PRIOR_PX_PER_M, TURN_PRIOR_PX_PER_RAD)
             };
-            let measured = self.measure(g, mask, predicted, weight)?;
+            let measured = self.measure(g, mask, predicted, weights)?;
             for i in 0..self.count {
                 if self.group_of[i] == Some(g) && self.shape[i].is_some() {
                     mask &= !(1 << i);
@@ -413,6 +486,10 @@ impl ObjectTracker {
                 };
             // Neither seen nor carried, a body rests where it was, for a while.
             let resting = self.poses[g].filter(|_| self.since_known[g] <= REST_FRAMES);
+            // Unseen and out of the hand's way: worth looking for again by correspondence.
+            if measured.is_none() && carried.is_none() && !under_hand {
+                self.lost_groups |= 1 << g;
+            }
             let Some(pose) = measured.map(|(p, _)| p).or(carried).or(pushed).or(resting) else {
                 self.lost_groups |= 1 << g;
                 continue;
@@ -572,7 +649,7 @@ impl ObjectTracker {
         g: usize,
         mask: u32,
         predicted: Option<Isometry3<f64>>,
-        weight: f64,
+        (translation_weight, rotation_weight): (f64, f64),
     ) -> Result<Option<(Isometry3<f64>, usize)>, VisionError> {
         let mut members = [0usize; MAX_OBJECT_POINTS];
         let mut n = 0;
@@ -607,7 +684,11 @@ impl ObjectTracker {
         let Some(init) = initial else {
             return Ok(None);
         };
-        let prior = predicted.map(|pose| Prior { pose, weight });
+        let prior = predicted.map(|pose| Prior {
+            pose,
+            translation_weight,
+            rotation_weight,
+        });
         let (obs, owner) = (&mut self.obs, &mut self.owner);
         let limit = self.thresholds.max_reprojection_px;
         let explained = |pose: &Isometry3<f64>| {
@@ -745,4 +826,51 @@ impl ObjectTracker {
         };
         Ok(())
     }
+}
+
+/// The similarity (rotation, translation, scale) that most of `from -> to` agree with within
+/// `tolerance` (every triple proposes one), refitted on those; with the agreeing ones marked.
+/// None unless three agree. Runs once per episode (it allocates).
+fn robust_similarity(
+    from: &[Vector3<f64>],
+    to: &[Vector3<f64>],
+    tolerance: f64,
+) -> Option<(pp_geometry::rigid::Similarity, Vec<bool>)> {
+    use pp_geometry::rigid::umeyama;
+    let n = from.len();
+    let apply = |s: &pp_geometry::rigid::Similarity, p: &Vector3<f64>| {
+        s.scale * (s.rotation * p) + s.translation
+    };
+    let agreeing = |s: &pp_geometry::rigid::Similarity| -> Vec<bool> {
+        (0..n)
+            .map(|k| apply(s, &from[k]).metric_distance(&to[k]) <= tolerance)
+            .collect()
+    };
+    let mut best: Option<(usize, pp_geometry::rigid::Similarity)> = None;
+    for a in 0..n {
+        for b in a + 1..n {
+            for c in b + 1..n {
+                let Ok(s) = umeyama(&[from[a], from[b], from[c]], &[to[a], to[b], to[c]], true)
+                else {
+                    continue;
+                };
+                let votes = agreeing(&s).iter().filter(|&&x| x).count();
+                if best.as_ref().is_none_or(|(v, _)| votes > *v) {
+                    best = Some((votes, s));
+                }
+            }
+        }
+    }
+    let (votes, s) = best?;
+    if votes < 3 {
+        return None;
+    }
+    let keep = agreeing(&s);
+    let (f, t): (Vec<_>, Vec<_>) = (0..n)
+        .filter(|&k| keep[k])
+        .map(|k| (from[k], to[k]))
+        .unzip();
+    let refit = umeyama(&f, &t, true).ok()?;
+    let keep = agreeing(&refit);
+    Some((refit, keep))
 }

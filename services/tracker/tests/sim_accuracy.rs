@@ -1,9 +1,11 @@
 //! Object points on simulator episodes with ground truth: the tracker's triangulated points
-//! against the simulator's object-point sites, per task; correspondence initialisation from a
-//! training reference onto held-out positions and novel instances.
+//! against the simulator's object-point sites, per task, with the robot's hand state as the
+//! service has it; correspondence initialisation from a training reference onto held-out
+//! positions and novel instances.
 //!
-//! The accuracy and initialisation goals are not met yet (issue 5 is open): those tests are
-//! ignored, run them with `--run-ignored only` to see how far off they are.
+//! The accuracy goal is met on the seed-7 episode of every task; the ignored tests are the
+//! parts not met yet (the drawer of seed 3; initialisation on held-out positions and on novel
+//! instances), run them with `--run-ignored only` to see how far off they are.
 
 use nalgebra::Vector3;
 use opencv::core::Mat;
@@ -163,8 +165,7 @@ fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
 /// within 5 mm at the median and 15 mm at the 95th percentile of the truth; and it reports
 /// nearly all of them (at least 90 % of point-frames known, under 10 % of frames Lost), so the
 /// figures cannot be met by reporting little.
-fn check_accuracy(task: Task) {
-    let seed = std::env::var("SEED").map_or(7, |s| s.parse().unwrap());
+fn check_accuracy(task: Task, seed: u64) {
     let mut e = run_episode(task, seed, 15.0);
     let known_share = e.known.len() as f64 / e.point_frames as f64;
     let seen_share = e.seen.len() as f64 / e.point_frames as f64;
@@ -174,7 +175,7 @@ fn check_accuracy(task: Task) {
     );
     let (seen_median, seen_p95) = (percentile(&mut e.seen, 0.5), percentile(&mut e.seen, 0.95));
     eprintln!(
-        "{task:?}: {} frames, {} Lost; known {:.0} % of point-frames: median {:.2} mm, p95 {:.2} mm, max {:.2} mm; seen {:.0} %: median {:.2} mm, p95 {:.2} mm",
+        "{task:?} seed {seed}: {} frames, {} Lost; known {:.0} % of point-frames: median {:.2} mm, p95 {:.2} mm, max {:.2} mm; seen {:.0} %: median {:.2} mm, p95 {:.2} mm",
         e.frames,
         e.lost_frames,
         100.0 * known_share,
@@ -206,71 +207,96 @@ fn check_accuracy(task: Task) {
 
 #[test]
 fn close_drawer_points_within_5_mm_median_15_mm_p95() {
-    check_accuracy(Task::CloseDrawer);
+    check_accuracy(Task::CloseDrawer, 7);
 }
 
 #[test]
 fn bread_on_plate_points_within_5_mm_median_15_mm_p95() {
-    check_accuracy(Task::BreadOnPlate);
+    check_accuracy(Task::BreadOnPlate, 7);
 }
 
 #[test]
 fn bottle_upright_points_within_5_mm_median_15_mm_p95() {
-    check_accuracy(Task::BottleUpright);
+    check_accuracy(Task::BottleUpright, 7);
 }
 
-/// Initialisation from the training reference onto a held-out placement and onto the novel
-/// instances: every point placed within 4 px (held out) / 8 px (novel) of its true pixel in
-/// both views, and the first triangulation within 1 cm.
+/// The same on two more episodes of each task. Seed 11 meets the goal on all three; seed 3
+/// does on the bread and the bottle, not on the drawer: pushed shut while the hand covers
+/// most of its front in one view and the other view sees the front edge-on, its pose drifts
+/// to 32 mm (p95; median 4.0 mm).
 #[test]
-#[ignore = "issue 5 in progress: a held-out drawer point is not placed in one view yet"]
-fn correspondence_initialises_on_held_out_positions_and_novel_instances() {
-    let rig = CameraRig::stereo();
-    let cams = rig.calibration().cameras;
-    for task in Task::ALL {
-        let reference = reference(task, 1000);
-        for (instance, split, tol_px) in [
-            (Instance::Train, Split::HeldOut, 4.0),
-            (Instance::Novel, Split::Train, 8.0),
-            (Instance::Novel, Split::HeldOut, 8.0),
-        ] {
-            let mut t = tracker(task, &cams, &reference);
-            let spec = SceneSpec {
-                instance,
-                ..SceneSpec::new(task)
-            };
-            let mut world = World::new(spec, rig.clone()).unwrap();
-            world.reset(21, split);
-            let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
-            world.render(0, &mut a).unwrap();
-            world.render(1, &mut b).unwrap();
-            let r = *t.process([&a, &b], Some(&hand(&world))).unwrap();
-            let what = format!("{task:?} {instance:?} {split:?}");
-            assert!(t.is_started(), "{what}: not initialised");
-            let truth = world.object_points();
-            let mut worst = 0.0f64;
-            for (view, cam) in cams.iter().enumerate() {
-                for (i, p) in truth.iter().enumerate() {
-                    let px = cam.project(&Vector3::from(*p)).unwrap();
-                    let got = r.pixels[view][i];
-                    assert!(got.visible, "{what}: point {i} not placed in view {view}");
-                    worst = worst.max((f64::from(got.x) - px.x).hypot(f64::from(got.y) - px.y));
-                }
-            }
-            eprintln!(
-                "{what}: worst transfer {worst:.2} px, status {:?}",
-                TrackingStatus::try_from(r.status as u32)
-            );
-            assert!(
-                worst <= tol_px,
-                "{what}: a point lands {worst:.2} px from its place"
-            );
+#[ignore = "issue 5: the drawer of seed 3 reaches p95 32 mm (the push seen edge-on in one view)"]
+fn every_task_within_5_mm_median_15_mm_p95_on_seeds_3_and_11() {
+    for seed in [3, 11] {
+        for task in Task::ALL {
+            check_accuracy(task, seed);
         }
     }
 }
 
-/// Objects that leave the view are reported Lost, never hidden: tracking starts on a simulator
-/// frame, then the views go blank (a covered lens, a cable pulled with the last image dropped).
+/// Initialisation from the training reference: every point of the first frame placed (in its
+/// own pixels, or by its body's pose where correspondence missed it in one view) within
+/// `tol_px` of its true pixel in both views.
+fn check_initialisation(task: Task, instance: Instance, split: Split, tol_px: f64) {
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    let reference = reference(task, 1000);
+    let mut t = tracker(task, &cams, &reference);
+    let spec = SceneSpec {
+        instance,
+        ..SceneSpec::new(task)
+    };
+    let mut world = World::new(spec, rig.clone()).unwrap();
+    world.reset(21, split);
+    let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+    world.render(0, &mut a).unwrap();
+    world.render(1, &mut b).unwrap();
+    let r = *t.process([&a, &b], Some(&hand(&world))).unwrap();
+    let what = format!("{task:?} {instance:?} {split:?}");
+    assert!(t.is_started(), "{what}: not initialised");
+    let truth = world.object_points();
+    let mut worst = 0.0f64;
+    for (view, cam) in cams.iter().enumerate() {
+        for (i, p) in truth.iter().enumerate() {
+            assert!(
+                r.visible_mask & (1 << i) != 0,
+                "{what}: point {i} not placed"
+            );
+            let px = cam.project(&Vector3::from(*p)).unwrap();
+            let got = r.pixels[view][i];
+            worst = worst.max((f64::from(got.x) - px.x).hypot(f64::from(got.y) - px.y));
+        }
+    }
+    eprintln!(
+        "{what}: worst transfer {worst:.2} px, status {:?}",
+        r.status
+    );
+    assert!(
+        worst <= tol_px,
+        "{what}: a point lands {worst:.2} px from its place"
+    );
+}
+
+/// Held-out positions of the training instances, within 4 px.
+#[test]
+#[ignore = "issue 5: on held-out positions SIFT places the drawer within 6.2 px (not 4) and the bread 50 px off in one view (the still table around it outvotes it)"]
+fn correspondence_initialises_on_held_out_positions() {
+    for task in Task::ALL {
+        check_initialisation(task, Instance::Train, Split::HeldOut, 4.0);
+    }
+}
+
+/// The novel instances (another size, shape, colour and pattern), within 8 px.
+#[test]
+#[ignore = "issue 5: blocked on learned features: SIFT does not match another colour and pattern (the novel drawer lands 67-121 px off); the reference uses DIFT"]
+fn correspondence_initialises_on_novel_instances() {
+    for task in Task::ALL {
+        for split in [Split::Train, Split::HeldOut] {
+            check_initialisation(task, Instance::Novel, split, 8.0);
+        }
+    }
+}
+
 #[test]
 fn a_lost_object_is_reported_lost() {
     let task = Task::BreadOnPlate;
