@@ -1,8 +1,9 @@
 //! The tracker benchmark: object-tracking time per stereo frame on simulator frames (the *bread on
 //! plate* task, 10 object points, the scripted episode at 15 Hz), LK path after initialisation:
-//! grey conversion, LK with forward-backward and appearance checks in both views,
-//! triangulation, rigid fits (re-acquisition, the costly correspondence step, is off here: it
-//! belongs off the per-frame path). The peer in the same run: OpenCV's bare pyramidal LK on the same
+//! grey conversion, LK with forward-backward and appearance checks in both views for the points
+//! and for up to 48 surface corners per body and view, occlusion by the robot's hand,
+//! triangulation, each body's pose fitted to all of it (re-acquisition, the costly
+//! correspondence step, is off here: it belongs off the per-frame path). The peer in the same run: OpenCV's bare pyramidal LK on the same
 //! frames and points (no checks, no triangulation), which bounds what any LK tracker costs.
 //!
 //!   cargo bench -p pp_tracker --bench tracker [-- --frames 120]
@@ -17,9 +18,11 @@ use pp_sim::scene::SceneSpec;
 use pp_sim::script::{Outcome, PlanPlayer, Variation, plan};
 use pp_sim::tasks::{Split, Task};
 use pp_sim::world::{World, home_pose};
+use pp_tracker::body::BodyParams;
 use pp_tracker::correspond::{CorrespondenceParams, FeatureCorrespondence};
 use pp_tracker::lk::{LkParams, LkTracker};
 use pp_tracker::objects::{ObjectTracker, Thresholds};
+use pp_tracker::occluder::Hand;
 use pp_tracker::tracking::rgb_to_gray;
 
 const W: usize = 640;
@@ -60,12 +63,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Render the episode first: the timing loop then measures tracking only. The reference is
     // the first frame with its true object points (what an annotation of it would hold).
     let mut views: Vec<[Vec<u8>; 2]> = Vec::with_capacity(frames);
+    let mut hands = Vec::with_capacity(frames);
     let first_points = world.object_points();
     for k in 0..frames {
         let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
         world.render(0, &mut a)?;
         world.render(1, &mut b)?;
         views.push([a, b]);
+        hands.push(Hand {
+            tcp: world.ee_pose(),
+            width_m: world.gripper_width(),
+            grasped: world.grasped(),
+        });
         let (pose, close) = player.at(k as f64 / 15.0);
         world.command(pose, close);
         world.step(66);
@@ -102,12 +111,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ],
         [&reference[0].1, &reference[1].1],
         &task.rigid_groups(),
-    );
-    tracker.process([&views[0][0], &views[0][1]], None)?;
+    )
+    .with_corners(
+        LkParams::default(),
+        BodyParams {
+            corners: std::env::var("CORNERS").map_or(48, |c| c.parse().unwrap()),
+            ..BodyParams::default()
+        },
+    )?;
+    tracker.process([&views[0][0], &views[0][1]], Some(&hands[0]))?;
     let mut ours = Vec::with_capacity(frames);
-    for f in &views[1..] {
+    for (f, hand) in views[1..].iter().zip(&hands[1..]) {
         let t = Instant::now();
-        tracker.process([&f[0], &f[1]], None)?;
+        tracker.process([&f[0], &f[1]], Some(hand))?;
         ours.push(t.elapsed().as_secs_f64() * 1e3);
     }
 
@@ -167,7 +183,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("{:<36} {:>8} {:>8}", "per stereo frame (ms)", "p50", "p99");
     println!(
         "{:<36} {:>8.2} {:>8.2}",
-        "pp-tracker objects (LK+FB+NCC+rigid)", o50, o99
+        "pp-tracker objects (LK+corners+pose)", o50, o99
     );
     println!(
         "{:<36} {:>8.2} {:>8.2}",

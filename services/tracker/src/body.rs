@@ -83,6 +83,10 @@ const HULL_MARGIN_PX: f32 = 4.0;
 /// away as soon as either moves.
 const PROBATION_FRAMES: u32 = 3;
 
+/// LK window of the corners, pixels: a corner is a well-textured spot by construction and
+/// needs less support than an annotated point that may sit on a plain surface.
+const CORNER_WINDOW_PX: i32 = 15;
+
 /// Side of a corner's appearance patch, pixels.
 const PATCH: i32 = 11;
 
@@ -231,7 +235,7 @@ impl BodyCorners {
     }
 
     fn pyramid(&self, gray: &Mat, into: &mut Vector<Mat>) -> Result<(), VisionError> {
-        let w = self.lk.window_px;
+        let w = CORNER_WINDOW_PX;
         video::build_optical_flow_pyramid(
             gray,
             into,
@@ -283,7 +287,7 @@ impl BodyCorners {
     }
 
     fn flow(&mut self, view: usize) -> Result<(), VisionError> {
-        let w = Size::new(self.lk.window_px, self.lk.window_px);
+        let w = Size::new(CORNER_WINDOW_PX, CORNER_WINDOW_PX);
         self.forward.clear();
         self.backward.clear();
         for p in self.from.iter() {

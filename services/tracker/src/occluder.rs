@@ -42,6 +42,8 @@ const MARGIN_M: f64 = 0.005;
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Part {
     pose: Isometry3<f64>,
+    /// Base frame -> the box's frame (kept: the test runs for every corner of every frame).
+    inverse: Isometry3<f64>,
     half: Vector3<f64>,
 }
 
@@ -55,9 +57,13 @@ impl Occluder {
     /// The Franka Hand with its TCP at `tcp` (base frame, the hand's z axis pointing out of the
     /// fingertips) and its fingers `width_m` apart.
     pub fn franka_hand(tcp: &Isometry3<f64>, width_m: f64) -> Occluder {
-        let part = |x: f64, y: f64, z: f64, hx: f64, hy: f64, hz: f64| Part {
-            pose: tcp * Isometry3::from_parts(Translation3::new(x, y, z), Default::default()),
-            half: Vector3::new(hx, hy, hz) + Vector3::repeat(MARGIN_M),
+        let part = |x: f64, y: f64, z: f64, hx: f64, hy: f64, hz: f64| {
+            let pose = tcp * Isometry3::from_parts(Translation3::new(x, y, z), Default::default());
+            Part {
+                pose,
+                inverse: pose.inverse(),
+                half: Vector3::new(hx, hy, hz) + Vector3::repeat(MARGIN_M),
+            }
         };
         let finger_y = 0.5 * width_m.clamp(0.0, 0.08) + 0.008;
         Occluder {
@@ -77,9 +83,8 @@ impl Occluder {
     /// hidden from a camera at `eye`. Slab test per box.
     pub fn hides(&self, eye: &Vector3<f64>, point: &Vector3<f64>) -> bool {
         self.parts.iter().any(|p| {
-            let inv = p.pose.inverse();
-            let a = (inv * Point3::from(*eye)).coords;
-            let b = (inv * Point3::from(*point)).coords;
+            let a = (p.inverse * Point3::from(*eye)).coords;
+            let b = (p.inverse * Point3::from(*point)).coords;
             segment_hits_box(&a, &b, &p.half)
         })
     }

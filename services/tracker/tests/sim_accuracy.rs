@@ -166,6 +166,12 @@ fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
 /// nearly all of them (at least 90 % of point-frames known, under 10 % of frames Lost), so the
 /// figures cannot be met by reporting little.
 fn check_accuracy(task: Task, seed: u64) {
+    let failures = accuracy(task, seed);
+    assert!(failures.is_empty(), "{}", failures.join("; "));
+}
+
+/// The goal's checks on one episode: what fails, empty when it is met.
+fn accuracy(task: Task, seed: u64) -> Vec<String> {
     let mut e = run_episode(task, seed, 15.0);
     let known_share = e.known.len() as f64 / e.point_frames as f64;
     let seen_share = e.seen.len() as f64 / e.point_frames as f64;
@@ -186,23 +192,27 @@ fn check_accuracy(task: Task, seed: u64) {
         seen_median * 1e3,
         seen_p95 * 1e3,
     );
-    assert!(
-        known_share >= 0.9,
-        "{task:?}: only {:.0} % of point-frames known",
-        100.0 * known_share
-    );
-    assert!(
-        (e.lost_frames as f64) < 0.1 * e.frames as f64,
-        "{task:?}: {} of {} frames Lost",
-        e.lost_frames,
-        e.frames
-    );
-    assert!(
-        median <= 0.005,
-        "{task:?}: median 3D error {:.2} mm",
-        median * 1e3
-    );
-    assert!(p95 <= 0.015, "{task:?}: p95 3D error {:.2} mm", p95 * 1e3);
+    let mut failures = Vec::new();
+    let what = format!("{task:?} seed {seed}");
+    if known_share < 0.9 {
+        failures.push(format!(
+            "{what}: only {:.0} % of point-frames known",
+            100.0 * known_share
+        ));
+    }
+    if e.lost_frames as f64 >= 0.1 * e.frames as f64 {
+        failures.push(format!(
+            "{what}: {} of {} frames Lost",
+            e.lost_frames, e.frames
+        ));
+    }
+    if median > 0.005 {
+        failures.push(format!("{what}: median 3D error {:.2} mm", median * 1e3));
+    }
+    if p95 > 0.015 {
+        failures.push(format!("{what}: p95 3D error {:.2} mm", p95 * 1e3));
+    }
+    failures
 }
 
 #[test]
@@ -220,18 +230,17 @@ fn bottle_upright_points_within_5_mm_median_15_mm_p95() {
     check_accuracy(Task::BottleUpright, 7);
 }
 
-/// The same on two more episodes of each task. Seed 11 meets the goal on all three; seed 3
-/// does on the bread and the bottle, not on the drawer: pushed shut while the hand covers
-/// most of its front in one view and the other view sees the front edge-on, its pose drifts
-/// to 32 mm (p95; median 4.0 mm).
+/// The same on two more episodes of each task (all run, then the failures are listed).
 #[test]
-#[ignore = "issue 5: the drawer of seed 3 reaches p95 32 mm (the push seen edge-on in one view)"]
+#[ignore = "issue 5: the bottle of seed 3 reaches p95 18 mm"]
 fn every_task_within_5_mm_median_15_mm_p95_on_seeds_3_and_11() {
+    let mut failures = Vec::new();
     for seed in [3, 11] {
         for task in Task::ALL {
-            check_accuracy(task, seed);
+            failures.extend(accuracy(task, seed));
         }
     }
+    assert!(failures.is_empty(), "{}", failures.join("; "));
 }
 
 /// Initialisation from the training reference: every point of the first frame placed (in its
