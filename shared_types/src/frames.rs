@@ -186,7 +186,7 @@ pub enum TrackingStatus {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::KeypointFrame.v1")]
+#[type_name("pointpolicy::KeypointFrame.v2")]
 pub struct KeypointFrame {
     pub cycle_id: u64,
     pub frame_seq: u64,
@@ -206,6 +206,9 @@ pub struct KeypointFrame {
     pub tracking: u32,
     /// 1 when the gripper is closed.
     pub gripper_closed: u32,
+    /// The camera's [`view_flags`] of the frame the points come from (a dropped or frozen view
+    /// means the points are not of now: the watchdog holds).
+    pub view_flags: [u32; VIEWS],
 }
 
 // SAFETY: repr(C), integers and floats only, no padding (layout.rs).
@@ -213,7 +216,7 @@ unsafe impl PlainData for KeypointFrame {}
 
 impl Frame for KeypointFrame {
     const TOPIC: Topic = Topic::Keypoints;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 #[repr(C)]

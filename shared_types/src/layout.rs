@@ -117,6 +117,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
             object_visible_mask,
             tracking,
             gripper_closed,
+            view_flags,
         }),
         layout_of!(ActionFrame {
             cycle_id,
@@ -168,7 +169,7 @@ const _: () = {
     assert!(size_of::<StereoFrame>() == size_of::<StereoHeader>() + 2 * 640 * 480 * 3);
     assert!(align_of::<StereoFrame>() == 8);
     assert!(size_of::<RobotState>() == 272 && align_of::<RobotState>() == 8);
-    assert!(size_of::<KeypointFrame>() == 760 && align_of::<KeypointFrame>() == 8);
+    assert!(size_of::<KeypointFrame>() == 768 && align_of::<KeypointFrame>() == 8);
     assert!(size_of::<ActionFrame>() == 2368 && align_of::<ActionFrame>() == 8);
     assert!(size_of::<TargetCommand>() == 136 && align_of::<TargetCommand>() == 8);
     assert!(size_of::<SafetyVerdict>() == 40 && align_of::<SafetyVerdict>() == 8);

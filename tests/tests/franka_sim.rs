@@ -258,6 +258,7 @@ impl Rig {
                     object_visible_mask: 0,
                     tracking: TrackingStatus::Ok as u32,
                     gripper_closed: 0,
+                    view_flags: [0; 2],
                 };
                 true
             })

@@ -44,6 +44,7 @@ pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut Keypoi
     out.object_visible_mask = 0;
     out.tracking = TrackingStatus::Ok as u32;
     out.gripper_closed = closed as u32;
+    out.view_flags = frame.header.view_flags;
     out.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
 }
 
@@ -55,4 +56,28 @@ pub fn fill_objects(report: &objects::ObjectReport, out: &mut KeypointFrame) {
     out.object_visible_mask = report.visible_mask;
     out.tracking = report.status as u32;
     out.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::view_flags;
+
+    #[test]
+    fn the_keypoints_carry_the_frames_view_flags_and_stamps() {
+        // SAFETY: StereoFrame is plain data (integers and bytes): all zeros is a valid value.
+        let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+        frame.header.cycle_id = 7;
+        frame.header.view_flags = [view_flags::FROZEN, view_flags::DROPPED];
+        frame.header.stamps.t_capture_ns = [100, 120];
+        // SAFETY: as above, for RobotState and KeypointFrame.
+        let mut robot: RobotState = unsafe { std::mem::zeroed() };
+        robot.ee_pose = shared_types::Pose::IDENTITY;
+        let mut out: KeypointFrame = unsafe { std::mem::zeroed() };
+        build_keypoints(&frame, &robot, &mut out);
+        assert_eq!(out.view_flags, [view_flags::FROZEN, view_flags::DROPPED]);
+        assert_eq!(out.cycle_id, 7);
+        assert_eq!(out.stamps.t_capture_ns, [100, 120]);
+        assert!(out.stamps.t_tracked_ns > 0);
+    }
 }

@@ -3,7 +3,7 @@
 
 use shared_types::{
     Heartbeat, KeypointFrame, NO_CYCLE, SafetyState, ServiceId, ServiceState, TargetCommand,
-    TrackingStatus, VerdictReason,
+    TrackingStatus, VerdictReason, view_flags,
 };
 
 #[derive(Debug, Clone)]
@@ -58,6 +58,8 @@ pub struct Judge {
     pending: [Option<Pending>; CYCLES_IN_FLIGHT],
     last_capture_ns: u64,
     tracking_lost: bool,
+    /// The newest frame had a dropped or frozen view: its points are not of now.
+    stale_view: bool,
     consecutive_misses: u32,
     healthy_cycles: u32,
     last_cycle: u64,
@@ -73,6 +75,7 @@ impl Judge {
             pending: [None; CYCLES_IN_FLIGHT],
             last_capture_ns: 0,
             tracking_lost: false,
+            stale_view: false,
             consecutive_misses: 0,
             healthy_cycles: 0,
             last_cycle: NO_CYCLE,
@@ -107,6 +110,8 @@ impl Judge {
         let captured = kp.stamps.t_capture_latest_ns();
         self.last_capture_ns = self.last_capture_ns.max(captured);
         self.tracking_lost = kp.tracking == TrackingStatus::Lost as u32;
+        let stale = view_flags::DROPPED | view_flags::FROZEN;
+        self.stale_view = kp.view_flags.iter().any(|f| f & stale != 0);
         if kp.cycle_id == NO_CYCLE {
             return;
         }
@@ -233,6 +238,16 @@ impl Judge {
                 Some(ServiceId::Camera),
             );
         }
+        if self.stale_view {
+            // A camera that repeats an image or delivers none: the stream is alive but what the
+            // policy would act on is old.
+            self.healthy_cycles = 0;
+            return v(
+                SafetyState::Hold,
+                VerdictReason::StaleCamera,
+                Some(ServiceId::Camera),
+            );
+        }
         if self.tracking_lost {
             self.healthy_cycles = 0;
             return v(
@@ -308,6 +323,7 @@ mod tests {
             object_visible_mask: 0,
             tracking: TrackingStatus::Ok as u32,
             gripper_closed: 0,
+            view_flags: [0; 2],
         }
     }
 
@@ -393,6 +409,40 @@ mod tests {
             (j.verdict().state, j.verdict().reason),
             (SafetyState::Stop, VerdictReason::BridgeFault)
         );
+    }
+
+    #[test]
+    fn a_dropped_or_frozen_view_holds_until_healthy_cycles_return() {
+        for flag in [view_flags::DROPPED, view_flags::FROZEN] {
+            let mut j = judge();
+            let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+            assert_eq!(j.verdict().state, SafetyState::Run);
+            let mut stale = kp(3, t);
+            stale.view_flags[1] = flag;
+            j.on_keypoints(&stale);
+            j.on_command(&cmd(3), t + 10 * MS);
+            j.evaluate(t + 20 * MS);
+            assert_eq!(j.verdict().state, SafetyState::Hold, "flag {flag}");
+            assert_eq!(j.verdict().reason, VerdictReason::StaleCamera);
+            assert_eq!(j.verdict().source, Some(ServiceId::Camera));
+            // One good frame is not enough: the camera must deliver for a few cycles.
+            let t = run_healthy(&mut j, 4, t + 50 * MS, 1);
+            assert_eq!(j.verdict().state, SafetyState::Hold);
+            run_healthy(&mut j, 5, t, 3);
+            assert_eq!(j.verdict().state, SafetyState::Run);
+        }
+    }
+
+    #[test]
+    fn a_late_view_does_not_hold() {
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let mut late = kp(3, t);
+        late.view_flags[0] = view_flags::LATE;
+        j.on_keypoints(&late);
+        j.on_command(&cmd(3), t + 10 * MS);
+        j.evaluate(t + 20 * MS);
+        assert_eq!(j.verdict().state, SafetyState::Run);
     }
 
     #[test]
