@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# The main job: set-up (idempotent), a release build, then every service of the runtime on the
-# MuJoCo simulator (deploy/config/sim.toml, lockstep) for 20 s (or the seconds given), ending
-# with the launcher's report and the simulator's episode summary.
+# The main job: set-up (idempotent), a release build, the task's annotated reference, then every
+# service of the runtime on the MuJoCo simulator (deploy/config/sim.toml, lockstep, the tracker
+# following the bread and the plate) for 20 s (or the seconds given), ending with the launcher's
+# report and the simulator's episode summary.
 #
 #   scripts/run.sh [SECONDS]
 set -euo pipefail
@@ -10,6 +11,9 @@ bash scripts/setup.sh
 source scripts/env.sh
 cargo build --release --workspace --bins
 mkdir -p target/report
+# The task's annotated reference (both views at the episode's start, the object points on
+# them) and the cameras' calibration, as a user would make them once for a cell.
+./target/release/pp-sim demos --task bread-on-plate --count 0 --seed 1 --out target/sim/reference
 ./target/release/pointpolicy run \
   --config deploy/config/sim.toml \
   --duration "${1:-20}" \

@@ -28,6 +28,36 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
         "calibration_path".into(),
         calibration.to_string_lossy().into_owned().into(),
     );
+    // The annotated reference the main job makes before it runs (scripts/run.sh).
+    let reference = t.dir.join("reference");
+    let seed = table["sim"]["seed"].as_integer().unwrap().to_string();
+    let made = Command::new(bin("pp-sim"))
+        .args([
+            "demos",
+            "--task",
+            "bread-on-plate",
+            "--count",
+            "0",
+            "--seed",
+            &seed,
+            "--out",
+        ])
+        .arg(&reference)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let tracker = table["tracker"].as_table_mut().unwrap();
+    for (key, file) in [
+        ("calibration", "calibration.json"),
+        ("annotation", "bread_on_plate/reference/annotation.json"),
+    ] {
+        let path = reference.join(file).to_string_lossy().into_owned();
+        tracker.insert(key.into(), path.into());
+    }
     let config = t.write_config(&toml::to_string(&table).unwrap());
     let report = t.dir.join("report.json");
     let out = Command::new(bin("pointpolicy"))

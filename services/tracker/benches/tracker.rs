@@ -112,15 +112,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         [&reference[0].1, &reference[1].1],
         &task.rigid_groups(),
     )
-    .with_corners(
-        LkParams::default(),
-        BodyParams {
-            corners: std::env::var("CORNERS").map_or(48, |c| c.parse().unwrap()),
-            ..BodyParams::default()
-        },
-    )?;
+    .with_corners(LkParams::default(), BodyParams::default())?;
     tracker.process([&views[0][0], &views[0][1]], Some(&hands[0]))?;
     let mut ours = Vec::with_capacity(frames);
+    // As the service runs it (`[tracker] opencv_threads = 1`).
+    opencv::core::set_num_threads(1)?;
     for (f, hand) in views[1..].iter().zip(&hands[1..]) {
         let t = Instant::now();
         tracker.process([&f[0], &f[1]], Some(hand))?;

@@ -157,12 +157,17 @@ pub struct BodyCorners {
     prev: [Vector<Mat>; VIEWS],
     next: Vector<Mat>,
     from: Vector<Point2f>,
+    lk_buffers: LkBuffers,
+    score: Mat,
+}
+
+/// What LK writes, kept between frames.
+struct LkBuffers {
     forward: Vector<Point2f>,
     backward: Vector<Point2f>,
     status_f: Vector<u8>,
     status_b: Vector<u8>,
     err: Vector<f32>,
-    score: Mat,
     criteria: TermCriteria,
 }
 
@@ -206,17 +211,19 @@ impl BodyCorners {
             prev: [Vector::new(), Vector::new()],
             next: Vector::new(),
             from: Vector::new(),
-            forward: Vector::new(),
-            backward: Vector::new(),
-            status_f: Vector::new(),
-            status_b: Vector::new(),
-            err: Vector::new(),
+            lk_buffers: LkBuffers {
+                forward: Vector::new(),
+                backward: Vector::new(),
+                status_f: Vector::new(),
+                status_b: Vector::new(),
+                err: Vector::new(),
+                criteria: TermCriteria::new(
+                    TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+                    30,
+                    0.01,
+                )?,
+            },
             score: Mat::default(),
-            criteria: TermCriteria::new(
-                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
-                30,
-                0.01,
-            )?,
         })
     }
 
@@ -265,59 +272,93 @@ impl BodyCorners {
 
     /// Moves the corners of `view` from its last frame to `gray`; drops those that fail the
     /// forward-backward or the appearance check.
-    pub fn track(&mut self, view: usize, gray: &Mat) -> Result<(), VisionError> {
+    ///
+    /// `shared`: the (last frame's, this frame's) pyramids, when the points' tracker has built
+    /// them already (building a pyramid with derivatives is the costly part of LK).
+    pub fn track(
+        &mut self,
+        view: usize,
+        gray: &Mat,
+        shared: Option<(&Vector<Mat>, &Vector<Mat>)>,
+    ) -> Result<(), VisionError> {
         if !self.enabled() {
             return Ok(());
         }
-        let mut next = std::mem::take(&mut self.next);
-        self.pyramid(gray, &mut next)?;
-        self.next = next;
         self.from.clear();
         for pair in &self.views {
             for c in &pair[view].corners {
                 self.from.push(c.px);
             }
         }
-        if !self.from.is_empty() {
-            self.flow(view)?;
-            self.keep_tracked(view, gray)?;
+        match shared {
+            Some((prev, next)) if !prev.is_empty() && !next.is_empty() => {
+                if !self.from.is_empty() {
+                    Self::flow(&mut self.lk_buffers, prev, next, &self.from, &self.lk)?;
+                    self.keep_tracked(view, gray)?;
+                }
+            }
+            _ => {
+                let mut next = std::mem::take(&mut self.next);
+                self.pyramid(gray, &mut next)?;
+                self.next = next;
+                if !self.from.is_empty() {
+                    let prev = std::mem::take(&mut self.prev[view]);
+                    let r = Self::flow(
+                        &mut self.lk_buffers,
+                        &prev,
+                        &self.next,
+                        &self.from,
+                        &self.lk,
+                    );
+                    self.prev[view] = prev;
+                    r?;
+                    self.keep_tracked(view, gray)?;
+                }
+                std::mem::swap(&mut self.prev[view], &mut self.next);
+            }
         }
-        std::mem::swap(&mut self.prev[view], &mut self.next);
         Ok(())
     }
 
-    fn flow(&mut self, view: usize) -> Result<(), VisionError> {
+    /// Forward and backward LK of `from` between two pyramids, into `b`.
+    fn flow(
+        b: &mut LkBuffers,
+        prev: &Vector<Mat>,
+        next: &Vector<Mat>,
+        from: &Vector<Point2f>,
+        lk: &LkParams,
+    ) -> Result<(), VisionError> {
         let w = Size::new(CORNER_WINDOW_PX, CORNER_WINDOW_PX);
-        self.forward.clear();
-        self.backward.clear();
-        for p in self.from.iter() {
-            self.forward.push(p);
-            self.backward.push(p);
+        b.forward.clear();
+        b.backward.clear();
+        for p in from.iter() {
+            b.forward.push(p);
+            b.backward.push(p);
         }
         let flags = video::OPTFLOW_USE_INITIAL_FLOW;
         video::calc_optical_flow_pyr_lk(
-            &self.prev[view],
-            &self.next,
-            &self.from,
-            &mut self.forward,
-            &mut self.status_f,
-            &mut self.err,
+            prev,
+            next,
+            from,
+            &mut b.forward,
+            &mut b.status_f,
+            &mut b.err,
             w,
-            self.lk.levels,
-            self.criteria,
+            lk.levels,
+            b.criteria,
             flags,
             1e-4,
         )?;
         video::calc_optical_flow_pyr_lk(
-            &self.next,
-            &self.prev[view],
-            &self.forward,
-            &mut self.backward,
-            &mut self.status_b,
-            &mut self.err,
+            next,
+            prev,
+            &b.forward,
+            &mut b.backward,
+            &mut b.status_b,
+            &mut b.err,
             w,
-            self.lk.levels,
-            self.criteria,
+            lk.levels,
+            b.criteria,
             flags,
             1e-4,
         )?;
@@ -331,12 +372,9 @@ impl BodyCorners {
             let vc = &mut pair[view];
             let mut kept = 0;
             for j in 0..vc.corners.len() {
-                let (p, f, b) = (
-                    self.from.get(k)?,
-                    self.forward.get(k)?,
-                    self.backward.get(k)?,
-                );
-                let flow_ok = self.status_f.get(k)? == 1 && self.status_b.get(k)? == 1;
+                let lb = &self.lk_buffers;
+                let (p, f, b) = (self.from.get(k)?, lb.forward.get(k)?, lb.backward.get(k)?);
+                let flow_ok = lb.status_f.get(k)? == 1 && lb.status_b.get(k)? == 1;
                 k += 1;
                 let fb = (p.x - b.x).hypot(p.y - b.y);
                 let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;

@@ -51,6 +51,11 @@ pub struct TrackerConfig {
     pub correspondence: CorrespondenceParams,
     #[serde(default)]
     pub body: BodyParams,
+    /// OpenCV's worker threads for this service. 1: a frame every 67-167 ms leaves a pool's
+    /// threads parked, and waking them costs more than they save on 640x480 (p99 16.6 ms
+    /// against 5.5 ms single-threaded in the bench with the service's pauses).
+    #[serde(default = "default_opencv_threads")]
+    pub opencv_threads: u32,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -63,6 +68,9 @@ fn default_rigid_tolerance() -> f64 {
 }
 fn default_reacquire_every() -> u32 {
     5
+}
+fn default_opencv_threads() -> u32 {
+    1
 }
 
 impl Validate for TrackerConfig {
@@ -97,6 +105,7 @@ impl Validate for TrackerConfig {
         check_range("lk.levels", self.lk.levels, 0, 6)?;
         check_range("lk.search_px", self.lk.search_px, 0, 64)?;
         check_range("body.corners", self.body.corners, 0, 512)?;
+        check_range("opencv_threads", self.opencv_threads, 1, 256)?;
         check_range("body.renew_below", self.body.renew_below, 0.0, 1.0)?;
         check_range("body.max_miss_px", self.body.max_miss_px, 0.1, 50.0)?;
         self.realtime.validate_nested()

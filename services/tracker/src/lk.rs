@@ -379,6 +379,11 @@ impl PointTracker for LkTracker {
         }
     }
 
+    fn pyramids(&self) -> Option<(&Vector<Mat>, &Vector<Mat>)> {
+        // After `track` the two are swapped: `prev` holds the frame just tracked.
+        self.started.then_some((&self.next, &self.prev))
+    }
+
     fn name(&self) -> &'static str {
         "lk"
     }

@@ -17,6 +17,8 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<TrackerConfig>(ServiceId::Tracker)?;
+    opencv::core::set_num_threads(cfg.opencv_threads as i32)
+        .map_err(|e| RuntimeError::Service(format!("opencv threads: {e}")))?;
     let mut objects = if cfg.object_points > 0 {
         Some(setup::object_tracker(&ctx.config, &cfg)?)
     } else {

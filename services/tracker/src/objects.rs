@@ -284,7 +284,8 @@ impl ObjectTracker {
             for view in 0..VIEWS {
                 let tracked = self.trackers[view].track(&self.gray[view])?;
                 self.last.pixels[view][..self.count].copy_from_slice(&tracked[..self.count]);
-                self.corners.track(view, &self.gray[view])?;
+                let shared = self.trackers[view].pyramids();
+                self.corners.track(view, &self.gray[view], shared)?;
                 for i in 0..self.count {
                     let body = self.group_of[i].unwrap_or(usize::MAX);
                     let p = Vector3::from(self.last.points_m[i]);

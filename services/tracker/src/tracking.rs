@@ -40,6 +40,12 @@ pub trait PointTracker: Send {
     /// appearance model may renew it from the current frame (never on its own say: an occluder
     /// that creeps over a point would otherwise become the point).
     fn confirm(&mut self, _index: usize) {}
+    /// The OpenCV LK pyramids of the frame before the last tracked one and of that one, when
+    /// this tracker builds them: others tracking on the same frames use them instead of
+    /// building their own.
+    fn pyramids(&self) -> Option<(&opencv::core::Vector<Mat>, &opencv::core::Vector<Mat>)> {
+        None
+    }
     fn name(&self) -> &'static str;
 }
 
