@@ -8,6 +8,7 @@
 //! max_reprojection_px = 2.5
 //! rigid_tolerance_m = 0.006
 //! reacquire_every = 5
+//! point_tracker = "lk"                        # or "onnx": [tracker.onnx] model, visible_above, threads
 //! [tracker.lk]                                # window_px, levels, fb_max_px, min_ncc, refresh_ncc, search_px
 //! [tracker.correspondence]                    # features = "sift" | "orb", ratio, radius_px, ...
 //! [tracker.body]                              # corners (0: none), renew_below, max_miss_px
@@ -23,6 +24,15 @@ use serde::Deserialize;
 use crate::body::BodyParams;
 use crate::correspond::CorrespondenceParams;
 use crate::lk::LkParams;
+use crate::onnx_tracker::OnnxTrackerParams;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PointTrackerKind {
+    #[default]
+    Lk,
+    Onnx,
+}
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -45,6 +55,12 @@ pub struct TrackerConfig {
     pub rigid_tolerance_m: f64,
     #[serde(default = "default_reacquire_every")]
     pub reacquire_every: u32,
+    /// Which tracker follows the points in each view: OpenCV's LK, or an ONNX model with
+    /// CoTracker3 online's signature (`[tracker.onnx]`).
+    #[serde(default)]
+    pub point_tracker: PointTrackerKind,
+    #[serde(default)]
+    pub onnx: Option<OnnxTrackerParams>,
     #[serde(default)]
     pub lk: LkParams,
     #[serde(default)]
@@ -95,6 +111,12 @@ impl Validate for TrackerConfig {
                 ));
             }
         }
+        if self.point_tracker == PointTrackerKind::Onnx && self.onnx.is_none() {
+            return Err(FieldError::new(
+                "onnx.model",
+                "expected the model file for point_tracker = \"onnx\"",
+            ));
+        }
         if let Some(m) = self.min_visible {
             check_range("min_visible", m, 1, self.object_points.max(1))?;
         }
@@ -115,5 +137,38 @@ impl Validate for TrackerConfig {
 impl ServiceSection for TrackerConfig {
     fn realtime(&self) -> &RealtimeConfig {
         &self.realtime
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use pp_runtime::config::ConfigFile;
+
+    use super::*;
+
+    fn section(text: &str) -> Result<TrackerConfig, String> {
+        let f = ConfigFile::parse(Path::new("t.toml"), text).map_err(|e| e.to_string())?;
+        f.section::<TrackerConfig>("tracker")
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_onnx_point_tracker_needs_its_model() {
+        let e = section("[tracker]\npoint_tracker = \"onnx\"\n").unwrap_err();
+        assert!(
+            e.contains("t.toml") && e.contains("tracker.onnx.model"),
+            "{e}"
+        );
+        let c =
+            section("[tracker]\npoint_tracker = \"onnx\"\n[tracker.onnx]\nmodel = \"m.onnx\"\n")
+                .unwrap();
+        assert_eq!(c.point_tracker, PointTrackerKind::Onnx);
+        assert_eq!(c.onnx.unwrap().visible_above, 0.5);
+        assert_eq!(
+            section("[tracker]\n").unwrap().point_tracker,
+            PointTrackerKind::Lk
+        );
     }
 }

@@ -13,6 +13,7 @@ pub mod history;
 pub mod lk;
 pub mod objects;
 pub mod occluder;
+pub mod onnx_tracker;
 pub mod setup;
 pub mod tracking;
 

@@ -9,10 +9,13 @@ use pp_geometry::calibration::Calibration;
 use pp_runtime::config::ConfigError;
 
 use crate::annotation::Annotation;
+use crate::config::PointTrackerKind;
 use crate::config::TrackerConfig;
 use crate::correspond::FeatureCorrespondence;
 use crate::lk::LkTracker;
 use crate::objects::{ObjectTracker, Thresholds};
+use crate::onnx_tracker::OnnxTracker;
+use crate::tracking::PointTracker;
 
 fn error(config: &Path, key: &str, message: impl Into<String>) -> ConfigError {
     ConfigError {
@@ -77,7 +80,20 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
     }
     let correspondence = FeatureCorrespondence::new(cfg.correspondence, &references)
         .map_err(|e| error(config, "correspondence", e.to_string()))?;
-    let lk = |()| LkTracker::new(cfg.lk).map_err(|e| error(config, "lk", e.to_string()));
+    let point_tracker = |()| -> Result<Box<dyn PointTracker>, ConfigError> {
+        Ok(match cfg.point_tracker {
+            PointTrackerKind::Lk => {
+                Box::new(LkTracker::new(cfg.lk).map_err(|e| error(config, "lk", e.to_string()))?)
+            }
+            PointTrackerKind::Onnx => {
+                let params = cfg.onnx.as_ref().expect("validated");
+                Box::new(
+                    OnnxTracker::new(params)
+                        .map_err(|e| error(config, "onnx.model", e.to_string()))?,
+                )
+            }
+        })
+    };
     let thresholds = Thresholds {
         max_reprojection_px: cfg.max_reprojection_px,
         min_visible: cfg.min_visible.map_or(n.div_ceil(2), |m| m as usize),
@@ -92,7 +108,7 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         n,
         thresholds,
         Box::new(correspondence),
-        [Box::new(lk(())?), Box::new(lk(())?)],
+        [point_tracker(())?, point_tracker(())?],
         [&references[0].1, &references[1].1],
         &annotation.groups,
     )
