@@ -10,7 +10,8 @@
 //! reacquire_every = 5
 //! point_tracker = "lk"                        # or "onnx": [tracker.onnx] model, visible_above, threads
 //! [tracker.lk]                                # window_px, levels, fb_max_px, min_ncc, refresh_ncc, search_px
-//! [tracker.correspondence]                    # features = "sift" | "orb", ratio, radius_px, ...
+//! [tracker.correspondence]                    # features = "sift" | "orb" | "onnx", ratio, radius_px, ...
+//! [tracker.onnx_features]                     # model, min_similarity, ratio, threads (features = "onnx")
 //! [tracker.body]                              # corners (0: none), renew_below, max_miss_px
 //! ```
 
@@ -23,7 +24,9 @@ use serde::Deserialize;
 
 use crate::body::BodyParams;
 use crate::correspond::CorrespondenceParams;
+use crate::correspond::Features;
 use crate::lk::LkParams;
+use crate::onnx_features::OnnxFeatureParams;
 use crate::onnx_tracker::OnnxTrackerParams;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
@@ -61,6 +64,9 @@ pub struct TrackerConfig {
     pub point_tracker: PointTrackerKind,
     #[serde(default)]
     pub onnx: Option<OnnxTrackerParams>,
+    /// The learned features of `[tracker.correspondence] features = "onnx"`.
+    #[serde(default)]
+    pub onnx_features: Option<OnnxFeatureParams>,
     #[serde(default)]
     pub lk: LkParams,
     #[serde(default)]
@@ -117,6 +123,12 @@ impl Validate for TrackerConfig {
                 "expected the model file for point_tracker = \"onnx\"",
             ));
         }
+        if self.correspondence.features == Features::Onnx && self.onnx_features.is_none() {
+            return Err(FieldError::new(
+                "onnx_features.model",
+                "expected the model file for correspondence.features = \"onnx\"",
+            ));
+        }
         if let Some(m) = self.min_visible {
             check_range("min_visible", m, 1, self.object_points.max(1))?;
         }
@@ -170,5 +182,16 @@ mod tests {
             section("[tracker]\n").unwrap().point_tracker,
             PointTrackerKind::Lk
         );
+    }
+
+    #[test]
+    fn learned_features_need_their_model() {
+        let e = section("[tracker]\n[tracker.correspondence]\nfeatures = \"onnx\"\n").unwrap_err();
+        assert!(e.contains("tracker.onnx_features.model"), "{e}");
+        let c = section(
+            "[tracker]\n[tracker.correspondence]\nfeatures = \"onnx\"\n[tracker.onnx_features]\nmodel = \"dift.onnx\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.onnx_features.unwrap().ratio, 0.8);
     }
 }

@@ -16,6 +16,8 @@ use crate::tracking::{Correspondence, VisionError};
 pub enum Features {
     Sift,
     Orb,
+    /// Learned dense features (`[tracker.onnx_features]`, [`crate::onnx_features`]).
+    Onnx,
 }
 
 /// Settings (`[tracker.correspondence]`).
@@ -90,6 +92,11 @@ impl FeatureCorrespondence {
                 opencv::core::NORM_L2,
             ),
             Features::Orb => (ORB::create_def()?.into(), opencv::core::NORM_HAMMING),
+            Features::Onnx => {
+                return Err(VisionError::Onnx(
+                    "learned features are the onnx_features backend, not OpenCV's".into(),
+                ));
+            }
         };
         let mut c = FeatureCorrespondence {
             params,
@@ -197,6 +204,7 @@ impl Correspondence for FeatureCorrespondence {
         match self.params.features {
             Features::Sift => "sift",
             Features::Orb => "orb",
+            Features::Onnx => "onnx",
         }
     }
 }

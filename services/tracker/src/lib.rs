@@ -13,6 +13,8 @@ pub mod history;
 pub mod lk;
 pub mod objects;
 pub mod occluder;
+mod onnx;
+pub mod onnx_features;
 pub mod onnx_tracker;
 pub mod setup;
 pub mod tracking;

@@ -17,13 +17,13 @@
 //! The frames come as the tracker's grey images and are given to the model as three equal
 //! channels. Buffers are allocated once, at the first frame; ONNX Runtime allocates its outputs.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use opencv::core::Mat;
 use opencv::prelude::*;
-use ort::session::Session;
 use ort::value::TensorRef;
 
+use crate::onnx::{Model, onnx_error};
 use crate::tracking::{PointTracker, TrackedPoint, VisionError};
 
 /// The window of CoTracker3 online.
@@ -50,9 +50,7 @@ fn default_threads() -> usize {
 }
 
 pub struct OnnxTracker {
-    session: Session,
-    _environment: ort::environment::Environment,
-    path: PathBuf,
+    model: Model,
     visible_above: f32,
     /// The window, oldest frame first: `WINDOW` planes of width x height grey values (f32).
     frames: Vec<f32>,
@@ -66,48 +64,18 @@ pub struct OnnxTracker {
     started: bool,
 }
 
-fn onnx_error(path: &Path, what: impl std::fmt::Display) -> VisionError {
-    VisionError::Onnx(format!("{}: {what}", path.display()))
-}
-
 impl OnnxTracker {
     /// Loads the model; a file that is not a model with this signature is an error naming it.
     pub fn new(params: &OnnxTrackerParams) -> Result<OnnxTracker, VisionError> {
-        let path = params.model.clone();
-        if !path.is_file() {
-            return Err(onnx_error(&path, "no such file"));
-        }
-        // ONNX Runtime itself is loaded from ORT_DYLIB_PATH (scripts/env.sh).
-        let environment = ort::init().build().map_err(|e| onnx_error(&path, e))?;
-        let session = Session::builder(&environment)
-            .map_err(|e| onnx_error(&path, e))?
-            .with_intra_threads(params.threads)
-            .map_err(|e| onnx_error(&path, e))?
-            .commit_from_file(&path)
-            .map_err(|e| onnx_error(&path, e))?;
-        let names = |v: &[ort::value::Outlet]| -> Vec<String> {
-            v.iter().map(|o| o.name().to_string()).collect()
-        };
-        let (inputs, outputs) = (names(session.inputs()), names(session.outputs()));
-        for (what, want, have) in [
-            ("inputs", ["video", "queries"], &inputs),
-            ("outputs", ["tracks", "visibility"], &outputs),
-        ] {
-            for w in want {
-                if !have.iter().any(|h| h == w) {
-                    return Err(onnx_error(
-                        &path,
-                        format!(
-                            "no {what} {w:?} (the model has {have:?}): not CoTracker3 online's signature"
-                        ),
-                    ));
-                }
-            }
-        }
+        let model = Model::load(
+            &params.model,
+            params.threads,
+            "CoTracker3 online's signature",
+            &["video", "queries"],
+            &["tracks", "visibility"],
+        )?;
         Ok(OnnxTracker {
-            session,
-            _environment: environment,
-            path,
+            model,
             visible_above: params.visible_above,
             frames: Vec::new(),
             newest: 0,
@@ -123,7 +91,7 @@ impl OnnxTracker {
     fn store(&mut self, slot: usize, gray: &Mat) -> Result<(), VisionError> {
         let (w, h) = self.size;
         if gray.cols() as usize != w || gray.rows() as usize != h {
-            return Err(onnx_error(&self.path, "the frame size changed"));
+            return Err(self.model.error("the frame size changed"));
         }
         let plane = &mut self.frames[slot * w * h..(slot + 1) * w * h];
         let bytes = gray.data_bytes()?;
@@ -152,32 +120,29 @@ impl OnnxTracker {
             self.queries[i * 3 + 1] = p.x;
             self.queries[i * 3 + 2] = p.y;
         }
+        let (session, path) = (&mut self.model.session, &self.model.path);
         let video = TensorRef::from_array_view(([1usize, WINDOW, 3, h, w], &self.video[..]))
-            .map_err(|e| onnx_error(&self.path, e))?;
+            .map_err(|e| onnx_error(path, e))?;
         let queries = TensorRef::from_array_view(([1usize, n, 3], &self.queries[..]))
-            .map_err(|e| onnx_error(&self.path, e))?;
-        let outputs = self
-            .session
+            .map_err(|e| onnx_error(path, e))?;
+        let outputs = session
             .run(ort::inputs!["video" => video, "queries" => queries])
-            .map_err(|e| onnx_error(&self.path, e))?;
+            .map_err(|e| onnx_error(path, e))?;
         let (shape, tracks) = outputs["tracks"]
             .try_extract_tensor::<f32>()
-            .map_err(|e| onnx_error(&self.path, e))?;
+            .map_err(|e| onnx_error(path, e))?;
         if shape.len() != 4
             || shape[1] as usize != WINDOW
             || shape[2] as usize != n
             || shape[3] != 2
         {
-            return Err(onnx_error(&self.path, format!("tracks of shape {shape:?}")));
+            return Err(onnx_error(path, format!("tracks of shape {shape:?}")));
         }
         let (vshape, visibility) = outputs["visibility"]
             .try_extract_tensor::<f32>()
-            .map_err(|e| onnx_error(&self.path, e))?;
+            .map_err(|e| onnx_error(path, e))?;
         if vshape.len() != 3 || vshape[1] as usize != WINDOW || vshape[2] as usize != n {
-            return Err(onnx_error(
-                &self.path,
-                format!("visibility of shape {vshape:?}"),
-            ));
+            return Err(onnx_error(path, format!("visibility of shape {vshape:?}")));
         }
         let last = WINDOW - 1;
         for (i, p) in self.out.iter_mut().enumerate() {

@@ -11,11 +11,12 @@ use pp_runtime::config::ConfigError;
 use crate::annotation::Annotation;
 use crate::config::PointTrackerKind;
 use crate::config::TrackerConfig;
-use crate::correspond::FeatureCorrespondence;
+use crate::correspond::{FeatureCorrespondence, Features};
 use crate::lk::LkTracker;
 use crate::objects::{ObjectTracker, Thresholds};
+use crate::onnx_features::OnnxCorrespondence;
 use crate::onnx_tracker::OnnxTracker;
-use crate::tracking::PointTracker;
+use crate::tracking::{Correspondence, PointTracker};
 
 fn error(config: &Path, key: &str, message: impl Into<String>) -> ConfigError {
     ConfigError {
@@ -78,8 +79,16 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
                 .collect::<Vec<_>>(),
         ));
     }
-    let correspondence = FeatureCorrespondence::new(cfg.correspondence, &references)
-        .map_err(|e| error(config, "correspondence", e.to_string()))?;
+    let correspondence: Box<dyn Correspondence> = match cfg.correspondence.features {
+        Features::Onnx => Box::new(
+            OnnxCorrespondence::new(cfg.onnx_features.as_ref().expect("validated"), &references)
+                .map_err(|e| error(config, "onnx_features.model", e.to_string()))?,
+        ),
+        _ => Box::new(
+            FeatureCorrespondence::new(cfg.correspondence, &references)
+                .map_err(|e| error(config, "correspondence", e.to_string()))?,
+        ),
+    };
     let point_tracker = |()| -> Result<Box<dyn PointTracker>, ConfigError> {
         Ok(match cfg.point_tracker {
             PointTrackerKind::Lk => {
@@ -107,7 +116,7 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         [c0, c1],
         n,
         thresholds,
-        Box::new(correspondence),
+        correspondence,
         [point_tracker(())?, point_tracker(())?],
         [&references[0].1, &references[1].1],
         &annotation.groups,
