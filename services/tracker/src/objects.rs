@@ -43,6 +43,9 @@ const TURN_PRIOR_PX_PER_RAD: f64 = 300.0;
 /// instance, not another one.
 const SAME_SIZE: f64 = 0.03;
 
+/// A point placed within this of its reference pixel did not move, pixels.
+const STILL_PX: f32 = 1.0;
+
 /// A closed hand holds the bodies that have a point within this of its TCP.
 const GRASP_REACH_M: f64 = 0.06;
 
@@ -102,6 +105,8 @@ pub struct ObjectTracker {
     last: ObjectReport,
     /// Each point's position in the reference pair (None: it did not triangulate there).
     shape: [Option<Vector3<f64>>; MAX_OBJECT_POINTS],
+    /// Each point's pixel in each view's reference image.
+    reference_pixels: [[[f32; 2]; MAX_OBJECT_POINTS]; VIEWS],
     /// The same from the annotated reference pair; `shape` is refitted from it on each
     /// episode's first frame (another instance of the object has another size).
     reference_shape: [Option<Vector3<f64>>; MAX_OBJECT_POINTS],
@@ -173,6 +178,15 @@ impl ObjectTracker {
         ObjectTracker {
             shape,
             reference_shape: shape,
+            reference_pixels: {
+                let mut px = [[[0.0f32; 2]; MAX_OBJECT_POINTS]; VIEWS];
+                for (view, row) in px.iter_mut().enumerate() {
+                    for (i, p) in reference_pixels[view].iter().take(count).enumerate() {
+                        row[i] = *p;
+                    }
+                }
+                px
+            },
             group_of,
             groups: groups.len(),
             lost_groups: 0,
@@ -328,6 +342,7 @@ impl ObjectTracker {
             self.last.visible_mask = 0;
             return Ok(());
         }
+        self.drop_still_views(&mut placed);
         for view in 0..VIEWS {
             self.trackers[view].start(&self.gray[view], &placed[view][..self.count])?;
             self.corners.start(view, &self.gray[view])?;
@@ -337,6 +352,54 @@ impl ObjectTracker {
         self.last.pixels = placed;
         self.started = true;
         Ok(())
+    }
+
+    /// With fixed cameras, a body that moved since the reference can be matched in one view to
+    /// the still background around its old place (the table matches itself): that view puts its
+    /// points exactly where the reference had them, and they do not triangulate with the other
+    /// view's. Such placements are dropped; the body starts from the other view alone.
+    fn drop_still_views(&self, placed: &mut [[TrackedPoint; MAX_OBJECT_POINTS]; VIEWS]) {
+        let cams = [&self.cameras[0], &self.cameras[1]];
+        for g in 0..self.groups {
+            let members: Vec<usize> = (0..self.count)
+                .filter(|&i| self.group_of[i] == Some(g))
+                .filter(|&i| placed[0][i].visible && placed[1][i].visible)
+                .collect();
+            if members.len() < 3 {
+                continue;
+            }
+            let consistent = members
+                .iter()
+                .filter(|&&i| {
+                    let px = [
+                        Vector2::new(f64::from(placed[0][i].x), f64::from(placed[0][i].y)),
+                        Vector2::new(f64::from(placed[1][i].x), f64::from(placed[1][i].y)),
+                    ];
+                    triangulate(&cams, &px, &self.settings).is_ok_and(|t| {
+                        t.max_reprojection_px() <= self.thresholds.max_reprojection_px
+                    })
+                })
+                .count();
+            if 2 * consistent > members.len() {
+                continue;
+            }
+            let stayed = |view: usize| {
+                members
+                    .iter()
+                    .filter(|&&i| {
+                        let (p, r) = (placed[view][i], self.reference_pixels[view][i]);
+                        (p.x - r[0]).hypot(p.y - r[1]) < STILL_PX
+                    })
+                    .count()
+                    * 2
+                    > members.len()
+            };
+            match (stayed(0), stayed(1)) {
+                (true, false) => members.iter().for_each(|&i| placed[0][i].visible = false),
+                (false, true) => members.iter().for_each(|&i| placed[1][i].visible = false),
+                _ => {}
+            }
+        }
     }
 
     /// Each body's shape for this episode, from its points placed on the first frame: where
@@ -682,7 +745,10 @@ impl ObjectTracker {
         self.corners
             .observations(g, &cams, &self.occlusion, predicted.as_ref(), &mut self.obs);
         self.owner.resize(self.obs.len(), None);
-        let Some(init) = initial else {
+        // Nothing to start from (a first frame one view had to be dropped from): each view
+        // alone proposes a pose from its points (perspective-n-point); the one most pixels
+        // agree with starts the fit.
+        let Some(init) = initial.or_else(|| self.pose_from_one_view()) else {
             return Ok(None);
         };
         let prior = predicted.map(|pose| Prior {
@@ -729,6 +795,39 @@ impl ObjectTracker {
             return Ok(None);
         }
         Ok(refine_body_pose(&cams, &obs[..k], &pose, prior.as_ref(), 5).map(|p| (p, k)))
+    }
+
+    /// Of the poses that the points of `self.obs` in each view give alone (OpenCV's SQPnP on
+    /// four or more), the one that explains most of `self.obs`.
+    fn pose_from_one_view(&self) -> Option<Isometry3<f64>> {
+        let cams = [&self.cameras[0], &self.cameras[1]];
+        let limit = self.thresholds.max_reprojection_px;
+        let mut best: Option<(usize, Isometry3<f64>)> = None;
+        for (view, cam) in cams.iter().enumerate() {
+            let mut model = opencv::core::Vector::<opencv::core::Point3d>::new();
+            let mut pixels = opencv::core::Vector::<opencv::core::Point2d>::new();
+            for (o, owner) in self.obs.iter().zip(&self.owner) {
+                if o.view == view && owner.is_some() {
+                    model.push(opencv::core::Point3d::new(o.model.x, o.model.y, o.model.z));
+                    pixels.push(opencv::core::Point2d::new(o.pixel.x, o.pixel.y));
+                }
+            }
+            if model.len() < 4 {
+                continue;
+            }
+            let Some(pose) = pnp(cam, &model, &pixels) else {
+                continue;
+            };
+            let explained = self
+                .obs
+                .iter()
+                .filter(|o| reprojection_px(&cams, o, &pose) <= limit)
+                .count();
+            if best.is_none_or(|(n, _)| explained > n) {
+                best = Some((explained, pose));
+            }
+        }
+        best.map(|(_, pose)| pose)
     }
 
     /// The rigid fit of a body: every triple of its points proposes a fit (Kabsch from the
@@ -874,4 +973,52 @@ fn robust_similarity(
     let refit = umeyama(&f, &t, true).ok()?;
     let keep = agreeing(&refit);
     Some((refit, keep))
+}
+
+/// The body pose (model -> base frame) that puts `model` on `pixels` in `cam`, by OpenCV's
+/// SQPnP. Runs on first frames only (it allocates).
+fn pnp(
+    cam: &Camera,
+    model: &opencv::core::Vector<opencv::core::Point3d>,
+    pixels: &opencv::core::Vector<opencv::core::Point2d>,
+) -> Option<Isometry3<f64>> {
+    use opencv::core::{CV_64F, Mat};
+    use opencv::prelude::*;
+    let k = Mat::from_slice_2d(&[
+        [cam.k[(0, 0)], cam.k[(0, 1)], cam.k[(0, 2)]],
+        [cam.k[(1, 0)], cam.k[(1, 1)], cam.k[(1, 2)]],
+        [cam.k[(2, 0)], cam.k[(2, 1)], cam.k[(2, 2)]],
+    ])
+    .ok()?;
+    let dist = Mat::from_slice(&cam.dist).ok()?;
+    let (mut rvec, mut tvec) = (Mat::default(), Mat::default());
+    let solved = opencv::calib3d::solve_pnp(
+        model,
+        pixels,
+        &k,
+        &dist,
+        &mut rvec,
+        &mut tvec,
+        false,
+        opencv::calib3d::SOLVEPNP_SQPNP,
+    )
+    .ok()?;
+    if !solved || rvec.typ() != CV_64F {
+        return None;
+    }
+    let r = nalgebra::Vector3::new(
+        *rvec.at::<f64>(0).ok()?,
+        *rvec.at::<f64>(1).ok()?,
+        *rvec.at::<f64>(2).ok()?,
+    );
+    let t = nalgebra::Vector3::new(
+        *tvec.at::<f64>(0).ok()?,
+        *tvec.at::<f64>(1).ok()?,
+        *tvec.at::<f64>(2).ok()?,
+    );
+    let model_to_camera = Isometry3::from_parts(
+        nalgebra::Translation3::from(t),
+        nalgebra::UnitQuaternion::from_scaled_axis(r),
+    );
+    Some(cam.base_to_camera.inverse() * model_to_camera)
 }

@@ -288,7 +288,7 @@ fn check_initialisation(task: Task, instance: Instance, split: Split, tol_px: f6
 
 /// Held-out positions of the training instances, within 4 px.
 #[test]
-#[ignore = "issue 5: on held-out positions SIFT places the drawer within 6.2 px (not 4) and the bread 50 px off in one view (the still table around it outvotes it)"]
+#[ignore = "issue 5: on held-out positions the bottle lands within 4.04 px, the drawer 6.2 px and the bread 12.2 px (placed from one view: SIFT matched the still table in the other)"]
 fn correspondence_initialises_on_held_out_positions() {
     for task in Task::ALL {
         check_initialisation(task, Instance::Train, Split::HeldOut, 4.0);
