@@ -748,14 +748,29 @@ impl ObjectTracker {
         // Nothing to start from (a first frame one view had to be dropped from): each view
         // alone proposes a pose from its points (perspective-n-point); the one most pixels
         // agree with starts the fit.
-        let Some(init) = initial.or_else(|| self.pose_from_one_view()) else {
-            return Ok(None);
+        let (init, prior) = match (initial, predicted) {
+            (Some(init), _) => (
+                init,
+                predicted.map(|pose| Prior {
+                    pose,
+                    translation_weight,
+                    rotation_weight,
+                }),
+            ),
+            // From one view alone the fit keeps the start's turn: that view cannot tell it.
+            (None, None) => match self.pose_from_one_view() {
+                Some(pose) => (
+                    pose,
+                    Some(Prior {
+                        pose,
+                        translation_weight: POSE_PRIOR_PX_PER_M,
+                        rotation_weight: CARRIED_PRIOR_PX_PER_M,
+                    }),
+                ),
+                None => return Ok(None),
+            },
+            (None, Some(_)) => return Ok(None),
         };
-        let prior = predicted.map(|pose| Prior {
-            pose,
-            translation_weight,
-            rotation_weight,
-        });
         let (obs, owner) = (&mut self.obs, &mut self.owner);
         let limit = self.thresholds.max_reprojection_px;
         let explained = |pose: &Isometry3<f64>| {
@@ -797,8 +812,11 @@ impl ObjectTracker {
         Ok(refine_body_pose(&cams, &obs[..k], &pose, prior.as_ref(), 5).map(|p| (p, k)))
     }
 
-    /// Of the poses that the points of `self.obs` in each view give alone (OpenCV's SQPnP on
-    /// four or more), the one that explains most of `self.obs`.
+    /// Of the poses that the points of `self.obs` in each view give alone, the one that
+    /// explains most of `self.obs`: per view, a move across the table (a turn about the vertical
+    /// and a shift, what a body at rest on the table has undergone since the reference), then
+    /// OpenCV's SQPnP (any pose), which wins only by explaining more: a plane of points seen by
+    /// one camera has two poses that fit it, and the tilted one is seldom the body on a table.
     fn pose_from_one_view(&self) -> Option<Isometry3<f64>> {
         let cams = [&self.cameras[0], &self.cameras[1]];
         let limit = self.thresholds.max_reprojection_px;
@@ -815,16 +833,16 @@ impl ObjectTracker {
             if model.len() < 4 {
                 continue;
             }
-            let Some(pose) = pnp(cam, &model, &pixels) else {
-                continue;
-            };
-            let explained = self
-                .obs
-                .iter()
-                .filter(|o| reprojection_px(&cams, o, &pose) <= limit)
-                .count();
-            if best.is_none_or(|(n, _)| explained > n) {
-                best = Some((explained, pose));
+            let candidates = [table_move(cam, &model, &pixels), pnp(cam, &model, &pixels)];
+            for pose in candidates.into_iter().flatten() {
+                let explained = self
+                    .obs
+                    .iter()
+                    .filter(|o| reprojection_px(&cams, o, &pose) <= limit)
+                    .count();
+                if best.is_none_or(|(n, _)| explained > n) {
+                    best = Some((explained, pose));
+                }
             }
         }
         best.map(|(_, pose)| pose)
@@ -1021,4 +1039,89 @@ fn pnp(
         nalgebra::UnitQuaternion::from_scaled_axis(r),
     );
     Some(cam.base_to_camera.inverse() * model_to_camera)
+}
+
+/// The move across the table (turn `yaw` about the vertical through the points' centre, shift
+/// in x and y) that puts `model` on `pixels` in `cam`: Gauss-Newton on the three parameters
+/// from twelve starting turns, the shift started where the centre's pixel ray meets the
+/// centre's height. Runs on first frames only.
+fn table_move(
+    cam: &Camera,
+    model: &opencv::core::Vector<opencv::core::Point3d>,
+    pixels: &opencv::core::Vector<opencv::core::Point2d>,
+) -> Option<Isometry3<f64>> {
+    let m: Vec<Vector3<f64>> = model.iter().map(|p| Vector3::new(p.x, p.y, p.z)).collect();
+    let u: Vec<Vector2<f64>> = pixels.iter().map(|p| Vector2::new(p.x, p.y)).collect();
+    let centre = m.iter().sum::<Vector3<f64>>() / m.len() as f64;
+    let pose = |q: &Vector3<f64>| {
+        Isometry3::from_parts(
+            nalgebra::Translation3::new(centre.x + q[1], centre.y + q[2], centre.z),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[0]),
+        ) * Isometry3::from_parts(nalgebra::Translation3::from(-centre), Default::default())
+    };
+    let residuals = |q: &Vector3<f64>, out: &mut Vec<f64>| -> bool {
+        out.clear();
+        let p = pose(q);
+        for (mk, uk) in m.iter().zip(&u) {
+            let Some(px) = cam.project(&(p * nalgebra::Point3::from(*mk)).coords) else {
+                return false;
+            };
+            out.push(px.x - uk.x);
+            out.push(px.y - uk.y);
+        }
+        true
+    };
+    // Where the mean pixel's ray meets the plane of the centre's height: the start of the shift.
+    let mean_px = u.iter().sum::<Vector2<f64>>() / u.len() as f64;
+    let n = cam.undistort(&mean_px);
+    let dir = cam.base_to_camera.rotation.inverse() * Vector3::new(n.x, n.y, 1.0);
+    let eye = cam.centre();
+    if dir.z.abs() < 1e-9 {
+        return None;
+    }
+    let t = (centre.z - eye.z) / dir.z;
+    let hit = eye + t * dir;
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    let (mut r, mut rp, mut rm) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..12 {
+        let mut q = Vector3::new(
+            k as f64 * std::f64::consts::PI / 6.0,
+            hit.x - centre.x,
+            hit.y - centre.y,
+        );
+        for _ in 0..30 {
+            if !residuals(&q, &mut r) {
+                break;
+            }
+            let mut j = nalgebra::DMatrix::<f64>::zeros(r.len(), 3);
+            for a in 0..3 {
+                let mut d = Vector3::zeros();
+                d[a] = 1e-6;
+                if !(residuals(&(q + d), &mut rp) && residuals(&(q - d), &mut rm)) {
+                    break;
+                }
+                for i in 0..r.len() {
+                    j[(i, a)] = (rp[i] - rm[i]) / 2e-6;
+                }
+            }
+            let rv = nalgebra::DVector::from_column_slice(&r);
+            let Some(step) = (j.transpose() * &j)
+                .cholesky()
+                .map(|c| c.solve(&(-(j.transpose() * rv))))
+            else {
+                break;
+            };
+            q += Vector3::new(step[0], step[1], step[2]);
+            if step.norm() < 1e-9 {
+                break;
+            }
+        }
+        if residuals(&q, &mut r) {
+            let cost: f64 = r.iter().map(|x| x * x).sum();
+            if best.is_none_or(|(c, _)| cost < c) {
+                best = Some((cost, q));
+            }
+        }
+    }
+    best.map(|(_, q)| pose(&q))
 }

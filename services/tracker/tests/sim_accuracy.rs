@@ -288,7 +288,7 @@ fn check_initialisation(task: Task, instance: Instance, split: Split, tol_px: f6
 
 /// Held-out positions of the training instances, within 4 px.
 #[test]
-#[ignore = "issue 5: on held-out positions the bottle lands within 4.04 px, the drawer 6.2 px and the bread 12.2 px (placed from one view: SIFT matched the still table in the other)"]
+#[ignore = "issue 5: on held-out positions the bread lands within 1.95 px, the bottle 4.04 px and the drawer 6.24 px (not 4)"]
 fn correspondence_initialises_on_held_out_positions() {
     for task in Task::ALL {
         check_initialisation(task, Instance::Train, Split::HeldOut, 4.0);
