@@ -94,6 +94,46 @@ const PATCH: i32 = 11;
 /// surface seen edge-on is anyone's guess.
 const MIN_RAY_COS: f64 = 0.25;
 
+const PATCH_AREA: usize = (PATCH * PATCH) as usize;
+
+/// Copies the patch `r` of `gray` (8-bit, one channel) into `out`.
+fn copy_patch(gray: &Mat, r: Rect, out: &mut [u8; PATCH_AREA]) -> Result<(), VisionError> {
+    for row in 0..PATCH {
+        let line = gray.at_row::<u8>(r.y + row)?;
+        let at = (row * PATCH) as usize;
+        out[at..at + PATCH as usize].copy_from_slice(&line[r.x as usize..(r.x + PATCH) as usize]);
+    }
+    Ok(())
+}
+
+/// Zero-mean normalised cross-correlation of the patch `r` of `gray` with `template` (OpenCV's
+/// TM_CCOEFF_NORMED), computed here: for an 11x11 patch OpenCV's call costs more than the sum.
+fn ncc(gray: &Mat, r: Rect, template: &[u8; PATCH_AREA]) -> Result<f32, VisionError> {
+    let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0u32, 0u32, 0u64, 0u64, 0u64);
+    for row in 0..PATCH {
+        let line = &gray.at_row::<u8>(r.y + row)?[r.x as usize..(r.x + PATCH) as usize];
+        let t = &template[(row * PATCH) as usize..((row + 1) * PATCH) as usize];
+        for (&a, &b) in line.iter().zip(t) {
+            let (a, b) = (u32::from(a), u32::from(b));
+            sa += a;
+            sb += b;
+            saa += u64::from(a * a);
+            sbb += u64::from(b * b);
+            sab += u64::from(a * b);
+        }
+    }
+    let n = PATCH_AREA as f64;
+    let cov = sab as f64 - f64::from(sa) * f64::from(sb) / n;
+    let va = saa as f64 - f64::from(sa) * f64::from(sa) / n;
+    let vb = sbb as f64 - f64::from(sb) * f64::from(sb) / n;
+    if va <= 1e-9 || vb <= 1e-9 {
+        // A flat patch correlates with nothing (OpenCV gives 1 for two flat ones; a flat patch
+        // is no corner).
+        return Ok(0.0);
+    }
+    Ok((cov / (va * vb).sqrt()) as f32)
+}
+
 /// The patch around `p`, or None near the border.
 fn patch_at(gray: &Mat, p: Point2f) -> Option<Rect> {
     let r = Rect::new(
@@ -119,7 +159,8 @@ struct Corner {
 /// The corners of one body in one view.
 struct ViewCorners {
     corners: Vec<Corner>,
-    patches: Vec<Mat>,
+    /// Each slot's patch, row-major grey values.
+    patches: Vec<[u8; PATCH_AREA]>,
     detected: usize,
 }
 
@@ -158,7 +199,6 @@ pub struct BodyCorners {
     next: Vector<Mat>,
     from: Vector<Point2f>,
     lk_buffers: LkBuffers,
-    score: Mat,
 }
 
 /// What LK writes, kept between frames.
@@ -182,10 +222,7 @@ impl BodyCorners {
         for _ in &shapes {
             let mut pair = Vec::with_capacity(VIEWS);
             for _ in 0..VIEWS {
-                let mut patches = Vec::with_capacity(params.corners);
-                for _ in 0..params.corners {
-                    patches.push(Mat::zeros(PATCH, PATCH, opencv::core::CV_8UC1)?.to_mat()?);
-                }
+                let patches = vec![[0u8; PATCH_AREA]; params.corners];
                 pair.push(ViewCorners {
                     corners: Vec::with_capacity(params.corners),
                     patches,
@@ -223,7 +260,6 @@ impl BodyCorners {
                     0.01,
                 )?,
             },
-            score: Mat::default(),
         })
     }
 
@@ -382,13 +418,7 @@ impl BodyCorners {
                     continue;
                 }
                 let Some(r) = patch_at(gray, f) else { continue };
-                imgproc::match_template_def(
-                    &Mat::roi(gray, r)?,
-                    &vc.patches[vc.corners[j].slot],
-                    &mut self.score,
-                    imgproc::TM_CCOEFF_NORMED,
-                )?;
-                if *self.score.at_2d::<f32>(0, 0)? < self.lk.min_ncc {
+                if ncc(gray, r, &vc.patches[vc.corners[j].slot])? < self.lk.min_ncc {
                     continue;
                 }
                 vc.corners[kept] = Corner {
@@ -553,7 +583,7 @@ impl BodyCorners {
                 continue;
             };
             let slot = vc.corners.len();
-            Mat::roi(gray, r)?.copy_to(&mut vc.patches[slot])?;
+            copy_patch(gray, r, &mut vc.patches[slot])?;
             vc.corners.push(Corner {
                 px,
                 model: centre + t * d,
@@ -576,4 +606,31 @@ fn ray(cam: &Camera, px: Point2f) -> Vector3<f64> {
     let n = cam.undistort(&Vector2::new(f64::from(px.x), f64::from(px.y)));
     let dir_camera = Vector3::new(n.x, n.y, 1.0).normalize();
     cam.base_to_camera.rotation.inverse() * dir_camera
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opencv::core::{CV_8UC1, Scalar};
+
+    #[test]
+    fn the_patch_correlation_is_opencvs() {
+        let mut a = Mat::new_rows_cols_with_default(40, 40, CV_8UC1, Scalar::all(0.0)).unwrap();
+        opencv::core::randu(&mut a, &Scalar::all(0.0), &Scalar::all(255.0)).unwrap();
+        let mut b = Mat::default();
+        opencv::core::add_weighted_def(&a, 0.7, &a, 0.0, 20.0, &mut b).unwrap();
+        let r = Rect::new(10, 12, PATCH, PATCH);
+        for (other, at) in [(&b, r), (&a, Rect::new(14, 9, PATCH, PATCH))] {
+            let mut t = [0u8; PATCH_AREA];
+            copy_patch(&a, r, &mut t).unwrap();
+            let mut score = Mat::default();
+            let roi = Mat::roi(other, at).unwrap();
+            let templ = Mat::roi(&a, r).unwrap();
+            imgproc::match_template_def(&roi, &templ, &mut score, imgproc::TM_CCOEFF_NORMED)
+                .unwrap();
+            let want = *score.at_2d::<f32>(0, 0).unwrap();
+            let got = ncc(other, at, &t).unwrap();
+            assert!((got - want).abs() < 1e-4, "{got} against OpenCV's {want}");
+        }
+    }
 }
