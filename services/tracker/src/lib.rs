@@ -2,8 +2,11 @@
 //! from the latest [`RobotState`] and the stamps of the camera frame carried on.
 //!
 //! With `object_points > 0`, the object points come from [`objects::ObjectTracker`]
-//! (correspondence with the annotated reference on the first frame, Lucas-Kanade per view,
-//! triangulation, rigid bodies), built from the configuration by [`setup::object_tracker`].
+//! (correspondence with the annotated reference on the first frame, then each rigid body's
+//! pose from its points and surface corners in both views, the robot's hand as a known
+//! occluder and carrier), built from the configuration by [`setup::object_tracker`]. The point
+//! tracker is OpenCV's LK or an ONNX model ([`onnx_tracker`]); correspondence is SIFT/ORB or
+//! learned features ([`onnx_features`]).
 
 pub mod annotation;
 pub mod body;

@@ -1,15 +1,22 @@
 //! Object points of a stereo stream: placed on the episode's first frame by correspondence with
-//! the annotated reference images, tracked per view, triangulated, judged.
+//! the annotated reference images, then followed as rigid bodies.
 //!
-//! Per frame, a point counts as visible when both views track it, its triangulation reprojects
-//! within `max_reprojection_px` in each view, and it agrees with its rigid body: the points of
-//! one object (a group) keep the shape they have in the annotated reference pair (triangulated
-//! once from it), so a robust rigid fit (Kabsch, the worst point dropped while it is more than
-//! `rigid_tolerance_m` off) finds a point that slid onto the gripper or the table. A point that
-//! is not visible takes the position its body's fit predicts (or keeps its last one when the
-//! body cannot be fitted), with its visibility bit cleared, and its trackers are moved there so
-//! it is picked up again when it reappears. The status is Ok when every point is visible,
-//! Degraded down to `min_visible`, Lost below it; Initialising until correspondence succeeds.
+//! Per frame: each view's point tracker moves the points, [`BodyCorners`] moves each body's
+//! surface corners, and what the robot's hand or a nearer body hides ([`Occlusion`]) is set
+//! aside. Then each body (a group of the annotation; its shape is its points triangulated from
+//! the reference pair) gets a pose, in this order:
+//!
+//! 1. **measured**: a triangulated rigid fit of its points, or its predicted pose, refined on
+//!    every pixel of its points and corners in either view ([`refine_body_pose`]), against the
+//!    prediction kept unless the fit explains clearly more pixels; 4 pixels must agree;
+//! 2. **carried**: held by the gripper (attached at the grasp), it moves with the hand;
+//! 3. **pushed**: the open hand against it moves it across the table;
+//! 4. **resting**: where it was, for [`REST_FRAMES`] frames (while the hand is over it, for good).
+//!
+//! A measured body reports all its points visible, at the pose; 2-4 report them in
+//! `predicted_mask`. Pixels off the pose are moved onto it. The status is Ok when every point is
+//! visible, Degraded while `min_visible` are visible or predicted, Lost below; Initialising until
+//! correspondence succeeds. Points in no group are triangulated on their own.
 
 use nalgebra::{Isometry3, Vector2, Vector3};
 use opencv::core::Mat;
