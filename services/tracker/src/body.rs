@@ -25,17 +25,14 @@
 //! detector allocates its result).
 
 use nalgebra::{Isometry3, Matrix3, Point3, SymmetricEigen, Vector2, Vector3};
-use opencv::core::{
-    Mat, Point, Point2f, Rect, Scalar, Size, TermCriteria, TermCriteria_Type, Vector,
-};
+use opencv::core::{Mat, Point, Point2f, Rect, Scalar, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
-use opencv::video;
 use pp_geometry::body_pose::Observation;
 use pp_geometry::camera::Camera;
 use shared_types::method::VIEWS;
 
-use crate::lk::LkParams;
+use crate::lk::{Flow, LkParams, build_pyramid};
 use crate::occluder::Occlusion;
 use crate::tracking::VisionError;
 
@@ -198,17 +195,7 @@ pub struct BodyCorners {
     prev: [Vector<Mat>; VIEWS],
     next: Vector<Mat>,
     from: Vector<Point2f>,
-    lk_buffers: LkBuffers,
-}
-
-/// What LK writes, kept between frames.
-struct LkBuffers {
-    forward: Vector<Point2f>,
-    backward: Vector<Point2f>,
-    status_f: Vector<u8>,
-    status_b: Vector<u8>,
-    err: Vector<f32>,
-    criteria: TermCriteria,
+    flow: Flow,
 }
 
 impl BodyCorners {
@@ -248,18 +235,7 @@ impl BodyCorners {
             prev: [Vector::new(), Vector::new()],
             next: Vector::new(),
             from: Vector::new(),
-            lk_buffers: LkBuffers {
-                forward: Vector::new(),
-                backward: Vector::new(),
-                status_f: Vector::new(),
-                status_b: Vector::new(),
-                err: Vector::new(),
-                criteria: TermCriteria::new(
-                    TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
-                    30,
-                    0.01,
-                )?,
-            },
+            flow: Flow::new()?,
         })
     }
 
@@ -277,21 +253,6 @@ impl BodyCorners {
         self.params.corners > 0
     }
 
-    fn pyramid(&self, gray: &Mat, into: &mut Vector<Mat>) -> Result<(), VisionError> {
-        let w = CORNER_WINDOW_PX;
-        video::build_optical_flow_pyramid(
-            gray,
-            into,
-            Size::new(w, w),
-            self.lk.levels,
-            true,
-            opencv::core::BORDER_REFLECT_101,
-            opencv::core::BORDER_CONSTANT,
-            true,
-        )?;
-        Ok(())
-    }
-
     /// A new episode: no corners; `gray` is each view's first frame.
     pub fn start(&mut self, view: usize, gray: &Mat) -> Result<(), VisionError> {
         for pair in &mut self.views {
@@ -299,9 +260,7 @@ impl BodyCorners {
             pair[view].detected = 0;
         }
         if self.enabled() {
-            let mut prev = std::mem::take(&mut self.prev[view]);
-            self.pyramid(gray, &mut prev)?;
-            self.prev[view] = prev;
+            build_pyramid(gray, CORNER_WINDOW_PX, self.lk.levels, &mut self.prev[view])?;
         }
         Ok(())
     }
@@ -326,78 +285,26 @@ impl BodyCorners {
                 self.from.push(c.px);
             }
         }
+        let levels = self.lk.levels;
         match shared {
             Some((prev, next)) if !prev.is_empty() && !next.is_empty() => {
                 if !self.from.is_empty() {
-                    Self::flow(&mut self.lk_buffers, prev, next, &self.from, &self.lk)?;
+                    self.flow
+                        .run(prev, next, &self.from, CORNER_WINDOW_PX, levels)?;
                     self.keep_tracked(view, gray)?;
                 }
             }
             _ => {
-                let mut next = std::mem::take(&mut self.next);
-                self.pyramid(gray, &mut next)?;
-                self.next = next;
+                build_pyramid(gray, CORNER_WINDOW_PX, levels, &mut self.next)?;
                 if !self.from.is_empty() {
-                    let prev = std::mem::take(&mut self.prev[view]);
-                    let r = Self::flow(
-                        &mut self.lk_buffers,
-                        &prev,
-                        &self.next,
-                        &self.from,
-                        &self.lk,
-                    );
-                    self.prev[view] = prev;
-                    r?;
+                    let (prev, next) = (&self.prev[view], &self.next);
+                    self.flow
+                        .run(prev, next, &self.from, CORNER_WINDOW_PX, levels)?;
                     self.keep_tracked(view, gray)?;
                 }
                 std::mem::swap(&mut self.prev[view], &mut self.next);
             }
         }
-        Ok(())
-    }
-
-    /// Forward and backward LK of `from` between two pyramids, into `b`.
-    fn flow(
-        b: &mut LkBuffers,
-        prev: &Vector<Mat>,
-        next: &Vector<Mat>,
-        from: &Vector<Point2f>,
-        lk: &LkParams,
-    ) -> Result<(), VisionError> {
-        let w = Size::new(CORNER_WINDOW_PX, CORNER_WINDOW_PX);
-        b.forward.clear();
-        b.backward.clear();
-        for p in from.iter() {
-            b.forward.push(p);
-            b.backward.push(p);
-        }
-        let flags = video::OPTFLOW_USE_INITIAL_FLOW;
-        video::calc_optical_flow_pyr_lk(
-            prev,
-            next,
-            from,
-            &mut b.forward,
-            &mut b.status_f,
-            &mut b.err,
-            w,
-            lk.levels,
-            b.criteria,
-            flags,
-            1e-4,
-        )?;
-        video::calc_optical_flow_pyr_lk(
-            next,
-            prev,
-            &b.forward,
-            &mut b.backward,
-            &mut b.status_b,
-            &mut b.err,
-            w,
-            lk.levels,
-            b.criteria,
-            flags,
-            1e-4,
-        )?;
         Ok(())
     }
 
@@ -408,15 +315,10 @@ impl BodyCorners {
             let vc = &mut pair[view];
             let mut kept = 0;
             for j in 0..vc.corners.len() {
-                let lb = &self.lk_buffers;
-                let (p, f, b) = (self.from.get(k)?, lb.forward.get(k)?, lb.backward.get(k)?);
-                let flow_ok = lb.status_f.get(k)? == 1 && lb.status_b.get(k)? == 1;
+                let from = self.from.get(k)?;
+                let tracked = self.flow.tracked(k, from, cols, rows, self.lk.fb_max_px)?;
                 k += 1;
-                let fb = (p.x - b.x).hypot(p.y - b.y);
-                let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
-                if !(flow_ok && inside && fb <= self.lk.fb_max_px) {
-                    continue;
-                }
+                let Some(f) = tracked else { continue };
                 let Some(r) = patch_at(gray, f) else { continue };
                 if ncc(gray, r, &vc.patches[vc.corners[j].slot])? < self.lk.min_ncc {
                     continue;

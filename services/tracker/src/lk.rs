@@ -15,7 +15,7 @@ use opencv::core::{Mat, Point2f, Size, TermCriteria, TermCriteria_Type, Vector};
 use opencv::prelude::*;
 use opencv::video;
 
-use crate::tracking::{PointTracker, TrackedPoint, VisionError};
+use crate::tracking::{PointTracker, TrackedPoint, VisionError, parabola_peak as peak};
 
 /// Lucas-Kanade settings (`[tracker.lk]`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
@@ -49,6 +49,117 @@ fn default_search() -> i32 {
 
 /// Side of the appearance templates, pixels.
 const PATCH: i32 = 15;
+
+/// Builds the LK pyramid of `gray` (with derivatives, as LK uses it) into `into`, for a search
+/// window of `window_px`.
+pub(crate) fn build_pyramid(
+    gray: &Mat,
+    window_px: i32,
+    levels: i32,
+    into: &mut Vector<Mat>,
+) -> Result<(), VisionError> {
+    video::build_optical_flow_pyramid(
+        gray,
+        into,
+        Size::new(window_px, window_px),
+        levels,
+        true,
+        opencv::core::BORDER_REFLECT_101,
+        opencv::core::BORDER_CONSTANT,
+        true,
+    )?;
+    Ok(())
+}
+
+/// Forward-backward LK between two pyramids: what it writes, kept between frames.
+pub(crate) struct Flow {
+    forward: Vector<Point2f>,
+    backward: Vector<Point2f>,
+    status_f: Vector<u8>,
+    status_b: Vector<u8>,
+    err: Vector<f32>,
+    criteria: TermCriteria,
+}
+
+impl Flow {
+    pub fn new() -> Result<Flow, VisionError> {
+        Ok(Flow {
+            forward: Vector::new(),
+            backward: Vector::new(),
+            status_f: Vector::new(),
+            status_b: Vector::new(),
+            err: Vector::new(),
+            criteria: TermCriteria::new(
+                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
+                30,
+                0.01,
+            )?,
+        })
+    }
+
+    /// Tracks `from` from `prev` to `next`, then the result back (each starting where it was).
+    pub fn run(
+        &mut self,
+        prev: &Vector<Mat>,
+        next: &Vector<Mat>,
+        from: &Vector<Point2f>,
+        window_px: i32,
+        levels: i32,
+    ) -> Result<(), VisionError> {
+        let w = Size::new(window_px, window_px);
+        let flags = video::OPTFLOW_USE_INITIAL_FLOW;
+        self.forward.clear();
+        self.backward.clear();
+        for p in from.iter() {
+            self.forward.push(p);
+            self.backward.push(p);
+        }
+        video::calc_optical_flow_pyr_lk(
+            prev,
+            next,
+            from,
+            &mut self.forward,
+            &mut self.status_f,
+            &mut self.err,
+            w,
+            levels,
+            self.criteria,
+            flags,
+            1e-4,
+        )?;
+        video::calc_optical_flow_pyr_lk(
+            next,
+            prev,
+            &self.forward,
+            &mut self.backward,
+            &mut self.status_b,
+            &mut self.err,
+            w,
+            levels,
+            self.criteria,
+            flags,
+            1e-4,
+        )?;
+        Ok(())
+    }
+
+    /// Where point `i` (at `from`) went, if both passes found it, it came back within `fb_max_px`
+    /// and it is inside the `cols` x `rows` image.
+    pub fn tracked(
+        &self,
+        i: usize,
+        from: Point2f,
+        cols: f32,
+        rows: f32,
+        fb_max_px: f32,
+    ) -> Result<Option<Point2f>, VisionError> {
+        let (f, b) = (self.forward.get(i)?, self.backward.get(i)?);
+        let found = self.status_f.get(i)? == 1 && self.status_b.get(i)? == 1;
+        let home = (from.x - b.x).hypot(from.y - b.y) <= fb_max_px;
+        let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
+        Ok((found && home && inside).then_some(f))
+    }
+}
 
 fn default_min_ncc() -> f32 {
     0.7
@@ -86,13 +197,8 @@ pub struct LkTracker {
     prev: Vector<Mat>,
     next: Vector<Mat>,
     points: Vector<Point2f>,
-    forward: Vector<Point2f>,
-    backward: Vector<Point2f>,
-    status_f: Vector<u8>,
-    status_b: Vector<u8>,
-    err: Vector<f32>,
+    flow: Flow,
     out: Vec<TrackedPoint>,
-    criteria: TermCriteria,
     started: bool,
     templates: Vec<Mat>,
     score: Mat,
@@ -108,17 +214,8 @@ impl LkTracker {
             prev: Vector::new(),
             next: Vector::new(),
             points: Vector::new(),
-            forward: Vector::new(),
-            backward: Vector::new(),
-            status_f: Vector::new(),
-            status_b: Vector::new(),
-            err: Vector::new(),
+            flow: Flow::new()?,
             out: Vec::with_capacity(shared_types::method::MAX_OBJECT_POINTS),
-            criteria: TermCriteria::new(
-                TermCriteria_Type::COUNT as i32 + TermCriteria_Type::EPS as i32,
-                30,
-                0.01,
-            )?,
             started: false,
             templates: Vec::new(),
             score: Mat::default(),
@@ -201,14 +298,6 @@ impl LkTracker {
                 .copied()
                 .unwrap_or(best as f32)
         };
-        let peak = |m: f32, c: f32, p: f32| {
-            let d = m - 2.0 * c + p;
-            if d.abs() > 1e-6 {
-                (0.5 * (m - p) / d).clamp(-0.5, 0.5)
-            } else {
-                0.0
-            }
-        };
         let (w, h) = (self.score.cols(), self.score.rows());
         let dx = if at.x > 0 && at.x + 1 < w {
             peak(s(at.x - 1, at.y), best as f32, s(at.x + 1, at.y))
@@ -233,28 +322,16 @@ impl LkTracker {
         }
         Ok(())
     }
-
-    fn pyramid(&self, gray: &Mat, into: &mut Vector<Mat>) -> Result<(), VisionError> {
-        let w = self.params.window_px;
-        video::build_optical_flow_pyramid(
-            gray,
-            into,
-            Size::new(w, w),
-            self.params.levels,
-            true,
-            opencv::core::BORDER_REFLECT_101,
-            opencv::core::BORDER_CONSTANT,
-            true,
-        )?;
-        Ok(())
-    }
 }
 
 impl PointTracker for LkTracker {
     fn start(&mut self, gray: &Mat, points: &[TrackedPoint]) -> Result<(), VisionError> {
-        let mut prev = std::mem::take(&mut self.prev);
-        self.pyramid(gray, &mut prev)?;
-        self.prev = prev;
+        build_pyramid(
+            gray,
+            self.params.window_px,
+            self.params.levels,
+            &mut self.prev,
+        )?;
         self.points.clear();
         self.out.clear();
         self.templates.clear();
@@ -275,58 +352,21 @@ impl PointTracker for LkTracker {
         if !self.started {
             return Err(VisionError::NotStarted);
         }
-        let mut next = std::mem::take(&mut self.next);
-        self.pyramid(gray, &mut next)?;
-        self.next = next;
-        let w = Size::new(self.params.window_px, self.params.window_px);
-        let flags = video::OPTFLOW_USE_INITIAL_FLOW;
-        self.forward.clear();
-        for p in self.points.iter() {
-            self.forward.push(p);
-        }
-        video::calc_optical_flow_pyr_lk(
-            &self.prev,
-            &self.next,
-            &self.points,
-            &mut self.forward,
-            &mut self.status_f,
-            &mut self.err,
-            w,
+        build_pyramid(
+            gray,
+            self.params.window_px,
             self.params.levels,
-            self.criteria,
-            flags,
-            1e-4,
+            &mut self.next,
         )?;
-        self.backward.clear();
-        for p in self.points.iter() {
-            self.backward.push(p);
-        }
-        video::calc_optical_flow_pyr_lk(
-            &self.next,
-            &self.prev,
-            &self.forward,
-            &mut self.backward,
-            &mut self.status_b,
-            &mut self.err,
-            w,
-            self.params.levels,
-            self.criteria,
-            flags,
-            1e-4,
-        )?;
+        let (w, levels) = (self.params.window_px, self.params.levels);
+        self.flow
+            .run(&self.prev, &self.next, &self.points, w, levels)?;
         let (cols, rows) = (gray.cols() as f32, gray.rows() as f32);
         for i in 0..self.points.len() {
-            let (p, f, b) = (
-                self.points.get(i)?,
-                self.forward.get(i)?,
-                self.backward.get(i)?,
-            );
-            let fb = ((p.x - b.x).powi(2) + (p.y - b.y).powi(2)).sqrt();
-            let inside = f.x >= 0.0 && f.y >= 0.0 && f.x <= cols - 1.0 && f.y <= rows - 1.0;
-            let flow_ok = self.status_f.get(i)? == 1
-                && self.status_b.get(i)? == 1
-                && fb <= self.params.fb_max_px
-                && inside;
+            let p = self.points.get(i)?;
+            let tracked = self.flow.tracked(i, p, cols, rows, self.params.fb_max_px)?;
+            let flow_ok = tracked.is_some();
+            let f = tracked.unwrap_or(p);
             let ncc = if flow_ok {
                 self.ncc(gray, i, f.x, f.y)?
             } else {

@@ -19,7 +19,7 @@ use opencv::prelude::*;
 use ort::value::TensorRef;
 
 use crate::onnx::{Model, onnx_error};
-use crate::tracking::{Correspondence, VisionError};
+use crate::tracking::{Correspondence, VisionError, parabola_peak as peak};
 
 /// Settings (`[tracker.onnx_features]`).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -182,16 +182,6 @@ impl OnnxCorrespondence {
             stride: (h / fh) as f32,
             data: cells,
         })
-    }
-}
-
-/// The offset of a parabola's peak through (-1, a), (0, b), (1, c), within half a cell.
-fn peak(a: f32, b: f32, c: f32) -> f32 {
-    let d = a - 2.0 * b + c;
-    if d.abs() > 1e-9 {
-        (0.5 * (a - c) / d).clamp(-0.5, 0.5)
-    } else {
-        0.0
     }
 }
 

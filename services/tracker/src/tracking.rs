@@ -68,3 +68,14 @@ pub fn rgb_to_gray(
     imgproc::cvt_color_def(&colour, gray, imgproc::COLOR_RGB2GRAY)?;
     Ok(())
 }
+
+/// The offset, within half a step, of the peak of the parabola through (-1, a), (0, b), (1, c):
+/// a correlation or similarity maximum found on a grid, to a fraction of the grid.
+pub fn parabola_peak(a: f32, b: f32, c: f32) -> f32 {
+    let d = a - 2.0 * b + c;
+    if d.abs() > 1e-6 {
+        (0.5 * (a - c) / d).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    }
+}
