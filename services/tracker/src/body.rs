@@ -34,6 +34,7 @@ use shared_types::method::VIEWS;
 
 use crate::lk::{Flow, LkParams, build_pyramid};
 use crate::occluder::Occlusion;
+use crate::patch::Patch;
 use crate::tracking::VisionError;
 
 /// Settings (`[tracker.body]`).
@@ -85,63 +86,11 @@ const PROBATION_FRAMES: u32 = 3;
 const CORNER_WINDOW_PX: i32 = 15;
 
 /// Side of a corner's appearance patch, pixels.
-const PATCH: i32 = 11;
+const PATCH: usize = 11;
 
 /// Rays meeting the plane at a grazing angle (|cos| below this) give no place: the depth of a
 /// surface seen edge-on is anyone's guess.
 const MIN_RAY_COS: f64 = 0.25;
-
-const PATCH_AREA: usize = (PATCH * PATCH) as usize;
-
-/// Copies the patch `r` of `gray` (8-bit, one channel) into `out`.
-fn copy_patch(gray: &Mat, r: Rect, out: &mut [u8; PATCH_AREA]) -> Result<(), VisionError> {
-    for row in 0..PATCH {
-        let line = gray.at_row::<u8>(r.y + row)?;
-        let at = (row * PATCH) as usize;
-        out[at..at + PATCH as usize].copy_from_slice(&line[r.x as usize..(r.x + PATCH) as usize]);
-    }
-    Ok(())
-}
-
-/// Zero-mean normalised cross-correlation of the patch `r` of `gray` with `template` (OpenCV's
-/// TM_CCOEFF_NORMED), computed here: for an 11x11 patch OpenCV's call costs more than the sum.
-fn ncc(gray: &Mat, r: Rect, template: &[u8; PATCH_AREA]) -> Result<f32, VisionError> {
-    let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0u32, 0u32, 0u64, 0u64, 0u64);
-    for row in 0..PATCH {
-        let line = &gray.at_row::<u8>(r.y + row)?[r.x as usize..(r.x + PATCH) as usize];
-        let t = &template[(row * PATCH) as usize..((row + 1) * PATCH) as usize];
-        for (&a, &b) in line.iter().zip(t) {
-            let (a, b) = (u32::from(a), u32::from(b));
-            sa += a;
-            sb += b;
-            saa += u64::from(a * a);
-            sbb += u64::from(b * b);
-            sab += u64::from(a * b);
-        }
-    }
-    let n = PATCH_AREA as f64;
-    let cov = sab as f64 - f64::from(sa) * f64::from(sb) / n;
-    let va = saa as f64 - f64::from(sa) * f64::from(sa) / n;
-    let vb = sbb as f64 - f64::from(sb) * f64::from(sb) / n;
-    if va <= 1e-9 || vb <= 1e-9 {
-        // A flat patch correlates with nothing (OpenCV gives 1 for two flat ones; a flat patch
-        // is no corner).
-        return Ok(0.0);
-    }
-    Ok((cov / (va * vb).sqrt()) as f32)
-}
-
-/// The patch around `p`, or None near the border.
-fn patch_at(gray: &Mat, p: Point2f) -> Option<Rect> {
-    let r = Rect::new(
-        p.x.round() as i32 - PATCH / 2,
-        p.y.round() as i32 - PATCH / 2,
-        PATCH,
-        PATCH,
-    );
-    (r.x >= 0 && r.y >= 0 && r.x + r.width <= gray.cols() && r.y + r.height <= gray.rows())
-        .then_some(r)
-}
 
 /// One corner: its pixel now and its place on the body.
 #[derive(Debug, Clone, Copy)]
@@ -157,7 +106,7 @@ struct Corner {
 struct ViewCorners {
     corners: Vec<Corner>,
     /// Each slot's patch, row-major grey values.
-    patches: Vec<[u8; PATCH_AREA]>,
+    patches: Vec<Patch<PATCH>>,
     detected: usize,
 }
 
@@ -209,7 +158,7 @@ impl BodyCorners {
         for _ in &shapes {
             let mut pair = Vec::with_capacity(VIEWS);
             for _ in 0..VIEWS {
-                let patches = vec![[0u8; PATCH_AREA]; params.corners];
+                let patches = vec![Patch::default(); params.corners];
                 pair.push(ViewCorners {
                     corners: Vec::with_capacity(params.corners),
                     patches,
@@ -319,8 +268,7 @@ impl BodyCorners {
                 let tracked = self.flow.tracked(k, from, cols, rows, self.lk.fb_max_px)?;
                 k += 1;
                 let Some(f) = tracked else { continue };
-                let Some(r) = patch_at(gray, f) else { continue };
-                if ncc(gray, r, &vc.patches[vc.corners[j].slot])? < self.lk.min_ncc {
+                if vc.patches[vc.corners[j].slot].ncc(gray, f)? < self.lk.min_ncc {
                     continue;
                 }
                 vc.corners[kept] = Corner {
@@ -444,7 +392,7 @@ impl BodyCorners {
         let mut hull = Vector::<Point2f>::new();
         imgproc::convex_hull(&grown, &mut hull, false, true)?;
         let bounds = imgproc::bounding_rect(&hull)? & Rect::new(0, 0, gray.cols(), gray.rows());
-        if bounds.width < PATCH || bounds.height < PATCH {
+        if bounds.width < PATCH as i32 || bounds.height < PATCH as i32 {
             return Ok(());
         }
         let local: Vector<Point> = hull
@@ -481,11 +429,11 @@ impl BodyCorners {
             if t <= 0.0 {
                 continue;
             }
-            let Some(r) = patch_at(gray, px) else {
+            let Some(patch) = Patch::at(gray, px)? else {
                 continue;
             };
             let slot = vc.corners.len();
-            copy_patch(gray, r, &mut vc.patches[slot])?;
+            vc.patches[slot] = patch;
             vc.corners.push(Corner {
                 px,
                 model: centre + t * d,
@@ -508,31 +456,4 @@ fn ray(cam: &Camera, px: Point2f) -> Vector3<f64> {
     let n = cam.undistort(&Vector2::new(f64::from(px.x), f64::from(px.y)));
     let dir_camera = Vector3::new(n.x, n.y, 1.0).normalize();
     cam.base_to_camera.rotation.inverse() * dir_camera
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use opencv::core::{CV_8UC1, Scalar};
-
-    #[test]
-    fn the_patch_correlation_is_opencvs() {
-        let mut a = Mat::new_rows_cols_with_default(40, 40, CV_8UC1, Scalar::all(0.0)).unwrap();
-        opencv::core::randu(&mut a, &Scalar::all(0.0), &Scalar::all(255.0)).unwrap();
-        let mut b = Mat::default();
-        opencv::core::add_weighted_def(&a, 0.7, &a, 0.0, 20.0, &mut b).unwrap();
-        let r = Rect::new(10, 12, PATCH, PATCH);
-        for (other, at) in [(&b, r), (&a, Rect::new(14, 9, PATCH, PATCH))] {
-            let mut t = [0u8; PATCH_AREA];
-            copy_patch(&a, r, &mut t).unwrap();
-            let mut score = Mat::default();
-            let roi = Mat::roi(other, at).unwrap();
-            let templ = Mat::roi(&a, r).unwrap();
-            imgproc::match_template_def(&roi, &templ, &mut score, imgproc::TM_CCOEFF_NORMED)
-                .unwrap();
-            let want = *score.at_2d::<f32>(0, 0).unwrap();
-            let got = ncc(other, at, &t).unwrap();
-            assert!((got - want).abs() < 1e-4, "{got} against OpenCV's {want}");
-        }
-    }
 }

@@ -137,7 +137,12 @@ impl Validate for TrackerConfig {
         check_range("reacquire_every", self.reacquire_every, 1, 10_000)?;
         check_range("lk.window_px", self.lk.window_px, 5, 101)?;
         check_range("lk.levels", self.lk.levels, 0, 6)?;
-        check_range("lk.search_px", self.lk.search_px, 0, 64)?;
+        check_range(
+            "lk.search_px",
+            self.lk.search_px,
+            0,
+            crate::patch::MAX_RADIUS,
+        )?;
         check_range("body.corners", self.body.corners, 0, 512)?;
         check_range("opencv_threads", self.opencv_threads, 1, 256)?;
         check_range("body.renew_below", self.body.renew_below, 0.0, 1.0)?;

@@ -19,6 +19,7 @@ pub mod occluder;
 mod onnx;
 pub mod onnx_features;
 pub mod onnx_tracker;
+pub mod patch;
 pub mod setup;
 pub mod tracking;
 

@@ -15,7 +15,8 @@ use opencv::core::{Mat, Point2f, Size, TermCriteria, TermCriteria_Type, Vector};
 use opencv::prelude::*;
 use opencv::video;
 
-use crate::tracking::{PointTracker, TrackedPoint, VisionError, parabola_peak as peak};
+use crate::patch::Patch;
+use crate::tracking::{PointTracker, TrackedPoint, VisionError};
 
 /// Lucas-Kanade settings (`[tracker.lk]`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
@@ -47,8 +48,8 @@ fn default_search() -> i32 {
     12
 }
 
-/// Side of the appearance templates, pixels.
-const PATCH: i32 = 15;
+/// A point's appearance template: 15 x 15 pixels.
+type Template = Patch<15>;
 
 /// Builds the LK pyramid of `gray` (with derivatives, as LK uses it) into `into`, for a search
 /// window of `window_px`.
@@ -200,10 +201,10 @@ pub struct LkTracker {
     flow: Flow,
     out: Vec<TrackedPoint>,
     started: bool,
-    templates: Vec<Mat>,
-    score: Mat,
-    /// The frame last tracked, and each point's correlation in it.
-    current: Mat,
+    templates: Vec<Option<Template>>,
+    /// Each point's patch in the frame last tracked, and its correlation with the template: what
+    /// `confirm` renews the template from.
+    seen: Vec<Option<Template>>,
     ncc: Vec<f32>,
 }
 
@@ -218,109 +219,25 @@ impl LkTracker {
             out: Vec::with_capacity(shared_types::method::MAX_OBJECT_POINTS),
             started: false,
             templates: Vec::new(),
-            score: Mat::default(),
-            current: Mat::default(),
+            seen: Vec::new(),
             ncc: Vec::with_capacity(shared_types::method::MAX_OBJECT_POINTS),
         })
     }
 
-    /// The patch around (x, y), or None near the border.
-    fn patch(gray: &Mat, x: f32, y: f32) -> Option<opencv::core::Rect> {
-        let (cx, cy) = (x.round() as i32, y.round() as i32);
-        let r = opencv::core::Rect::new(cx - PATCH / 2, cy - PATCH / 2, PATCH, PATCH);
-        (r.x >= 0 && r.y >= 0 && r.x + r.width <= gray.cols() && r.y + r.height <= gray.rows())
-            .then_some(r)
-    }
-
-    /// Correlation of the patch at (x, y) with template `i`.
-    fn ncc(&mut self, gray: &Mat, i: usize, x: f32, y: f32) -> Result<f32, VisionError> {
-        let Some(r) = Self::patch(gray, x, y) else {
-            return Ok(-1.0);
-        };
-        if self.templates[i].empty() {
-            return Ok(-1.0);
-        }
-        let roi = Mat::roi(gray, r)?;
-        opencv::imgproc::match_template_def(
-            &roi,
-            &self.templates[i],
-            &mut self.score,
-            opencv::imgproc::TM_CCOEFF_NORMED,
-        )?;
-        Ok(*self.score.at_2d::<f32>(0, 0)?)
-    }
-
-    /// Template `i` searched for within `search_px` of `around`: the best place (sub-pixel, by a
-    /// parabola through the correlation peak) if it correlates at `refresh_ncc`.
+    /// Template `i` searched for within `search_px` of `around`: the best place if it
+    /// correlates at `refresh_ncc`.
     fn search(
-        &mut self,
+        &self,
         gray: &Mat,
         i: usize,
         around: Point2f,
     ) -> Result<Option<(Point2f, f32)>, VisionError> {
         let r = self.params.search_px;
-        if r <= 0 || self.templates[i].empty() {
+        let Some(t) = self.templates[i].filter(|_| r > 0) else {
             return Ok(None);
-        }
-        let half = PATCH / 2;
-        let (cx, cy) = (around.x.round() as i32, around.y.round() as i32);
-        let area = opencv::core::Rect::new(
-            cx - r - half,
-            cy - r - half,
-            2 * (r + half) + 1,
-            2 * (r + half) + 1,
-        ) & opencv::core::Rect::new(0, 0, gray.cols(), gray.rows());
-        if area.width < PATCH + 2 || area.height < PATCH + 2 {
-            return Ok(None);
-        }
-        let roi = Mat::roi(gray, area)?;
-        opencv::imgproc::match_template_def(
-            &roi,
-            &self.templates[i],
-            &mut self.score,
-            opencv::imgproc::TM_CCOEFF_NORMED,
-        )?;
-        let (mut best, mut at) = (f64::MIN, opencv::core::Point::default());
-        opencv::core::min_max_loc(
-            &self.score,
-            None,
-            Some(&mut best),
-            None,
-            Some(&mut at),
-            &opencv::core::no_array(),
-        )?;
-        if (best as f32) < self.params.refresh_ncc {
-            return Ok(None);
-        }
-        let s = |x: i32, y: i32| -> f32 {
-            self.score
-                .at_2d::<f32>(y, x)
-                .copied()
-                .unwrap_or(best as f32)
         };
-        let (w, h) = (self.score.cols(), self.score.rows());
-        let dx = if at.x > 0 && at.x + 1 < w {
-            peak(s(at.x - 1, at.y), best as f32, s(at.x + 1, at.y))
-        } else {
-            0.0
-        };
-        let dy = if at.y > 0 && at.y + 1 < h {
-            peak(s(at.x, at.y - 1), best as f32, s(at.x, at.y + 1))
-        } else {
-            0.0
-        };
-        let q = Point2f::new(
-            (area.x + at.x + half) as f32 + dx,
-            (area.y + at.y + half) as f32 + dy,
-        );
-        Ok(Some((q, best as f32)))
-    }
-
-    fn set_template(&mut self, gray: &Mat, i: usize, x: f32, y: f32) -> Result<(), VisionError> {
-        if let Some(r) = Self::patch(gray, x, y) {
-            Mat::roi(gray, r)?.copy_to(&mut self.templates[i])?;
-        }
-        Ok(())
+        Ok(t.search(gray, around, r)?
+            .filter(|&(_, score)| score >= self.params.refresh_ncc))
     }
 }
 
@@ -335,20 +252,21 @@ impl PointTracker for LkTracker {
         self.points.clear();
         self.out.clear();
         self.templates.clear();
+        self.seen.clear();
         self.ncc.clear();
-        gray.copy_to(&mut self.current)?;
-        for (i, p) in points.iter().enumerate() {
+        for p in points {
             self.ncc.push(1.0);
             self.points.push(Point2f::new(p.x, p.y));
             self.out.push(*p);
-            self.templates.push(Mat::default());
-            self.set_template(gray, i, p.x, p.y)?;
+            self.templates
+                .push(Template::at(gray, Point2f::new(p.x, p.y))?);
+            self.seen.push(None);
         }
         self.started = true;
         Ok(())
     }
 
-    fn track(&mut self, gray: &Mat) -> Result<&[TrackedPoint], VisionError> {
+    fn track(&mut self, gray: &Mat, hidden: u32) -> Result<&[TrackedPoint], VisionError> {
         if !self.started {
             return Err(VisionError::NotStarted);
         }
@@ -364,13 +282,19 @@ impl PointTracker for LkTracker {
         let (cols, rows) = (gray.cols() as f32, gray.rows() as f32);
         for i in 0..self.points.len() {
             let p = self.points.get(i)?;
+            if hidden & (1 << i) != 0 {
+                // Whatever LK followed there is the occluder.
+                self.ncc[i] = -1.0;
+                self.out[i].visible = false;
+                self.seen[i] = None;
+                continue;
+            }
             let tracked = self.flow.tracked(i, p, cols, rows, self.params.fb_max_px)?;
             let flow_ok = tracked.is_some();
             let f = tracked.unwrap_or(p);
-            let ncc = if flow_ok {
-                self.ncc(gray, i, f.x, f.y)?
-            } else {
-                -1.0
+            let ncc = match self.templates[i] {
+                Some(t) if flow_ok => t.ncc(gray, f)?,
+                _ => -1.0,
             };
             self.ncc[i] = ncc;
             if flow_ok && ncc >= self.params.min_ncc {
@@ -391,9 +315,14 @@ impl PointTracker for LkTracker {
             } else {
                 self.out[i].visible = false;
             }
+            let o = self.out[i];
+            self.seen[i] = if o.visible {
+                Template::at(gray, Point2f::new(o.x, o.y))?
+            } else {
+                None
+            };
         }
         std::mem::swap(&mut self.prev, &mut self.next);
-        gray.copy_to(&mut self.current)?;
         Ok(&self.out)
     }
 
@@ -408,14 +337,10 @@ impl PointTracker for LkTracker {
 
     fn confirm(&mut self, index: usize) {
         if index < self.out.len()
-            && self.out[index].visible
             && self.ncc[index] >= self.params.refresh_ncc
+            && let Some(seen) = self.seen[index]
         {
-            let (x, y) = (self.out[index].x, self.out[index].y);
-            let current = std::mem::take(&mut self.current);
-            // A failed copy leaves the old template, which is still a valid one.
-            let _ = self.set_template(&current, index, x, y);
-            self.current = current;
+            self.templates[index] = Some(seen);
         }
     }
 

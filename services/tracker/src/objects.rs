@@ -170,10 +170,10 @@ impl ObjectTracker {
                 Vector2::new(f64::from(a[0]), f64::from(a[1])),
                 Vector2::new(f64::from(b[0]), f64::from(b[1])),
             ];
-            if let Ok(t) = triangulate(&[&cameras[0], &cameras[1]], &px, &settings) {
-                if t.max_reprojection_px() <= thresholds.max_reprojection_px {
-                    *s = Some(t.point);
-                }
+            if let Ok(t) = triangulate(&[&cameras[0], &cameras[1]], &px, &settings)
+                && t.max_reprojection_px() <= thresholds.max_reprojection_px
+            {
+                *s = Some(t.point);
             }
         }
         let mut group_of = [None; MAX_OBJECT_POINTS];
@@ -303,17 +303,19 @@ impl ObjectTracker {
             self.initialise()?;
         } else {
             for view in 0..VIEWS {
-                let tracked = self.trackers[view].track(&self.gray[view])?;
-                self.last.pixels[view][..self.count].copy_from_slice(&tracked[..self.count]);
-                let shared = self.trackers[view].pyramids();
-                self.corners.track(view, &self.gray[view], shared)?;
+                // Where the points were, behind the hand now or a body where it was.
+                let mut hidden = 0u32;
                 for i in 0..self.count {
                     let body = self.group_of[i].unwrap_or(usize::MAX);
                     let p = Vector3::from(self.last.points_m[i]);
                     if self.occlusion.hides(view, &self.cameras[view], body, &p) {
-                        self.last.pixels[view][i].visible = false;
+                        hidden |= 1 << i;
                     }
                 }
+                let tracked = self.trackers[view].track(&self.gray[view], hidden)?;
+                self.last.pixels[view][..self.count].copy_from_slice(&tracked[..self.count]);
+                let shared = self.trackers[view].pyramids();
+                self.corners.track(view, &self.gray[view], shared)?;
             }
         }
         if self.started {
@@ -431,12 +433,12 @@ impl ObjectTracker {
                     Vector2::new(f64::from(a.x), f64::from(a.y)),
                     Vector2::new(f64::from(b.x), f64::from(b.y)),
                 ];
-                if let Ok(t) = triangulate(&cams, &px, &self.settings) {
-                    if t.max_reprojection_px() <= self.thresholds.max_reprojection_px {
-                        from.push(r);
-                        to.push(t.point);
-                        idx.push(i);
-                    }
+                if let Ok(t) = triangulate(&cams, &px, &self.settings)
+                    && t.max_reprojection_px() <= self.thresholds.max_reprojection_px
+                {
+                    from.push(r);
+                    to.push(t.point);
+                    idx.push(i);
                 }
             }
             let Some((sim, agree)) =
@@ -538,10 +540,10 @@ impl ObjectTracker {
                     mask &= !(1 << i);
                 }
             }
-            if let (Some((pose, _)), Some(h)) = (measured, hand) {
-                if self.held[g].is_some() {
-                    self.held[g] = Some(h.tcp.inverse() * pose);
-                }
+            if let (Some((pose, _)), Some(h)) = (measured, hand)
+                && self.held[g].is_some()
+            {
+                self.held[g] = Some(h.tcp.inverse() * pose);
             }
             // A body the open hand is over (just let go of, or about to take) is hidden by it
             // and moved by nothing else: it rests for as long as the hand stays.

@@ -179,13 +179,18 @@ impl PointTracker for OnnxTracker {
         Ok(())
     }
 
-    fn track(&mut self, gray: &Mat) -> Result<&[TrackedPoint], VisionError> {
+    fn track(&mut self, gray: &Mat, hidden: u32) -> Result<&[TrackedPoint], VisionError> {
         if !self.started {
             return Err(VisionError::NotStarted);
         }
         self.newest = (self.newest + 1) % WINDOW;
         self.store(self.newest, gray)?;
         self.infer()?;
+        for (i, p) in self.out.iter_mut().enumerate() {
+            if hidden & (1 << i) != 0 {
+                p.visible = false;
+            }
+        }
         Ok(&self.out)
     }
 

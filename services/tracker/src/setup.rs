@@ -112,7 +112,7 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
     let [c0, c1]: [_; 2] = cameras
         .try_into()
         .map_err(|_| error(config, "annotation", "expected two views"))?;
-    Ok(ObjectTracker::new(
+    ObjectTracker::new(
         [c0, c1],
         n,
         thresholds,
@@ -122,5 +122,5 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         &annotation.groups,
     )
     .with_corners(cfg.lk, cfg.body)
-    .map_err(|e| error(config, "body", e.to_string()))?)
+    .map_err(|e| error(config, "body", e.to_string()))
 }

@@ -31,8 +31,10 @@ pub enum VisionError {
 pub trait PointTracker: Send {
     /// Starts on `gray` (the first frame) with `points`.
     fn start(&mut self, gray: &Mat, points: &[TrackedPoint]) -> Result<(), VisionError>;
-    /// The points in the next frame.
-    fn track(&mut self, gray: &Mat) -> Result<&[TrackedPoint], VisionError>;
+    /// The points in the next frame. Bit `i` of `hidden` is set when point `i` is known to be
+    /// hidden in this frame (behind the robot's hand or a nearer body): it is reported not
+    /// visible, and a tracker that looks for lost points does not look for it.
+    fn track(&mut self, gray: &Mat, hidden: u32) -> Result<&[TrackedPoint], VisionError>;
     /// Moves point `index` to (x, y) for the next frame (a prediction from its rigid body, for a
     /// point that was lost or judged an outlier).
     fn reseed(&mut self, index: usize, x: f32, y: f32);

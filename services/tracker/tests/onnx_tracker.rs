@@ -55,7 +55,7 @@ fn the_window_slides_and_the_points_come_back_where_they_were_queried() {
     t.start(&frame(0), &start).unwrap();
     // More frames than the window: it fills, then slides.
     for k in 1..(2 * WINDOW as i32 + 3) {
-        let out = t.track(&frame(k)).unwrap();
+        let out = t.track(&frame(k), 0).unwrap();
         assert_eq!(out.len(), 3);
         for (o, s) in out.iter().zip(&start) {
             assert!(
@@ -66,7 +66,7 @@ fn the_window_slides_and_the_points_come_back_where_they_were_queried() {
         }
     }
     t.reseed(1, 33.0, 44.0);
-    let out = t.track(&frame(50)).unwrap();
+    let out = t.track(&frame(50), 0).unwrap();
     assert_eq!(
         (out[1].x, out[1].y),
         (33.0, 44.0),
@@ -88,7 +88,7 @@ fn a_point_outside_the_image_is_not_visible() {
     )
     .unwrap();
     t.reseed(0, -3.0, 5.0);
-    assert!(!t.track(&frame(1)).unwrap()[0].visible);
+    assert!(!t.track(&frame(1), 0).unwrap()[0].visible);
 }
 
 #[test]
@@ -112,5 +112,8 @@ fn a_file_that_is_not_such_a_model_is_refused_naming_it() {
 #[test]
 fn tracking_before_start_is_an_error() {
     let mut t = OnnxTracker::new(&params(model())).unwrap();
-    assert!(matches!(t.track(&frame(0)), Err(VisionError::NotStarted)));
+    assert!(matches!(
+        t.track(&frame(0), 0),
+        Err(VisionError::NotStarted)
+    ));
 }
