@@ -534,7 +534,8 @@ impl ObjectTracker {
             } else {
                 (POSE_PRIOR_PX_PER_M, TURN_PRIOR_PX_PER_RAD)
             };
-            let measured = self.measure(g, mask, predicted, weights)?;
+            let still = carried.is_none() && pushed.is_none();
+            let measured = self.measure(g, mask, predicted, still, weights)?;
             for i in 0..self.count {
                 if self.group_of[i] == Some(g) && self.shape[i].is_some() {
                     mask &= !(1 << i);
@@ -722,6 +723,7 @@ impl ObjectTracker {
         g: usize,
         mask: u32,
         predicted: Option<Isometry3<f64>>,
+        still: bool,
         (translation_weight, rotation_weight): (f64, f64),
     ) -> Result<Option<(Isometry3<f64>, usize)>, VisionError> {
         let mut members = [0usize; MAX_OBJECT_POINTS];
@@ -794,16 +796,16 @@ impl ObjectTracker {
         // fit off: the prediction wins unless the fit explains clearly more pixels.
         let fitted_count = fitted.map_or(0, |p| explained(&p));
         let predicted_count = predicted.map_or(0, |p| explained(&p));
-        let pose = match (fitted, predicted) {
+        let (pose, kept_prediction) = match (fitted, predicted) {
             (Some(f), Some(p)) => {
                 if predicted_count as f64 >= PREDICTION_MARGIN * fitted_count as f64 {
-                    p
+                    (p, true)
                 } else {
-                    f
+                    (f, false)
                 }
             }
-            (Some(f), None) => f,
-            (None, Some(p)) if predicted_count >= 4 => p,
+            (Some(f), None) => (f, false),
+            (None, Some(p)) if predicted_count >= 4 => (p, true),
             _ => return Ok(None),
         };
         // Keep the pixels the pose explains, and fit on those alone.
@@ -818,7 +820,21 @@ impl ObjectTracker {
         if k < 4 {
             return Ok(None);
         }
-        Ok(refine_body_pose(&cams, &obs[..k], &pose, prior.as_ref(), 5).map(|p| (p, k)))
+        let refined = refine_body_pose(&cams, &obs[..k], &pose, prior.as_ref(), 5);
+        // A body still where it was, seen by one view alone, moves only across that view's
+        // line of sight: the view cannot tell its depth, and a refit toward its pixels,
+        // anchored only to the last frame's pose, would creep along that line frame after
+        // frame (a bottle stood up, its few corners placed off its curved side).
+        let view = obs[0].view;
+        if kept_prediction && still && obs[..k].iter().all(|o| o.view == view) {
+            return Ok(refined.map(|mut p| {
+                let sight = (pose.translation.vector - self.cameras[view].centre()).normalize();
+                let step = p.translation.vector - pose.translation.vector;
+                p.translation.vector -= sight * sight.dot(&step);
+                (p, k)
+            }));
+        }
+        Ok(refined.map(|p| (p, k)))
     }
 
     /// Of the poses that the points of `self.obs` in each view give alone, the one that

@@ -232,7 +232,6 @@ fn bottle_upright_points_within_5_mm_median_15_mm_p95() {
 
 /// The same on two more episodes of each task (all run, then the failures are listed).
 #[test]
-#[ignore = "issue 5: the bottle of seed 3 reaches p95 18 mm"]
 fn every_task_within_5_mm_median_15_mm_p95_on_seeds_3_and_11() {
     let mut failures = Vec::new();
     for seed in [3, 11] {
