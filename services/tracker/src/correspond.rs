@@ -1,7 +1,11 @@
 //! Correspondence by OpenCV features: SIFT (default) or ORB keypoints of the reference image and
 //! of the new frame, matched with Lowe's ratio test; each annotated point is carried over by the
-//! similarity transform (RANSAC) of the matches around it. Local, so that objects that moved
-//! independently (bread and plate to new positions) each get their own transform.
+//! transform (RANSAC) of the matches around it: affine where there are enough of them, a
+//! similarity otherwise. Local, so that objects that moved independently (bread and plate to new
+//! positions) each get their own transform. Then the reference patch around the point is aligned
+//! to the frame from that transform (OpenCV's ECC, affine): keypoints sit a few pixels apart
+//! and off the point, so the transform alone misses it by a few pixels where the view of the
+//! surface changed (a drawer front seen more obliquely); the patch itself pins it.
 
 use opencv::calib3d;
 use opencv::core::{DMatch, KeyPoint, Mat, Point2f, Ptr, Vector, no_array};
@@ -67,7 +71,16 @@ impl Default for CorrespondenceParams {
     }
 }
 
+/// Half the side of the reference patch aligned around each point, pixels.
+const PATCH_HALF: i32 = 10;
+/// Least ECC correlation of an aligned patch that moves a point.
+const MIN_ECC: f64 = 0.85;
+/// The farthest the alignment may move a point from where the transform put it, pixels: further
+/// is another place that happens to look alike.
+const MAX_ALIGN_SHIFT_PX: f64 = 6.0;
+
 struct Reference {
+    gray: Mat,
     keypoints: Vector<KeyPoint>,
     descriptors: Mat,
     points: Vec<[f32; 2]>,
@@ -107,6 +120,7 @@ impl FeatureCorrespondence {
         for (gray, points) in references {
             let (keypoints, descriptors) = c.describe(gray)?;
             c.references.push(Reference {
+                gray: gray.clone(),
                 keypoints,
                 descriptors,
                 points: points.clone(),
@@ -127,6 +141,71 @@ impl FeatureCorrespondence {
         )?;
         Ok((keypoints, descriptors))
     }
+}
+
+/// Matches around a point needed for an affine transform (6 unknowns); fewer give a similarity.
+const AFFINE_MATCHES: usize = 8;
+
+/// Where the reference patch around `p` lies in `gray`, aligned by ECC from the affine
+/// `transform` (reference to frame pixels, 2x3 f64); None where the patch is cut by the border,
+/// the alignment fails or it correlates below `MIN_ECC`.
+fn align(
+    reference: &Mat,
+    p: [f32; 2],
+    gray: &Mat,
+    transform: &Mat,
+) -> Result<Option<[f64; 2]>, VisionError> {
+    let (x0, y0) = (
+        p[0].round() as i32 - PATCH_HALF,
+        p[1].round() as i32 - PATCH_HALF,
+    );
+    let side = 2 * PATCH_HALF + 1;
+    if x0 < 0 || y0 < 0 || x0 + side > reference.cols() || y0 + side > reference.rows() {
+        return Ok(None);
+    }
+    let patch = Mat::roi(reference, opencv::core::Rect::new(x0, y0, side, side))?;
+    // The transform in the patch's own pixels: frame = A (patch + origin) + b.
+    let at = |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*transform.at_2d::<f64>(r, c)?) };
+    let (ox, oy) = (f64::from(x0), f64::from(y0));
+    let mut warp = Mat::from_slice_2d(&[
+        [
+            at(0, 0)? as f32,
+            at(0, 1)? as f32,
+            (at(0, 0)? * ox + at(0, 1)? * oy + at(0, 2)?) as f32,
+        ],
+        [
+            at(1, 0)? as f32,
+            at(1, 1)? as f32,
+            (at(1, 0)? * ox + at(1, 1)? * oy + at(1, 2)?) as f32,
+        ],
+    ])?;
+    let criteria = opencv::core::TermCriteria::new(
+        opencv::core::TermCriteria_Type::COUNT as i32 + opencv::core::TermCriteria_Type::EPS as i32,
+        50,
+        1e-5,
+    )?;
+    // ECC reports a patch it cannot align (flat, or diverging) as an error: no alignment.
+    let Ok(ecc) = opencv::video::find_transform_ecc(
+        &patch,
+        gray,
+        &mut warp,
+        opencv::video::MOTION_AFFINE,
+        criteria,
+        &no_array(),
+        3,
+    ) else {
+        return Ok(None);
+    };
+    if ecc < MIN_ECC {
+        return Ok(None);
+    }
+    let w =
+        |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(f64::from(*warp.at_2d::<f32>(r, c)?)) };
+    let (dx, dy) = (f64::from(p[0]) - ox, f64::from(p[1]) - oy);
+    Ok(Some([
+        w(0, 0)? * dx + w(0, 1)? * dy + w(0, 2)?,
+        w(1, 0)? * dx + w(1, 1)? * dy + w(1, 2)?,
+    ]))
 }
 
 impl Correspondence for FeatureCorrespondence {
@@ -171,7 +250,12 @@ impl Correspondence for FeatureCorrespondence {
                 let from: Vector<Point2f> = near.iter().map(|(f, _)| *f).collect();
                 let to: Vector<Point2f> = near.iter().map(|(_, t)| *t).collect();
                 let mut inliers = Mat::default();
-                let m = calib3d::estimate_affine_partial_2d(
+                let estimate = if near.len() >= AFFINE_MATCHES {
+                    calib3d::estimate_affine_2d
+                } else {
+                    calib3d::estimate_affine_partial_2d
+                };
+                let m = estimate(
                     &from,
                     &to,
                     &mut inliers,
@@ -193,6 +277,9 @@ impl Correspondence for FeatureCorrespondence {
                 let (x, y) = (f64::from(p[0]), f64::from(p[1]));
                 let u = at(0, 0)? * x + at(0, 1)? * y + at(0, 2)?;
                 let v = at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?;
+                let aligned = align(&r.gray, *p, gray, &m)?
+                    .filter(|q| (q[0] - u).hypot(q[1] - v) <= MAX_ALIGN_SHIFT_PX);
+                let [u, v] = aligned.unwrap_or([u, v]);
                 out[i] = Some([u as f32, v as f32]);
                 break;
             }
@@ -206,5 +293,68 @@ impl Correspondence for FeatureCorrespondence {
             Features::Orb => "orb",
             Features::Onnx => "onnx",
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opencv::core::{CV_8UC1, Scalar, Size};
+    use opencv::imgproc;
+
+    /// A textured image: blurred noise.
+    fn texture() -> Mat {
+        let mut noise =
+            Mat::new_rows_cols_with_default(200, 200, CV_8UC1, Scalar::all(0.0)).unwrap();
+        opencv::core::randu(&mut noise, &Scalar::all(0.0), &Scalar::all(255.0)).unwrap();
+        let mut out = Mat::default();
+        imgproc::gaussian_blur_def(&noise, &mut out, Size::new(7, 7), 2.0).unwrap();
+        out
+    }
+
+    fn affine(m: [[f64; 3]; 2]) -> Mat {
+        Mat::from_slice_2d(&m).unwrap()
+    }
+
+    #[test]
+    fn alignment_pins_a_point_the_transform_misses() {
+        let reference = texture();
+        // The frame: the reference foreshortened along x and sheared, as a surface seen more
+        // obliquely, and shifted.
+        let truth = [[0.85, 0.08, 12.0], [-0.03, 1.02, 7.0]];
+        let mut frame = Mat::default();
+        imgproc::warp_affine_def(&reference, &mut frame, &affine(truth), Size::new(200, 200))
+            .unwrap();
+        let p = [90.0f32, 100.0];
+        let want = [
+            truth[0][0] * 90.0 + truth[0][1] * 100.0 + truth[0][2],
+            truth[1][0] * 90.0 + truth[1][1] * 100.0 + truth[1][2],
+        ];
+        // A similarity from the matches: right shift, no foreshortening: 3-4 px off here.
+        let guess = affine([[0.93, 0.0, 12.0], [0.0, 0.93, 9.0]]);
+        let off = |q: [f64; 2]| (q[0] - want[0]).hypot(q[1] - want[1]);
+        let start = [0.93 * 90.0 + 12.0, 0.93 * 100.0 + 9.0];
+        assert!(
+            off(start) > 3.0,
+            "the guess is already close: {}",
+            off(start)
+        );
+        let got = align(&reference, p, &frame, &guess)
+            .unwrap()
+            .expect("aligned");
+        assert!(off(got) < 0.3, "{got:?} against {want:?}");
+    }
+
+    #[test]
+    fn a_flat_patch_or_one_cut_by_the_border_is_not_aligned() {
+        let flat = Mat::new_rows_cols_with_default(100, 100, CV_8UC1, Scalar::all(90.0)).unwrap();
+        let identity = affine([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]);
+        assert!(
+            align(&flat, [50.0, 50.0], &flat, &identity)
+                .unwrap()
+                .is_none()
+        );
+        let t = texture();
+        assert!(align(&t, [5.0, 50.0], &t, &identity).unwrap().is_none());
     }
 }

@@ -534,8 +534,7 @@ impl ObjectTracker {
             } else {
                 (POSE_PRIOR_PX_PER_M, TURN_PRIOR_PX_PER_RAD)
             };
-            let still = carried.is_none() && pushed.is_none();
-            let measured = self.measure(g, mask, predicted, still, weights)?;
+            let measured = self.measure(g, mask, predicted, weights)?;
             for i in 0..self.count {
                 if self.group_of[i] == Some(g) && self.shape[i].is_some() {
                     mask &= !(1 << i);
@@ -723,7 +722,6 @@ impl ObjectTracker {
         g: usize,
         mask: u32,
         predicted: Option<Isometry3<f64>>,
-        still: bool,
         (translation_weight, rotation_weight): (f64, f64),
     ) -> Result<Option<(Isometry3<f64>, usize)>, VisionError> {
         let mut members = [0usize; MAX_OBJECT_POINTS];
@@ -796,16 +794,16 @@ impl ObjectTracker {
         // fit off: the prediction wins unless the fit explains clearly more pixels.
         let fitted_count = fitted.map_or(0, |p| explained(&p));
         let predicted_count = predicted.map_or(0, |p| explained(&p));
-        let (pose, kept_prediction) = match (fitted, predicted) {
+        let pose = match (fitted, predicted) {
             (Some(f), Some(p)) => {
                 if predicted_count as f64 >= PREDICTION_MARGIN * fitted_count as f64 {
-                    (p, true)
+                    p
                 } else {
-                    (f, false)
+                    f
                 }
             }
-            (Some(f), None) => (f, false),
-            (None, Some(p)) if predicted_count >= 4 => (p, true),
+            (Some(f), None) => f,
+            (None, Some(p)) if predicted_count >= 4 => p,
             _ => return Ok(None),
         };
         // Keep the pixels the pose explains, and fit on those alone.
@@ -821,12 +819,14 @@ impl ObjectTracker {
             return Ok(None);
         }
         let refined = refine_body_pose(&cams, &obs[..k], &pose, prior.as_ref(), 5);
-        // A body still where it was, seen by one view alone, moves only across that view's
-        // line of sight: the view cannot tell its depth, and a refit toward its pixels,
-        // anchored only to the last frame's pose, would creep along that line frame after
-        // frame (a bottle stood up, its few corners placed off its curved side).
+        // Seen by one view alone, the refit moves a body only across that view's line of
+        // sight: the view cannot tell its depth, and a refit toward its pixels, anchored only
+        // to the last frame's pose, creeps along that line frame after frame (a bottle stood
+        // up, its few corners placed off its curved side; a drawer front the hand hides from
+        // the other view as it pushes it shut). Along the line the body keeps where the
+        // choice above put it.
         let view = obs[0].view;
-        if kept_prediction && still && obs[..k].iter().all(|o| o.view == view) {
+        if obs[..k].iter().all(|o| o.view == view) {
             return Ok(refined.map(|mut p| {
                 let sight = (pose.translation.vector - self.cameras[view].centre()).normalize();
                 let step = p.translation.vector - pose.translation.vector;

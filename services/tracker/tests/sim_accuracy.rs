@@ -287,7 +287,6 @@ fn check_initialisation(task: Task, instance: Instance, split: Split, tol_px: f6
 
 /// Held-out positions of the training instances, within 4 px.
 #[test]
-#[ignore = "issue 5: on held-out positions the bread lands within 1.95 px, the bottle 4.04 px and the drawer 6.24 px (not 4)"]
 fn correspondence_initialises_on_held_out_positions() {
     for task in Task::ALL {
         check_initialisation(task, Instance::Train, Split::HeldOut, 4.0);
@@ -296,7 +295,7 @@ fn correspondence_initialises_on_held_out_positions() {
 
 /// The novel instances (another size, shape, colour and pattern), within 8 px.
 #[test]
-#[ignore = "issue 5: blocked on learned features: SIFT does not match another colour and pattern (the novel drawer lands 67-121 px off); the reference uses DIFT"]
+#[ignore = "issue 5: blocked on learned features: SIFT does not match another colour and pattern (the novel drawer's points find no matches to be placed by); the reference uses DIFT"]
 fn correspondence_initialises_on_novel_instances() {
     for task in Task::ALL {
         for split in [Split::Train, Split::HeldOut] {
