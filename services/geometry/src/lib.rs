@@ -11,6 +11,7 @@ pub mod human;
 pub mod normalize;
 pub mod npz;
 pub mod observation;
+pub mod plane;
 pub mod pose;
 pub mod rigid;
 pub mod robot_points;

@@ -24,12 +24,13 @@
 //! Allocation-free per frame once running, except when corners are detected again (OpenCV's
 //! detector allocates its result).
 
-use nalgebra::{Isometry3, Matrix3, Point3, SymmetricEigen, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Vector2, Vector3};
 use opencv::core::{Mat, Point, Point2f, Rect, Scalar, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
 use pp_geometry::body_pose::Observation;
 use pp_geometry::camera::Camera;
+use pp_geometry::plane::Plane;
 use shared_types::method::VIEWS;
 
 use crate::lk::{Flow, LkParams, build_pyramid};
@@ -113,27 +114,7 @@ struct ViewCorners {
 /// A body's points in its model frame, and their plane.
 struct Shape {
     points: Vec<Vector3<f64>>,
-    plane: Option<(Vector3<f64>, Vector3<f64>)>,
-}
-
-/// The least-squares plane (centroid, unit normal) of `points`, if they span one.
-fn plane_of(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
-    if points.len() < 3 {
-        return None;
-    }
-    let c = points.iter().sum::<Vector3<f64>>() / points.len() as f64;
-    let cov = points
-        .iter()
-        .map(|p| (p - c) * (p - c).transpose())
-        .sum::<Matrix3<f64>>();
-    let eig = SymmetricEigen::new(cov);
-    let mut order = [0, 1, 2];
-    order.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
-    // A line is no plane: the middle spread must be real.
-    if eig.eigenvalues[order[1]] < 1e-8 {
-        return None;
-    }
-    Some((c, eig.eigenvectors.column(order[0]).normalize()))
+    plane: Option<Plane>,
 }
 
 pub struct BodyCorners {
@@ -176,7 +157,7 @@ impl BodyCorners {
             shapes: shapes
                 .into_iter()
                 .map(|points| Shape {
-                    plane: plane_of(&points),
+                    plane: Plane::fit(&points),
                     points,
                 })
                 .collect(),
@@ -192,7 +173,7 @@ impl BodyCorners {
     pub fn set_shape(&mut self, body: usize, points: Vec<Vector3<f64>>) {
         if let Some(shape) = self.shapes.get_mut(body) {
             *shape = Shape {
-                plane: plane_of(&points),
+                plane: Plane::fit(&points),
                 points,
             };
         }
@@ -364,7 +345,11 @@ impl BodyCorners {
         gray: &Mat,
     ) -> Result<(), VisionError> {
         let shape = &self.shapes[body];
-        let Some((centroid, normal)) = shape.plane else {
+        let Some(Plane {
+            point: centroid,
+            normal,
+        }) = shape.plane
+        else {
             return Ok(());
         };
         let mut pts = Vector::<Point2f>::new();

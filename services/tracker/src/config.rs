@@ -8,6 +8,7 @@
 //! max_reprojection_px = 2.5
 //! rigid_tolerance_m = 0.006
 //! reacquire_every = 5
+//! table_height_m = 0.0                        # the table top in the base frame
 //! point_tracker = "lk"                        # or "onnx": [tracker.onnx] model, visible_above, threads
 //! [tracker.lk]                                # window_px, levels, fb_max_px, min_ncc, refresh_ncc, search_px
 //! [tracker.correspondence]                    # features = "sift" | "orb" | "onnx", ratio, radius_px, ...
@@ -58,6 +59,10 @@ pub struct TrackerConfig {
     pub rigid_tolerance_m: f64,
     #[serde(default = "default_reacquire_every")]
     pub reacquire_every: u32,
+    /// The table top's height in the robot's base frame, metres (0: the arm stands on it): a
+    /// body is taken to fill the space from its points down to it, for what it hides.
+    #[serde(default)]
+    pub table_height_m: f64,
     /// Which tracker follows the points in each view: OpenCV's LK, or an ONNX model with
     /// CoTracker3 online's signature (`[tracker.onnx]`).
     #[serde(default)]
@@ -135,6 +140,7 @@ impl Validate for TrackerConfig {
         check_range("max_reprojection_px", self.max_reprojection_px, 0.1, 50.0)?;
         check_range("rigid_tolerance_m", self.rigid_tolerance_m, 0.0005, 0.1)?;
         check_range("reacquire_every", self.reacquire_every, 1, 10_000)?;
+        check_range("table_height_m", self.table_height_m, -2.0, 2.0)?;
         check_range("lk.window_px", self.lk.window_px, 5, 101)?;
         check_range("lk.levels", self.lk.levels, 0, 6)?;
         check_range(

@@ -211,7 +211,7 @@ impl ObjectTracker {
             owner: Vec::new(),
             hand: None,
             last_tcp: None,
-            occlusion: Occlusion::new(groups.len()),
+            occlusion: Occlusion::new(groups.len(), 0.0),
             held: [None; MAX_OBJECT_POINTS],
             was_grasped: false,
             since_known: [0; MAX_OBJECT_POINTS],
@@ -236,6 +236,13 @@ impl ObjectTracker {
                 pixels: [[TrackedPoint::default(); MAX_OBJECT_POINTS]; VIEWS],
             },
         }
+    }
+
+    /// The table top's height in the base frame (0 unless given): bodies hide what lies behind
+    /// the space from their points down to it.
+    pub fn with_table_height(mut self, table_height_m: f64) -> Self {
+        self.occlusion = Occlusion::new(self.groups, table_height_m);
+        self
     }
 
     /// Fits each body to corner features of its surface too ([`BodyCorners`]), tracked with

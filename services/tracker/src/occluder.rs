@@ -15,6 +15,7 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use opencv::core::{Mat, Point, Point2f, Rect, Scalar, Vector};
 use opencv::imgproc;
 use pp_geometry::camera::Camera;
+use pp_geometry::plane::Plane;
 use shared_types::method::{MAX_OBJECT_POINTS, VIEWS};
 
 use crate::tracking::VisionError;
@@ -126,21 +127,41 @@ impl Occluder {
 const OUTLINE_SCALE: f32 = 1.5;
 const OUTLINE_MARGIN_PX: f32 = 8.0;
 
-/// A body's outline in one view: the grown convex hull of its points' pixels, and how far its
-/// centre is from the camera.
+/// Corners of an outline at most: a body's points and the points under them on the table.
+const OUTLINE_MAX: usize = 2 * MAX_OBJECT_POINTS;
+
+/// A body's outline in one view: the grown convex hull of its points' pixels and of the points
+/// under them on the table; how far its centre is from the camera, and the plane of its points.
 #[derive(Debug, Clone, Copy)]
 struct Outline {
-    pts: [Point2f; MAX_OBJECT_POINTS],
+    pts: [Point2f; OUTLINE_MAX],
     n: usize,
+    centre: Vector3<f64>,
     depth: f64,
+    plane: Option<Plane>,
 }
+
+/// A point within this of a body's plane is on it, not behind it, metres.
+const ON_PLANE_M: f64 = 0.003;
 
 impl Outline {
     const NONE: Outline = Outline {
-        pts: [Point2f { x: 0.0, y: 0.0 }; MAX_OBJECT_POINTS],
+        pts: [Point2f { x: 0.0, y: 0.0 }; OUTLINE_MAX],
         n: 0,
+        centre: Vector3::new(0.0, 0.0, 0.0),
         depth: f64::INFINITY,
+        plane: None,
     };
+
+    /// Whether `point` lies behind this body as `cam` sees it: beyond the plane of its points
+    /// (the bread on the far side of the plate is on the plate, not under it), or, for a body
+    /// without a plane, farther than its centre.
+    fn in_front_of(&self, cam: &Camera, point: &Vector3<f64>) -> bool {
+        match &self.plane {
+            Some(plane) => plane.hides_from(&cam.centre(), point, ON_PLANE_M),
+            None => self.depth < cam.to_camera(point).z,
+        }
+    }
 
     /// Whether `p` is inside (the hull is counter-clockwise in image coordinates, y down).
     fn contains(&self, p: Point2f) -> bool {
@@ -154,16 +175,23 @@ impl Outline {
 
 /// What hides what on one frame, per view: the robot's hand, and every body placed on the last
 /// frame, in front of what lies behind its outline (the bread over the plate it sits on).
+///
+/// A body's annotated points say where its surface is, not how far down it goes: a body is
+/// taken to fill the space from its points down to the table (`table_height_m`, base frame).
+/// The bread's points are on its top; seen from the side, its faces below them hide the plate
+/// as much as its top does, and a plate corner found on them follows the bread, not the plate.
 pub struct Occlusion {
     hand: Option<Occluder>,
     outlines: Vec<[Outline; VIEWS]>,
+    table_height_m: f64,
 }
 
 impl Occlusion {
-    pub fn new(bodies: usize) -> Occlusion {
+    pub fn new(bodies: usize, table_height_m: f64) -> Occlusion {
         Occlusion {
             hand: None,
             outlines: vec![[Outline::NONE; VIEWS]; bodies],
+            table_height_m,
         }
     }
 
@@ -173,15 +201,32 @@ impl Occlusion {
 
     /// Body `body` has its points at `points` (base frame), or is not placed (empty).
     pub fn set_body(&mut self, body: usize, cameras: &[&Camera; VIEWS], points: &[Vector3<f64>]) {
+        let points = &points[..points.len().min(MAX_OBJECT_POINTS)];
+        // How far the body reaches below its points: down to the table, but no further than
+        // half its span (a body carried high is not a column to the table).
+        let mut span = 0.0f64;
+        for a in points {
+            for b in points {
+                span = span.max(a.metric_distance(b));
+            }
+        }
+        let lowest = points.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
+        let drop = (lowest - self.table_height_m).clamp(0.0, span / 2.0);
+        let plane = Plane::fit(points);
         for (view, cam) in cameras.iter().enumerate() {
             let o = &mut self.outlines[body][view];
             *o = Outline::NONE;
-            let mut px = [Point2f::default(); MAX_OBJECT_POINTS];
+            let mut px = [Point2f::default(); OUTLINE_MAX];
             let mut n = 0;
             let mut centre = Vector3::zeros();
-            for p in points.iter().take(MAX_OBJECT_POINTS) {
-                if let Some(q) = cam.project(p) {
+            // The mean pixel step from a point to the point `drop` below it.
+            let (mut down_x, mut down_y) = (0.0f32, 0.0f32);
+            for p in points {
+                let below = Vector3::new(p.x, p.y, p.z - drop);
+                if let (Some(q), Some(b)) = (cam.project(p), cam.project(&below)) {
                     px[n] = Point2f::new(q.x as f32, q.y as f32);
+                    down_x += (b.x - q.x) as f32;
+                    down_y += (b.y - q.y) as f32;
                     n += 1;
                     centre += p;
                 }
@@ -194,14 +239,20 @@ impl Occlusion {
                 o.pts[..hull].iter().map(|p| p.x).sum::<f32>() / hull as f32,
                 o.pts[..hull].iter().map(|p| p.y).sum::<f32>() / hull as f32,
             );
-            for p in &mut o.pts[..hull] {
+            let (down_x, down_y) = (down_x / n as f32, down_y / n as f32);
+            let mut swept = [Point2f::default(); OUTLINE_MAX];
+            for (k, p) in o.pts[..hull].iter().enumerate() {
                 let (dx, dy) = (p.x - cx, p.y - cy);
                 let d = dx.hypot(dy).max(1e-3);
                 let grow = (OUTLINE_SCALE - 1.0) * d + OUTLINE_MARGIN_PX;
-                *p = Point2f::new(p.x + grow * dx / d, p.y + grow * dy / d);
+                let grown = Point2f::new(p.x + grow * dx / d, p.y + grow * dy / d);
+                swept[2 * k] = grown;
+                swept[2 * k + 1] = Point2f::new(grown.x + down_x, grown.y + down_y);
             }
-            o.n = hull;
-            o.depth = cam.to_camera(&(centre / n as f64)).z;
+            o.n = convex_hull(&mut swept[..2 * hull], &mut o.pts);
+            o.centre = centre / n as f64;
+            o.depth = cam.to_camera(&o.centre).z;
+            o.plane = plane;
         }
     }
 
@@ -211,7 +262,6 @@ impl Occlusion {
         if self.hand.is_some_and(|h| h.hides(&cam.centre(), point)) {
             return true;
         }
-        let depth = cam.to_camera(point).z;
         let Some(px) = cam.project(point) else {
             return true;
         };
@@ -219,7 +269,7 @@ impl Occlusion {
         self.outlines
             .iter()
             .enumerate()
-            .any(|(b, o)| b != body && o[view].depth < depth && o[view].contains(px))
+            .any(|(b, o)| b != body && o[view].contains(px) && o[view].in_front_of(cam, point))
     }
 
     /// Blacks out in `mask` (covering `bounds` of view `view`) what hides `body`: the hand's
@@ -235,10 +285,12 @@ impl Occlusion {
         if let Some(h) = &self.hand {
             h.mask_out(cam, bounds, mask)?;
         }
-        let own = self.outlines[body][view].depth;
+        let own = &self.outlines[body][view];
         for (b, o) in self.outlines.iter().enumerate() {
             let o = &o[view];
-            if b == body || o.n < 3 || o.depth >= own {
+            // A body not placed in this view may be behind anything.
+            let behind = own.n < 3 || o.in_front_of(cam, &own.centre);
+            if b == body || o.n < 3 || !behind {
                 continue;
             }
             let poly: Vector<Point> = o.pts[..o.n]
@@ -254,11 +306,11 @@ impl Occlusion {
 /// The convex hull of `pts` into `out` (Andrew's monotone chain; counter-clockwise with y
 /// down, i.e. each edge has the inside on its left as `Outline::contains` reads it); returns
 /// its length. Allocation-free.
-fn convex_hull(pts: &mut [Point2f], out: &mut [Point2f; MAX_OBJECT_POINTS]) -> usize {
+fn convex_hull(pts: &mut [Point2f], out: &mut [Point2f; OUTLINE_MAX]) -> usize {
     pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     let cross =
         |o: Point2f, a: Point2f, b: Point2f| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
-    let mut chain = [Point2f::default(); 2 * MAX_OBJECT_POINTS];
+    let mut chain = [Point2f::default(); 2 * OUTLINE_MAX];
     let mut k = 0;
     for &p in pts.iter() {
         while k >= 2 && cross(chain[k - 2], chain[k - 1], p) <= 0.0 {
@@ -275,7 +327,7 @@ fn convex_hull(pts: &mut [Point2f], out: &mut [Point2f; MAX_OBJECT_POINTS]) -> u
         chain[k] = p;
         k += 1;
     }
-    let n = (k - 1).min(MAX_OBJECT_POINTS);
+    let n = (k - 1).min(OUTLINE_MAX);
     out[..n].copy_from_slice(&chain[..n]);
     n
 }
@@ -353,7 +405,7 @@ mod tests {
             Vector3::y(),
         );
         let cams = [&cam, &cam];
-        let mut occ = Occlusion::new(2);
+        let mut occ = Occlusion::new(2, -1.0);
         // Body 0: a 4 cm square at z = 0.3 (nearer the camera), body 1 at the table.
         let square: Vec<_> = [(-0.02, -0.02), (0.02, -0.02), (0.02, 0.02), (-0.02, 0.02)]
             .iter()
@@ -377,6 +429,45 @@ mod tests {
             !occ.hides(0, &cam, 1, &Vector3::new(0.0, 0.0, 0.5)),
             "in front of the square"
         );
+    }
+
+    #[test]
+    fn a_body_hides_down_to_the_table_and_not_what_lies_on_its_own_level() {
+        // Seen low from the side: a 6 cm square top 4 cm above the table (a loaf's).
+        let k = nalgebra::Matrix3::new(580.0, 0.0, 320.0, 0.0, 580.0, 240.0, 0.0, 0.0, 1.0);
+        let cam = Camera::looking_at(
+            "side",
+            [640, 480],
+            k,
+            [0.0; 5],
+            Vector3::new(1.0, 0.0, 0.15),
+            Vector3::new(0.0, 0.0, 0.03),
+            Vector3::z(),
+        );
+        let cams = [&cam, &cam];
+        let top: Vec<_> = [(-0.03, -0.03), (0.03, -0.03), (0.03, 0.03), (-0.03, 0.03)]
+            .iter()
+            .map(|&(x, y)| Vector3::new(x, y, 0.04))
+            .collect();
+        // On the plate just behind the bread: the line of sight to it meets the bread's front
+        // face, 2.5 cm below its top.
+        let on_plate = Vector3::new(-0.06, 0.0, 0.003);
+        let mut on_table = Occlusion::new(2, 0.0);
+        on_table.set_body(0, &cams, &top);
+        assert!(
+            on_table.hides(0, &cam, 1, &on_plate),
+            "the bread's faces below its top hide the plate"
+        );
+        let mut floating = Occlusion::new(2, 0.04);
+        floating.set_body(0, &cams, &top);
+        assert!(
+            !floating.hides(0, &cam, 1, &on_plate),
+            "a bare top (no table under it) does not"
+        );
+        // Just past the top's far edge at its own height: behind its centre, yet not under it.
+        let level = Vector3::new(-0.04, 0.0, 0.04);
+        assert!(cam.to_camera(&level).z > cam.to_camera(&Vector3::new(0.0, 0.0, 0.04)).z);
+        assert!(!on_table.hides(0, &cam, 1, &level));
     }
 
     #[test]

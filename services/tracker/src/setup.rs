@@ -121,6 +121,7 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         [&references[0].1, &references[1].1],
         &annotation.groups,
     )
+    .with_table_height(cfg.table_height_m)
     .with_corners(cfg.lk, cfg.body)
     .map_err(|e| error(config, "body", e.to_string()))
 }
