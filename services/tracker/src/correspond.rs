@@ -10,9 +10,10 @@
 use opencv::calib3d;
 use opencv::core::{DMatch, KeyPoint, Mat, Point2f, Ptr, Vector, no_array};
 use opencv::features2d::{BFMatcher, Feature2D, ORB, SIFT};
+use opencv::imgproc;
 use opencv::prelude::*;
 
-use crate::tracking::{Correspondence, VisionError};
+use crate::tracking::{Correspondence, Support, VisionError};
 
 /// Which OpenCV features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
@@ -84,6 +85,39 @@ struct Reference {
     keypoints: Vector<KeyPoint>,
     descriptors: Mat,
     points: Vec<[f32; 2]>,
+    /// Per keypoint, the body whose outline (the hull of its annotated points) holds it.
+    keypoint_body: Vec<Option<usize>>,
+}
+
+impl Reference {
+    /// Which body each keypoint lies on: inside the convex hull of a body's points (bodies of
+    /// fewer than 3 points have no outline, and hold no keypoint).
+    fn locate_keypoints(&mut self, bodies: &[Option<usize>]) -> Result<(), VisionError> {
+        self.keypoint_body = vec![None; self.keypoints.len()];
+        let count = bodies.iter().flatten().map(|&b| b + 1).max().unwrap_or(0);
+        for body in 0..count {
+            let pixels: Vector<Point2f> = self
+                .points
+                .iter()
+                .zip(bodies)
+                .filter(|(_, b)| **b == Some(body))
+                .map(|(p, _)| Point2f::new(p[0], p[1]))
+                .collect();
+            if pixels.len() < 3 {
+                continue;
+            }
+            let mut hull = Vector::<Point2f>::new();
+            imgproc::convex_hull(&pixels, &mut hull, false, true)?;
+            for (k, kp) in self.keypoints.iter().enumerate() {
+                if self.keypoint_body[k].is_none()
+                    && imgproc::point_polygon_test(&hull, kp.pt(), false)? >= 0.0
+                {
+                    self.keypoint_body[k] = Some(body);
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 pub struct FeatureCorrespondence {
@@ -91,6 +125,8 @@ pub struct FeatureCorrespondence {
     detector: Ptr<Feature2D>,
     matcher: BFMatcher,
     references: Vec<Reference>,
+    /// Each point's body, where its body has an outline (for [`Support::OnBody`]).
+    bodies: Vec<Option<usize>>,
 }
 
 impl FeatureCorrespondence {
@@ -116,6 +152,7 @@ impl FeatureCorrespondence {
             detector,
             matcher: BFMatcher::new(norm, false)?,
             references: Vec::new(),
+            bodies: Vec::new(),
         };
         for (gray, points) in references {
             let (keypoints, descriptors) = c.describe(gray)?;
@@ -124,6 +161,7 @@ impl FeatureCorrespondence {
                 keypoints,
                 descriptors,
                 points: points.clone(),
+                keypoint_body: Vec::new(),
             });
         }
         Ok(c)
@@ -209,7 +247,12 @@ fn align(
 }
 
 impl Correspondence for FeatureCorrespondence {
-    fn transfer(&mut self, view: usize, gray: &Mat) -> Result<Vec<Option<[f32; 2]>>, VisionError> {
+    fn transfer(
+        &mut self,
+        view: usize,
+        gray: &Mat,
+        support: Support,
+    ) -> Result<Vec<Option<[f32; 2]>>, VisionError> {
         let (keypoints, descriptors) = self.describe(gray)?;
         let r = &self.references[view];
         let mut out = vec![None; r.points.len()];
@@ -225,30 +268,41 @@ impl Correspondence for FeatureCorrespondence {
             &no_array(),
             false,
         )?;
-        let mut pairs: Vec<(Point2f, Point2f)> = Vec::new();
+        let mut pairs: Vec<(Point2f, Point2f, Option<usize>)> = Vec::new();
         for m in knn.iter() {
             if m.len() < 2 {
                 continue;
             }
             let (a, b) = (m.get(0)?, m.get(1)?);
             if a.distance < self.params.ratio * b.distance {
-                let from = r.keypoints.get(a.query_idx as usize)?.pt();
+                let k = a.query_idx as usize;
+                let from = r.keypoints.get(k)?.pt();
                 let to = keypoints.get(a.train_idx as usize)?.pt();
-                pairs.push((from, to));
+                pairs.push((from, to, r.keypoint_body.get(k).copied().flatten()));
             }
         }
         for (i, p) in r.points.iter().enumerate() {
+            // On its body: a point of a body without an outline is not placed.
+            let body = match support {
+                Support::Around => None,
+                Support::OnBody => match self.bodies.get(i).copied().flatten() {
+                    Some(b) => Some(b),
+                    None => continue,
+                },
+            };
             // The nearest matches first, widening until enough support the transform.
             for radius in [self.params.radius_px, 2.0 * self.params.radius_px] {
-                let near: Vec<&(Point2f, Point2f)> = pairs
+                let near: Vec<&(Point2f, Point2f, Option<usize>)> = pairs
                     .iter()
-                    .filter(|(f, _)| (f.x - p[0]).hypot(f.y - p[1]) <= radius)
+                    .filter(|(f, _, on)| {
+                        (f.x - p[0]).hypot(f.y - p[1]) <= radius && (body.is_none() || *on == body)
+                    })
                     .collect();
                 if near.len() < self.params.min_inliers {
                     continue;
                 }
-                let from: Vector<Point2f> = near.iter().map(|(f, _)| *f).collect();
-                let to: Vector<Point2f> = near.iter().map(|(_, t)| *t).collect();
+                let from: Vector<Point2f> = near.iter().map(|(f, ..)| *f).collect();
+                let to: Vector<Point2f> = near.iter().map(|(_, t, _)| *t).collect();
                 let mut inliers = Mat::default();
                 let estimate = if near.len() >= AFFINE_MATCHES {
                     calib3d::estimate_affine_2d
@@ -285,6 +339,18 @@ impl Correspondence for FeatureCorrespondence {
             }
         }
         Ok(out)
+    }
+
+    fn set_bodies(&mut self, bodies: &[Option<usize>]) {
+        for r in &mut self.references {
+            if let Err(e) = r.locate_keypoints(bodies) {
+                // Without outlines no match is on a body: a lost body is then found again only
+                // by its own trackers.
+                tracing::warn!("correspondence: no body outlines: {e}");
+                r.keypoint_body.clear();
+            }
+        }
+        self.bodies = bodies.to_vec();
     }
 
     fn name(&self) -> &'static str {
@@ -343,6 +409,65 @@ mod tests {
             .unwrap()
             .expect("aligned");
         assert!(off(got) < 0.3, "{got:?} against {want:?}");
+    }
+
+    /// Blurred noise of `rows` x `cols`.
+    fn noise(rows: i32, cols: i32) -> Mat {
+        let mut n = Mat::new_rows_cols_with_default(rows, cols, CV_8UC1, Scalar::all(0.0)).unwrap();
+        opencv::core::randu(&mut n, &Scalar::all(0.0), &Scalar::all(255.0)).unwrap();
+        let mut out = Mat::default();
+        imgproc::gaussian_blur_def(&n, &mut out, Size::new(5, 5), 1.5).unwrap();
+        out
+    }
+
+    /// `table` with `body` pasted at (x, y).
+    fn scene(table: &Mat, body: Option<(&Mat, i32, i32)>) -> Mat {
+        let mut out = table.try_clone().unwrap();
+        if let Some((b, x, y)) = body {
+            let mut roi =
+                Mat::roi_mut(&mut out, opencv::core::Rect::new(x, y, b.cols(), b.rows())).unwrap();
+            b.copy_to(&mut roi).unwrap();
+        }
+        out
+    }
+
+    #[test]
+    fn a_lost_body_is_placed_by_what_lies_on_it_and_not_by_the_still_table() {
+        let (table, body) = (noise(300, 400), noise(90, 90));
+        let reference = scene(&table, Some((&body, 60, 60)));
+        let points = vec![
+            [85.0f32, 85.0],
+            [125.0, 85.0],
+            [125.0, 125.0],
+            [85.0, 125.0],
+        ];
+        let mut c = FeatureCorrespondence::new(
+            CorrespondenceParams::default(),
+            &[(reference, points.clone())],
+        )
+        .unwrap();
+        c.set_bodies(&[Some(0); 4]);
+        // The body moved by (180, 90); the table where it was is bare.
+        let moved = scene(&table, Some((&body, 240, 150)));
+        let placed = c.transfer(0, &moved, Support::OnBody).unwrap();
+        for (p, q) in points.iter().zip(&placed) {
+            let q = q.expect("placed on its body");
+            let err = (q[0] - p[0] - 180.0).hypot(q[1] - p[1] - 90.0);
+            assert!(err < 1.0, "{p:?} placed at {q:?}");
+        }
+        // The body gone: around its points only the table matches, and it matches itself, so
+        // the points land where the body was; on the body alone they are not placed.
+        let gone = scene(&table, None);
+        let around = c.transfer(0, &gone, Support::Around).unwrap();
+        assert!(
+            around
+                .iter()
+                .zip(&points)
+                .any(|(q, p)| q.is_some_and(|q| (q[0] - p[0]).hypot(q[1] - p[1]) < 2.0)),
+            "the still table placed nothing at home: {around:?}"
+        );
+        let on_body = c.transfer(0, &gone, Support::OnBody).unwrap();
+        assert!(on_body.iter().all(Option::is_none), "{on_body:?}");
     }
 
     #[test]

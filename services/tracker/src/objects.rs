@@ -30,7 +30,9 @@ use shared_types::method::{IMAGE_HEIGHT, IMAGE_WIDTH, MAX_OBJECT_POINTS, VIEWS};
 use crate::body::{BodyCorners, BodyParams};
 use crate::lk::LkParams;
 use crate::occluder::{Hand, Occlusion};
-use crate::tracking::{Correspondence, PointTracker, TrackedPoint, VisionError, rgb_to_gray};
+use crate::tracking::{
+    Correspondence, PointTracker, Support, TrackedPoint, VisionError, rgb_to_gray,
+};
 
 /// How strongly a body's pose is held to its last one: a millimetre (or a milliradian) of
 /// departure weighs as a tenth of a pixel of reprojection error, nothing against what two views
@@ -182,6 +184,8 @@ impl ObjectTracker {
                 group_of[i] = Some(g);
             }
         }
+        let mut correspondence = correspondence;
+        correspondence.set_bodies(&group_of[..count]);
         ObjectTracker {
             shape,
             reference_shape: shape,
@@ -339,7 +343,9 @@ impl ObjectTracker {
     fn initialise(&mut self) -> Result<(), VisionError> {
         let mut placed = [[TrackedPoint::default(); MAX_OBJECT_POINTS]; VIEWS];
         for (view, row) in placed.iter_mut().enumerate() {
-            let points = self.correspondence.transfer(view, &self.gray[view])?;
+            let points = self
+                .correspondence
+                .transfer(view, &self.gray[view], Support::Around)?;
             for (i, p) in points.iter().take(self.count).enumerate() {
                 if let Some([x, y]) = p {
                     row[i] = TrackedPoint {
@@ -486,7 +492,7 @@ impl ObjectTracker {
         for (view, row) in placed.iter_mut().enumerate() {
             for (i, p) in self
                 .correspondence
-                .transfer(view, &self.gray[view])?
+                .transfer(view, &self.gray[view], Support::OnBody)?
                 .into_iter()
                 .take(self.count)
                 .enumerate()

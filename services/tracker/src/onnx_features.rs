@@ -19,7 +19,7 @@ use opencv::prelude::*;
 use ort::value::TensorRef;
 
 use crate::onnx::{Model, onnx_error};
-use crate::tracking::{Correspondence, VisionError, parabola_peak as peak};
+use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as peak};
 
 /// Settings (`[tracker.onnx_features]`).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -186,7 +186,13 @@ impl OnnxCorrespondence {
 }
 
 impl Correspondence for OnnxCorrespondence {
-    fn transfer(&mut self, view: usize, gray: &Mat) -> Result<Vec<Option<[f32; 2]>>, VisionError> {
+    /// Each point by its own feature vector: `support` does not apply.
+    fn transfer(
+        &mut self,
+        view: usize,
+        gray: &Mat,
+        _support: Support,
+    ) -> Result<Vec<Option<[f32; 2]>>, VisionError> {
         let f = self.features(gray)?;
         let refs = &self.references[view];
         let mut out = vec![None; refs.len()];

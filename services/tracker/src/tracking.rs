@@ -52,9 +52,32 @@ pub trait PointTracker: Send {
 }
 
 /// Transfers one view's annotated points from its reference image to a new frame.
+/// What may carry a point to the new frame, for a backend that places a point by what lies
+/// around it in the reference.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Support {
+    /// Whatever is near it: the episode's first frame, where the table and the cabinet around
+    /// a body help place it (a body seldom moves far from where the reference had it).
+    Around,
+    /// Only what lies on its body (inside the outline of its points): a lost body looked for
+    /// again. The table around a bread that has moved still matches itself, and would put the
+    /// bread's points back where the reference had the bread.
+    OnBody,
+}
+
 pub trait Correspondence: Send {
     /// Each annotated point's position in `gray`, or `None` where it could not be placed.
-    fn transfer(&mut self, view: usize, gray: &Mat) -> Result<Vec<Option<[f32; 2]>>, VisionError>;
+    fn transfer(
+        &mut self,
+        view: usize,
+        gray: &Mat,
+        support: Support,
+    ) -> Result<Vec<Option<[f32; 2]>>, VisionError>;
+    /// The rigid body of each annotated point (`bodies[i]`, None: on none), for
+    /// [`Support::OnBody`].
+    fn set_bodies(&mut self, bodies: &[Option<usize>]) {
+        let _ = bodies;
+    }
     fn name(&self) -> &'static str;
 }
 
