@@ -66,6 +66,11 @@ const PUSH_REACH_M: f64 = 0.03;
 /// hand to a millimetre, so a millimetre off weighs as a pixel.
 const CARRIED_PRIOR_PX_PER_M: f64 = 1000.0;
 
+/// A body let go of settles onto what is under it only if the hand held it within this of the
+/// attitude it had at the start (resting on the table), radians: then its points are as high
+/// above its base as they were then. A body turned over (a bottle stood up) rests where it was.
+const SETTLE_TILT_RAD: f64 = 0.17;
+
 /// A body neither seen nor carried is taken to rest where it was for this many frames (a
 /// hand that let go of it, or passes in front), then it is lost.
 pub const REST_FRAMES: u32 = 10;
@@ -138,10 +143,15 @@ pub struct ObjectTracker {
     hand: Option<Hand>,
     last_tcp: Option<Isometry3<f64>>,
     occlusion: Occlusion,
+    /// The table top's height in the base frame: what bodies stood on at the start.
+    table_height_m: f64,
     /// A body the hand holds: its pose relative to the hand's TCP; whether the hand held one
     /// on the last frame.
     held: [Option<Isometry3<f64>>; MAX_OBJECT_POINTS],
     was_grasped: bool,
+    /// Bit g: the hand let go of body g (since it last closed): unseen, it has settled onto
+    /// what is under it ([`Self::settled`]).
+    released: u32,
     /// Frames since each body was last measured or carried, and since each of its views last
     /// had corners.
     since_known: [u32; MAX_OBJECT_POINTS],
@@ -216,8 +226,10 @@ impl ObjectTracker {
             hand: None,
             last_tcp: None,
             occlusion: Occlusion::new(groups.len(), 0.0),
+            table_height_m: 0.0,
             held: [None; MAX_OBJECT_POINTS],
             was_grasped: false,
+            released: 0,
             since_known: [0; MAX_OBJECT_POINTS],
             since_corners: [[0; VIEWS]; MAX_OBJECT_POINTS],
             since_reacquire: 0,
@@ -246,6 +258,7 @@ impl ObjectTracker {
     /// the space from their points down to it.
     pub fn with_table_height(mut self, table_height_m: f64) -> Self {
         self.occlusion = Occlusion::new(self.groups, table_height_m);
+        self.table_height_m = table_height_m;
         self
     }
 
@@ -275,6 +288,7 @@ impl ObjectTracker {
         self.poses = [None; MAX_OBJECT_POINTS];
         self.held = [None; MAX_OBJECT_POINTS];
         self.was_grasped = false;
+        self.released = 0;
     }
 
     pub fn is_started(&self) -> bool {
@@ -540,8 +554,16 @@ impl ObjectTracker {
                 }
                 _ => None,
             };
+            // Where it was, or where it fell to if the hand let go of it.
+            let was = self.poses[g].map(|p| {
+                if self.released & (1 << g) != 0 {
+                    self.settled(g, &p)
+                } else {
+                    p
+                }
+            });
             // Where the body should be: carried or pushed by the hand, or where it was.
-            let predicted = carried.or(pushed).or(self.poses[g]);
+            let predicted = carried.or(pushed).or(was);
             let weights = if carried.is_some() {
                 (CARRIED_PRIOR_PX_PER_M, CARRIED_PRIOR_PX_PER_M)
             } else {
@@ -571,7 +593,7 @@ impl ObjectTracker {
                     self.since_known[g].saturating_add(1)
                 };
             // Neither seen nor carried, a body rests where it was, for a while.
-            let resting = self.poses[g].filter(|_| self.since_known[g] <= REST_FRAMES);
+            let resting = was.filter(|_| self.since_known[g] <= REST_FRAMES);
             // Unseen and out of the hand's way: worth looking for again by correspondence.
             if measured.is_none() && carried.is_none() && !under_hand {
                 self.lost_groups |= 1 << g;
@@ -671,8 +693,14 @@ impl ObjectTracker {
     fn attach_grasped(&mut self) {
         let grasped = self.hand.filter(|h| h.grasped);
         match grasped {
-            None => self.held = [None; MAX_OBJECT_POINTS],
+            None => {
+                for g in (0..self.groups).filter(|&g| self.held[g].is_some()) {
+                    self.released |= 1 << g;
+                }
+                self.held = [None; MAX_OBJECT_POINTS];
+            }
             Some(h) if !self.was_grasped => {
+                self.released = 0;
                 let nearest = (0..self.groups)
                     .filter_map(|g| self.poses[g].map(|p| (g, self.hand_distance(g, &p, &h.tcp))))
                     .filter(|&(_, d)| d < GRASP_REACH_M)
@@ -684,6 +712,49 @@ impl ObjectTracker {
             Some(_) => {}
         }
         self.was_grasped = grasped.is_some();
+    }
+
+    /// Where body `g`, let go of at `pose`, comes to rest: dropped until its base (as far below
+    /// its lowest point as at the start, when it stood on the table) meets what is under it:
+    /// the table, or the top of another body whose points surround its centre (the bread let
+    /// go of a centimetre above the plate lands on it). Never raised; a body held turned away
+    /// from its start attitude stays at `pose`, its base is not known then.
+    fn settled(&self, g: usize, pose: &Isometry3<f64>) -> Isometry3<f64> {
+        let tilt = (pose.rotation * Vector3::z()).angle(&Vector3::z());
+        if tilt > SETTLE_TILT_RAD {
+            return *pose;
+        }
+        let points = |g: usize| {
+            (0..self.count)
+                .filter(move |&i| self.group_of[i] == Some(g))
+                .filter_map(|i| self.shape[i])
+        };
+        let lowest = |g: usize, pose: &Isometry3<f64>| {
+            points(g)
+                .map(|p| (pose * nalgebra::Point3::from(p)).z)
+                .fold(f64::INFINITY, f64::min)
+        };
+        let base_below = lowest(g, &Isometry3::identity()) - self.table_height_m;
+        let centre = self.centre(g, pose);
+        let mut support = self.table_height_m;
+        for h in (0..self.groups).filter(|&h| h != g) {
+            let Some(other) = self.poses[h] else { continue };
+            let c = self.centre(h, &other);
+            let (mut reach, mut top) = (0.0f64, f64::NEG_INFINITY);
+            for p in points(h).map(|p| (other * nalgebra::Point3::from(p)).coords) {
+                reach = reach.max((p.xy() - c.xy()).norm());
+                top = top.max(p.z);
+            }
+            if (centre.xy() - c.xy()).norm() <= reach {
+                support = support.max(top);
+            }
+        }
+        let drop = lowest(g, pose) - base_below - support;
+        if drop > 0.0 {
+            nalgebra::Translation3::new(0.0, 0.0, -drop) * pose
+        } else {
+            *pose
+        }
     }
 
     /// The centre of body `g`'s points at `pose`.

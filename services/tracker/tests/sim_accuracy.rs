@@ -3,9 +3,10 @@
 //! service has it; correspondence initialisation from a training reference onto held-out
 //! positions and novel instances.
 //!
-//! The accuracy goal is met on the seed-7 episode of every task; the ignored tests are the
-//! parts not met yet (the drawer of seed 3; initialisation on held-out positions and on novel
-//! instances), run them with `--run-ignored only` to see how far off they are.
+//! The accuracy goal is met on the episodes of seeds 7, 3 and 11 of every task, and
+//! initialisation on held-out positions; the ignored test is the part not met (initialisation
+//! on novel instances, which needs learned features): run it with `--run-ignored only` to see
+//! how far off it is.
 
 use nalgebra::Vector3;
 use opencv::core::Mat;
@@ -91,11 +92,13 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 }
 
 /// What a tracked episode gave: the 3D errors (m) of the points reported seen, and of those
-/// reported known (seen, or predicted: carried by the hand, resting), per point-frame; how many
+/// reported known (seen, or predicted: carried by the hand, resting), per point-frame, and the
+/// largest error of a known point once the hand has let go of what it carried; how many
 /// point-frames there were, and how many frames were Lost.
 struct Episode {
     seen: Vec<f64>,
     known: Vec<f64>,
+    after_release: f64,
     point_frames: usize,
     lost_frames: usize,
     frames: usize,
@@ -127,14 +130,18 @@ fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
     let mut e = Episode {
         seen: Vec::new(),
         known: Vec::new(),
+        after_release: 0.0,
         point_frames: frames * n,
         lost_frames: 0,
         frames,
     };
+    let (mut carried, mut released) = (false, false);
     for k in 0..frames {
         world.render(0, &mut a).unwrap();
         world.render(1, &mut b).unwrap();
         let r = *t.process([&a, &b], Some(&hand(&world))).unwrap();
+        released |= carried && !world.grasped();
+        carried = world.grasped();
         if k == 0 {
             assert!(
                 t.is_started(),
@@ -152,6 +159,9 @@ fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
             }
             if (r.visible_mask | r.predicted_mask) & (1 << i) != 0 {
                 e.known.push(err);
+                if released {
+                    e.after_release = e.after_release.max(err);
+                }
             }
         }
         let (pose, close) = player.at(k as f64 / fps);
@@ -181,13 +191,14 @@ fn accuracy(task: Task, seed: u64) -> Vec<String> {
     );
     let (seen_median, seen_p95) = (percentile(&mut e.seen, 0.5), percentile(&mut e.seen, 0.95));
     eprintln!(
-        "{task:?} seed {seed}: {} frames, {} Lost; known {:.0} % of point-frames: median {:.2} mm, p95 {:.2} mm, max {:.2} mm; seen {:.0} %: median {:.2} mm, p95 {:.2} mm",
+        "{task:?} seed {seed}: {} frames, {} Lost; known {:.0} % of point-frames: median {:.2} mm, p95 {:.2} mm, max {:.2} mm (after release {:.2}); seen {:.0} %: median {:.2} mm, p95 {:.2} mm",
         e.frames,
         e.lost_frames,
         100.0 * known_share,
         median * 1e3,
         p95 * 1e3,
         e.known.last().unwrap() * 1e3,
+        e.after_release * 1e3,
         100.0 * seen_share,
         seen_median * 1e3,
         seen_p95 * 1e3,
@@ -211,6 +222,14 @@ fn accuracy(task: Task, seed: u64) -> Vec<String> {
     }
     if p95 > 0.015 {
         failures.push(format!("{what}: p95 3D error {:.2} mm", p95 * 1e3));
+    }
+    // What the hand let go of lands where the tracker expects it (the bread dropped onto the
+    // plate from a centimetre above it): the tracker is not left a centimetre high.
+    if e.after_release > 0.010 {
+        failures.push(format!(
+            "{what}: {:.2} mm off after the hand let go",
+            e.after_release * 1e3
+        ));
     }
     failures
 }
