@@ -205,4 +205,18 @@ mod tests {
         .unwrap();
         assert_eq!(c.onnx_features.unwrap().ratio, 0.8);
     }
+
+    #[test]
+    fn the_table_height_is_in_metres_near_the_base() {
+        assert_eq!(section("[tracker]\n").unwrap().table_height_m, 0.0);
+        assert_eq!(
+            section("[tracker]\ntable_height_m = -0.05\n")
+                .unwrap()
+                .table_height_m,
+            -0.05
+        );
+        // 740 mm typed as millimetres: refused, naming the key.
+        let e = section("[tracker]\ntable_height_m = 740\n").unwrap_err();
+        assert!(e.contains("table_height_m"), "{e}");
+    }
 }
