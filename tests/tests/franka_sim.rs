@@ -472,10 +472,18 @@ fn killing_franka_sim_mid_motion_is_a_bridge_fault_and_stop_within_100_ms() {
     let _controller = start_service("controller", &cfg);
     let watchdog = start_service("watchdog", &cfg);
     rig.wait_robot(Duration::from_secs(20));
-    // Move for 3 s so the kill lands mid-motion.
+    // Move for 3 s so the kill lands mid-motion, and on until the watchdog says Run (it needs
+    // healthy cycles from every service first, which on a loaded machine takes longer).
     let start = Instant::now();
     let mut k = 0u32;
-    while start.elapsed() < Duration::from_secs(3) {
+    let running = |rig: &Rig| {
+        rig.verdicts_seen
+            .iter()
+            .any(|(_, v)| v.state == SafetyState::Run as u32)
+    };
+    while start.elapsed() < Duration::from_secs(3)
+        || (!running(&rig) && start.elapsed() < Duration::from_secs(20))
+    {
         let due = start + CYCLE * k;
         if let Some(w) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(w);
@@ -485,12 +493,7 @@ fn killing_franka_sim_mid_motion_is_a_bridge_fault_and_stop_within_100_ms() {
         rig.poll();
         k += 1;
     }
-    assert!(
-        rig.verdicts_seen
-            .iter()
-            .any(|(_, v)| v.state == SafetyState::Run as u32),
-        "never ran"
-    );
+    assert!(running(&rig), "never ran in 20 s");
     let killed_at = monotonic_ns();
     signal(&sim.child, libc::SIGKILL);
     let _ = sim.child.wait();
