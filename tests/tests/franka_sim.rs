@@ -113,10 +113,16 @@ fn start_franka_sim(port: u16) -> Logged {
 /// With `hand`, franka-sim also serves a Franka Hand on its fixed port 1338.
 fn start_franka_sim_with(port: u16, hand: bool) -> Logged {
     // The real FCI controller is a machine of its own: give the simulated one real-time
-    // priority, so that the test's other processes on this small machine do not stall it.
+    // priority, so that the test's other processes on this small machine do not stall it, and
+    // one CPU, so that it does not stall them (its 1 kHz loop spins on every CPU it has, and at
+    // real-time priority it starved the bridge's loop into a reflex).
     let mut cmd = if std::path::Path::new("/usr/bin/chrt").exists() {
         let mut c = Command::new("/usr/bin/chrt");
-        c.args(["-r", "10"]).arg(franka_sim_program());
+        c.args(["-r", "10"]);
+        if std::path::Path::new("/usr/bin/taskset").exists() {
+            c.args(["/usr/bin/taskset", "-c", "0"]);
+        }
+        c.arg(franka_sim_program());
         c
     } else {
         Command::new(franka_sim_program())
@@ -304,6 +310,11 @@ host = "127.0.0.1:{port}"
 realtime = "ignore"
 state_timeout_ms = 1000.0
 limits = [0.2, 0.4, 10.0]
+# As deployed (deploy/config/pointpolicy.toml: FIFO 80 on CPU 1): the bridge's 1 kHz loop
+# must not wait behind the test's other processes, nor share a CPU with franka-sim's physics.
+[franka-bridge.realtime]
+fifo_priority = 20
+cpus = [1]
 
 [watchdog]
 services = [{watchdog_services}]
