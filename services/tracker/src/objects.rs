@@ -143,8 +143,6 @@ pub struct ObjectTracker {
     hand: Option<Hand>,
     last_tcp: Option<Isometry3<f64>>,
     occlusion: Occlusion,
-    /// The table top's height in the base frame: what bodies stood on at the start.
-    table_height_m: f64,
     /// A body the hand holds: its pose relative to the hand's TCP; whether the hand held one
     /// on the last frame.
     held: [Option<Isometry3<f64>>; MAX_OBJECT_POINTS],
@@ -226,7 +224,6 @@ impl ObjectTracker {
             hand: None,
             last_tcp: None,
             occlusion: Occlusion::new(groups.len(), 0.0),
-            table_height_m: 0.0,
             held: [None; MAX_OBJECT_POINTS],
             was_grasped: false,
             released: 0,
@@ -258,7 +255,6 @@ impl ObjectTracker {
     /// the space from their points down to it.
     pub fn with_table_height(mut self, table_height_m: f64) -> Self {
         self.occlusion = Occlusion::new(self.groups, table_height_m);
-        self.table_height_m = table_height_m;
         self
     }
 
@@ -734,9 +730,10 @@ impl ObjectTracker {
                 .map(|p| (pose * nalgebra::Point3::from(p)).z)
                 .fold(f64::INFINITY, f64::min)
         };
-        let base_below = lowest(g, &Isometry3::identity()) - self.table_height_m;
+        let table = self.occlusion.table_height_m();
+        let base_below = lowest(g, &Isometry3::identity()) - table;
         let centre = self.centre(g, pose);
-        let mut support = self.table_height_m;
+        let mut support = table;
         for h in (0..self.groups).filter(|&h| h != g) {
             let Some(other) = self.poses[h] else { continue };
             let c = self.centre(h, &other);

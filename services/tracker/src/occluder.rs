@@ -195,6 +195,11 @@ impl Occlusion {
         }
     }
 
+    /// The table top's height in the base frame: what the bodies stood on at the start.
+    pub fn table_height_m(&self) -> f64 {
+        self.table_height_m
+    }
+
     pub fn set_hand(&mut self, hand: Option<Occluder>) {
         self.hand = hand;
     }
