@@ -112,21 +112,19 @@ fn start_franka_sim(port: u16) -> Logged {
 
 /// With `hand`, franka-sim also serves a Franka Hand on its fixed port 1338.
 fn start_franka_sim_with(port: u16, hand: bool) -> Logged {
-    // The real FCI controller is a machine of its own: give the simulated one real-time
-    // priority, so that the test's other processes on this small machine do not stall it, and
-    // one CPU, so that it does not stall them (its 1 kHz loop spins on every CPU it has, and at
-    // real-time priority it starved the bridge's loop into a reflex).
-    let mut cmd = if std::path::Path::new("/usr/bin/chrt").exists() {
-        let mut c = Command::new("/usr/bin/chrt");
-        c.args(["-r", "10"]);
-        if std::path::Path::new("/usr/bin/taskset").exists() {
-            c.args(["/usr/bin/taskset", "-c", "0"]);
-        }
-        c.arg(franka_sim_program());
-        c
-    } else {
-        Command::new(franka_sim_program())
-    };
+    // The real FCI controller is a machine of its own: give the simulated one CPU 0 and the
+    // highest CFS weight, while the bridge's 1 kHz loop runs at FIFO on CPU 1. Not a real-time
+    // class: franka-sim (Python) needs 85-95 % of a CPU here, and under SCHED_RR that crosses
+    // the kernel's real-time budget (sched_rt_runtime_us, 95 %), which then stalls it for up to
+    // 50 ms; those stalls cost 3-6 % of command cycles and left joint-jerk spikes in the
+    // Cartesian IK that franka-sim judges, one of which aborted a CI run by reflex. At nice -20
+    // it lost no cycle in the same runs. On both CPUs at RR it starved the other services.
+    let mut cmd = Command::new("/usr/bin/nice");
+    cmd.args(["-n", "-20"]);
+    if std::path::Path::new("/usr/bin/taskset").exists() {
+        cmd.args(["/usr/bin/taskset", "-c", "0"]);
+    }
+    cmd.arg(franka_sim_program());
     cmd.args(["--enforce-motion-limits", "--enforce-comm-constraints"]);
     if !hand {
         cmd.arg("--no-gripper");
@@ -425,11 +423,12 @@ fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
         .collect();
     assert!(
         accepted.len() as u64 > seconds * 5,
-        "only {} of {} commands accepted (the watchdog must run the cycle)\nwatchdog:\n{}\nbridge:\n{}",
+        "only {} of {} commands accepted (the watchdog must run the cycle)\nwatchdog:\n{}\nbridge:\n{}\nfranka-sim:\n{}",
         accepted.len(),
         rig.commands_seen.len(),
         watchdog.text(),
-        bridge.text()
+        bridge.text(),
+        sim.text()
     );
     let last_target = accepted.last().unwrap().pose;
     let off = distance(position(&robot.ee_pose), position(&last_target));

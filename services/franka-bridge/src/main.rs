@@ -107,6 +107,11 @@ fn run() -> Result<()> {
                     reason = arm.fault_reason().unwrap_or("-"),
                     "robot fault: motion stopped, restart the bridge to reset"
                 );
+                // The loop's timing up to the fault: lost cycles are the usual cause of a
+                // reflex on a machine that is not real-time.
+                if let Some(stats) = &fci_stats {
+                    tracing::info!("at the fault: {}", stats.summary());
+                }
                 // Tell the watchdog now, not at the next heartbeat tick.
                 beat.send(ServiceState::Faulted, last_cycle, &counters, fault)?;
             }
