@@ -206,40 +206,64 @@ fn main() {
         path(&reference.join("calibration.json")),
         path(&reference.join("bread_on_plate/reference/annotation.json"))
     );
-    let mut with_objects = run(&t, &objects, &episode);
-    let mut robot_only = run(&t, "[tracker]\nobject_points = 0\n", &episode);
-    let (o50, o99) = (
-        percentile(&mut with_objects, 0.5),
-        percentile(&mut with_objects, 0.99),
+    let deployed = deployed_realtime();
+    let mut as_deployed = run(&t, &format!("{objects}{deployed}"), &episode);
+    let mut default_scheduling = run(&t, &objects, &episode);
+    let mut robot_only = run(
+        &t,
+        &format!("[tracker]\nobject_points = 0\n{deployed}"),
+        &episode,
     );
-    let (r50, r99) = (
-        percentile(&mut robot_only, 0.5),
-        percentile(&mut robot_only, 0.99),
+    let rows = [
+        (
+            "10 object points, as deployed (realtime)",
+            quantiles(&mut as_deployed),
+        ),
+        (
+            "10 object points, default scheduling",
+            quantiles(&mut default_scheduling),
+        ),
+        ("robot points only, as deployed", quantiles(&mut robot_only)),
+    ];
+    println!(
+        "tracker service bench: bread_on_plate seed {SEED}, 2 views 640x480 at 15 Hz, {} frames a run",
+        as_deployed.len()
     );
     println!(
-        "tracker service bench: bread_on_plate seed {SEED}, 2 views 640x480 at 15 Hz, {} and {} frames",
-        with_objects.len(),
-        robot_only.len()
+        "realtime as deploy/config/pointpolicy.toml: {}",
+        deployed.lines().skip(1).collect::<Vec<_>>().join(", ")
     );
     println!(
         "{:<44} {:>8} {:>8}",
-        "t_tracked - t_camera_publish (ms)", "p50", "p99"
+        "pp-tracker, t_tracked - t_camera_publish (ms)", "p50", "p99"
     );
+    for (name, (p50, p99)) in rows {
+        println!("{name:<44} {p50:>8.2} {p99:>8.2}");
+    }
+    let ((o50, o99), (r50, r99)) = (rows[0].1, rows[2].1);
     println!(
         "{:<44} {:>8.2} {:>8.2}",
-        "pp-tracker, 10 object points (LK+corners)", o50, o99
-    );
-    println!(
-        "{:<44} {:>8.2} {:>8.2}",
-        "pp-tracker, robot points only", r50, r99
-    );
-    println!(
-        "{:<44} {:>8.2} {:>8.2}",
-        "objects minus robot-only",
+        "objects minus robot-only, as deployed",
         o50 - r50,
         o99 - r99
     );
     println!("{:<44} {:>8} {:>8.2}", "goal p99 (issue 5)", "", 5.0);
+}
+
+fn quantiles(v: &mut [f64]) -> (f64, f64) {
+    (percentile(v, 0.5), percentile(v, 0.99))
+}
+
+/// The `[tracker.realtime]` section of the installed configuration's template, so that the
+/// bench measures the service as it is deployed.
+fn deployed_realtime() -> String {
+    let template: toml::Table = include_str!("../../deploy/config/pointpolicy.toml")
+        .parse()
+        .expect("deploy/config/pointpolicy.toml");
+    let realtime = template["tracker"]["realtime"]
+        .as_table()
+        .expect("deploy/config/pointpolicy.toml: [tracker.realtime]");
+    format!("[tracker.realtime]\n{realtime}")
 }
 
 fn path(p: &Path) -> String {
