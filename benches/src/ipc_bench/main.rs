@@ -399,7 +399,7 @@ fn orchestrate(messages: u64, rounds: u64, json_path: &PathBuf, check: bool) {
     let uds_ratio = find(Payload::Stereo, Transport::Uds).us(0.99) / iox_stereo.us(0.99);
     let zmq_ratio = find(Payload::Stereo, Transport::Zeromq).us(0.99) / iox_stereo.us(0.99);
     let p50_ratio = iox_stereo.us(0.5) / find(Payload::B64, Transport::Iceoryx2).us(0.5);
-    let all_received = rows.iter().all(|r| r.hist.len() > 0);
+    let all_received = rows.iter().all(|r| !r.hist.is_empty());
     let ok_p99 = uds_ratio >= 20.0 && zmq_ratio >= 20.0;
     let ok_p50 = p50_ratio <= 2.0;
     let verdict = |ok| if ok { "PASS" } else { "FAIL" };

@@ -24,7 +24,7 @@ impl CycleMarker {
 
     /// The cycle id frame `frame_seq` starts, or [`NO_CYCLE`]. Cycle ids count up from 0.
     pub fn mark(&mut self, frame_seq: u64) -> u64 {
-        if frame_seq % self.frames_per_cycle == 0 {
+        if frame_seq.is_multiple_of(self.frames_per_cycle) {
             let id = self.next_cycle_id;
             self.next_cycle_id += 1;
             id

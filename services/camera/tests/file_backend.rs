@@ -34,7 +34,7 @@ fn record(path: &Path, frames: usize, repeat: bool, size: (i32, i32)) {
             Scalar::new(30.0, 60.0, 90.0, 0.0),
         )
         .unwrap();
-        let x = 40 * k as i32;
+        let x = 40 * k;
         imgproc::rectangle_def(
             &mut img,
             opencv::core::Rect::new(x, 100, 60, 60),

@@ -34,11 +34,11 @@ fn run() -> Result<()> {
     let mut seq = 0u64;
     let mut last_cycle = NO_CYCLE;
     run_loop(&waitset, |id| {
-        if id.has_event_from(&on_verdict) {
-            if let Some(v) = verdicts.latest()? {
-                // An unknown state on the wire is treated as the safest one.
-                verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
-            }
+        if id.has_event_from(&on_verdict)
+            && let Some(v) = verdicts.latest()?
+        {
+            // An unknown state on the wire is treated as the safest one.
+            verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
         }
         if id.has_event_from(&on_action) {
             let measured = robot.latest()?.map(|r| isometry_from_pose(&r.ee_pose));

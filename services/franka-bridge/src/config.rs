@@ -86,7 +86,7 @@ impl Validate for BridgeConfig {
                     ("fci.limits", f.limits),
                     ("fci.rotation_limits", f.rotation_limits),
                 ] {
-                    if l.iter().any(|v| !(*v > 0.0) || !v.is_finite()) {
+                    if l.iter().any(|v| !v.is_finite() || *v <= 0.0) {
                         return Err(FieldError::new(
                             name,
                             format!(

@@ -88,6 +88,12 @@ pub struct LoopStats {
     pub min_success_ppm: AtomicU64,
 }
 
+impl Default for LoopStats {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl LoopStats {
     pub fn new() -> Self {
         LoopStats {
@@ -328,21 +334,21 @@ impl RobotBackend for FciArm {
                 gripper_close,
                 ..
             } => {
-                if let Some(h) = &self.hand {
-                    if self.hand_closed != Some(*gripper_close) {
-                        h.command(*gripper_close);
-                        self.hand_closed = Some(*gripper_close);
-                    }
+                if let Some(h) = &self.hand
+                    && self.hand_closed != Some(*gripper_close)
+                {
+                    h.command(*gripper_close);
+                    self.hand_closed = Some(*gripper_close);
                 }
                 let p = target.translation.vector;
                 let q = target.rotation.coords; // [x, y, z, w]
                 let wanted = ([p.x, p.y, p.z], [q[0], q[1], q[2], q[3]]);
                 if self.last_target != Some(wanted) {
-                    if let Some(c) = &self.control {
-                        if let Err(e) = c.set_target(wanted.0, wanted.1) {
-                            // Not a fault of the arm: the target is refused and the last one stands.
-                            tracing::warn!("target refused by franka-rs: {e}");
-                        }
+                    if let Some(c) = &self.control
+                        && let Err(e) = c.set_target(wanted.0, wanted.1)
+                    {
+                        // Not a fault of the arm: the target is refused and the last one stands.
+                        tracing::warn!("target refused by franka-rs: {e}");
                     }
                     self.last_target = Some(wanted);
                 }

@@ -41,6 +41,10 @@ pub const REFERENCE_IMAGE_SIZE: [u32; 2] = [640, 480];
 pub const FORMAT: &str = "pointpolicy-calibration";
 pub const VERSION: u32 = 1;
 
+/// One camera of the reference's calibration as read: name, intrinsics (3x3 rows), distortion,
+/// extrinsics (4x4 rows).
+type ReadCamera = (String, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>);
+
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CalibrationError {
     pub path: PathBuf,
@@ -397,7 +401,7 @@ impl Calibration {
     pub fn load_reference(path: &Path) -> Result<Calibration, CalibrationError> {
         let bytes = read(path)?;
         let c = Checker { path };
-        let mut cams: Vec<(String, Vec<Vec<f64>>, Vec<f64>, Vec<Vec<f64>>)> = Vec::new();
+        let mut cams: Vec<ReadCamera> = Vec::new();
         if path.extension().is_some_and(|e| e == "npz") {
             let arrays = crate::npz::read_npz(&bytes).map_err(|m| c.err("", m))?;
             let mut names: Vec<&str> = arrays

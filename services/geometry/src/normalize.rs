@@ -130,7 +130,8 @@ impl NormStats {
                 ));
             }
         }
-        if !(s.gripper_min < s.gripper_max) {
+        // Not `<` alone: a NaN bound must fail too.
+        if s.gripper_min.partial_cmp(&s.gripper_max) != Some(std::cmp::Ordering::Less) {
             return Err(err(
                 "gripper_min",
                 format!(

@@ -135,11 +135,11 @@ impl Observed {
                 stages[4].record_ns(elapsed_ns(s.t_command_ns, s.t_bridge_ns));
             }
         })?;
-        if let Some(last) = self.last_poll {
-            if let Some(v) = &self.verdict {
-                let i = (v.state as usize).min(2);
-                self.time_in_state_s[i] += (now - last).as_secs_f64();
-            }
+        if let Some(last) = self.last_poll
+            && let Some(v) = &self.verdict
+        {
+            let i = (v.state as usize).min(2);
+            self.time_in_state_s[i] += (now - last).as_secs_f64();
         }
         self.last_poll = Some(now);
         let (verdict, stops) = (&mut self.verdict, &mut self.stops);

@@ -141,51 +141,51 @@ impl Supervisor {
     pub fn poll(&mut self, now: Instant) {
         for i in 0..self.children.len() {
             let c = &mut self.children[i];
-            if let Some(child) = c.child.as_mut() {
-                if let Ok(Some(status)) = child.try_wait() {
-                    c.child = None;
-                    let uptime = c.started.map(|s| now - s).unwrap_or_default();
-                    let what = describe(status);
-                    c.last_exit = Some(what.clone());
-                    let restart = match self.policy {
-                        RestartPolicy::No => false,
-                        RestartPolicy::OnFailure => !status.success(),
-                        RestartPolicy::Always => true,
-                    } && status.code() != Some(EXIT_CONFIG);
-                    if restart {
-                        let delay = c.backoff.delay_after(uptime);
-                        c.state = ChildState::Restarting(now + delay);
-                        self.console.line(
-                            "launcher",
-                            &format!(
-                                "{} exited ({what}) after {:.1} s; restarting in {} ms",
-                                c.spec.name,
-                                uptime.as_secs_f64(),
-                                delay.as_millis()
-                            ),
-                        );
+            if let Some(child) = c.child.as_mut()
+                && let Ok(Some(status)) = child.try_wait()
+            {
+                c.child = None;
+                let uptime = c.started.map(|s| now - s).unwrap_or_default();
+                let what = describe(status);
+                c.last_exit = Some(what.clone());
+                let restart = match self.policy {
+                    RestartPolicy::No => false,
+                    RestartPolicy::OnFailure => !status.success(),
+                    RestartPolicy::Always => true,
+                } && status.code() != Some(EXIT_CONFIG);
+                if restart {
+                    let delay = c.backoff.delay_after(uptime);
+                    c.state = ChildState::Restarting(now + delay);
+                    self.console.line(
+                        "launcher",
+                        &format!(
+                            "{} exited ({what}) after {:.1} s; restarting in {} ms",
+                            c.spec.name,
+                            uptime.as_secs_f64(),
+                            delay.as_millis()
+                        ),
+                    );
+                } else {
+                    c.state = ChildState::Exited;
+                    let why = if status.code() == Some(EXIT_CONFIG) {
+                        ": configuration error, not restarted"
                     } else {
-                        c.state = ChildState::Exited;
-                        let why = if status.code() == Some(EXIT_CONFIG) {
-                            ": configuration error, not restarted"
-                        } else {
-                            ""
-                        };
-                        self.console
-                            .line("launcher", &format!("{} exited ({what}){why}", c.spec.name));
-                    }
+                        ""
+                    };
+                    self.console
+                        .line("launcher", &format!("{} exited ({what}){why}", c.spec.name));
                 }
             }
-            if let ChildState::Restarting(at) = self.children[i].state {
-                if now >= at {
-                    self.children[i].restarts += 1;
-                    if let Err(e) = self.start(i) {
-                        self.console.line(
-                            "launcher",
-                            &format!("cannot restart {}: {e}", self.children[i].spec.name),
-                        );
-                        self.children[i].state = ChildState::Exited;
-                    }
+            if let ChildState::Restarting(at) = self.children[i].state
+                && now >= at
+            {
+                self.children[i].restarts += 1;
+                if let Err(e) = self.start(i) {
+                    self.console.line(
+                        "launcher",
+                        &format!("cannot restart {}: {e}", self.children[i].spec.name),
+                    );
+                    self.children[i].state = ChildState::Exited;
                 }
             }
         }

@@ -13,15 +13,13 @@ pub fn init(service: &str) {
         EnvFilter::try_from_env("POINTPOLICY_LOG").unwrap_or_else(|_| EnvFilter::new("info"));
     // systemd sets JOURNAL_STREAM when stderr goes to the journal (systemd.exec(5)).
     let under_journal = std::env::var_os("JOURNAL_STREAM").is_some();
-    if under_journal {
-        if let Ok(journald) = tracing_journald::layer() {
-            let journald = journald.with_syslog_identifier(format!("pointpolicy-{service}"));
-            let _ = tracing_subscriber::registry()
-                .with(filter)
-                .with(journald)
-                .try_init();
-            return;
-        }
+    if under_journal && let Ok(journald) = tracing_journald::layer() {
+        let journald = journald.with_syslog_identifier(format!("pointpolicy-{service}"));
+        let _ = tracing_subscriber::registry()
+            .with(filter)
+            .with(journald)
+            .try_init();
+        return;
     }
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let fmt = tracing_subscriber::fmt::layer()

@@ -35,24 +35,21 @@ pub struct ServiceContext {
 
 /// The configuration path from `--config PATH` or `POINTPOLICY_CONFIG`.
 pub fn config_path_from_args(args: &[String]) -> Result<PathBuf> {
+    // The only argument there is: the first one decides.
     let mut it = args.iter().skip(1);
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--config" | "-c" => {
-                return it
-                    .next()
-                    .map(PathBuf::from)
-                    .ok_or_else(|| RuntimeError::Usage("--config needs a path".into()));
-            }
+    if let Some(a) = it.next() {
+        return match a.as_str() {
+            "--config" | "-c" => it
+                .next()
+                .map(PathBuf::from)
+                .ok_or_else(|| RuntimeError::Usage("--config needs a path".into())),
             other if other.starts_with("--config=") => {
-                return Ok(PathBuf::from(&other["--config=".len()..]));
+                Ok(PathBuf::from(&other["--config=".len()..]))
             }
-            other => {
-                return Err(RuntimeError::Usage(format!(
-                    "unknown argument {other:?}; usage: --config PATH"
-                )));
-            }
-        }
+            other => Err(RuntimeError::Usage(format!(
+                "unknown argument {other:?}; usage: --config PATH"
+            ))),
+        };
     }
     std::env::var_os("POINTPOLICY_CONFIG")
         .map(PathBuf::from)

@@ -204,10 +204,9 @@ impl PlanPlayer {
             from = w.pose;
             t0 += w.seconds;
         }
-        let last = self
-            .plan
+
+        self.plan
             .last()
-            .map_or((self.start, false), |w| (w.pose, w.close));
-        last
+            .map_or((self.start, false), |w| (w.pose, w.close))
     }
 }

@@ -270,7 +270,6 @@ pub fn run() -> Result<()> {
         Ok(())
     })?;
     beat.stopping();
-    drop(publish_state);
     report.hand_travel_m = travel;
     if cycle > 0 || report.episodes.is_empty() {
         let last = Summary::of(&world, cycle);

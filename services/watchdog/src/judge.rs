@@ -142,18 +142,18 @@ impl Judge {
     /// A command closes its cycle, on time or not.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) {
         for p in self.pending.iter_mut() {
-            if let Some(pending) = *p {
-                if pending.cycle_id == cmd.cycle_id {
-                    *p = None;
-                    if now_ns <= pending.due_ns {
-                        self.counters.cycles_on_time += 1;
-                        self.consecutive_misses = 0;
-                        self.healthy_cycles = self.healthy_cycles.saturating_add(1);
-                    }
-                    // A late command was already counted as a miss when its deadline passed.
-                    self.last_cycle = cmd.cycle_id;
-                    return;
+            if let Some(pending) = *p
+                && pending.cycle_id == cmd.cycle_id
+            {
+                *p = None;
+                if now_ns <= pending.due_ns {
+                    self.counters.cycles_on_time += 1;
+                    self.consecutive_misses = 0;
+                    self.healthy_cycles = self.healthy_cycles.saturating_add(1);
                 }
+                // A late command was already counted as a miss when its deadline passed.
+                self.last_cycle = cmd.cycle_id;
+                return;
             }
         }
     }
@@ -168,13 +168,13 @@ impl Judge {
     pub fn evaluate(&mut self, now_ns: u64) -> bool {
         let mut missed_now = false;
         for i in 0..CYCLES_IN_FLIGHT {
-            if let Some(pending) = self.pending[i] {
-                if now_ns > pending.due_ns {
-                    self.pending[i] = None;
-                    self.last_cycle = pending.cycle_id;
-                    self.miss();
-                    missed_now = true;
-                }
+            if let Some(pending) = self.pending[i]
+                && now_ns > pending.due_ns
+            {
+                self.pending[i] = None;
+                self.last_cycle = pending.cycle_id;
+                self.miss();
+                missed_now = true;
             }
         }
         let next = self.decide(now_ns, missed_now);
