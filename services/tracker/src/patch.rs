@@ -358,7 +358,11 @@ mod tests {
         // The point 2 px inside the body's left edge: its window's 5 left columns are off it.
         let p = Point2f::new(22.0, 30.0);
         let full = Patch::<15>::at(&first, p).unwrap().unwrap();
-        let masked = full.masked([!0b11111 & 0x7fff; 15]);
+        let mut mask = [0u16; 15];
+        for row in &mut mask {
+            *row = !0b11111 & 0x7fff;
+        }
+        let masked = full.masked(mask);
         assert!(masked.ncc(&second, p).unwrap() > 0.999);
         assert!(full.ncc(&second, p).unwrap() < 0.9);
         let (q, score) = masked.search(&second, p, 4).unwrap().unwrap();
