@@ -194,10 +194,6 @@ impl ObjectTracker {
         }
         let mut correspondence = correspondence;
         correspondence.set_bodies(&group_of[..count]);
-        let mut trackers = trackers;
-        for t in &mut trackers {
-            t.set_bodies(&group_of[..count]);
-        }
         ObjectTracker {
             shape,
             reference_shape: shape,

@@ -128,7 +128,7 @@ const OUTLINE_SCALE: f32 = 1.5;
 const OUTLINE_MARGIN_PX: f32 = 8.0;
 
 /// Corners of an outline at most: a body's points and the points under them on the table.
-pub(crate) const OUTLINE_MAX: usize = 2 * MAX_OBJECT_POINTS;
+const OUTLINE_MAX: usize = 2 * MAX_OBJECT_POINTS;
 
 /// A body's outline in one view: the grown convex hull of its points' pixels and of the points
 /// under them on the table; how far its centre is from the camera, and the plane of its points.
@@ -163,8 +163,13 @@ impl Outline {
         }
     }
 
+    /// Whether `p` is inside (the hull is counter-clockwise in image coordinates, y down).
     fn contains(&self, p: Point2f) -> bool {
-        hull_contains(&self.pts[..self.n], p)
+        self.n >= 3
+            && (0..self.n).all(|k| {
+                let (a, b) = (self.pts[k], self.pts[(k + 1) % self.n]);
+                (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x) >= 0.0
+            })
     }
 }
 
@@ -303,24 +308,10 @@ impl Occlusion {
     }
 }
 
-/// Whether `p` is inside the convex `hull` (counter-clockwise in image coordinates, y down, as
-/// [`convex_hull`] makes it); never for fewer than 3 corners.
-pub(crate) fn hull_contains(hull: &[Point2f], p: Point2f) -> bool {
-    let n = hull.len();
-    n >= 3
-        && (0..n).all(|k| {
-            let (a, b) = (hull[k], hull[(k + 1) % n]);
-            (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x) >= 0.0
-        })
-}
-
 /// The convex hull of `pts` into `out` (Andrew's monotone chain; counter-clockwise with y
-/// down, i.e. each edge has the inside on its left as [`hull_contains`] reads it); returns
+/// down, i.e. each edge has the inside on its left as `Outline::contains` reads it); returns
 /// its length. Allocation-free.
-pub(crate) fn convex_hull(pts: &mut [Point2f], out: &mut [Point2f; OUTLINE_MAX]) -> usize {
-    if pts.is_empty() {
-        return 0;
-    }
+fn convex_hull(pts: &mut [Point2f], out: &mut [Point2f; OUTLINE_MAX]) -> usize {
     pts.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
     let cross =
         |o: Point2f, a: Point2f, b: Point2f| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);

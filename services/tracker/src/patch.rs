@@ -3,10 +3,6 @@
 //! or searched for around one. Computed here rather than by `matchTemplate`: for patches this
 //! small, OpenCV's per-call overhead (header checks, a result Mat, a DFT size decision) costs
 //! more than the sums, and a frame makes hundreds of these calls. No allocation.
-//!
-//! A patch may be masked to part of its window: the pixels of the body it lies on. A point near
-//! the edge of a small body (the bread's top is 40 x 20 px) otherwise carries in its template
-//! whatever is behind that edge, and no longer matches once the body has moved over it.
 
 use opencv::core::{Mat, Point2f, Rect};
 use opencv::prelude::*;
@@ -18,22 +14,10 @@ pub const MAX_RADIUS: i32 = 64;
 /// Candidate places in one row of a search.
 const ROW: usize = 2 * MAX_RADIUS as usize + 1;
 
-/// Which pixels of an `S` x `S` window count: bit `c` of row `r` for column `c`.
-pub type Mask<const S: usize> = [u16; S];
-
-/// Every pixel of the window.
-pub const fn full_mask<const S: usize>() -> Mask<S> {
-    [((1u32 << S) - 1) as u16; S]
-}
-
-/// A `S` x `S` grey patch (`S` at most 16), with the pixels that count and the sums its
-/// correlation needs over them.
+/// A `S` x `S` grey patch (`S` at most 16), with the sums its correlation needs.
 #[derive(Debug, Clone, Copy)]
 pub struct Patch<const S: usize> {
     pixels: [[u8; S]; S],
-    mask: Mask<S>,
-    /// Pixels in the mask.
-    count: u32,
     sum: u32,
     sum_sq: u64,
 }
@@ -42,8 +26,6 @@ impl<const S: usize> Default for Patch<S> {
     fn default() -> Self {
         Patch {
             pixels: [[0; S]; S],
-            mask: full_mask::<S>(),
-            count: (S * S) as u32,
             sum: 0,
             sum_sq: 0,
         }
@@ -73,11 +55,13 @@ fn image(gray: &Mat) -> Result<(&[u8], usize), VisionError> {
 }
 
 impl<const S: usize> Patch<S> {
-    const FITS: () = assert!(S <= 16, "the sums of a wider patch overflow a u32");
+    const AREA: f64 = {
+        assert!(S <= 16, "the sums of a wider patch overflow a u32");
+        (S * S) as f64
+    };
 
     /// The patch of `gray` (8-bit, one channel) centred on `p`, or None near the border.
     pub fn at(gray: &Mat, p: Point2f) -> Result<Option<Patch<S>>, VisionError> {
-        let () = Self::FITS;
         let Some(r) = window::<S>(gray, p) else {
             return Ok(None);
         };
@@ -86,28 +70,11 @@ impl<const S: usize> Patch<S> {
             let line = gray.at_row::<u8>(r.y + row as i32)?;
             out.copy_from_slice(&line[r.x as usize..r.x as usize + S]);
         }
-        Ok(Some(patch.masked(full_mask::<S>())))
-    }
-
-    /// This patch counting only the pixels of `mask`.
-    pub fn masked(mut self, mask: Mask<S>) -> Patch<S> {
-        self.mask = mask;
-        (self.count, self.sum, self.sum_sq) = (0, 0, 0);
-        for (row, &m) in self.pixels.iter().zip(&mask) {
-            for (col, &v) in row.iter().enumerate() {
-                if m & (1 << col) != 0 {
-                    self.count += 1;
-                    self.sum += u32::from(v);
-                    self.sum_sq += u64::from(u32::from(v) * u32::from(v));
-                }
-            }
+        for &v in patch.pixels.iter().flatten() {
+            patch.sum += u32::from(v);
+            patch.sum_sq += u64::from(u32::from(v) * u32::from(v));
         }
-        self
-    }
-
-    /// The pixels that count.
-    pub fn mask(&self) -> Mask<S> {
-        self.mask
+        Ok(Some(patch))
     }
 
     /// The correlation of the window with top-left corner (x, y) of the 8-bit image `data` (rows
@@ -115,11 +82,10 @@ impl<const S: usize> Patch<S> {
     /// cross sum.
     fn score(&self, data: &[u8], step: usize, x: usize, y: usize) -> f32 {
         let (mut sa, mut saa, mut sab) = (0u32, 0u32, 0u32);
-        for (row, (t, &m)) in self.pixels.iter().zip(&self.mask).enumerate() {
+        for (row, t) in self.pixels.iter().enumerate() {
             let at = (y + row) * step + x;
-            for (col, (&a, &b)) in data[at..at + S].iter().zip(t).enumerate() {
-                let w = u32::from(m >> col) & 1;
-                let (a, b) = (u32::from(a) * w, u32::from(b));
+            for (&a, &b) in data[at..at + S].iter().zip(t) {
+                let (a, b) = (u32::from(a), u32::from(b));
                 sa += a;
                 saa += a * a;
                 sab += a * b;
@@ -131,13 +97,10 @@ impl<const S: usize> Patch<S> {
     /// The correlation from a window's sum, sum of squares and cross sum with this patch.
     fn correlation(&self, sa: u32, saa: u32, sab: u32) -> f32 {
         // 255^2 * 16^2 < 2^24: the sums of a patch up to 16 wide are exact in a u32.
-        let (sa, sb, n) = (f64::from(sa), f64::from(self.sum), f64::from(self.count));
-        if self.count == 0 {
-            return 0.0;
-        }
-        let cov = f64::from(sab) - sa * sb / n;
-        let va = f64::from(saa) - sa * sa / n;
-        let vb = self.sum_sq as f64 - sb * sb / n;
+        let (sa, sb) = (f64::from(sa), f64::from(self.sum));
+        let cov = f64::from(sab) - sa * sb / Self::AREA;
+        let va = f64::from(saa) - sa * sa / Self::AREA;
+        let vb = self.sum_sq as f64 - sb * sb / Self::AREA;
         if va <= 1e-9 || vb <= 1e-9 {
             // A flat patch correlates with nothing (OpenCV gives 1 for two flat ones; a flat
             // patch is no feature to follow).
@@ -187,12 +150,9 @@ impl<const S: usize> Patch<S> {
         let (mut best, mut at) = (f32::MIN, (x0, y0));
         for y in y0..=y1 {
             let (mut sa, mut saa, mut sab) = ([0u32; ROW], [0u32; ROW], [0u32; ROW]);
-            for (row, (t, &m)) in self.pixels.iter().zip(&self.mask).enumerate() {
+            for (row, t) in self.pixels.iter().enumerate() {
                 let line = (y as usize + row) * step + x0 as usize;
                 for (col, &b) in t.iter().enumerate() {
-                    if m & (1 << col) == 0 {
-                        continue;
-                    }
                     let b = u32::from(b);
                     let pixels = &data[line + col..line + col + n];
                     for (((a, sa), saa), sab) in
@@ -342,30 +302,5 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
-    }
-
-    #[test]
-    fn a_masked_patch_ignores_what_lies_off_its_body() {
-        let (body, before, after) = (noise(), noise(), noise());
-        // A 10 px wide body at x 20..30 over one background, then over another.
-        let mut first = before.clone();
-        let mut second = after.clone();
-        for img in [&mut first, &mut second] {
-            let src = Mat::roi(&body, Rect::new(20, 10, 10, 40)).unwrap();
-            let mut dst = Mat::roi_mut(img, Rect::new(20, 10, 10, 40)).unwrap();
-            src.copy_to(&mut dst).unwrap();
-        }
-        // The point 2 px inside the body's left edge: its window's 5 left columns are off it.
-        let p = Point2f::new(22.0, 30.0);
-        let full = Patch::<15>::at(&first, p).unwrap().unwrap();
-        let mut mask = [0u16; 15];
-        for row in &mut mask {
-            *row = !0b11111 & 0x7fff;
-        }
-        let masked = full.masked(mask);
-        assert!(masked.ncc(&second, p).unwrap() > 0.999);
-        assert!(full.ncc(&second, p).unwrap() < 0.9);
-        let (q, score) = masked.search(&second, p, 4).unwrap().unwrap();
-        assert!(score > 0.999 && (q.x - p.x).abs() < 0.1 && (q.y - p.y).abs() < 0.1);
     }
 }

@@ -42,11 +42,6 @@ pub trait PointTracker: Send {
     /// appearance model may renew it from the current frame (never on its own say: an occluder
     /// that creeps over a point would otherwise become the point).
     fn confirm(&mut self, _index: usize) {}
-    /// The rigid body of each point (`bodies[i]`, None: on none), given before `start`: a
-    /// tracker that keeps appearance templates keeps in each only what lies on its body.
-    fn set_bodies(&mut self, bodies: &[Option<usize>]) {
-        let _ = bodies;
-    }
     /// The OpenCV LK pyramids of the frame before the last tracked one and of that one, when
     /// this tracker builds them: others tracking on the same frames use them instead of
     /// building their own.
