@@ -3,8 +3,10 @@
 //! grey conversion, LK with forward-backward and appearance checks in both views for the points
 //! and for up to 48 surface corners per body and view, occlusion by the robot's hand,
 //! triangulation, each body's pose fitted to all of it (re-acquisition, the costly
-//! correspondence step, is off here: it belongs off the per-frame path). The peer in the same run: OpenCV's bare pyramidal LK on the same
-//! frames and points (no checks, no triangulation), which bounds what any LK tracker costs.
+//! correspondence step, is off here). The peer in the same run: OpenCV's bare pyramidal LK on
+//! the same frames and points (no checks, no triangulation), which bounds what any LK tracker
+//! costs. Then the frames while a lost body is searched for on the worker thread, against the
+//! search itself.
 //!
 //!   cargo bench -p pp_tracker --bench tracker [-- --frames 120]
 
@@ -94,25 +96,29 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         reference.push((g, pts));
     }
     let n = task.object_points().len();
-    let correspondence = FeatureCorrespondence::new(CorrespondenceParams::default(), &reference)?;
-    let mut tracker = ObjectTracker::new(
-        [cams[0].clone(), cams[1].clone()],
-        n,
-        Thresholds {
-            max_reprojection_px: 2.5,
-            min_visible: n.div_ceil(2),
-            rigid_tolerance_m: 0.006,
-            reacquire_every: u32::MAX,
-        },
-        Box::new(correspondence),
-        [
-            Box::new(LkTracker::new(LkParams::default())?),
-            Box::new(LkTracker::new(LkParams::default())?),
-        ],
-        [&reference[0].1, &reference[1].1],
-        &task.rigid_groups(),
-    )
-    .with_corners(LkParams::default(), BodyParams::default())?;
+    let make = |reacquire_every| -> Result<ObjectTracker, Box<dyn std::error::Error>> {
+        let correspondence =
+            FeatureCorrespondence::new(CorrespondenceParams::default(), &reference)?;
+        Ok(ObjectTracker::new(
+            [cams[0].clone(), cams[1].clone()],
+            n,
+            Thresholds {
+                max_reprojection_px: 2.5,
+                min_visible: n.div_ceil(2),
+                rigid_tolerance_m: 0.006,
+                reacquire_every,
+            },
+            Box::new(correspondence),
+            [
+                Box::new(LkTracker::new(LkParams::default())?),
+                Box::new(LkTracker::new(LkParams::default())?),
+            ],
+            [&reference[0].1, &reference[1].1],
+            &task.rigid_groups(),
+        )
+        .with_corners(LkParams::default(), BodyParams::default())?)
+    };
+    let mut tracker = make(u32::MAX)?;
     tracker.process([&views[0][0], &views[0][1]], Some(&hands[0]))?;
     let mut ours = Vec::with_capacity(frames);
     // As the service runs it (`[tracker] opencv_threads = 1`).
@@ -192,5 +198,67 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         o99 / p99
     );
     println!("{:<36} {:>8} {:>8.2}", "goal p99 (issue 5)", "", 5.0);
+
+    // A lost body searched for again (`reacquire_every = 5`): the first frame, blank frames
+    // until the bodies are lost, then the scene of another seed (the bodies elsewhere) for 30
+    // frames, paced at 15 Hz as the service gets them. The search runs on a worker thread; the
+    // peer is the search itself (correspondence in both views, on one body's matches), which
+    // ran on the frame before.
+    world.reset(1001, Split::Train);
+    let (mut ma, mut mb) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+    world.render(0, &mut ma)?;
+    world.render(1, &mut mb)?;
+    let mut searching = make(5)?;
+    searching.process([&views[0][0], &views[0][1]], None)?;
+    let blank = vec![90u8; W * H * 3];
+    for _ in 0..=pp_tracker::objects::REST_FRAMES + 1 {
+        searching.process([&blank, &blank], None)?;
+    }
+    // Let a search started on the blank frames end: the measured ones start from rest.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let before = searching.reacquisitions;
+    let mut during = Vec::with_capacity(30);
+    for _ in 0..30 {
+        let t = Instant::now();
+        searching.process([&ma, &mb], None)?;
+        let spent = t.elapsed();
+        during.push(spent.as_secs_f64() * 1e3);
+        std::thread::sleep(std::time::Duration::from_millis(66).saturating_sub(spent));
+    }
+    let searches = searching.reacquisitions - before;
+    let mut c = FeatureCorrespondence::new(CorrespondenceParams::default(), &reference)?;
+    pp_tracker::tracking::Correspondence::set_bodies(
+        &mut c,
+        &(0..n)
+            .map(|i| task.rigid_groups().iter().position(|g| g.contains(&i)))
+            .collect::<Vec<_>>(),
+    );
+    let mut gray = [Mat::default(), Mat::default()];
+    for v in 0..2 {
+        rgb_to_gray(if v == 0 { &ma } else { &mb }, W, H, &mut gray[v])?;
+    }
+    let mut search = Vec::with_capacity(5);
+    for _ in 0..5 {
+        let t = Instant::now();
+        for (v, g) in gray.iter().enumerate() {
+            pp_tracker::tracking::Correspondence::transfer(
+                &mut c,
+                v,
+                g,
+                pp_tracker::tracking::Support::OnBody,
+            )?;
+        }
+        search.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let ((d50, d99), (s50, s99)) = (stats(during), stats(search));
+    println!("while a lost body is searched for ({searches} searches in 30 frames)");
+    println!(
+        "{:<36} {:>8.2} {:>8.2}",
+        "pp-tracker frame, search on a worker", d50, d99
+    );
+    println!(
+        "{:<36} {:>8.2} {:>8.2}",
+        "the search itself (was on the frame)", s50, s99
+    );
     Ok(())
 }

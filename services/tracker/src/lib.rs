@@ -20,6 +20,7 @@ mod onnx;
 pub mod onnx_features;
 pub mod onnx_tracker;
 pub mod patch;
+pub mod reacquire;
 pub mod setup;
 pub mod tracking;
 

@@ -18,6 +18,8 @@
 //! visible, Degraded while `min_visible` are visible or predicted, Lost below; Initialising until
 //! correspondence succeeds. Points in no group are triangulated on their own.
 
+use std::sync::{Arc, Mutex};
+
 use nalgebra::{Isometry3, Vector2, Vector3};
 use opencv::core::Mat;
 use pp_geometry::body_pose::{Observation, Prior, refine_body_pose, reprojection_px};
@@ -30,6 +32,7 @@ use shared_types::method::{IMAGE_HEIGHT, IMAGE_WIDTH, MAX_OBJECT_POINTS, VIEWS};
 use crate::body::{BodyCorners, BodyParams};
 use crate::lk::LkParams;
 use crate::occluder::{Hand, Occlusion};
+use crate::reacquire::{Placements, Reacquirer, SharedCorrespondence};
 use crate::tracking::{
     Correspondence, PointTracker, Support, TrackedPoint, VisionError, rgb_to_gray,
 };
@@ -112,7 +115,11 @@ pub struct ObjectTracker {
     count: usize,
     thresholds: Thresholds,
     settings: TriangulationSettings,
-    correspondence: Box<dyn Correspondence>,
+    correspondence: SharedCorrespondence,
+    /// Looks for lost bodies on a worker thread (`reacquire.rs`).
+    reacquirer: Reacquirer,
+    /// Frames processed since the start.
+    frames: u64,
     trackers: [Box<dyn PointTracker>; VIEWS],
     gray: [Mat; VIEWS],
     started: bool,
@@ -194,6 +201,7 @@ impl ObjectTracker {
         }
         let mut correspondence = correspondence;
         correspondence.set_bodies(&group_of[..count]);
+        let correspondence: SharedCorrespondence = Arc::new(Mutex::new(correspondence));
         ObjectTracker {
             shape,
             reference_shape: shape,
@@ -235,6 +243,8 @@ impl ObjectTracker {
             count,
             thresholds,
             settings,
+            reacquirer: Reacquirer::new(correspondence.clone(), count),
+            frames: 0,
             correspondence,
             trackers,
             gray: [Mat::default(), Mat::default()],
@@ -341,9 +351,21 @@ impl ObjectTracker {
         }
         if self.started {
             self.triangulate_all()?;
+            self.frames += 1;
             self.since_reacquire += 1;
-            if self.lost_groups != 0 && self.since_reacquire >= self.thresholds.reacquire_every {
-                self.reacquire()?;
+            if let Some(placed) = self.reacquirer.take_due(self.frames)? {
+                self.reseed_lost(&placed);
+            }
+            if self.lost_groups != 0
+                && self.since_reacquire >= self.thresholds.reacquire_every
+                && !self.reacquirer.busy()
+            {
+                // Applied `reacquire_every` frames from now, whatever the machine's speed.
+                let due = self.frames + u64::from(self.thresholds.reacquire_every.max(1));
+                if self.reacquirer.request(&self.gray, due)? {
+                    self.since_reacquire = 0;
+                    self.reacquisitions += 1;
+                }
             }
         }
         Ok(&self.last)
@@ -355,6 +377,10 @@ impl ObjectTracker {
         for (view, row) in placed.iter_mut().enumerate() {
             let points = self
                 .correspondence
+                .lock()
+                .map_err(|_| {
+                    VisionError::Reacquisition("the correspondence backend panicked".into())
+                })?
                 .transfer(view, &self.gray[view], Support::Around)?;
             for (i, p) in points.iter().take(self.count).enumerate() {
                 if let Some([x, y]) = p {
@@ -493,23 +519,8 @@ impl ObjectTracker {
         }
     }
 
-    /// Correspondence again for the points of lost bodies: they are moved to where the
-    /// reference says they are, and tracked from there on the next frame.
-    fn reacquire(&mut self) -> Result<(), VisionError> {
-        self.since_reacquire = 0;
-        self.reacquisitions += 1;
-        let mut placed = [[None; MAX_OBJECT_POINTS]; VIEWS];
-        for (view, row) in placed.iter_mut().enumerate() {
-            for (i, p) in self
-                .correspondence
-                .transfer(view, &self.gray[view], Support::OnBody)?
-                .into_iter()
-                .take(self.count)
-                .enumerate()
-            {
-                row[i] = p;
-            }
-        }
+    /// The points of the bodies still lost, moved to where a search placed them in both views.
+    fn reseed_lost(&mut self, placed: &Placements) {
         for i in 0..self.count {
             let lost = self.group_of[i].is_some_and(|g| self.lost_groups & (1 << g) != 0);
             if let (true, Some(a), Some(b)) = (lost, placed[0][i], placed[1][i]) {
@@ -520,7 +531,6 @@ impl ObjectTracker {
                 }
             }
         }
-        Ok(())
     }
 
     /// Each group's pose, measured from every pixel of its points and corners in either view

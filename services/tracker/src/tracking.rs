@@ -25,6 +25,8 @@ pub enum VisionError {
     Image { path: String, message: String },
     #[error("onnx: {0}")]
     Onnx(String),
+    #[error("reacquisition: {0}")]
+    Reacquisition(String),
 }
 
 /// Follows points from frame to frame in one view.

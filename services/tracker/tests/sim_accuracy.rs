@@ -357,3 +357,53 @@ fn a_lost_object_is_reported_lost() {
         "no point claims to be known"
     );
 }
+
+#[test]
+fn a_lost_object_is_found_again_when_it_comes_back_into_view() {
+    let task = Task::BreadOnPlate;
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    let reference = reference(task, 1000);
+    let mut t = tracker(task, &cams, &reference);
+    let mut world = World::new(SceneSpec::new(task), rig).unwrap();
+    world.reset(1000, Split::Train);
+    let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+    world.render(0, &mut a).unwrap();
+    world.render(1, &mut b).unwrap();
+    assert_eq!(
+        t.process([&a, &b], None).unwrap().status,
+        TrackingStatus::Ok
+    );
+    // The cameras see nothing until the bodies are lost.
+    let blank = vec![90u8; W * H * 3];
+    for _ in 0..=REST_FRAMES {
+        t.process([&blank, &blank], None).unwrap();
+    }
+    assert_eq!(
+        t.process([&blank, &blank], None).unwrap().status,
+        TrackingStatus::Lost
+    );
+    // The scene again, the bodies elsewhere on the table: a search starts within
+    // `reacquire_every` (5) frames, on a worker thread, and its placements are applied 5 frames
+    // after it started. The plate is found by it (the bread, on its new place, is not here).
+    world.reset(1001, Split::Train);
+    world.render(0, &mut a).unwrap();
+    world.render(1, &mut b).unwrap();
+    let plate = task.rigid_groups()[1]
+        .iter()
+        .fold(0u32, |m, &i| m | (1 << i));
+    let mut found = None;
+    for k in 0..12 {
+        let r = *t.process([&a, &b], None).unwrap();
+        if r.visible_mask & plate == plate {
+            found = Some(k);
+            break;
+        }
+    }
+    let k = found.expect("the plate is seen again within 12 frames");
+    assert!(t.reacquisitions >= 1, "found by a search");
+    assert!(
+        k >= 5,
+        "placed on the frame its search was due, not before (frame {k})"
+    );
+}
