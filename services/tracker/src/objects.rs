@@ -286,17 +286,6 @@ impl ObjectTracker {
         Ok(self)
     }
 
-    /// Forgets the episode: the next frame is initialised again by correspondence.
-    pub fn reset(&mut self) {
-        self.started = false;
-        self.last.status = TrackingStatus::Initialising;
-        self.last.visible_mask = 0;
-        self.poses = [None; MAX_OBJECT_POINTS];
-        self.held = [None; MAX_OBJECT_POINTS];
-        self.was_grasped = false;
-        self.released = 0;
-    }
-
     pub fn is_started(&self) -> bool {
         self.started
     }
