@@ -116,7 +116,7 @@ fn start_franka_sim_with(port: u16, hand: bool) -> Logged {
     // highest CFS weight, while the bridge's 1 kHz loop runs at FIFO on CPU 1. Not a real-time
     // class: franka-sim (Python) needs 85-95 % of a CPU here, and under SCHED_RR that crosses
     // the kernel's real-time budget (sched_rt_runtime_us, 95 %), which then stalls it for up to
-    // 50 ms; those stalls cost 3-6 % of command cycles and left joint-jerk spikes in the
+    // 53 ms here; those stalls cost 3-6 % of command cycles and left joint-jerk spikes in the
     // Cartesian IK that franka-sim judges, one of which aborted a CI run by reflex. At nice -20
     // it lost no cycle in the same runs. On both CPUs at RR it starved the other services.
     let mut cmd = Command::new("/usr/bin/nice");

@@ -10,7 +10,7 @@
 //!
 //!   cargo bench -p pp_tracker --bench tracker [-- --frames 120]
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 use opencv::core::{Mat, Point2f, Size, TermCriteria, TermCriteria_Type, Vector};
@@ -23,9 +23,9 @@ use pp_sim::world::{World, home_pose};
 use pp_tracker::body::BodyParams;
 use pp_tracker::correspond::{CorrespondenceParams, FeatureCorrespondence};
 use pp_tracker::lk::{LkParams, LkTracker};
-use pp_tracker::objects::{ObjectTracker, Thresholds};
+use pp_tracker::objects::{ObjectTracker, REST_FRAMES, Thresholds};
 use pp_tracker::occluder::Hand;
-use pp_tracker::tracking::rgb_to_gray;
+use pp_tracker::tracking::{Correspondence, Support, rgb_to_gray};
 
 const W: usize = 640;
 const H: usize = 480;
@@ -211,11 +211,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut searching = make(5)?;
     searching.process([&views[0][0], &views[0][1]], None)?;
     let blank = vec![90u8; W * H * 3];
-    for _ in 0..=pp_tracker::objects::REST_FRAMES + 1 {
+    for _ in 0..=REST_FRAMES + 1 {
         searching.process([&blank, &blank], None)?;
     }
     // Let a search started on the blank frames end: the measured ones start from rest.
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    std::thread::sleep(Duration::from_millis(500));
     let before = searching.reacquisitions;
     let mut during = Vec::with_capacity(30);
     for _ in 0..30 {
@@ -223,30 +223,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         searching.process([&ma, &mb], None)?;
         let spent = t.elapsed();
         during.push(spent.as_secs_f64() * 1e3);
-        std::thread::sleep(std::time::Duration::from_millis(66).saturating_sub(spent));
+        std::thread::sleep(Duration::from_millis(66).saturating_sub(spent));
     }
     let searches = searching.reacquisitions - before;
     let mut c = FeatureCorrespondence::new(CorrespondenceParams::default(), &reference)?;
-    pp_tracker::tracking::Correspondence::set_bodies(
-        &mut c,
+    let groups = task.rigid_groups();
+    c.set_bodies(
         &(0..n)
-            .map(|i| task.rigid_groups().iter().position(|g| g.contains(&i)))
+            .map(|i| groups.iter().position(|g| g.contains(&i)))
             .collect::<Vec<_>>(),
     );
     let mut gray = [Mat::default(), Mat::default()];
-    for v in 0..2 {
-        rgb_to_gray(if v == 0 { &ma } else { &mb }, W, H, &mut gray[v])?;
+    for (rgb, g) in [&ma, &mb].into_iter().zip(&mut gray) {
+        rgb_to_gray(rgb, W, H, g)?;
     }
     let mut search = Vec::with_capacity(5);
     for _ in 0..5 {
         let t = Instant::now();
         for (v, g) in gray.iter().enumerate() {
-            pp_tracker::tracking::Correspondence::transfer(
-                &mut c,
-                v,
-                g,
-                pp_tracker::tracking::Support::OnBody,
-            )?;
+            c.transfer(v, g, Support::OnBody)?;
         }
         search.push(t.elapsed().as_secs_f64() * 1e3);
     }

@@ -397,18 +397,15 @@ mod tests {
         assert!(h.hides(&Vector3::new(1.5, 0.028, 0.11), &behind_finger));
     }
 
+    /// A 640x480 pinhole camera (f 580 px, no distortion) at `centre` looking at `target`.
+    fn vga_camera(centre: Vector3<f64>, target: Vector3<f64>, up: Vector3<f64>) -> Camera {
+        let k = nalgebra::Matrix3::new(580.0, 0.0, 320.0, 0.0, 580.0, 240.0, 0.0, 0.0, 1.0);
+        Camera::looking_at("test", [640, 480], k, [0.0; 5], centre, target, up)
+    }
+
     #[test]
     fn a_body_hides_what_is_behind_its_outline_and_not_what_is_in_front() {
-        let k = nalgebra::Matrix3::new(580.0, 0.0, 320.0, 0.0, 580.0, 240.0, 0.0, 0.0, 1.0);
-        let cam = Camera::looking_at(
-            "a",
-            [640, 480],
-            k,
-            [0.0; 5],
-            Vector3::new(0.0, 0.0, 1.0),
-            Vector3::zeros(),
-            Vector3::y(),
-        );
+        let cam = vga_camera(Vector3::new(0.0, 0.0, 1.0), Vector3::zeros(), Vector3::y());
         let cams = [&cam, &cam];
         let mut occ = Occlusion::new(2, -1.0);
         // Body 0: a 4 cm square at z = 0.3 (nearer the camera), body 1 at the table.
@@ -439,12 +436,7 @@ mod tests {
     #[test]
     fn a_body_hides_down_to_the_table_and_not_what_lies_on_its_own_level() {
         // Seen low from the side: a 6 cm square top 4 cm above the table (a loaf's).
-        let k = nalgebra::Matrix3::new(580.0, 0.0, 320.0, 0.0, 580.0, 240.0, 0.0, 0.0, 1.0);
-        let cam = Camera::looking_at(
-            "side",
-            [640, 480],
-            k,
-            [0.0; 5],
+        let cam = vga_camera(
             Vector3::new(1.0, 0.0, 0.15),
             Vector3::new(0.0, 0.0, 0.03),
             Vector3::z(),

@@ -323,18 +323,25 @@ fn correspondence_initialises_on_novel_instances() {
     }
 }
 
-#[test]
-fn a_lost_object_is_reported_lost() {
+/// The bread-on-plate tracker whose reference is seed 1000's scene, that scene's world and its
+/// two views.
+fn on_reference_scene() -> (Task, ObjectTracker, World, Vec<u8>, Vec<u8>) {
     let task = Task::BreadOnPlate;
     let rig = CameraRig::stereo();
     let cams = rig.calibration().cameras;
     let reference = reference(task, 1000);
-    let mut t = tracker(task, &cams, &reference);
+    let t = tracker(task, &cams, &reference);
     let mut world = World::new(SceneSpec::new(task), rig).unwrap();
     world.reset(1000, Split::Train);
     let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
     world.render(0, &mut a).unwrap();
     world.render(1, &mut b).unwrap();
+    (task, t, world, a, b)
+}
+
+#[test]
+fn a_lost_object_is_reported_lost() {
+    let (_, mut t, world, a, b) = on_reference_scene();
     let first = *t.process([&a, &b], Some(&hand(&world))).unwrap();
     assert_eq!(
         first.status,
@@ -360,16 +367,7 @@ fn a_lost_object_is_reported_lost() {
 
 #[test]
 fn a_lost_object_is_found_again_when_it_comes_back_into_view() {
-    let task = Task::BreadOnPlate;
-    let rig = CameraRig::stereo();
-    let cams = rig.calibration().cameras;
-    let reference = reference(task, 1000);
-    let mut t = tracker(task, &cams, &reference);
-    let mut world = World::new(SceneSpec::new(task), rig).unwrap();
-    world.reset(1000, Split::Train);
-    let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
-    world.render(0, &mut a).unwrap();
-    world.render(1, &mut b).unwrap();
+    let (task, mut t, mut world, mut a, mut b) = on_reference_scene();
     assert_eq!(
         t.process([&a, &b], None).unwrap().status,
         TrackingStatus::Ok
