@@ -1,15 +1,19 @@
-//! A small reader of NumPy's `.npz` (a zip of `.npy` files): floating-point and integer arrays,
-//! C or Fortran order, as written by `np.savez` and `np.savez_compressed`. Enough to bring in a
-//! calibration exported from the reference implementation; not a general NumPy reader.
+//! A small reader and writer of NumPy's `.npz` (a zip of `.npy` files): floating-point,
+//! integer, boolean and text (`<U`) arrays, C or Fortran order, as written by `np.savez` and
+//! `np.savez_compressed`. Enough to bring in a calibration exported from the reference
+//! implementation and to write the demonstration datasets that numpy and PyTorch load without
+//! custom code; not a general NumPy reader.
 
 use std::collections::BTreeMap;
 use std::io::Read;
 
-/// One array: its shape and its values in row-major (C) order.
-#[derive(Debug, Clone, PartialEq)]
+/// One array: its shape and its values in row-major (C) order: numbers in `data`, or, for a
+/// text array (`<U`), its strings in `text` (and `data` empty).
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct NpyArray {
     pub shape: Vec<usize>,
     pub data: Vec<f64>,
+    pub text: Vec<String>,
 }
 
 /// Reads every array of an `.npz`; keys are the member names without `.npy`.
@@ -68,6 +72,30 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
         .collect::<Result<_, _>>()?;
     let n: usize = shape.iter().product();
     let body = &b[start + header_len..];
+    if let Some(chars) = descr.strip_prefix("<U") {
+        let chars: usize = chars.parse().map_err(|_| format!("bad dtype {descr}"))?;
+        let text = body
+            .get(..n * chars * 4)
+            .ok_or("truncated text data")?
+            .chunks_exact((chars * 4).max(1))
+            .map(|c| {
+                c.chunks_exact(4)
+                    .map(|u| u32::from_le_bytes(u.try_into().expect("4 bytes")))
+                    .take_while(|&u| u != 0)
+                    .map(|u| char::from_u32(u).ok_or_else(|| format!("bad character {u:#x}")))
+                    .collect::<Result<String, String>>()
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        return Ok(NpyArray {
+            shape,
+            data: Vec::new(),
+            text: if chars == 0 {
+                vec![String::new(); n]
+            } else {
+                text
+            },
+        });
+    }
     let (size, read): (usize, fn(&[u8]) -> f64) = match descr {
         "<f8" => (8, |c| f64::from_le_bytes(c.try_into().expect("8 bytes"))),
         "<f4" => (4, |c| {
@@ -79,9 +107,11 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
         "<i4" => (4, |c| {
             i32::from_le_bytes(c.try_into().expect("4 bytes")) as f64
         }),
+        "|b1" | "|u1" => (1, |c| f64::from(c[0])),
         other => {
             return Err(format!(
-                "unsupported dtype {other} (expected float64, float32, int64 or int32)"
+                "unsupported dtype {other} (expected float64, float32, int64, int32, bool, \
+                 uint8 or text)"
             ));
         }
     };
@@ -104,7 +134,132 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
     } else if fortran && shape.len() > 2 {
         return Err("Fortran-ordered arrays of more than 2 dimensions are not supported".into());
     }
-    Ok(NpyArray { shape, data })
+    Ok(NpyArray {
+        shape,
+        data,
+        text: Vec::new(),
+    })
+}
+
+/// An element type the writer stores: its NumPy `descr` and its little-endian bytes.
+pub trait NpyElement: Copy {
+    const DESCR: &'static str;
+    fn put(self, out: &mut Vec<u8>);
+}
+
+macro_rules! npy_element {
+    ($t:ty, $descr:literal) => {
+        impl NpyElement for $t {
+            const DESCR: &'static str = $descr;
+            fn put(self, out: &mut Vec<u8>) {
+                out.extend_from_slice(&self.to_le_bytes());
+            }
+        }
+    };
+}
+npy_element!(f64, "<f8");
+npy_element!(f32, "<f4");
+npy_element!(i64, "<i8");
+npy_element!(i32, "<i4");
+
+impl NpyElement for bool {
+    const DESCR: &'static str = "|b1";
+    fn put(self, out: &mut Vec<u8>) {
+        out.push(u8::from(self));
+    }
+}
+
+/// Writes an `.npz` (uncompressed members, as `np.savez`) into memory.
+pub struct NpzWriter {
+    zip: zip::ZipWriter<std::io::Cursor<Vec<u8>>>,
+}
+
+impl Default for NpzWriter {
+    fn default() -> Self {
+        NpzWriter {
+            zip: zip::ZipWriter::new(std::io::Cursor::new(Vec::new())),
+        }
+    }
+}
+
+impl NpzWriter {
+    /// Adds `name` with `shape` (`[]` for a scalar) and its values in row-major order.
+    pub fn array<T: NpyElement>(&mut self, name: &str, shape: &[usize], data: &[T]) {
+        assert_eq!(shape.iter().product::<usize>(), data.len(), "{name}: shape");
+        let mut out = npy_header(T::DESCR, shape);
+        out.reserve(data.len() * 8);
+        for v in data {
+            v.put(&mut out);
+        }
+        self.member(name, &out);
+    }
+
+    /// Adds a text array (`<U`, what `np.array(["a", "b"])` is); `shape` `[]` for one string.
+    pub fn text(&mut self, name: &str, shape: &[usize], values: &[&str]) {
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            values.len(),
+            "{name}: shape"
+        );
+        let chars = values
+            .iter()
+            .map(|v| v.chars().count())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let mut out = npy_header(&format!("<U{chars}"), shape);
+        for v in values {
+            let n = v.chars().count();
+            for c in v.chars() {
+                out.extend_from_slice(&(c as u32).to_le_bytes());
+            }
+            out.extend(std::iter::repeat_n(0u8, 4 * (chars - n)));
+        }
+        self.member(name, &out);
+    }
+
+    fn member(&mut self, name: &str, bytes: &[u8]) {
+        // Writing into memory cannot fail but for a name used twice, a mistake of the caller.
+        self.zip
+            .start_file(
+                format!("{name}.npy"),
+                zip::write::SimpleFileOptions::default()
+                    .compression_method(zip::CompressionMethod::Stored),
+            )
+            .expect("a new zip member");
+        std::io::Write::write_all(&mut self.zip, bytes).expect("in memory");
+    }
+
+    /// The bytes of the whole file.
+    pub fn finish(self) -> Vec<u8> {
+        self.zip.finish().expect("in memory").into_inner()
+    }
+}
+
+/// A version 1 `.npy` header, padded so the data starts at a multiple of 64 bytes.
+fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
+    let shape_text = match shape {
+        [] => "()".to_owned(),
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|s| s.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_text}, }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out
 }
 
 /// The text of `key`'s value in a Python dict literal (good enough for NumPy's headers).
@@ -125,26 +280,7 @@ pub(crate) mod tests {
 
     /// A `.npy` of float64 values, as NumPy writes it (version 1, C order).
     pub fn npy_f64(shape: &[usize], data: &[f64]) -> Vec<u8> {
-        let shape_text = match shape.len() {
-            1 => format!("({},)", shape[0]),
-            _ => format!(
-                "({})",
-                shape
-                    .iter()
-                    .map(|s| s.to_string())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
-        };
-        let mut header =
-            format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape_text}, }}");
-        while (10 + header.len() + 1) % 64 != 0 {
-            header.push(' ');
-        }
-        header.push('\n');
-        let mut out = b"\x93NUMPY\x01\x00".to_vec();
-        out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-        out.extend_from_slice(header.as_bytes());
+        let mut out = npy_header("<f8", shape);
         for v in data {
             out.extend_from_slice(&v.to_le_bytes());
         }
@@ -181,10 +317,31 @@ pub(crate) mod tests {
             arrays["v"],
             NpyArray {
                 shape: vec![2],
-                data: vec![0.5, -1.0]
+                data: vec![0.5, -1.0],
+                text: Vec::new(),
             }
         );
         assert!(read_npz(b"not a zip").is_err());
         assert!(parse_npy(b"\x93NUMPY\x01\x00\x05\x00{'de").is_err());
+    }
+
+    #[test]
+    fn what_the_writer_writes_reads_back_with_its_types_and_shapes() {
+        let mut w = NpzWriter::default();
+        w.array("points", &[2, 1, 3], &[1.5f32, 2.0, -3.0, 4.0, 5.0, 6.25]);
+        w.array("ends", &[2], &[3i64, 7]);
+        w.array("valid", &[3], &[true, false, true]);
+        w.array("scale", &[], &[0.25f64]);
+        w.text("names", &[2], &["demo_000", "démo_1"]);
+        w.text("meta", &[], &["{\"format\": 1}"]);
+        let arrays = read_npz(&w.finish()).unwrap();
+        assert_eq!(arrays["points"].shape, vec![2, 1, 3]);
+        assert_eq!(arrays["points"].data[5], 6.25);
+        assert_eq!(arrays["ends"].data, vec![3.0, 7.0]);
+        assert_eq!(arrays["valid"].data, vec![1.0, 0.0, 1.0]);
+        assert_eq!(arrays["scale"].shape, Vec::<usize>::new());
+        assert_eq!(arrays["scale"].data, vec![0.25]);
+        assert_eq!(arrays["names"].text, vec!["demo_000", "démo_1"]);
+        assert_eq!(arrays["meta"].text, vec!["{\"format\": 1}"]);
     }
 }

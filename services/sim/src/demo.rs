@@ -2,7 +2,7 @@
 //! video per camera (AVI, Motion JPEG or lossless FFV1, both read by OpenCV's VideoCapture),
 //! and a landmark
 //! file with, per frame, the nine MediaPipe hand landmarks in 3D (base frame) and in 2D per view
-//! with visibility; per task, one reference frame per view with the task's object points
+//! with visibility, and the task's object points in 3D (ground truth, as `landmarks_3d`); per task, one reference frame per view with the task's object points
 //! annotated (the file the tracker's initialisation reads), and the cameras' calibration.
 //!
 //! ```text
@@ -259,9 +259,11 @@ fn record_one(
             world.render(view, &mut rgb)?;
             writer.write(&rgb_to_bgr_mat(&rgb, w as i32, h as i32)?)?;
         }
+        // `landmarks_3d` and `object_points_3d` are the simulator's ground truth, for judging
+        // a processed dataset; the processing reads only the per-view 2D landmarks.
         frames.push(json!({
             "t_s": t, "landmarks_3d": landmarks, "landmarks_2d": uv, "visible": visible,
-            "pinch_m": world.gripper_width(),
+            "pinch_m": world.gripper_width(), "object_points_3d": world.object_points(),
         }));
         let (pose, close) = player.at(t);
         world.command(pose, close);

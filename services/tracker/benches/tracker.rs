@@ -72,11 +72,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         world.render(0, &mut a)?;
         world.render(1, &mut b)?;
         views.push([a, b]);
-        hands.push(Hand {
-            tcp: world.ee_pose(),
-            width_m: world.gripper_width(),
-            grasped: world.grasped(),
-        });
+        hands.push(Hand::franka(
+            world.ee_pose(),
+            world.gripper_width(),
+            world.grasped(),
+        ));
         let (pose, close) = player.at(k as f64 / 15.0);
         world.command(pose, close);
         world.step(66);

@@ -56,11 +56,11 @@ fn run() -> Result<()> {
                 out.publish_in_place(|kp| {
                     build_keypoints(frame, r, kp);
                     if let Some(o) = objects.as_mut() {
-                        let hand = Hand {
-                            tcp: isometry_from_pose(&r.ee_pose),
-                            width_m: r.gripper_width_m,
-                            grasped: r.gripper_grasped != 0,
-                        };
+                        let hand = Hand::franka(
+                            isometry_from_pose(&r.ee_pose),
+                            r.gripper_width_m,
+                            r.gripper_grasped != 0,
+                        );
                         match o.process([&frame.images[0], &frame.images[1]], Some(&hand)) {
                             Ok(report) => {
                                 lost = report.status == TrackingStatus::Lost;

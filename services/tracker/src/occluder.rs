@@ -1,43 +1,88 @@
-//! The robot's own hand as an occluder: boxes around the Franka Hand's housing, its two fingers
-//! and the wrist above the flange, placed from the arm's state at the frame's capture time.
+//! The hand at work as an occluder: the robot's Franka Hand (boxes around its housing, its two
+//! fingers and the wrist above the flange, placed from the arm's state at the frame's capture
+//! time), or, in a human demonstration, the person's hand (boxes around the bones of the thumb
+//! and the index finger, the palm and the forearm, placed from its triangulated landmarks).
 //!
 //! The hand is what covers the objects when it works on them, and it is the one occluder whose
-//! place is known exactly. A pixel whose line of sight from the camera to a point passes through
-//! one of the boxes shows the hand, not the point: neither the point's own track nor a corner of
+//! place is known. A pixel whose line of sight from the camera to a point passes through one
+//! of the boxes shows the hand, not the point: neither the point's own track nor a corner of
 //! the body there is taken as a measurement, and no corner is detected where the hand's boxes
 //! project. (The arm's other links are not modelled: at the task they are above the hand, and
 //! the cameras look at the table from the side.)
 //!
-//! Dimensions from the Franka Hand's drawing (housing 0.204 x 0.063 x 0.058 m, flange to TCP
-//! 0.1034 m, fingers 0.054 m long), each box grown by a centimetre.
+//! Franka Hand dimensions from its drawing (housing 0.204 x 0.063 x 0.058 m, flange to TCP
+//! 0.1034 m, fingers 0.054 m long), each box grown by half a centimetre.
 
-use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{Mat, Point, Point2f, Rect, Scalar, Vector};
 use opencv::imgproc;
 use pp_geometry::camera::Camera;
+use pp_geometry::human::HAND_POINTS;
 use pp_geometry::plane::Plane;
 use shared_types::method::{MAX_OBJECT_POINTS, VIEWS};
 
 use crate::tracking::VisionError;
 
-/// The robot's hand at a frame's capture time, from the arm's state.
+/// The hand at work at a frame's capture time: the robot's, from the arm's state, or a
+/// person's, from its landmarks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Hand {
-    /// The TCP in the base frame (libfranka's `O_T_EE`).
+    /// The TCP in the base frame (libfranka's `O_T_EE`; for a person's hand, the robot pose it
+    /// stands for, `pp_geometry::human::hand_to_robot`).
     pub tcp: Isometry3<f64>,
-    pub width_m: f64,
-    /// The gripper holds an object (libfranka's `is_grasped`).
+    /// The hand holds an object (libfranka's `is_grasped`; a person's pinch is closed).
     pub grasped: bool,
+    pub shape: HandShape,
+}
+
+/// What the hand looks like, for what it hides.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HandShape {
+    /// The Franka Hand with its fingers `width_m` apart.
+    Franka { width_m: f64 },
+    /// A person's hand: MediaPipe's landmarks 0-8 (wrist, thumb 1-4, index finger 5-8), base
+    /// frame, metres.
+    Human { landmarks: [[f64; 3]; HAND_POINTS] },
 }
 
 impl Hand {
+    /// The Franka Hand at `tcp` with its fingers `width_m` apart.
+    pub fn franka(tcp: Isometry3<f64>, width_m: f64, grasped: bool) -> Hand {
+        Hand {
+            tcp,
+            grasped,
+            shape: HandShape::Franka { width_m },
+        }
+    }
+
     pub fn occluder(&self) -> Occluder {
-        Occluder::franka_hand(&self.tcp, self.width_m)
+        match &self.shape {
+            HandShape::Franka { width_m } => Occluder::franka_hand(&self.tcp, *width_m),
+            HandShape::Human { landmarks } => Occluder::human_hand(landmarks),
+        }
     }
 }
 
 /// Margin around every part, metres.
 const MARGIN_M: f64 = 0.005;
+
+/// A person's finger bone, as a box around the segment between two landmarks: half its width,
+/// metres (an adult index finger is 15-20 mm thick), margin included.
+const FINGER_HALF_WIDTH_M: f64 = 0.012;
+/// A person's palm: half its thickness (with the curled middle, ring and little fingers in
+/// front of it), and how far it reaches beyond its landmarks across and along the hand, metres.
+const PALM_HALF_THICKNESS_M: f64 = 0.03;
+const PALM_REACH_ACROSS_M: f64 = 0.02;
+const PALM_REACH_ALONG_M: f64 = 0.01;
+/// The forearm behind the wrist: its length and half its width, metres.
+const FOREARM_LENGTH_M: f64 = 0.25;
+const FOREARM_HALF_WIDTH_M: f64 = 0.035;
+
+/// Bones of the thumb and the index finger, as landmark pairs (MediaPipe's numbering).
+const BONES: [(usize, usize); 6] = [(1, 2), (2, 3), (3, 4), (5, 6), (6, 7), (7, 8)];
+
+/// Parts of an occluder at most: a person's palm, forearm and six bones.
+const MAX_PARTS: usize = 2 + BONES.len();
 
 /// An oriented box: its frame in the base frame and its half extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,10 +93,42 @@ struct Part {
     half: Vector3<f64>,
 }
 
+impl Part {
+    /// An empty box, never hit (the unused slots).
+    fn none() -> Part {
+        Part::new(Isometry3::identity(), Vector3::zeros())
+    }
+
+    fn new(pose: Isometry3<f64>, half: Vector3<f64>) -> Part {
+        Part {
+            pose,
+            inverse: pose.inverse(),
+            half,
+        }
+    }
+
+    /// A box of half width `half_width` around the segment a-b, reaching `half_width` past
+    /// either end.
+    fn around_segment(a: &Vector3<f64>, b: &Vector3<f64>, half_width: f64) -> Part {
+        let d = b - a;
+        let len = d.norm();
+        let rotation = UnitQuaternion::rotation_between(&Vector3::z(), &d).unwrap_or_else(|| {
+            // Opposite to z (or a zero-length bone): turn half about x.
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        });
+        let centre = Translation3::from((a + b) / 2.0);
+        Part::new(
+            Isometry3::from_parts(centre, rotation),
+            Vector3::new(half_width, half_width, len / 2.0 + half_width),
+        )
+    }
+}
+
 /// The hand's parts at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Occluder {
-    parts: [Part; 4],
+    parts: [Part; MAX_PARTS],
+    n: usize,
 }
 
 impl Occluder {
@@ -60,30 +137,79 @@ impl Occluder {
     pub fn franka_hand(tcp: &Isometry3<f64>, width_m: f64) -> Occluder {
         let part = |x: f64, y: f64, z: f64, hx: f64, hy: f64, hz: f64| {
             let pose = tcp * Isometry3::from_parts(Translation3::new(x, y, z), Default::default());
-            Part {
-                pose,
-                inverse: pose.inverse(),
-                half: Vector3::new(hx, hy, hz) + Vector3::repeat(MARGIN_M),
-            }
+            Part::new(pose, Vector3::new(hx, hy, hz) + Vector3::repeat(MARGIN_M))
         };
         let finger_y = 0.5 * width_m.clamp(0.0, 0.08) + 0.008;
+        let mut parts = [Part::none(); MAX_PARTS];
+        parts[..4].copy_from_slice(&[
+            // Housing and flange.
+            part(0.0, 0.0, -0.0744, 0.0315, 0.102, 0.032),
+            // Fingers with their pads (from the pad's tip to the housing).
+            part(0.0, finger_y, -0.024, 0.0095, 0.008, 0.024),
+            part(0.0, -finger_y, -0.024, 0.0095, 0.008, 0.024),
+            // The wrist above the flange (link 7), a 12 cm cube.
+            part(0.0, 0.0, -0.1034 - 0.06, 0.06, 0.06, 0.06),
+        ]);
+        Occluder { parts, n: 4 }
+    }
+
+    /// A person's hand from its landmarks 0-8 (wrist, thumb, index finger; base frame): a box
+    /// around each bone of the thumb and the index finger, one around the palm (wrist, thumb
+    /// base, index knuckle, grown across and in thickness for the other fingers), and the
+    /// forearm behind the wrist, away from the knuckles.
+    pub fn human_hand(landmarks: &[[f64; 3]; HAND_POINTS]) -> Occluder {
+        let lm = landmarks.map(Vector3::from);
+        let mut parts = [Part::none(); MAX_PARTS];
+        for (part, &(a, b)) in parts.iter_mut().zip(&BONES) {
+            *part = Part::around_segment(&lm[a], &lm[b], FINGER_HALF_WIDTH_M);
+        }
+        let (wrist, knuckle) = (lm[0], lm[5]);
+        let along = (knuckle - wrist)
+            .try_normalize(1e-9)
+            .unwrap_or(Vector3::z());
+        let thumb_to_index = lm[5] - lm[2];
+        let across = (thumb_to_index - along * along.dot(&thumb_to_index))
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| along.cross(&Vector3::x()).normalize());
+        let normal = across.cross(&along);
+        let rotation =
+            UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_basis_unchecked(&[
+                normal, across, along,
+            ]));
+        let (mut lo, mut hi) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        for p in [lm[0], lm[1], lm[2], lm[5]] {
+            let local = rotation.inverse() * (p - wrist);
+            lo = lo.inf(&local);
+            hi = hi.sup(&local);
+        }
+        let centre = wrist + rotation * ((lo + hi) / 2.0);
+        let half = (hi - lo) / 2.0;
+        parts[BONES.len()] = Part::new(
+            Isometry3::from_parts(Translation3::from(centre), rotation),
+            Vector3::new(
+                PALM_HALF_THICKNESS_M,
+                half.y + PALM_REACH_ACROSS_M,
+                half.z + PALM_REACH_ALONG_M,
+            ),
+        );
+        parts[BONES.len() + 1] = Part::around_segment(
+            &wrist,
+            &(wrist - along * FOREARM_LENGTH_M),
+            FOREARM_HALF_WIDTH_M,
+        );
         Occluder {
-            parts: [
-                // Housing and flange.
-                part(0.0, 0.0, -0.0744, 0.0315, 0.102, 0.032),
-                // Fingers with their pads (from the pad's tip to the housing).
-                part(0.0, finger_y, -0.024, 0.0095, 0.008, 0.024),
-                part(0.0, -finger_y, -0.024, 0.0095, 0.008, 0.024),
-                // The wrist above the flange (link 7), a 12 cm cube.
-                part(0.0, 0.0, -0.1034 - 0.06, 0.06, 0.06, 0.06),
-            ],
+            parts,
+            n: MAX_PARTS,
         }
     }
 
     /// Whether the hand is on the segment from `eye` to `point` (base frame): the point is
     /// hidden from a camera at `eye`. Slab test per box.
     pub fn hides(&self, eye: &Vector3<f64>, point: &Vector3<f64>) -> bool {
-        self.parts.iter().any(|p| {
+        self.parts[..self.n].iter().any(|p| {
             let a = (p.inverse * Point3::from(*eye)).coords;
             let b = (p.inverse * Point3::from(*point)).coords;
             segment_hits_box(&a, &b, &p.half)
@@ -92,7 +218,7 @@ impl Occluder {
 
     /// Blacks out in `mask` (covering `bounds` of the image) where the hand's boxes project.
     pub fn mask_out(&self, cam: &Camera, bounds: Rect, mask: &mut Mat) -> Result<(), VisionError> {
-        for p in &self.parts {
+        for p in &self.parts[..self.n] {
             let mut corners = Vector::<Point2f>::new();
             for i in 0..8 {
                 let s = |bit: usize| if i & bit != 0 { 1.0 } else { -1.0 };
@@ -465,6 +591,44 @@ mod tests {
         let level = Vector3::new(-0.04, 0.0, 0.04);
         assert!(cam.to_camera(&level).z > cam.to_camera(&Vector3::new(0.0, 0.0, 0.04)).z);
         assert!(!on_table.hides(0, &cam, 1, &level));
+    }
+
+    /// A right hand's landmarks 0-8 pointing down at the table (the fingers towards -z),
+    /// its index knuckle at (0.5, 0.03, 0.2), like the simulator's demonstrator.
+    fn human_landmarks() -> [[f64; 3]; HAND_POINTS] {
+        [
+            [0.5, 0.0, 0.285],
+            [0.5, -0.028, 0.255],
+            [0.5, -0.03, 0.2],
+            [0.5, -0.042, 0.165],
+            [0.5, -0.046, 0.12],
+            [0.5, 0.03, 0.2],
+            [0.5, 0.042, 0.165],
+            [0.5, 0.046, 0.14],
+            [0.5, 0.046, 0.12],
+        ]
+    }
+
+    #[test]
+    fn a_persons_hand_hides_behind_its_fingers_palm_and_forearm_and_not_beside_them() {
+        let h = Occluder::human_hand(&human_landmarks());
+        let eye = Vector3::new(1.5, 0.0, 0.2);
+        // Behind the index fingertip, the palm and the forearm (seen along x).
+        assert!(h.hides(&eye, &Vector3::new(0.2, 0.06, 0.13)), "fingertip");
+        assert!(h.hides(&eye, &Vector3::new(0.2, 0.0, 0.24)), "palm");
+        assert!(h.hides(&eye, &Vector3::new(0.2, -0.03, 0.45)), "forearm");
+        // Between the open thumb and index tips, below the palm, and well to the side.
+        assert!(
+            !h.hides(&eye, &Vector3::new(0.2, 0.0, 0.12)),
+            "between the tips"
+        );
+        assert!(
+            !h.hides(&eye, &Vector3::new(0.2, 0.0, 0.05)),
+            "under the hand"
+        );
+        assert!(!h.hides(&eye, &Vector3::new(0.2, 0.15, 0.2)), "beside it");
+        // Nothing is hidden in front of the hand.
+        assert!(!h.hides(&eye, &Vector3::new(1.0, 0.046, 0.13)));
     }
 
     #[test]

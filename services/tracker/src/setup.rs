@@ -1,5 +1,8 @@
-//! Building the object tracker from the configuration: calibration, annotation, reference
-//! images. Every mistake names the deployment file, the key, and the file it points at.
+//! Building the object tracker: from the service's configuration ([`object_tracker`]: the
+//! calibration and annotation files it names), or from files already loaded
+//! ([`build_object_tracker`]: the demonstration tool, which finds them in the demo directory).
+//! One construction for both, so a demonstration is tracked exactly as the robot's cameras are.
+//! Every mistake names the deployment file (or the annotation), the key, and the file.
 
 use std::path::Path;
 
@@ -18,6 +21,21 @@ use crate::onnx_features::OnnxCorrespondence;
 use crate::onnx_tracker::OnnxTracker;
 use crate::tracking::{Correspondence, PointTracker};
 
+/// A mistake found while building the tracker: the `[tracker]` key it concerns (relative to
+/// the section) and what is wrong.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SetupError {
+    pub key: &'static str,
+    pub message: String,
+}
+
+fn setup_error(key: &'static str, message: impl Into<String>) -> SetupError {
+    SetupError {
+        key,
+        message: message.into(),
+    }
+}
+
 fn error(config: &Path, key: &str, message: impl Into<String>) -> ConfigError {
     ConfigError {
         path: config.to_owned(),
@@ -34,10 +52,22 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         Calibration::load(cal_path).map_err(|e| error(config, "calibration", e.to_string()))?;
     let annotation =
         Annotation::load(ann_path).map_err(|e| error(config, "annotation", e.to_string()))?;
+    build_object_tracker(cfg, &calibration, cal_path, &annotation, ann_path)
+        .map_err(|e| error(config, e.key, e.message))
+}
+
+/// The object tracker of `cfg`'s settings for `annotation` (loaded from `ann_path`) seen by the
+/// cameras of `calibration` (from `cal_path`); the paths are for the messages.
+pub fn build_object_tracker(
+    cfg: &TrackerConfig,
+    calibration: &Calibration,
+    cal_path: &Path,
+    annotation: &Annotation,
+    ann_path: &Path,
+) -> Result<ObjectTracker, SetupError> {
     let n = cfg.object_points as usize;
     if annotation.len() != n {
-        return Err(error(
-            config,
+        return Err(setup_error(
             "object_points",
             format!(
                 "{n}, but {} annotates {} points",
@@ -50,8 +80,7 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
     let mut references = Vec::new();
     for v in &annotation.views {
         let cam = calibration.camera(&v.camera).ok_or_else(|| {
-            error(
-                config,
+            setup_error(
                 "annotation",
                 format!(
                     "{}: camera {:?} is not in {}",
@@ -63,10 +92,9 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         })?;
         cameras.push(cam.clone());
         let gray = imgcodecs::imread(&v.image, imgcodecs::IMREAD_GRAYSCALE)
-            .map_err(|e| error(config, "annotation", format!("{}: {e}", v.image.display())))?;
+            .map_err(|e| setup_error("annotation", format!("{}: {e}", v.image.display())))?;
         if gray.empty() {
-            return Err(error(
-                config,
+            return Err(setup_error(
                 "annotation",
                 format!("{}: not an image OpenCV reads", v.image.display()),
             ));
@@ -82,23 +110,23 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
     let correspondence: Box<dyn Correspondence> = match cfg.correspondence.features {
         Features::Onnx => Box::new(
             OnnxCorrespondence::new(cfg.onnx_features.as_ref().expect("validated"), &references)
-                .map_err(|e| error(config, "onnx_features.model", e.to_string()))?,
+                .map_err(|e| setup_error("onnx_features.model", e.to_string()))?,
         ),
         _ => Box::new(
             FeatureCorrespondence::new(cfg.correspondence, &references)
-                .map_err(|e| error(config, "correspondence", e.to_string()))?,
+                .map_err(|e| setup_error("correspondence", e.to_string()))?,
         ),
     };
-    let point_tracker = |()| -> Result<Box<dyn PointTracker>, ConfigError> {
+    let point_tracker = || -> Result<Box<dyn PointTracker>, SetupError> {
         Ok(match cfg.point_tracker {
             PointTrackerKind::Lk => {
-                Box::new(LkTracker::new(cfg.lk).map_err(|e| error(config, "lk", e.to_string()))?)
+                Box::new(LkTracker::new(cfg.lk).map_err(|e| setup_error("lk", e.to_string()))?)
             }
             PointTrackerKind::Onnx => {
                 let params = cfg.onnx.as_ref().expect("validated");
                 Box::new(
                     OnnxTracker::new(params)
-                        .map_err(|e| error(config, "onnx.model", e.to_string()))?,
+                        .map_err(|e| setup_error("onnx.model", e.to_string()))?,
                 )
             }
         })
@@ -109,19 +137,22 @@ pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracke
         rigid_tolerance_m: cfg.rigid_tolerance_m,
         reacquire_every: cfg.reacquire_every,
     };
-    let [c0, c1]: [_; 2] = cameras
-        .try_into()
-        .map_err(|_| error(config, "annotation", "expected two views"))?;
+    let [c0, c1]: [_; 2] = cameras.try_into().map_err(|_| {
+        setup_error(
+            "annotation",
+            format!("{}: expected two views", ann_path.display()),
+        )
+    })?;
     ObjectTracker::new(
         [c0, c1],
         n,
         thresholds,
         correspondence,
-        [point_tracker(())?, point_tracker(())?],
+        [point_tracker()?, point_tracker()?],
         [&references[0].1, &references[1].1],
         &annotation.groups,
     )
     .with_table_height(cfg.table_height_m)
     .with_corners(cfg.lk, cfg.body)
-    .map_err(|e| error(config, "body", e.to_string()))
+    .map_err(|e| setup_error("body", e.to_string()))
 }

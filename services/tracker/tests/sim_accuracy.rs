@@ -79,11 +79,7 @@ fn tracker(task: Task, cams: &[Camera], reference: &[(Mat, Vec<[f32; 2]>)]) -> O
 
 /// The robot's hand as the arm's state tells the tracker.
 fn hand(world: &World) -> Hand {
-    Hand {
-        tcp: world.ee_pose(),
-        width_m: world.gripper_width(),
-        grasped: world.grasped(),
-    }
+    Hand::franka(world.ee_pose(), world.gripper_width(), world.grasped())
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
