@@ -83,6 +83,17 @@ pub enum Codec {
 }
 
 impl Codec {
+    /// OpenCV's own Motion JPEG encoder at its quality 95 (42 dB PSNR on these scenes, 16 MB
+    /// per view for a 10 s demo); FFmpeg's default Motion JPEG is 40 dB at a third of the
+    /// size, and from it the object points' first-frame correspondence failed on one demo in
+    /// four (a bottle placed 6 cm off). FFV1 through FFmpeg.
+    fn backend(self) -> i32 {
+        match self {
+            Codec::Mjpg => videoio::CAP_OPENCV_MJPEG,
+            Codec::Ffv1 => videoio::CAP_FFMPEG,
+        }
+    }
+
     fn fourcc(self) -> opencv::Result<i32> {
         match self {
             Codec::Mjpg => videoio::VideoWriter::fourcc('M', 'J', 'P', 'G'),
@@ -231,8 +242,9 @@ fn record_one(
         .iter()
         .map(|cam| {
             let path = dir.join(format!("{}.avi", cam.name));
-            let writer = videoio::VideoWriter::new(
+            let writer = videoio::VideoWriter::new_with_backend(
                 &path,
+                codec.backend(),
                 fourcc,
                 DEMO_FPS,
                 Size::new(w as i32, h as i32),

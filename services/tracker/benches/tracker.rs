@@ -241,7 +241,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for _ in 0..5 {
         let t = Instant::now();
         for (v, g) in gray.iter().enumerate() {
-            c.transfer(v, g, Support::OnBody)?;
+            c.transfer(v, g, Support::OnBody, &Mat::default())?;
         }
         search.push(t.elapsed().as_secs_f64() * 1e3);
     }

@@ -155,7 +155,7 @@ impl FeatureCorrespondence {
             bodies: Vec::new(),
         };
         for (gray, points) in references {
-            let (keypoints, descriptors) = c.describe(gray)?;
+            let (keypoints, descriptors) = c.describe(gray, &Mat::default())?;
             c.references.push(Reference {
                 gray: gray.clone(),
                 keypoints,
@@ -167,16 +167,11 @@ impl FeatureCorrespondence {
         Ok(c)
     }
 
-    fn describe(&mut self, gray: &Mat) -> Result<(Vector<KeyPoint>, Mat), VisionError> {
+    fn describe(&mut self, gray: &Mat, mask: &Mat) -> Result<(Vector<KeyPoint>, Mat), VisionError> {
         let mut keypoints = Vector::new();
         let mut descriptors = Mat::default();
-        self.detector.detect_and_compute(
-            gray,
-            &no_array(),
-            &mut keypoints,
-            &mut descriptors,
-            false,
-        )?;
+        self.detector
+            .detect_and_compute(gray, mask, &mut keypoints, &mut descriptors, false)?;
         Ok((keypoints, descriptors))
     }
 }
@@ -252,8 +247,9 @@ impl Correspondence for FeatureCorrespondence {
         view: usize,
         gray: &Mat,
         support: Support,
+        mask: &Mat,
     ) -> Result<Vec<Option<[f32; 2]>>, VisionError> {
-        let (keypoints, descriptors) = self.describe(gray)?;
+        let (keypoints, descriptors) = self.describe(gray, mask)?;
         let r = &self.references[view];
         let mut out = vec![None; r.points.len()];
         if descriptors.rows() < 2 || r.descriptors.rows() < 2 {
@@ -449,7 +445,9 @@ mod tests {
         c.set_bodies(&[Some(0); 4]);
         // The body moved by (180, 90); the table where it was is bare.
         let moved = scene(&table, Some((&body, 240, 150)));
-        let placed = c.transfer(0, &moved, Support::OnBody).unwrap();
+        let placed = c
+            .transfer(0, &moved, Support::OnBody, &Mat::default())
+            .unwrap();
         for (p, q) in points.iter().zip(&placed) {
             let q = q.expect("placed on its body");
             let err = (q[0] - p[0] - 180.0).hypot(q[1] - p[1] - 90.0);
@@ -458,7 +456,9 @@ mod tests {
         // The body gone: around its points only the table matches, and it matches itself, so
         // the points land where the body was; on the body alone they are not placed.
         let gone = scene(&table, None);
-        let around = c.transfer(0, &gone, Support::Around).unwrap();
+        let around = c
+            .transfer(0, &gone, Support::Around, &Mat::default())
+            .unwrap();
         assert!(
             around
                 .iter()
@@ -466,7 +466,9 @@ mod tests {
                 .any(|(q, p)| q.is_some_and(|q| (q[0] - p[0]).hypot(q[1] - p[1]) < 2.0)),
             "the still table placed nothing at home: {around:?}"
         );
-        let on_body = c.transfer(0, &gone, Support::OnBody).unwrap();
+        let on_body = c
+            .transfer(0, &gone, Support::OnBody, &Mat::default())
+            .unwrap();
         assert!(on_body.iter().all(Option::is_none), "{on_body:?}");
     }
 

@@ -364,13 +364,26 @@ impl ObjectTracker {
     fn initialise(&mut self) -> Result<(), VisionError> {
         let mut placed = [[TrackedPoint::default(); MAX_OBJECT_POINTS]; VIEWS];
         for (view, row) in placed.iter_mut().enumerate() {
+            // Nothing on the hand is matched (it stands where it stood in the reference).
+            let mut mask = Mat::default();
+            if let Some(hand) = &self.hand {
+                mask = Mat::new_rows_cols_with_default(
+                    IMAGE_HEIGHT as i32,
+                    IMAGE_WIDTH as i32,
+                    opencv::core::CV_8UC1,
+                    opencv::core::Scalar::all(255.0),
+                )?;
+                let all = opencv::core::Rect::new(0, 0, IMAGE_WIDTH as i32, IMAGE_HEIGHT as i32);
+                hand.occluder()
+                    .mask_out(&self.cameras[view], all, &mut mask)?;
+            }
             let points = self
                 .correspondence
                 .lock()
                 .map_err(|_| {
                     VisionError::Reacquisition("the correspondence backend panicked".into())
                 })?
-                .transfer(view, &self.gray[view], Support::Around)?;
+                .transfer(view, &self.gray[view], Support::Around, &mask)?;
             for (i, p) in points.iter().take(self.count).enumerate() {
                 if let Some([x, y]) = p {
                     row[i] = TrackedPoint {
@@ -536,10 +549,15 @@ impl ObjectTracker {
             let carried = hand.zip(self.held[g]).map(|(h, rel)| h.tcp * rel);
             // An open hand against a body pushes it along the table (a drawer shut): it moves
             // as the hand does across the table, when the hand moves towards it (a hand cannot
-            // pull what it does not hold, nor push a body on the table into it).
+            // pull what it does not hold, nor push a body on the table into it). Not the body
+            // it has just let go of: the hand opens around it and leaves it where it stands
+            // (a person's hand, which hides more of it, took the stood-up bottle along).
+            let let_go = self.released & (1 << g) != 0;
             let pushed = match (self.hand, self.last_tcp, self.poses[g]) {
                 (Some(h), Some(before), Some(pose))
-                    if !h.grasped && self.hand_distance(g, &pose, &before) < PUSH_REACH_M =>
+                    if !h.grasped
+                        && !let_go
+                        && self.hand_distance(g, &pose, &before) < PUSH_REACH_M =>
                 {
                     let mut step = h.tcp.translation.vector - before.translation.vector;
                     step.z = 0.0;

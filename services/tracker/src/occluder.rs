@@ -163,8 +163,13 @@ impl Occluder {
         for (part, &(a, b)) in parts.iter_mut().zip(&BONES) {
             *part = Part::around_segment(&lm[a], &lm[b], FINGER_HALF_WIDTH_M);
         }
-        let (wrist, knuckle) = (lm[0], lm[5]);
-        let along = (knuckle - wrist)
+        // Along the hand: from the wrist to between the thumb's and the index finger's MCP
+        // joints (the middle finger's knuckle, MediaPipe's landmark 9, is not among the nine;
+        // the index knuckle alone tilts the axis 10-20 degrees towards the index finger, which
+        // puts the far end of the forearm several centimetres off).
+        let wrist = lm[0];
+        let knuckles = (lm[2] + lm[5]) / 2.0;
+        let along = (knuckles - wrist)
             .try_normalize(1e-9)
             .unwrap_or(Vector3::z());
         let thumb_to_index = lm[5] - lm[2];

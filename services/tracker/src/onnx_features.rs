@@ -192,8 +192,21 @@ impl Correspondence for OnnxCorrespondence {
         view: usize,
         gray: &Mat,
         _support: Support,
+        mask: &Mat,
     ) -> Result<Vec<Option<[f32; 2]>>, VisionError> {
         let f = self.features(gray)?;
+        // A cell whose centre the mask excludes matches nothing.
+        let masked = |cell: usize| -> bool {
+            if mask.empty() {
+                return false;
+            }
+            let (i, j) = (cell / f.w, cell % f.w);
+            let (x, y) = (
+                ((j as f32 + 0.5) * f.stride) as i32,
+                ((i as f32 + 0.5) * f.stride) as i32,
+            );
+            x < mask.cols() && y < mask.rows() && mask.at_2d::<u8>(y, x).is_ok_and(|&m| m == 0)
+        };
         let refs = &self.references[view];
         let mut out = vec![None; refs.len()];
         self.similarity.resize(f.h * f.w, 0.0);
@@ -201,11 +214,15 @@ impl Correspondence for OnnxCorrespondence {
             let Some(r) = r else { continue };
             let (mut best, mut at) = (f32::MIN, 0usize);
             for cell in 0..f.h * f.w {
-                let s: f32 = f.data[cell * f.c..(cell + 1) * f.c]
-                    .iter()
-                    .zip(r)
-                    .map(|(a, b)| a * b)
-                    .sum();
+                let s: f32 = if masked(cell) {
+                    -1.0
+                } else {
+                    f.data[cell * f.c..(cell + 1) * f.c]
+                        .iter()
+                        .zip(r)
+                        .map(|(a, b)| a * b)
+                        .sum()
+                };
                 self.similarity[cell] = s;
                 if s > best {
                     (best, at) = (s, cell);

@@ -153,7 +153,7 @@ fn search(
     let mut placed = [[None; MAX_OBJECT_POINTS]; VIEWS];
     for (view, row) in placed.iter_mut().enumerate() {
         for (i, p) in c
-            .transfer(view, &gray[view], Support::OnBody)?
+            .transfer(view, &gray[view], Support::OnBody, &Mat::default())?
             .into_iter()
             .take(count)
             .enumerate()

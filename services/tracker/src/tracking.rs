@@ -69,11 +69,16 @@ pub enum Support {
 
 pub trait Correspondence: Send {
     /// Each annotated point's position in `gray`, or `None` where it could not be placed.
+    /// `mask` (8-bit, `gray`'s size; empty: all of it) is zero where `gray` shows something
+    /// other than the scene the reference has (the hand at work): nothing there is matched.
+    /// The hand often stands still between the reference and a first frame, and its matches
+    /// would hold the points near it where the reference had them.
     fn transfer(
         &mut self,
         view: usize,
         gray: &Mat,
         support: Support,
+        mask: &Mat,
     ) -> Result<Vec<Option<[f32; 2]>>, VisionError>;
     /// The rigid body of each annotated point (`bodies[i]`, None: on none), for
     /// [`Support::OnBody`].

@@ -59,7 +59,9 @@ fn the_points_of_a_texture_land_on_its_shifted_copy() {
         OnnxCorrespondence::new(&params(model()), &[(reference.clone(), points.clone())]).unwrap();
     for (dx, dy) in [(7.0, -4.0), (-12.0, 9.0)] {
         let moved = shifted(&reference, dx, dy);
-        let placed = c.transfer(0, &moved, Support::Around).unwrap();
+        let placed = c
+            .transfer(0, &moved, Support::Around, &Mat::default())
+            .unwrap();
         for (p, q) in points.iter().zip(&placed) {
             let q = q.expect("placed");
             let err =
@@ -77,7 +79,9 @@ fn a_point_on_something_else_is_not_placed() {
     // Another texture altogether (finer, another draw): nothing is similar enough.
     let mut other = Mat::new_rows_cols_with_default(120, 160, CV_8UC1, Scalar::all(0.0)).unwrap();
     opencv::core::randn(&mut other, &Scalar::all(128.0), &Scalar::all(40.0)).unwrap();
-    let placed = c.transfer(0, &other, Support::Around).unwrap();
+    let placed = c
+        .transfer(0, &other, Support::Around, &Mat::default())
+        .unwrap();
     assert!(placed[0].is_none(), "{placed:?}");
 }
 

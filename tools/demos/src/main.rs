@@ -81,6 +81,9 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
+    // The tool says what is wrong with a video in one line of its own; OpenCV's back-ends
+    // would print their attempts first.
+    opencv::core::set_log_level(opencv::core::LogLevel::LOG_LEVEL_SILENT).ok();
     let result = match cli.command {
         Command::Process {
             task_dir,

@@ -33,7 +33,9 @@ impl StereoVideo {
         let mut captures = Vec::with_capacity(VIEWS);
         for v in 0..VIEWS {
             let path = &paths[v];
-            let cap = videoio::VideoCapture::from_file(path, videoio::CAP_ANY)
+            // FFmpeg's demuxers: a demonstration is a video file (OpenCV's other back-ends
+            // would take a missing file for an image-sequence pattern).
+            let cap = videoio::VideoCapture::from_file(path, videoio::CAP_FFMPEG)
                 .map_err(|e| DemoError::input(path, format!("cannot be read as a video: {e}")))?;
             if !cap.is_opened()? {
                 return Err(DemoError::input(
