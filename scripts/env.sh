@@ -1,6 +1,10 @@
 # Sourced by the project's scripts: points the build and the services at .deps/.
 _pp_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 export ORT_DYLIB_PATH="$(ls -d "$_pp_root"/.deps/onnxruntime-*/lib/libonnxruntime.so 2>/dev/null | head -1)"
+# ONNX Runtime's Python package (the policy tests' second peer) and Debian's python3 with
+# PyTorch (training and export).
+export ORT_PYTHON="$_pp_root/.deps/onnxruntime-venv/bin/python"
+export TORCH_PYTHON=/usr/bin/python3
 # franka-sim, the FCI peer of the bridge's tests, and the FR3 model it simulates.
 export FRANKA_SIM="$_pp_root/.deps/franka-sim/bin/run-franka-sim-server"
 export FR3_MJCF="$_pp_root/.deps/fr3.xml"

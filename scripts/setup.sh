@@ -71,6 +71,16 @@ if [ ! -f "$ort_dir/lib/libonnxruntime.so" ]; then
   wheel_library onnxruntime "$ORT_VERSION" libonnxruntime "$ort_dir/lib"
 fi
 
+# The same ONNX Runtime's Python package, in a venv of its own (Debian's python3 has PyTorch;
+# pip's onnxruntime would bring its own numpy): the policy tests compare its output with
+# PyTorch's and the service's (training/ort_check.py).
+ort_venv="$root/.deps/onnxruntime-venv"
+if [ ! -x "$ort_venv/bin/python" ] || ! "$ort_venv/bin/python" -c "import onnxruntime" 2>/dev/null; then
+  echo "setup: installing the onnxruntime $ORT_VERSION Python package (.deps/onnxruntime-venv)"
+  python3 -m venv "$ort_venv"
+  "$ort_venv/bin/pip" install --quiet "onnxruntime==$ORT_VERSION"
+fi
+
 # MuJoCo: mujoco-rs 7.0.0 binds MuJoCo 3.17.0; the PyPI wheel ships libmujoco.so, linked at build
 # time (MUJOCO_DYNAMIC_LINK_DIR) and loaded at run time (rpath, LD_LIBRARY_PATH), scripts/env.sh.
 MUJOCO_VERSION=3.17.0

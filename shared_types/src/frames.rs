@@ -362,6 +362,18 @@ pub struct ServiceCounters {
     pub late: u64,
 }
 
+/// The policy's [`Heartbeat::fault`] codes: why its last cycle published no action.
+pub mod policy_faults {
+    /// The model's output held NaN or an infinity.
+    pub const NON_FINITE: u32 = 1;
+    /// The output was far outside the training range, or its points had no pose.
+    pub const OUT_OF_RANGE: u32 = 2;
+    /// The observation lacked object points the model needs.
+    pub const OBJECT_POINTS: u32 = 3;
+    /// The model could not be run.
+    pub const INFERENCE: u32 = 4;
+}
+
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[type_name("pointpolicy::Heartbeat.v1")]

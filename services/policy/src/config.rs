@@ -1,16 +1,31 @@
 //! The `[policy]` section.
+//!
+//! ```toml
+//! [policy]
+//! backend = "onnx"                    # or "scripted" ([policy.scripted])
+//! [policy.onnx]
+//! model = "models/bread_on_plate/bread_on_plate.onnx"   # .stats.json and .card.json beside it
+//! object_points = 10
+//! task = "bread_on_plate"             # optional: the card must say this task
+//! threads = 1
+//! execution_provider = "cpu"          # "cuda", "tensorrt": need an ONNX Runtime with them
+//! reset_position_m = [0.45, 0.0, 0.30]
+//! ```
 
 use pp_runtime::ServiceSection;
 use pp_runtime::config::{FieldError, Validate, check_range};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
+use crate::onnx::OnnxPolicyConfig;
 use crate::scripted::ScriptedConfig;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     Scripted,
+    /// A trained Point Policy (`[policy.onnx]`).
+    Onnx,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -20,6 +35,8 @@ pub struct PolicyConfig {
     pub backend: Backend,
     #[serde(default)]
     pub scripted: ScriptedConfig,
+    #[serde(default)]
+    pub onnx: Option<OnnxPolicyConfig>,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -39,6 +56,27 @@ impl Validate for PolicyConfig {
         )?;
         for (i, c) in self.scripted.center_m.iter().enumerate() {
             check_range(&format!("scripted.center_m[{i}]"), *c, -1.5, 1.5)?;
+        }
+        match (&self.backend, &self.onnx) {
+            (Backend::Onnx, None) => {
+                return Err(FieldError::new(
+                    "onnx.model",
+                    "expected the model file for backend = \"onnx\"",
+                ));
+            }
+            (_, Some(o)) => {
+                check_range(
+                    "onnx.object_points",
+                    o.object_points,
+                    1,
+                    shared_types::method::MAX_OBJECT_POINTS as u32,
+                )?;
+                check_range("onnx.threads", o.threads, 1, 64)?;
+                for (i, c) in o.reset_position_m.iter().enumerate() {
+                    check_range(&format!("onnx.reset_position_m[{i}]"), *c, -1.5, 1.5)?;
+                }
+            }
+            _ => {}
         }
         self.realtime.validate_nested()
     }

@@ -1,8 +1,10 @@
 //! `pp-policy`: KeypointFrame (cycle frames) -> ActionFrame.
 
 use pp_policy::config::Backend;
+use pp_policy::onnx::OnnxPolicy;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
+use pp_runtime::config::ConfigError;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
 use shared_types::{
@@ -17,6 +19,14 @@ fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<PolicyConfig>(ServiceId::Policy)?;
     let mut backend: Box<dyn PolicyBackend> = match cfg.backend {
         Backend::Scripted => Box::new(ScriptedPolicy::new(cfg.scripted.clone())),
+        Backend::Onnx => {
+            let onnx = cfg.onnx.as_ref().expect("validated");
+            Box::new(OnnxPolicy::load(onnx).map_err(|e| ConfigError {
+                path: ctx.config.clone(),
+                key: Some("policy.onnx.model".into()),
+                message: e.to_string(),
+            })?)
+        }
     };
     let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
     let out = ctx.ipc.publisher::<ActionFrame>()?;
@@ -29,23 +39,40 @@ fn run() -> Result<()> {
 
     let mut counters = ServiceCounters::default();
     let mut last_cycle = NO_CYCLE;
+    // The fault of the last cycle (0: it published its action).
+    let mut fault = 0;
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_keypoints) {
             keypoints.try_drain(|obs| {
                 if obs.cycle_id == NO_CYCLE {
                     return Ok(()); // tracked frames between cycles feed the tracker, not the policy
                 }
-                out.publish_in_place(|action| {
-                    act_on(backend.as_mut(), obs, action);
-                    true
+                out.publish_in_place(|action| match act_on(backend.as_mut(), obs, action) {
+                    Ok(()) => {
+                        fault = 0;
+                        true
+                    }
+                    Err(f) => {
+                        fault = f.code();
+                        false
+                    }
                 })?;
-                counters.handled += 1;
+                if fault == 0 {
+                    counters.handled += 1;
+                } else {
+                    counters.rejected += 1;
+                }
                 last_cycle = obs.cycle_id;
                 Ok(())
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            beat.send(ServiceState::Running, last_cycle, &counters, 0)?;
+            let state = if fault == 0 {
+                ServiceState::Running
+            } else {
+                ServiceState::Faulted
+            };
+            beat.send(state, last_cycle, &counters, fault)?;
         }
         Ok(())
     })?;

@@ -10,7 +10,7 @@ use serde::Deserialize;
 use shared_types::method::CHUNK_LEN;
 use shared_types::{ActionFrame, KeypointFrame};
 
-use crate::PolicyBackend;
+use crate::{PolicyBackend, PolicyFault};
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -75,7 +75,7 @@ impl ScriptedPolicy {
 }
 
 impl PolicyBackend for ScriptedPolicy {
-    fn act(&mut self, obs: &KeypointFrame, action: &mut ActionFrame) {
+    fn act(&mut self, obs: &KeypointFrame, action: &mut ActionFrame) -> Result<(), PolicyFault> {
         let next = obs.cycle_id.wrapping_add(1);
         let (pose, closed) = self.target(next);
         action.target_pose = pose_from_isometry(&pose);
@@ -95,6 +95,7 @@ impl PolicyBackend for ScriptedPolicy {
             }
             action.chunk_gripper[i] = if c { 1.0 } else { -1.0 };
         }
+        Ok(())
     }
 
     fn name(&self) -> &'static str {

@@ -10,7 +10,8 @@
 //! ```
 //!
 //! Layers, each using only the ones above it: [`clock`], [`error`]; [`config`]; [`logging`],
-//! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`].
+//! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`]; [`onnx`] for the services
+//! that run a model.
 
 pub mod clock;
 pub mod config;
@@ -18,6 +19,7 @@ pub mod error;
 pub mod heartbeat;
 pub mod ipc;
 pub mod logging;
+pub mod onnx;
 pub mod realtime;
 pub mod service;
 pub mod systemd;

@@ -18,7 +18,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::TensorRef;
 
-use crate::onnx::{Model, onnx_error};
+use crate::onnx::{Model, load, onnx_error};
 use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as peak};
 
 /// Settings (`[tracker.onnx_features]`).
@@ -113,7 +113,7 @@ impl OnnxCorrespondence {
         params: &OnnxFeatureParams,
         references: &[(Mat, Vec<[f32; 2]>)],
     ) -> Result<OnnxCorrespondence, VisionError> {
-        let model = Model::load(
+        let model = load(
             &params.model,
             params.threads,
             "a dense-feature model (image -> features)",

@@ -23,7 +23,7 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::TensorRef;
 
-use crate::onnx::{Model, onnx_error};
+use crate::onnx::{Model, load, onnx_error};
 use crate::tracking::{PointTracker, TrackedPoint, VisionError};
 
 /// The window of CoTracker3 online.
@@ -67,7 +67,7 @@ pub struct OnnxTracker {
 impl OnnxTracker {
     /// Loads the model; a file that is not a model with this signature is an error naming it.
     pub fn new(params: &OnnxTrackerParams) -> Result<OnnxTracker, VisionError> {
-        let model = Model::load(
+        let model = load(
             &params.model,
             params.threads,
             "CoTracker3 online's signature",
@@ -91,7 +91,7 @@ impl OnnxTracker {
     fn store(&mut self, slot: usize, gray: &Mat) -> Result<(), VisionError> {
         let (w, h) = self.size;
         if gray.cols() as usize != w || gray.rows() as usize != h {
-            return Err(self.model.error("the frame size changed"));
+            return Err(onnx_error(&self.model.path, "the frame size changed"));
         }
         let plane = &mut self.frames[slot * w * h..(slot + 1) * w * h];
         let bytes = gray.data_bytes()?;

@@ -1,0 +1,126 @@
+"""Export of a trained Point Policy: beside `<name>.onnx` (opset 17, dynamic batch, the task's
+token count) its normalisation statistics `<name>.stats.json` (`pp_geometry::normalize`'s
+format), its card `<name>.card.json` (what made it, from which data, with which command) and a
+parity fixture `<name>.parity.npz` (tokens and PyTorch's chunks, for the runtime's test).
+"""
+
+import datetime
+import hashlib
+import json
+import os
+import subprocess
+
+import numpy as np
+import torch
+
+from .model import CHUNK, HISTORY, ROBOT_POINTS, TOKEN_IN, TOKEN_OUT
+
+CARD_FORMAT = "pointpolicy-model-card"
+OPSET = 17
+
+
+def sha256_of(path):
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def code_commit():
+    try:
+        here = os.path.dirname(os.path.abspath(__file__))
+        out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--", ".."], capture_output=True,
+                               text=True).stdout.strip()
+        return out.stdout.strip() + ("+changes" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_onnx(model, tokens, path):
+    """Writes the model for `tokens` tokens per observation, any batch."""
+    model = model.eval()
+    example = torch.zeros(1, tokens, TOKEN_IN)
+    torch.onnx.export(
+        model, (example,), path, opset_version=OPSET, input_names=["tokens"], output_names=["chunk"],
+        dynamic_axes={"tokens": {0: "batch"}, "chunk": {0: "batch"}}, do_constant_folding=True,
+    )
+
+
+def export(model, data, out_dir, name, training, parity, stats=None, point_names=None, task=None):
+    """Writes the four files for `model` trained on `data` (a `Dataset`, or None with `stats`,
+    `point_names` and `task` given); `parity` holds the fixture's `tokens` (K, T, 30) and,
+    where known, the frames they were made of (`data.parity_frames`). Returns the paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    base = os.path.join(out_dir, name)
+    point_names = point_names if point_names is not None else data.point_names
+    tokens = ROBOT_POINTS + len(point_names) + 1
+    onnx_path, stats_path = base + ".onnx", base + ".stats.json"
+    card_path, parity_path = base + ".card.json", base + ".parity.npz"
+    write_onnx(model, tokens, onnx_path)
+    with open(stats_path, "w") as f:
+        json.dump(stats if stats is not None else data.stats(), f, indent=2)
+    model = model.eval()
+    parity_tokens = torch.as_tensor(parity["tokens"]).float()
+    with torch.no_grad():
+        chunk = model(parity_tokens)
+    fixture = {k: np.asarray(v) for k, v in parity.items()}
+    fixture["tokens"] = parity_tokens.numpy().astype(np.float32)
+    fixture["chunk"] = chunk.numpy().astype(np.float32)
+    np.savez(parity_path, **fixture)
+    cfg = model.config
+    card = {
+        "format": CARD_FORMAT,
+        "version": 1,
+        "name": name,
+        "task": task if task is not None else data.task,
+        "object_points": point_names,
+        "tokens": tokens,
+        "history": HISTORY,
+        "chunk": CHUNK,
+        "input": {"name": "tokens", "shape": ["batch", tokens, TOKEN_IN]},
+        "output": {"name": "chunk", "shape": ["batch", tokens, TOKEN_OUT]},
+        "opset": OPSET,
+        "network": {**cfg, "parameters": sum(p.numel() for p in model.parameters())},
+        "dataset": None if data is None else {
+            "path": data.path, "sha256": data.sha256, "calibration_sha256": data.calibration_sha256,
+            "demos": len(data.demos), "frames": int(data.robot.shape[0]), "hands": data.meta.get("hands"),
+        },
+        "training": training,
+        "files": {
+            "onnx": os.path.basename(onnx_path), "onnx_sha256": sha256_of(onnx_path),
+            "stats": os.path.basename(stats_path), "stats_sha256": sha256_of(stats_path),
+            "parity": os.path.basename(parity_path),
+        },
+        "code_commit": code_commit(),
+        "torch": torch.__version__,
+        "created_utc": datetime.datetime.utcnow().replace(microsecond=0).isoformat() + "Z",
+        "licence": "Apache-2.0",
+    }
+    with open(card_path, "w") as f:
+        json.dump(card, f, indent=2)
+    return [onnx_path, stats_path, card_path, parity_path]
+
+
+def loss_curve(log, path, name):
+    """The training and held-out losses over the steps, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not log:
+        return
+    steps = [r["step"] for r in log]
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    ax.plot(steps, [r["train_loss"] for r in log], label="training (mean over the logging window)")
+    ax.plot(steps, [r["held_out_loss"] for r in log], label="held-out demos")
+    ax.set_xlabel("step")
+    ax.set_ylabel("masked NLL (Normal, std 0.1)")
+    ax.set_title(f"{name}: loss")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
