@@ -15,18 +15,14 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from pointpolicy.model import PointPolicy  # noqa: E402
+from pointpolicy.export import load_torch  # noqa: E402
 
 
 def main():
     model_path, iterations = sys.argv[1], int(sys.argv[2])
     torch.set_num_threads(1)
     base = model_path[: -len(".onnx")]
-    card = json.load(open(base + ".card.json"))
-    net = PointPolicy(**{k: v for k, v in card["network"].items() if k != "parameters"})
-    ck = torch.load(os.path.join(os.path.dirname(model_path), "checkpoint.pt"), map_location="cpu")
-    net.load_state_dict(ck["model"])
-    net.eval()
+    _, net = load_torch(model_path)
     tokens = torch.from_numpy(np.load(base + ".parity.npz")["tokens"])
     times = []
     with torch.no_grad():

@@ -17,19 +17,14 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from pointpolicy.data import Dataset, windows  # noqa: E402
-from pointpolicy.model import CHUNK, ROBOT_POINTS, PointPolicy  # noqa: E402
+from pointpolicy.export import load_torch  # noqa: E402
+from pointpolicy.model import CHUNK, ROBOT_POINTS  # noqa: E402
 
 STEPS_SHOWN = [1, 2, 5, 10, 15, 20]
 
 
 def evaluate(model_path):
-    base = model_path[: -len(".onnx")]
-    card = json.load(open(base + ".card.json"))
-    out_dir = os.path.dirname(model_path)
-    ck = torch.load(os.path.join(out_dir, "checkpoint.pt"), map_location="cpu")
-    net = PointPolicy(**{k: v for k, v in card["network"].items() if k != "parameters"})
-    net.load_state_dict(ck["model"])
-    net.eval()
+    card, net = load_torch(model_path)
     data = Dataset(card["dataset"]["path"])
     held = [data.demo_names.index(n) for n in card["training"]["held_out_demos"]]
     err_model = [[] for _ in range(CHUNK)]

@@ -71,6 +71,11 @@ pub struct CycleStamps {
     pub t_command_ns: MonoNs,
     /// Time the bridge accepted the command (filled on the bridge side, reported in RobotState).
     pub t_bridge_ns: MonoNs,
+    /// The episode the cycle belongs to (the simulator's evaluation counts them from 1; 0: a
+    /// run that is not divided into episodes). A stage that sees it change starts afresh: the
+    /// tracker initialises from its annotation, the policy forgets its history, the controller
+    /// and the watchdog start from Hold.
+    pub episode: u64,
 }
 
 impl CycleStamps {
@@ -106,7 +111,7 @@ pub struct StereoHeader {
 /// Two 640x480 RGB8 views paired by capture time (about 1.8 MB).
 #[repr(C)]
 #[derive(Debug, ZeroCopySend)]
-#[type_name("pointpolicy::StereoFrame.v1")]
+#[type_name("pointpolicy::StereoFrame.v2")]
 pub struct StereoFrame {
     pub header: StereoHeader,
     /// Row-major RGB8, `IMAGE_WIDTH * IMAGE_HEIGHT * 3` bytes per view.
@@ -118,7 +123,7 @@ unsafe impl PlainData for StereoFrame {}
 
 impl Frame for StereoFrame {
     const TOPIC: Topic = Topic::Stereo;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 /// Robot operating mode reported by the bridge.
@@ -143,7 +148,7 @@ pub mod robot_errors {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::RobotState.v1")]
+#[type_name("pointpolicy::RobotState.v2")]
 pub struct RobotState {
     pub seq: u64,
     pub t_ns: MonoNs,
@@ -169,7 +174,7 @@ unsafe impl PlainData for RobotState {}
 
 impl Frame for RobotState {
     const TOPIC: Topic = Topic::RobotState;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 /// Tracker condition of a [`KeypointFrame`].
@@ -186,7 +191,7 @@ pub enum TrackingStatus {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::KeypointFrame.v2")]
+#[type_name("pointpolicy::KeypointFrame.v3")]
 pub struct KeypointFrame {
     pub cycle_id: u64,
     pub frame_seq: u64,
@@ -216,12 +221,12 @@ unsafe impl PlainData for KeypointFrame {}
 
 impl Frame for KeypointFrame {
     const TOPIC: Topic = Topic::Keypoints;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::ActionFrame.v1")]
+#[type_name("pointpolicy::ActionFrame.v2")]
 pub struct ActionFrame {
     pub cycle_id: u64,
     pub stamps: CycleStamps,
@@ -241,7 +246,7 @@ unsafe impl PlainData for ActionFrame {}
 
 impl Frame for ActionFrame {
     const TOPIC: Topic = Topic::Action;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 /// What the safety envelope did to a [`TargetCommand`].
@@ -262,7 +267,7 @@ pub mod command_flags {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::TargetCommand.v1")]
+#[type_name("pointpolicy::TargetCommand.v2")]
 pub struct TargetCommand {
     pub seq: u64,
     pub cycle_id: u64,
@@ -280,7 +285,7 @@ unsafe impl PlainData for TargetCommand {}
 
 impl Frame for TargetCommand {
     const TOPIC: Topic = Topic::Target;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 /// The safety state of DESIGN section 5.

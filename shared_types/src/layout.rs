@@ -163,15 +163,15 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
 // which sees every field).
 const _: () = {
     assert!(size_of::<Pose>() == 56 && align_of::<Pose>() == 8);
-    assert!(size_of::<CycleStamps>() == 7 * 8);
+    assert!(size_of::<CycleStamps>() == 8 * 8);
     assert!(size_of::<StereoHeader>() == 2 * 8 + size_of::<CycleStamps>() + 4 * 4);
     assert!(size_of::<ServiceCounters>() == 4 * 8);
     assert!(size_of::<StereoFrame>() == size_of::<StereoHeader>() + 2 * 640 * 480 * 3);
     assert!(align_of::<StereoFrame>() == 8);
-    assert!(size_of::<RobotState>() == 272 && align_of::<RobotState>() == 8);
-    assert!(size_of::<KeypointFrame>() == 768 && align_of::<KeypointFrame>() == 8);
-    assert!(size_of::<ActionFrame>() == 2368 && align_of::<ActionFrame>() == 8);
-    assert!(size_of::<TargetCommand>() == 136 && align_of::<TargetCommand>() == 8);
+    assert!(size_of::<RobotState>() == 280 && align_of::<RobotState>() == 8);
+    assert!(size_of::<KeypointFrame>() == 776 && align_of::<KeypointFrame>() == 8);
+    assert!(size_of::<ActionFrame>() == 2376 && align_of::<ActionFrame>() == 8);
+    assert!(size_of::<TargetCommand>() == 144 && align_of::<TargetCommand>() == 8);
     assert!(size_of::<SafetyVerdict>() == 40 && align_of::<SafetyVerdict>() == 8);
     assert!(size_of::<Heartbeat>() == 72 && align_of::<Heartbeat>() == 8);
 };

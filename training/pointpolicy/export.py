@@ -59,6 +59,9 @@ def export(model, data, out_dir, name, training, parity, stats=None, point_names
     onnx_path, stats_path = base + ".onnx", base + ".stats.json"
     card_path, parity_path = base + ".card.json", base + ".parity.npz"
     write_onnx(model, tokens, onnx_path)
+    # The weights for PyTorch (the benchmark's peer, the offline check): the network is
+    # rebuilt from the card's `network` and these.
+    torch.save(model.state_dict(), base + ".weights.pt")
     with open(stats_path, "w") as f:
         json.dump(stats if stats is not None else data.stats(), f, indent=2)
     model = model.eval()
@@ -91,7 +94,7 @@ def export(model, data, out_dir, name, training, parity, stats=None, point_names
         "files": {
             "onnx": os.path.basename(onnx_path), "onnx_sha256": sha256_of(onnx_path),
             "stats": os.path.basename(stats_path), "stats_sha256": sha256_of(stats_path),
-            "parity": os.path.basename(parity_path),
+            "parity": os.path.basename(parity_path), "weights": os.path.basename(base + ".weights.pt"),
         },
         "code_commit": code_commit(),
         "torch": torch.__version__,
@@ -100,7 +103,18 @@ def export(model, data, out_dir, name, training, parity, stats=None, point_names
     }
     with open(card_path, "w") as f:
         json.dump(card, f, indent=2)
-    return [onnx_path, stats_path, card_path, parity_path]
+    return [onnx_path, stats_path, card_path, parity_path, base + ".weights.pt"]
+
+
+def load_torch(model_path):
+    """The PyTorch network of an exported `<name>.onnx` (its card and weights beside it)."""
+    from .model import PointPolicy
+
+    base = model_path[: -len(".onnx")]
+    card = json.load(open(base + ".card.json"))
+    net = PointPolicy(**{k: v for k, v in card["network"].items() if k != "parameters"})
+    net.load_state_dict(torch.load(base + ".weights.pt", map_location="cpu"))
+    return card, net.eval()
 
 
 def loss_curve(log, path, name):

@@ -42,6 +42,7 @@ pub fn copy_sim_frame(
     frame.header.stamps = shared_types::CycleStamps {
         t_capture_ns: src.header.stamps.t_capture_ns,
         t_camera_publish_ns: pp_runtime::monotonic_ns(),
+        episode: src.header.stamps.episode,
         ..shared_types::CycleStamps::default()
     };
     frame.header.frame_seq = frame_seq;

@@ -66,6 +66,15 @@ impl SafetyEnvelope {
         }
     }
 
+    /// A new episode: the robot starts again from where it is put, with the gripper open; no
+    /// target or cycle of the last episode is a reference. A Stop stays (it needs a person).
+    pub fn new_episode(&mut self) {
+        self.last_target = None;
+        self.last_gripper = 0;
+        self.gripper_requests = 0;
+        self.last_cycle = None;
+    }
+
     /// True once a Stop verdict was seen: nothing is accepted until the controller is reset.
     pub fn stopped(&self) -> bool {
         self.stopped
@@ -226,6 +235,32 @@ mod tests {
         );
         assert_eq!(d.flags, 0);
         assert!((d.pose.position_m[0] - 0.46).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_new_episode_steps_from_where_the_robot_was_put_not_from_the_last_target() {
+        let mut e = SafetyEnvelope::new(limits());
+        // The last episode ended 30 cm away from home, gripper closed.
+        let far = Pose {
+            position_m: [0.70, 0.1, 0.10],
+            orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        };
+        for (c, p) in [(1, [0.72, 0.1, 0.12]), (2, [0.70, 0.1, 0.10])] {
+            let mut a = action(c, p, NOW);
+            a.gripper_close = 1;
+            e.decide(&a, SafetyState::Run, Some(&isometry_from_pose(&far)), NOW);
+        }
+        e.new_episode();
+        // Put back at home: a target just beside home is reached in one step, gripper open.
+        let d = e.decide(
+            &action(3, [0.46, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        assert_eq!(d.flags, 0, "no step limit from the last episode's target");
+        assert!((d.pose.position_m[0] - 0.46).abs() < 1e-12);
+        assert_eq!(d.gripper_close, 0);
     }
 
     #[test]

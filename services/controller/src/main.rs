@@ -33,6 +33,7 @@ fn run() -> Result<()> {
     let mut counters = ServiceCounters::default();
     let mut seq = 0u64;
     let mut last_cycle = NO_CYCLE;
+    let mut episode = 0u64;
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_verdict)
             && let Some(v) = verdicts.latest()?
@@ -43,6 +44,11 @@ fn run() -> Result<()> {
         if id.has_event_from(&on_action) {
             let measured = robot.latest()?.map(|r| isometry_from_pose(&r.ee_pose));
             actions.try_drain(|action| {
+                if action.stamps.episode != episode {
+                    // The robot was put back at its start: the step reference is its pose now.
+                    episode = action.stamps.episode;
+                    envelope.new_episode();
+                }
                 let d = envelope.decide(action, verdict, measured.as_ref(), monotonic_ns());
                 seq += 1;
                 let mut stamps = action.stamps;

@@ -97,6 +97,7 @@ impl Bridge {
                 target,
                 gripper_close,
                 command_seq: self.last_command_seq,
+                episode: self.last_command_stamps.episode,
             },
             _ => Motion::Hold,
         }

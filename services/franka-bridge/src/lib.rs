@@ -30,6 +30,9 @@ pub enum Motion {
         /// The accepted TargetCommand this target came from (the simulator's lockstep advances
         /// once per command).
         command_seq: u64,
+        /// The episode of that command (`CycleStamps::episode`): the simulator takes no
+        /// command of an episode that is over.
+        episode: u64,
     },
     /// Come to rest and stay.
     Hold,

@@ -104,6 +104,7 @@ mod tests {
                 target,
                 gripper_close: false,
                 command_seq: 1,
+                episode: 0,
             },
         );
         assert!((m.ee.translation.vector - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-12);

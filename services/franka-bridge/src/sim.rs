@@ -23,6 +23,8 @@ pub struct SimArm {
     last: Measured,
     heard_ns: Option<u64>,
     sent_seq: u64,
+    /// The episode of the last command sent.
+    sent_episode: u64,
     close: bool,
     holding: bool,
     fault: Option<String>,
@@ -43,6 +45,7 @@ impl SimArm {
             },
             heard_ns: None,
             sent_seq: 0,
+            sent_episode: 0,
             close: false,
             holding: false,
             fault: None,
@@ -53,7 +56,10 @@ impl SimArm {
         let cmd = TargetCommand {
             seq,
             cycle_id: seq,
-            stamps: CycleStamps::default(),
+            stamps: CycleStamps {
+                episode: self.sent_episode,
+                ..CycleStamps::default()
+            },
             pose: pose_from_isometry(pose),
             gripper_close: close as u32,
             flags,
@@ -88,8 +94,10 @@ impl RobotBackend for SimArm {
                 target,
                 gripper_close,
                 command_seq,
+                episode,
             } => {
                 if command_seq != self.sent_seq {
+                    self.sent_episode = episode;
                     self.send(command_seq, &target, gripper_close, 0);
                     self.sent_seq = command_seq;
                     self.close = gripper_close;

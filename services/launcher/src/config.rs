@@ -53,6 +53,10 @@ pub struct LauncherConfig {
     /// How often the status block is printed when the output is not a terminal.
     #[serde(default = "default_status_every")]
     pub status_every_ms: u64,
+    /// The run ends when this child has exited for good (the simulator after its last
+    /// evaluation episode), as it does at `--duration` or Ctrl-C.
+    #[serde(default)]
+    pub until_exits: Option<String>,
 }
 
 pub fn default_services() -> Vec<String> {
@@ -97,6 +101,18 @@ impl Validate for LauncherConfig {
                     ),
                 ));
             }
+        }
+        if let Some(name) = &self.until_exits
+            && !self
+                .services
+                .iter()
+                .chain(self.extra.iter().map(|e| &e.name))
+                .any(|s| s == name)
+        {
+            return Err(FieldError::new(
+                "until_exits",
+                format!("{name:?} is not a service or extra child of the launcher"),
+            ));
         }
         for (i, e) in self.extra.iter().enumerate() {
             if e.command.is_empty() {

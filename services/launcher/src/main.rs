@@ -178,7 +178,11 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
                 }
             }
         }
-        if until.is_some_and(|u| now >= u) {
+        let over = cfg
+            .until_exits
+            .as_deref()
+            .is_some_and(|name| sup.exited(name));
+        if over || until.is_some_and(|u| now >= u) {
             CallbackProgression::Stop
         } else {
             CallbackProgression::Continue

@@ -193,6 +193,13 @@ impl Supervisor {
 
     /// SIGTERM to every child in reverse start order, SIGKILL to those still up after
     /// `timeout`, and every one reaped. Returns the names of those that needed SIGKILL.
+    /// Whether child `name` has exited and will not be started again.
+    pub fn exited(&self, name: &str) -> bool {
+        self.children
+            .iter()
+            .any(|c| c.spec.name == name && c.state == ChildState::Exited)
+    }
+
     pub fn stop_all(&mut self, timeout: Duration) -> Vec<String> {
         for c in self.children.iter_mut().rev() {
             c.state = ChildState::Exited;

@@ -41,11 +41,18 @@ fn run() -> Result<()> {
     let mut last_cycle = NO_CYCLE;
     // The fault of the last cycle (0: it published its action).
     let mut fault = 0;
+    // A new episode (the simulator's evaluation) starts the history and the ensembler afresh.
+    let mut episode = 0u64;
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_keypoints) {
             keypoints.try_drain(|obs| {
                 if obs.cycle_id == NO_CYCLE {
                     return Ok(()); // tracked frames between cycles feed the tracker, not the policy
+                }
+                if obs.stamps.episode != episode {
+                    episode = obs.stamps.episode;
+                    backend.reset();
+                    tracing::info!(episode, "new episode: history cleared");
                 }
                 out.publish_in_place(|action| match act_on(backend.as_mut(), obs, action) {
                     Ok(()) => {

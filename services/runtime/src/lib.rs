@@ -27,4 +27,6 @@ pub mod testing;
 
 pub use clock::monotonic_ns;
 pub use error::{Result, RuntimeError};
-pub use service::{ServiceContext, ServiceSection, StopReason, exit_on_error, run_loop, start};
+pub use service::{
+    ServiceContext, ServiceSection, StopReason, exit_on_error, run_loop, run_loop_until, start,
+};

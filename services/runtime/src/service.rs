@@ -139,14 +139,33 @@ pub fn run_loop(
         iceoryx2::prelude::WaitSetAttachmentId<crate::ipc::IpcService>,
     ) -> Result<()>,
 ) -> Result<StopReason> {
+    run_loop_until(waitset, |id| on_wake(id).map(|()| true))
+}
+
+/// As [`run_loop`], and `on_wake` may end the loop itself by returning false (a service whose
+/// work is done: the simulator after its last evaluation episode).
+pub fn run_loop_until(
+    waitset: &iceoryx2::prelude::WaitSet<crate::ipc::IpcService>,
+    mut on_wake: impl FnMut(
+        iceoryx2::prelude::WaitSetAttachmentId<crate::ipc::IpcService>,
+    ) -> Result<bool>,
+) -> Result<StopReason> {
     use iceoryx2::prelude::CallbackProgression;
     use iceoryx2::waitset::WaitSetRunResult;
     let mut failure = None;
     let mut signalled = false;
+    let mut done = false;
     let result = waitset.wait_and_process(|id| {
-        if let Err(e) = on_wake(id) {
-            failure = Some(e);
-            return CallbackProgression::Stop;
+        match on_wake(id) {
+            Err(e) => {
+                failure = Some(e);
+                return CallbackProgression::Stop;
+            }
+            Ok(false) => {
+                done = true;
+                return CallbackProgression::Stop;
+            }
+            Ok(true) => {}
         }
         // A signal may land on another thread of the process (franka-rs' loop thread, say),
         // which leaves this thread's wait uninterrupted: look at the flag on every wake-up.
@@ -162,6 +181,10 @@ pub fn run_loop(
     if signalled {
         tracing::info!(reason = ?StopReason::Signal, "stopping");
         return Ok(StopReason::Signal);
+    }
+    if done {
+        tracing::info!(reason = ?StopReason::Requested, "stopping");
+        return Ok(StopReason::Requested);
     }
     let reason = match result.map_err(|e| RuntimeError::ipc("waitset", e))? {
         WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => StopReason::Signal,

@@ -10,7 +10,11 @@
 //! mode = "lockstep"           # lockstep: one control cycle per command; realtime: wall clock
 //! render_hz = 6.0             # realtime: stereo frames per second
 //! state_rate_hz = 100.0       # realtime: RobotState per second
-//! episode_s = 30.0            # an episode's length; then the next one starts
+//! episode_s = 30.0            # an episode's length at most; then the next one starts
+//! episodes = 0                # the service ends after this many episodes (0: never)
+//! end_on_success = false      # an episode ends once it has succeeded for success_hold_s
+//! success_hold_s = 1.0
+//! failure_frames_dir = "target/eval/failures"   # a PNG of each failed episode's last frame
 //! lockstep_timeout_ms = 300   # lockstep: advance anyway when no command comes (counted)
 //! lockstep_max_hz = 6.0       # lockstep: at most this many cycles a second (0: no limit)
 //! calibration_path = "target/sim/calibration.json"   # written at start
@@ -92,6 +96,20 @@ pub struct SimConfig {
     /// keeps a deployment's timing what it is on the robot; 0 is for evaluation runs.
     #[serde(default)]
     pub lockstep_max_hz: f64,
+    /// Episodes to run before the service ends (0: until stopped). Episode k starts from
+    /// `seed + k`; every frame carries its episode (`CycleStamps::episode`, k + 1).
+    #[serde(default)]
+    pub episodes: u32,
+    /// An episode that has succeeded for `success_hold_s` ends (an evaluation's episode is
+    /// judged when it is over, and its time to success is when that success began).
+    #[serde(default)]
+    pub end_on_success: bool,
+    #[serde(default = "default_success_hold_s")]
+    pub success_hold_s: f64,
+    /// For each failed episode, a PNG of its last stereo frame with the tracked points and the
+    /// predicted robot points drawn on it (the service reads the keypoint and action topics).
+    #[serde(default)]
+    pub failure_frames_dir: Option<PathBuf>,
     pub calibration_path: Option<PathBuf>,
     pub summary_path: Option<PathBuf>,
     #[serde(default)]
@@ -115,6 +133,10 @@ fn default_state_rate_hz() -> f64 {
 }
 fn default_episode_s() -> f64 {
     30.0
+}
+
+fn default_success_hold_s() -> f64 {
+    1.0
 }
 /// Two control periods: a pipeline in Run answers a frame within milliseconds; one that holds
 /// (no new command) still sees the world go on, at about the control rate.
@@ -154,6 +176,7 @@ impl Validate for SimConfig {
             60_000.0,
         )?;
         check_range("lockstep_max_hz", self.lockstep_max_hz, 0.0, 1000.0)?;
+        check_range("success_hold_s", self.success_hold_s, 0.0, 60.0)?;
         self.realtime.validate_nested()
     }
 }

@@ -22,6 +22,8 @@ pub struct Summary {
     /// The detector's figure (drawer opening m, bread-plate distance m, bottle tilt rad).
     pub measure: f64,
     pub time_s: f64,
+    /// When the success it ended with began (s from the episode's start); None: it failed.
+    pub time_to_success_s: Option<f64>,
     pub cycles: u64,
     pub collisions: u32,
     /// Grasps helped by anything but contact and friction: none; the field keeps it stated.
@@ -38,6 +40,7 @@ impl Summary {
             success: j.success,
             measure: j.measure,
             time_s: e.time_s,
+            time_to_success_s: j.success.then_some(e.time_s),
             cycles,
             collisions: e.collisions,
             grasp_assists: 0,

@@ -6,6 +6,7 @@ pub mod cameras;
 pub mod config;
 pub mod demo;
 pub mod episode;
+pub mod failure_frame;
 pub mod human;
 pub mod motion;
 pub mod scene;

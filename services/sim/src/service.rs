@@ -19,10 +19,10 @@ use std::time::Duration;
 use nalgebra::Isometry3;
 use pp_geometry::{isometry_from_pose, pose_from_isometry};
 use pp_runtime::ipc::attach_tick;
-use pp_runtime::{Result, RuntimeError, ServiceSection, monotonic_ns, run_loop};
+use pp_runtime::{Result, RuntimeError, ServiceSection, monotonic_ns, run_loop_until};
 use shared_types::{
-    CycleStamps, NO_CYCLE, RobotMode, RobotState, ServiceCounters, ServiceId, ServiceState,
-    StereoFrame, TargetCommand, command_flags,
+    ActionFrame, CycleStamps, KeypointFrame, NO_CYCLE, RobotMode, RobotState, ServiceCounters,
+    ServiceId, ServiceState, StereoFrame, TargetCommand, command_flags,
 };
 
 use shared_types::names::Topic;
@@ -61,6 +61,7 @@ pub fn run() -> Result<()> {
         markers: false,
     };
     let rig = CameraRig::stereo();
+    let calibration = rig.calibration();
     if let Some(path) = &cfg.calibration_path {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir)
@@ -88,6 +89,16 @@ pub fn run() -> Result<()> {
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
     let on_command = commands.attach_to(&waitset)?;
+    // What the pipeline made of the last frames, for the picture of a failed episode.
+    let observers = match &cfg.failure_frames_dir {
+        Some(_) => Some((
+            ctx.ipc.subscriber::<KeypointFrame>()?,
+            ctx.ipc.subscriber::<ActionFrame>()?,
+        )),
+        None => None,
+    };
+    let mut last_keypoints: Option<KeypointFrame> = None;
+    let mut last_action: Option<Box<ActionFrame>> = None;
     let tick_period = match cfg.mode {
         Mode::Realtime => Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
         Mode::Lockstep => Duration::from_millis(5),
@@ -142,50 +153,67 @@ pub fn run() -> Result<()> {
             last_command_stamps: *stamps,
         })
     };
-    let mut publish_images = |world: &mut World, report: &mut Report| -> Result<()> {
-        let mut failed = None;
-        let t0 = monotonic_ns();
-        images.publish_in_place(|frame| {
-            for view in 0..2 {
-                if let Err(e) = world.render(view, &mut frame.images[view]) {
-                    failed = Some(e);
-                    return false;
+    let mut publish_images =
+        |world: &mut World, report: &mut Report, episode_id: u64| -> Result<()> {
+            let mut failed = None;
+            let t0 = monotonic_ns();
+            images.publish_in_place(|frame| {
+                for view in 0..2 {
+                    if let Err(e) = world.render(view, &mut frame.images[view]) {
+                        failed = Some(e);
+                        return false;
+                    }
                 }
+                frame_seq += 1;
+                frame.header.frame_seq = frame_seq;
+                frame.header.cycle_id = NO_CYCLE;
+                frame.header.stamps = CycleStamps {
+                    t_capture_ns: [t0; 2],
+                    t_camera_publish_ns: monotonic_ns(),
+                    episode: episode_id,
+                    ..CycleStamps::default()
+                };
+                frame.header.view_flags = [0; 2];
+                frame.header.width = shared_types::method::IMAGE_WIDTH as u32;
+                frame.header.height = shared_types::method::IMAGE_HEIGHT as u32;
+                true
+            })?;
+            if let Some(e) = failed {
+                return Err(service_error("render", e));
             }
-            frame_seq += 1;
-            frame.header.frame_seq = frame_seq;
-            frame.header.cycle_id = NO_CYCLE;
-            frame.header.stamps = CycleStamps {
-                t_capture_ns: [t0; 2],
-                t_camera_publish_ns: monotonic_ns(),
-                ..CycleStamps::default()
-            };
-            frame.header.view_flags = [0; 2];
-            frame.header.width = shared_types::method::IMAGE_WIDTH as u32;
-            frame.header.height = shared_types::method::IMAGE_HEIGHT as u32;
-            true
-        })?;
-        if let Some(e) = failed {
-            return Err(service_error("render", e));
-        }
-        report.frames += 1;
-        if report.render_ns.len() < report.render_ns.capacity() {
-            report.render_ns.push(monotonic_ns() - t0);
-        }
-        Ok(())
-    };
+            report.frames += 1;
+            if report.render_ns.len() < report.render_ns.capacity() {
+                report.render_ns.push(monotonic_ns() - t0);
+            }
+            Ok(())
+        };
 
     // Lockstep: the first images and state, so that the pipeline has something to act on.
     if cfg.mode == Mode::Lockstep {
         publish_state(&world, 0, &stamps)?;
-        publish_images(&mut world, &mut report)?;
+        publish_images(&mut world, &mut report, episode + 1)?;
     }
-    run_loop(&waitset, |id| {
+    // Since when the episode has been a success (s of episode time), for `end_on_success`.
+    let mut success_since: Option<f64> = None;
+    let stop = run_loop_until(&waitset, |id| {
         let now = monotonic_ns();
+        if let Some((keypoints, actions)) = &observers {
+            keypoints.drain(|k| last_keypoints = Some(*k))?;
+            actions.drain(|a| match last_action.as_mut() {
+                Some(slot) => **slot = *a,
+                None => last_action = Some(Box::new(*a)),
+            })?;
+        }
         if id.has_event_from(&on_command) {
             let mut hold = None;
             // Oldest first: the newest command wins; a hold applies at once and never advances.
+            let current = episode + 1;
             commands.drain(|c| {
+                // A command of an episode that is over (still in flight at the reset) is not
+                // for this one.
+                if c.stamps.episode != 0 && c.stamps.episode != current {
+                    return;
+                }
                 if c.flags & command_flags::SIM_HOLD_HERE != 0 {
                     hold = Some(c.gripper_close != 0);
                 } else if c.seq > applied_seq {
@@ -221,8 +249,13 @@ pub fn run() -> Result<()> {
                     world.step(steps_in_cycle(cycle));
                     cycle += 1;
                     report.cycles += 1;
+                    success_since = match (world.judge().success, success_since) {
+                        (true, None) => Some(world.episode().time_s),
+                        (true, since) => since,
+                        (false, _) => None,
+                    };
                     publish_state(&world, applied_seq, &stamps)?;
-                    publish_images(&mut world, &mut report)?;
+                    publish_images(&mut world, &mut report, episode + 1)?;
                     last_advance_ns = monotonic_ns();
                 }
             }
@@ -240,16 +273,25 @@ pub fn run() -> Result<()> {
                     let steps = due.saturating_sub(rt_steps).min(100) as u32;
                     world.step(steps);
                     rt_steps += u64::from(steps);
+                    success_since = match (world.judge().success, success_since) {
+                        (true, None) => Some(world.episode().time_s),
+                        (true, since) => since,
+                        (false, _) => None,
+                    };
                     publish_state(&world, applied_seq, &stamps)?;
                     if now >= next_render_ns {
-                        publish_images(&mut world, &mut report)?;
+                        publish_images(&mut world, &mut report, episode + 1)?;
                         next_render_ns = now + render_period_ns;
                     }
                 }
             }
         }
-        if world.episode().time_s >= cfg.episode_s {
-            let s = Summary::of(&world, cycle);
+        let time_s = world.episode().time_s;
+        let succeeded = cfg.end_on_success
+            && success_since.is_some_and(|since| time_s - since >= cfg.success_hold_s);
+        if time_s >= cfg.episode_s || succeeded {
+            let mut s = Summary::of(&world, cycle);
+            s.time_to_success_s = if s.success { success_since } else { None };
             tracing::info!(
                 episode,
                 success = s.success,
@@ -257,21 +299,48 @@ pub fn run() -> Result<()> {
                 collisions = s.collisions,
                 "episode over"
             );
+            if let (false, Some(dir)) = (s.success, &cfg.failure_frames_dir) {
+                let path = dir.join(format!("{}_seed{}.png", s.task.name(), s.seed));
+                if let Err(e) = crate::failure_frame::write(
+                    &mut world,
+                    &calibration,
+                    &s,
+                    last_keypoints.as_ref(),
+                    last_action.as_deref(),
+                    &path,
+                ) {
+                    tracing::warn!("failure frame: {e}");
+                }
+            }
             report.sim_s += s.time_s;
             report.episodes.push(s);
             episode += 1;
-            let placement = world.reset(cfg.seed + episode, cfg.split());
+            success_since = None;
             cycle = 0;
+            // A command of the last episode waiting for its cycle is not for this one.
+            pending = None;
+            if cfg.episodes > 0 && report.episodes.len() >= cfg.episodes as usize {
+                tracing::info!(episodes = report.episodes.len(), "the last episode is over");
+                return Ok(false);
+            }
+            let placement = world.reset(cfg.seed + episode, cfg.split());
             tracing::info!(episode, ?placement, "next episode");
+            // The new episode's first images, at once: the pipeline acts on them.
+            if cfg.mode == Mode::Lockstep {
+                publish_state(&world, applied_seq, &stamps)?;
+                publish_images(&mut world, &mut report, episode + 1)?;
+                last_advance_ns = monotonic_ns();
+            }
         }
         if id.has_event_from(&beat_tick) {
             beat.send(ServiceState::Running, applied_seq, &counters, 0)?;
         }
-        Ok(())
+        Ok(true)
     })?;
     beat.stopping();
     report.hand_travel_m = travel;
-    if cycle > 0 || report.episodes.is_empty() {
+    let finished = stop == pp_runtime::StopReason::Requested;
+    if !finished && (cycle > 0 || report.episodes.is_empty()) {
         let last = Summary::of(&world, cycle);
         report.sim_s += last.time_s;
         report.episodes.push(last);
@@ -321,7 +390,8 @@ fn finish(cfg: &SimConfig, report: &Report) -> Result<()> {
         .map(|e| {
             serde_json::json!({
                 "task": e.task.name(), "seed": e.seed, "success": e.success, "measure": e.measure,
-                "time_s": e.time_s, "cycles": e.cycles, "collisions": e.collisions,
+                "time_s": e.time_s, "time_to_success_s": e.time_to_success_s,
+                "cycles": e.cycles, "collisions": e.collisions,
                 "grasp_assists": e.grasp_assists,
             })
         })

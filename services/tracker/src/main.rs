@@ -36,6 +36,9 @@ fn run() -> Result<()> {
 
     let mut history = RobotHistory::new();
     let mut lost = false;
+    // The episode of the frames (the simulator's evaluation); a new one starts the objects
+    // afresh from the annotation, as a restarted tracker would, without a restart.
+    let mut episode = 0u64;
     let mut counters = ServiceCounters::default();
     let mut last_cycle = NO_CYCLE;
     run_loop(&waitset, |id| {
@@ -46,6 +49,14 @@ fn run() -> Result<()> {
             // The robot state may have arrived in the same wake-up: read it first.
             robot.drain(|r| history.push(*r))?;
             stereo.try_drain(|frame| {
+                if frame.header.stamps.episode != episode {
+                    episode = frame.header.stamps.episode;
+                    if objects.is_some() {
+                        objects = Some(setup::object_tracker(&ctx.config, &cfg)?);
+                        lost = false;
+                    }
+                    tracing::info!(episode, "new episode: objects from the annotation again");
+                }
                 // The arm at the capture time of the frame.
                 let Some(state) = history.at(frame.header.stamps.t_capture_latest_ns()) else {
                     counters.rejected += 1; // no robot state yet: robot points unknown

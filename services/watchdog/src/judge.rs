@@ -63,6 +63,8 @@ pub struct Judge {
     consecutive_misses: u32,
     healthy_cycles: u32,
     last_cycle: u64,
+    /// The episode of the newest frame (`CycleStamps::episode`).
+    episode: u64,
     verdict: Verdict,
     pub counters: JudgeCounters,
 }
@@ -79,6 +81,7 @@ impl Judge {
             consecutive_misses: 0,
             healthy_cycles: 0,
             last_cycle: NO_CYCLE,
+            episode: 0,
             verdict: Verdict {
                 state: SafetyState::Hold,
                 reason: VerdictReason::Startup,
@@ -107,6 +110,9 @@ impl Judge {
 
     /// A tracked frame: a cycle frame opens a cycle whose deadline runs from its capture.
     pub fn on_keypoints(&mut self, kp: &KeypointFrame) {
+        if kp.stamps.episode != self.episode {
+            self.new_episode(kp.stamps.episode);
+        }
         let captured = kp.stamps.t_capture_latest_ns();
         self.last_capture_ns = self.last_capture_ns.max(captured);
         self.tracking_lost = kp.tracking == TrackingStatus::Lost as u32;
@@ -126,6 +132,23 @@ impl Judge {
             }
             // More cycles in flight than slots: the oldest is certainly late.
             None => self.expire_oldest(),
+        }
+    }
+
+    /// A new episode starts from Hold as a run does (Startup), until `recover_after_cycles`
+    /// cycles are on time; the last episode's cycles in flight are not judged. A Stop stays.
+    fn new_episode(&mut self, episode: u64) {
+        self.episode = episode;
+        self.pending = [None; CYCLES_IN_FLIGHT];
+        self.consecutive_misses = 0;
+        self.healthy_cycles = 0;
+        if self.verdict.state != SafetyState::Stop {
+            self.verdict = Verdict {
+                state: SafetyState::Hold,
+                reason: VerdictReason::Startup,
+                source: None,
+                cycle_id: self.last_cycle,
+            };
         }
     }
 
@@ -359,6 +382,65 @@ mod tests {
         assert_eq!(j.verdict().state, SafetyState::Hold);
         run_healthy(&mut j, 0, 1000 * MS, 3);
         assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    #[test]
+    fn a_new_episode_starts_from_hold_and_runs_again_after_healthy_cycles_but_a_stop_stays() {
+        let mut j = judge();
+        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        // The next episode's first frame: Hold (Startup), as at the start of a run.
+        for s in SERVICES {
+            j.on_heartbeat(&hb(s, ServiceState::Running), t);
+        }
+        let mut first = kp(3, t);
+        first.stamps.episode = 2;
+        j.on_keypoints(&first);
+        j.on_command(&cmd(3), t + 20 * MS);
+        t += 50 * MS;
+        j.evaluate(t);
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Hold, VerdictReason::Startup)
+        );
+        for c in 4..6 {
+            for s in SERVICES {
+                j.on_heartbeat(&hb(s, ServiceState::Running), t);
+            }
+            let mut f = kp(c, t);
+            f.stamps.episode = 2;
+            j.on_keypoints(&f);
+            j.on_command(&cmd(c), t + 20 * MS);
+            t += 50 * MS;
+            j.evaluate(t);
+        }
+        assert_eq!(
+            j.verdict().state,
+            SafetyState::Run,
+            "three cycles on time: Run"
+        );
+        assert_eq!(j.counters.holds, 0, "an episode's start is not a hold");
+        // A Stop in this episode survives the next one.
+        for c in 6..9 {
+            t += 200 * MS;
+            let mut f = kp(c, t);
+            f.stamps.episode = 2;
+            j.on_keypoints(&f);
+            for s in SERVICES {
+                j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+            }
+            j.evaluate(t + 170 * MS);
+        }
+        assert_eq!(j.verdict().state, SafetyState::Stop);
+        let mut next = kp(9, t + 400 * MS);
+        next.stamps.episode = 3;
+        j.on_keypoints(&next);
+        j.evaluate(t + 400 * MS);
+        assert_eq!(
+            j.verdict().state,
+            SafetyState::Stop,
+            "Stop latches across episodes"
+        );
     }
 
     #[test]
