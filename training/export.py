@@ -39,7 +39,7 @@ def from_reference(payload, heads):
     actor, projector = payload["actor"], payload["point_projector"]
     state = {f"point_projector.{k}": v for k, v in projector.items()}
     # The attention mask buffers (`...attn.bias`, all ones: non-causal) carry no weights.
-    state.update({f"actor.{k}": v for k, v in actor.items() if not k.endswith("attn.bias")})
+    state.update({f"actor.{k}": v for k, v in actor.items() if not k.endswith(".attn.bias")})
     dim = state["actor._policy.transformer.wte.weight"].shape[0]
     block_size = state["actor._policy.transformer.wpe.weight"].shape[0]
     layers = len({k.split(".")[4] for k in state if k.startswith("actor._policy.transformer.h.")})
@@ -75,7 +75,8 @@ def main(argv=None):
         log = ck["log"]
         training = {
             "command": command, "trained_by": "train.py " + " ".join(
-                f"--{k.replace('_', '-')} {v}" for k, v in a.items() if k not in ("dataset_sha256", "resume")),
+                f"--{k.replace('_', '-')} {v}" for k, v in a.items()
+                if k not in ("dataset_sha256", "resume") and v is not None),
             "steps": ck["step"],
             "final_train_loss": log[-1]["train_loss"] if log else None,
             "final_held_out_loss": log[-1]["held_out_loss"] if log else None,

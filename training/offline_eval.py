@@ -23,10 +23,12 @@ from pointpolicy.model import CHUNK, ROBOT_POINTS  # noqa: E402
 STEPS_SHOWN = [1, 2, 5, 10, 15, 20]
 
 
-def evaluate(model_path):
+def evaluate(model_path, on_training=False):
     card, net = load_torch(model_path)
     data = Dataset(card["dataset"]["path"])
     held = [data.demo_names.index(n) for n in card["training"]["held_out_demos"]]
+    if on_training:
+        held = [i for i in range(len(data.demos)) if i not in held][:3]
     err_model = [[] for _ in range(CHUNK)]
     err_cv = [[] for _ in range(CHUNK)]
     for e in held:
@@ -50,8 +52,9 @@ def evaluate(model_path):
 
 
 def main():
-    for path in sys.argv[1:]:
-        card, model, cv, counts = evaluate(path)
+    on_training = "--training-demos" in sys.argv
+    for path in [a for a in sys.argv[1:] if not a.startswith("--")]:
+        card, model, cv, counts = evaluate(path, on_training)
         print(f"\n{card['task']} ({os.path.basename(path)}, held-out demos "
               f"{', '.join(card['training']['held_out_demos'])}; mm, mean over the 9 robot points)\n")
         print("| horizon step | " + " | ".join(str(h) for h in STEPS_SHOWN) + " |")

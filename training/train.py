@@ -14,6 +14,7 @@ loss log in <out>/train_log.csv, the curves in <out>/loss.png; at the end the mo
 
 import argparse
 import csv
+import math
 import os
 import sys
 import time
@@ -41,6 +42,9 @@ def parse_args(argv=None):
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--weight-decay", type=float, default=1e-4)
+    p.add_argument("--schedule", choices=["constant", "cosine"], default="constant",
+                   help="constant (the reference) or cosine decay to lr/100 after a linear warm-up")
+    p.add_argument("--warmup", type=int, default=0, help="warm-up steps of the cosine schedule")
     p.add_argument("--seed", type=int, default=2)
     p.add_argument("--held-out", type=int, default=3, help="last demos kept for judging, never trained on")
     p.add_argument("--demos", type=int, help="use only the first N demos (a smoke run)")
@@ -109,9 +113,20 @@ def main(argv=None):
         }, ckpt_path + ".tmp")
         os.replace(ckpt_path + ".tmp", ckpt_path)
 
+    def lr_at(s):
+        if args.schedule == "constant":
+            return args.lr
+        if s < args.warmup:
+            return args.lr * (s + 1) / args.warmup
+        progress = (s - args.warmup) / max(1, args.steps - args.warmup)
+        return args.lr * (0.01 + 0.99 * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
+
     model.train()
     started, window_loss, window_n = time.time(), 0.0, 0
     while step < args.steps:
+        for o in opts:
+            for g in o.param_groups:
+                g["lr"] = lr_at(step)
         idx = torch.from_numpy(rng.integers(0, tok.shape[0], size=args.batch)).to(device)
         loss = masked_nll(model(tok[idx]), tgt[idx], mask)
         for o in opts:
@@ -146,7 +161,8 @@ def main(argv=None):
         "final_held_out_loss": log[-1]["held_out_loss"] if log else None,
         "held_out_demos": [data.demo_names[i] for i in test_demos],
         "train_demos": len(train_demos),
-        "seed": args.seed, "batch": args.batch, "lr": args.lr, "device": str(device),
+        "seed": args.seed, "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
+        "warmup": args.warmup, "device": str(device),
     }, parity=parity_frames(data, test_demos[0], 12))
     for p in paths:
         print(p)

@@ -36,6 +36,16 @@ pub struct OnnxError {
     pub message: String,
 }
 
+/// ONNX Runtime's environment: one per process, ever (ort refuses a second even after the
+/// first is dropped), shared by every model the process loads.
+fn environment() -> Result<Environment, String> {
+    static ENVIRONMENT: std::sync::OnceLock<Result<Environment, String>> =
+        std::sync::OnceLock::new();
+    ENVIRONMENT
+        .get_or_init(|| ort::init().build().map_err(|e| e.to_string()))
+        .clone()
+}
+
 fn error(path: &Path, message: impl std::fmt::Display) -> OnnxError {
     OnnxError {
         path: path.to_owned(),
@@ -64,7 +74,7 @@ impl OnnxModel {
         if !path.is_file() {
             return Err(error(path, "no such file"));
         }
-        let environment = ort::init().build().map_err(|e| error(path, e))?;
+        let environment = environment().map_err(|e| error(path, e))?;
         let mut builder = Session::builder(&environment)
             .map_err(|e| error(path, e))?
             .with_intra_threads(threads)

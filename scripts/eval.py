@@ -1,0 +1,175 @@
+#!/usr/bin/env python3
+"""The closed-loop evaluation (the paper's tables): for each task and row, N episodes of the
+whole service set (camera `sim` -> tracker -> policy `onnx` -> controller -> bridge `sim` ->
+pp-sim) in lockstep, the services started once per row and never between episodes.
+
+    scripts/eval.py [--tasks close_drawer,bread_on_plate,bottle_upright] [--rows all]
+                    [--episodes 30] [--out docs/eval] [--seeds in_domain=10000,...]
+
+Rows: in_domain (the training distribution of positions), held_out (positions outside it),
+novel (other instances: size, shape, colour, pattern), distractors (other objects about).
+Seeds of a row: `seed`, `seed+1`, ... (defaults below; demos used 1001-1025, tuning 3000-3999).
+Writes <out>/eval.md and eval.json (success rate with a 95 % Wilson interval, time to success,
+collisions, Holds and deadline misses per row) and <out>/failures/<task>_<row>/*.png, one per
+failed episode. Run it after scripts/setup.sh and a release build (scripts/run.sh does both).
+"""
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TASKS = ["close_drawer", "bread_on_plate", "bottle_upright"]
+OBJECT_POINTS = {"close_drawer": 6, "bread_on_plate": 10, "bottle_upright": 7}
+# Row: (instance, split, distractors, first seed).
+ROWS = {
+    "in_domain": ("train", "train", False, 10000),
+    "held_out": ("train", "held_out", False, 11000),
+    "novel": ("novel", "train", False, 12000),
+    "distractors": ("train", "train", True, 13000),
+}
+REFERENCE_SEED = 1000  # the cell's annotated reference: the datasets' (scripts/make_datasets.sh)
+
+
+def wilson(successes, n, z=1.96):
+    """The 95 % Wilson score interval of a success rate."""
+    if n == 0:
+        return (0.0, 0.0)
+    p = successes / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def run(cmd, **kw):
+    return subprocess.run(cmd, cwd=ROOT, check=True, **kw)
+
+
+def reference(task, out):
+    ref = os.path.join(out, "reference")
+    if not os.path.exists(os.path.join(ref, task, "reference", "annotation.json")):
+        run(["target/release/pp-sim", "demos", "--task", task.replace("_", "-"), "--count", "0",
+             "--seed", str(REFERENCE_SEED), "--out", ref], stdout=subprocess.DEVNULL)
+    return ref
+
+
+def run_row(task, row, episodes, seed, out, model, episode_s):
+    instance, split, distractors, _ = ROWS[row]
+    row_dir = os.path.join(out, "runs", f"{task}_{row}")
+    shutil.rmtree(row_dir, ignore_errors=True)
+    os.makedirs(row_dir)
+    with open(os.path.join(ROOT, "deploy/config/eval.toml")) as f:
+        template = f.read()
+    config = template.format(
+        name=f"ev{TASKS.index(task)}{list(ROWS).index(row)}", task=task, instance=instance, split=split,
+        distractors=str(distractors).lower(), seed=seed, episodes=episodes, episode_s=episode_s,
+        out=row_dir, object_points=OBJECT_POINTS[task], reference=reference(task, out), model=model)
+    path = os.path.join(row_dir, "deployment.toml")
+    with open(path, "w") as f:
+        f.write(config)
+    started = time.time()
+    with open(os.path.join(row_dir, "run.log"), "w") as log:
+        run(["target/release/pointpolicy", "run", "--config", path, "--duration", str(episodes * (episode_s + 30)),
+             "--report-json", os.path.join(row_dir, "report.json")], stdout=log, stderr=subprocess.STDOUT)
+    wall = time.time() - started
+    sim = json.load(open(os.path.join(row_dir, "sim.json")))
+    report = json.load(open(os.path.join(row_dir, "report.json")))
+    return sim, report, wall, row_dir
+
+
+def summarise(task, row, sim, report, wall, seed):
+    eps = sim["episodes"]
+    n, wins = len(eps), sum(e["success"] for e in eps)
+    lo, hi = wilson(wins, n)
+    times = sorted(e["time_to_success_s"] for e in eps if e["success"])
+    watchdog = next((s for s in report.get("services", []) if s.get("name") == "watchdog"), {})
+    return {
+        "task": task, "row": row, "episodes": n, "successes": wins, "success_rate": wins / n if n else 0.0,
+        "wilson95": [lo, hi], "seeds": [seed, seed + n - 1],
+        "time_to_success_s": {"median": times[len(times) // 2] if times else None, "mean": sum(times) / len(times) if times else None},
+        "collisions": sum(e["collisions"] for e in eps),
+        # The watchdog's heartbeat counters: `clamped` counts Run -> Hold, `late` missed cycles.
+        "holds": watchdog.get("clamped"),
+        "deadline_misses": watchdog.get("late"),
+        "hold_time_share": report["verdict_time_s"]["hold"] / max(1e-9, sum(report["verdict_time_s"].values())),
+        "cycles": sim["cycles"], "stalled_cycles": sim["stalled_cycles"], "wall_s": wall,
+        "episodes_per_min": 60.0 * n / wall if wall else None, "cycles_per_s": sim["cycles"] / wall if wall else None,
+        "object_points": "training instance's annotation (SIFT correspondence)" if row != "novel"
+        else "training instance's annotation (SIFT correspondence; no reference of the novel instance)",
+        "failed_seeds": [e["seed"] for e in eps if not e["success"]],
+    }
+
+
+def markdown(rows, args, started):
+    lines = [f"# Closed-loop evaluation\n",
+             f"`{' '.join(['scripts/eval.py'] + sys.argv[1:])}` on {platform.node()} "
+             f"({os.cpu_count()} cores, {platform.machine()}), {started} UTC; lockstep, the whole service set, "
+             f"services started once per row. Success rate with its 95 % Wilson interval.\n"]
+    for task in dict.fromkeys(r["task"] for r in rows):
+        lines.append(f"\n## {task}\n")
+        lines.append("| row | success | 95 % interval | episodes | seeds | time to success (median s) | collisions | Holds | deadline misses | episodes/min | cycles/s |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in (x for x in rows if x["task"] == task):
+            t = r["time_to_success_s"]["median"]
+            lines.append(
+                f"| {r['row']} | {100 * r['success_rate']:.0f} % ({r['successes']}/{r['episodes']}) | "
+                f"{100 * r['wilson95'][0]:.0f}-{100 * r['wilson95'][1]:.0f} % | {r['episodes']} | "
+                f"{r['seeds'][0]}-{r['seeds'][1]} | {'-' if t is None else f'{t:.1f}'} | {r['collisions']} | "
+                f"{r['holds']} | {r['deadline_misses']} | {r['episodes_per_min']:.1f} | {r['cycles_per_s']:.1f} |")
+        for r in (x for x in rows if x["task"] == task):
+            if r["failed_seeds"]:
+                lines.append(f"\n{r['row']}: failed seeds {r['failed_seeds']} (pictures in failures/{task}_{r['row']}/)")
+        lines.append(f"\nObject points: {rows[0]['object_points']} in every row but novel; novel: "
+                     f"{[r for r in rows if r['row'] == 'novel'][0]['object_points'] if any(r['row'] == 'novel' for r in rows) else '-'}.")
+    return "\n".join(lines) + "\n"
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", default=",".join(TASKS))
+    p.add_argument("--rows", default=",".join(ROWS))
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--episode-s", type=float, default=30.0)
+    p.add_argument("--seeds", default="", help="row=first seed, ... (overrides the defaults)")
+    p.add_argument("--models", default="models", help="<dir>/<task>/<task>.onnx")
+    p.add_argument("--out", default="target/eval")
+    args = p.parse_args()
+    out = os.path.abspath(os.path.join(ROOT, args.out))
+    os.makedirs(out, exist_ok=True)
+    seeds = {k: v[3] for k, v in ROWS.items()}
+    for kv in filter(None, args.seeds.split(",")):
+        k, v = kv.split("=")
+        seeds[k] = int(v)
+    started = datetime.datetime.utcnow().replace(microsecond=0).isoformat()
+    results = []
+    for task in args.tasks.split(","):
+        model = os.path.abspath(os.path.join(ROOT, args.models, task, f"{task}.onnx"))
+        for row in args.rows.split(","):
+            sim, report, wall, row_dir = run_row(task, row, args.episodes, seeds[row], out, model, args.episode_s)
+            r = summarise(task, row, sim, report, wall, seeds[row])
+            results.append(r)
+            failures = os.path.join(row_dir, "failures")
+            if os.path.isdir(failures):
+                dest = os.path.join(out, "failures", f"{task}_{row}")
+                shutil.rmtree(dest, ignore_errors=True)
+                shutil.copytree(failures, dest)
+            print(f"eval: {task} {row}: {r['successes']}/{r['episodes']} "
+                  f"({100 * r['wilson95'][0]:.0f}-{100 * r['wilson95'][1]:.0f} %), {wall:.0f} s", flush=True)
+    with open(os.path.join(out, "eval.json"), "w") as f:
+        json.dump({"command": " ".join(sys.argv), "machine": platform.node(), "started_utc": started,
+                   "rows": results}, f, indent=2)
+    with open(os.path.join(out, "eval.md"), "w") as f:
+        f.write(markdown(results, args, started))
+    print(os.path.join(out, "eval.md"))
+
+
+if __name__ == "__main__":
+    main()
