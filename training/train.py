@@ -39,6 +39,8 @@ def parse_args(argv=None):
     p.add_argument("--layers", type=int, default=4)
     p.add_argument("--heads", type=int, default=2)
     p.add_argument("--dropout", type=float, default=0.1)
+    p.add_argument("--absolute", action="store_true",
+                   help="predict absolute values as the reference does (default: offsets from the newest observation)")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--weight-decay", type=float, default=1e-4)
@@ -82,7 +84,8 @@ def main(argv=None):
 
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(True)
-    model = PointPolicy(args.block_size, args.dim, args.layers, args.heads, args.dropout).to(device)
+    model = PointPolicy(args.block_size, args.dim, args.layers, args.heads, args.dropout,
+                        residual=not args.absolute).to(device)
     projector, actor = model.parameter_groups()
     opts = [torch.optim.AdamW(ps, lr=args.lr, weight_decay=args.weight_decay) for ps in (projector, actor)]
     rng = np.random.default_rng(args.seed)

@@ -114,11 +114,20 @@ class Actor(nn.Module):
 
 
 class PointPolicy(nn.Module):
-    """The whole network: normalised tokens (B, T, 30) -> normalised chunks (B, T, 60)."""
+    """The whole network: normalised tokens (B, T, 30) -> normalised chunks (B, T, 60).
 
-    def __init__(self, block_size=MAX_TOKENS, dim=256, layers=4, heads=2, dropout=0.1):
+    `residual`: every token's 20 predicted steps are offsets from its newest observed value
+    (the last xyz of its history; the gripper token's last value), added to the head's output
+    without a weight. The reference predicts the absolute values (`residual=False`, and its
+    snapshots load that way); here the head starts from "stay where you are" and learns the
+    motion, which is what a 150 ms step needs to be predicted to millimetres (docs).
+    """
+
+    def __init__(self, block_size=MAX_TOKENS, dim=256, layers=4, heads=2, dropout=0.1, residual=False):
         super().__init__()
-        self.config = dict(block_size=block_size, dim=dim, layers=layers, heads=heads, dropout=dropout)
+        self.config = dict(block_size=block_size, dim=dim, layers=layers, heads=heads, dropout=dropout,
+                           residual=residual)
+        self.residual = residual
         self.point_projector = nn.Sequential(nn.Linear(TOKEN_IN, REPR_DIM))
         self.actor = Actor(block_size, dim, layers, heads, dropout)
         # Every Linear orthogonal, biases zero (the reference's `weight_init`, which overrides
@@ -132,7 +141,13 @@ class PointPolicy(nn.Module):
                 nn.init.normal_(m.weight, mean=0.0, std=0.02)
 
     def forward(self, tokens):
-        return self.actor(self.point_projector(tokens))
+        out = self.actor(self.point_projector(tokens))
+        if self.residual:
+            # Point tokens end with the newest xyz; the gripper token's 30 values are its 10
+            # gripper values tiled 3 times, so its last three are (g9, g9, g9) too.
+            newest = tokens[..., TOKEN_IN - 3:]
+            out = out + newest.repeat(1, 1, TOKEN_OUT // 3)
+        return out
 
     def parameter_groups(self):
         """The reference's two optimisers: the projector's parameters, the actor's."""

@@ -15,6 +15,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use pp_demos::DemoError;
 use pp_demos::dataset::{Dataset, DatasetMeta, FORMAT, VERSION};
 use pp_demos::hands::HandLandmarks;
+use pp_demos::hands::mediapipe::MediaPipeBackend;
 use pp_demos::hands::recorded::RecordedHands;
 use pp_demos::input::DemoSet;
 use pp_demos::inspect;
@@ -36,6 +37,8 @@ struct Cli {
 enum HandsArg {
     /// The 2D landmarks of each demo's landmarks.json.
     Recorded,
+    /// MediaPipe Hands run on the videos (the models in --mediapipe-models).
+    Mediapipe,
 }
 
 #[derive(Subcommand)]
@@ -67,6 +70,9 @@ enum Command {
         /// Keep every n-th frame (the reference: 20 Hz demonstrations, every 3rd).
         #[arg(long, default_value_t = DEFAULT_SUBSAMPLE)]
         subsample: usize,
+        /// Where the MediaPipe Hands models are (`--hands mediapipe`).
+        #[arg(long, default_value = "models/mediapipe")]
+        mediapipe_models: PathBuf,
     },
     /// Judges a dataset made from the simulator's demonstrations against their ground truth.
     Judge { dataset: PathBuf },
@@ -94,6 +100,7 @@ fn main() {
             task,
             config,
             subsample,
+            mediapipe_models,
         } => process(
             &task_dir,
             &out,
@@ -103,6 +110,7 @@ fn main() {
             task.as_deref(),
             config.as_deref(),
             subsample,
+            &mediapipe_models,
         ),
         Command::Judge { dataset } => Dataset::load(&dataset).and_then(|d| {
             let demos = pp_demos::truth::judge(&d)?;
@@ -171,6 +179,7 @@ fn process(
     task: Option<&str>,
     config: Option<&std::path::Path>,
     subsample: usize,
+    mediapipe_models: &std::path::Path,
 ) -> Result<(), DemoError> {
     if subsample == 0 {
         return Err(DemoError::input(out, "--subsample must be at least 1"));
@@ -186,6 +195,7 @@ fn process(
     }
     let mut backend: Box<dyn HandLandmarks> = match hands {
         HandsArg::Recorded => Box::new(RecordedHands::new()),
+        HandsArg::Mediapipe => Box::new(MediaPipeBackend::load(mediapipe_models)?),
     };
     let mut times = StageTimes::default();
     let started = std::time::Instant::now();

@@ -9,6 +9,7 @@
 //! Either way the 3D hand comes from triangulating the two views ([`triangulate_hand`]), the
 //! path real video takes.
 
+pub mod mediapipe;
 pub mod recorded;
 
 use nalgebra::Vector2;

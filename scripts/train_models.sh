@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The shipped models: one Point Policy per simulator task, trained on its dataset (datasets/,
+# scripts/make_datasets.sh) with Debian's PyTorch on the CPU, one thread each, the three tasks
+# side by side; exported beside their checkpoints in models/<task>/ (ONNX, statistics, card,
+# parity fixture, weights), the loss log and curve with them. About 45 minutes on 2 cores.
+#
+#   scripts/train_models.sh [STEPS]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+steps="${1:-5000}"
+pids=()
+for task in close_drawer bread_on_plate bottle_upright; do
+  /usr/bin/python3 training/train.py --dataset "datasets/$task.npz" --out "models/$task" \
+    --steps "$steps" --lr 1e-3 --schedule cosine --warmup 200 > "models/$task.train.log" 2>&1 &
+  pids+=($!)
+done
+for pid in "${pids[@]}"; do wait "$pid"; done
+for task in close_drawer bread_on_plate bottle_upright; do tail -n 6 "models/$task.train.log"; done
