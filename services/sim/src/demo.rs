@@ -9,6 +9,7 @@
 //! <out>/calibration.json
 //! <out>/<task>/reference/{cam_left,cam_right}.png, annotation.json
 //! <out>/<task>/demo_000/{cam_left,cam_right}.avi, landmarks.json
+//! <out>/<task>/demo_007_fail_seed1008/...      a demonstration that failed, kept to look at
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -135,18 +136,35 @@ pub fn record(out: &Path, opts: &DemoOptions) -> Result<Vec<DemoRecord>, DemoErr
         &task_dir.join("reference"),
         opts.seed,
     )?;
-    (0..opts.count)
-        .map(|i| {
-            let dir = task_dir.join(format!("demo_{i:03}"));
-            record_one(
-                &mut world,
-                &calibration,
-                &dir,
-                opts.seed + 1 + i as u64,
-                opts.codec,
-            )
-        })
-        .collect()
+    // A demonstration that fails (the scripted person knocks the bottle off the table, say) is
+    // kept as `demo_<n>_fail`, which processing skips as the reference does, and the next seed
+    // is recorded instead: `count` successful demonstrations, `demo_000` on.
+    let mut records = Vec::with_capacity(opts.count);
+    let mut seed = opts.seed + 1;
+    while records.len() < opts.count {
+        let dir = task_dir.join(format!("demo_{:03}", records.len()));
+        let r = record_one(&mut world, &calibration, &dir, seed, opts.codec)?;
+        seed += 1;
+        if r.success {
+            records.push(r);
+        } else {
+            let failed = task_dir.join(format!("demo_{:03}_fail_seed{}", records.len(), seed - 1));
+            std::fs::remove_dir_all(&failed).ok();
+            std::fs::rename(&dir, &failed).map_err(|e| io_err(&failed, e))?;
+            tracing::warn!(
+                "demonstration of seed {} failed: kept as {}",
+                seed - 1,
+                failed.display()
+            );
+        }
+        if seed > opts.seed + 1 + 4 * opts.count as u64 + 8 {
+            return Err(io_err(
+                task_dir.as_path(),
+                "the scripted demonstrations keep failing",
+            ));
+        }
+    }
+    Ok(records)
 }
 
 fn project_all(

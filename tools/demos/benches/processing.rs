@@ -69,8 +69,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for mut backend in backends {
         let mut times = StageTimes::default();
         let started = Instant::now();
+        let mut note = String::new();
         for demo in &set.demos {
-            process_demo(&set, demo, backend.as_mut(), &opts, &mut times)?;
+            match process_demo(&set, demo, backend.as_mut(), &opts, &mut times) {
+                Ok(t) => {
+                    note += &format!(
+                        " {}: hand found on {} of {} frames;",
+                        t.name,
+                        t.raw_frames - t.hand_reused,
+                        t.raw_frames
+                    )
+                }
+                // The frames were processed (and timed) before the demo was refused.
+                Err(pp_demos::DemoError::Input { message, .. }) => {
+                    note += &format!(" refused: {message};")
+                }
+                Err(e) => return Err(e.into()),
+            }
         }
         let wall = started.elapsed().as_secs_f64();
         for (stage, v) in times.stages() {

@@ -9,7 +9,7 @@
 //! ```
 //!
 //! Every demonstration directory is a subdirectory of the task's other than `reference`, in
-//! name order. The views are the annotation's, in its order; each must be a camera of the
+//! name order, but for those whose name says `fail` or `ignore` (the reference's convention). The views are the annotation's, in its order; each must be a camera of the
 //! calibration. Everything is checked before any frame is processed.
 
 use std::path::{Path, PathBuf};
@@ -126,7 +126,15 @@ impl DemoSet {
         let mut dirs: Vec<PathBuf> = std::fs::read_dir(task_dir)
             .map_err(|e| DemoError::input(task_dir, format!("cannot list: {e}")))?
             .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_dir() && p.file_name().is_some_and(|n| n != "reference"))
+            .filter(|p| {
+                // The reference's convention: a directory named for a failed or ignored
+                // demonstration is not one to learn from.
+                p.is_dir()
+                    && p.file_name().is_some_and(|n| {
+                        let n = n.to_string_lossy();
+                        n != "reference" && !n.contains("fail") && !n.contains("ignore")
+                    })
+            })
             .collect();
         dirs.sort();
         if dirs.is_empty() {

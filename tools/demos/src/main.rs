@@ -119,10 +119,7 @@ fn main() {
                 d.meta.task,
                 dataset.display()
             );
-            println!(
-                "demo         {}",
-                pp_demos::truth::Accuracy::HEADER.replace('\n', "\n             ")
-            );
+            println!("demo         {}", pp_demos::truth::Accuracy::HEADER);
             let mut all = pp_demos::truth::Accuracy::default();
             for (name, acc) in &demos {
                 println!("{name:<12} {}", acc.row());

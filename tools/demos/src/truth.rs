@@ -70,7 +70,7 @@ impl Accuracy {
     /// median and p95 (mm), valid frames.
     pub fn row(&self) -> String {
         format!(
-            "{:>6} {:>9.2} {:>9.2} {:>9.1} {:>9.2} {:>9.2} {:>8.1}",
+            "{:>6} {:>13.2} {:>12.2} {:>9.1} {:>13.2} {:>13.2} {:>8.1}",
             self.frames,
             1e3 * percentile(&self.robot_point0_m, 0.5),
             1e3 * percentile(&self.robot_point0_m, 0.95),
@@ -81,7 +81,8 @@ impl Accuracy {
         )
     }
 
-    pub const HEADER: &'static str = "frames  robot0 p50  robot0 p95  gripper %  object p50  object p95  valid %\n                (mm)        (mm)                 (mm)        (mm)";
+    pub const HEADER: &'static str =
+        "frames robot0 p50 mm robot0 p95 mm gripper % object p50 mm object p95 mm  valid %";
 }
 
 /// The accuracy of each demo of `d`, judged against the `landmarks.json` of its source

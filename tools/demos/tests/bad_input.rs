@@ -56,13 +56,18 @@ fn refused(task_dir: &Path, extra: &[&str], names: &Path, says: &str) {
 }
 
 #[test]
-fn a_good_synthetic_demo_is_processed() {
+fn a_good_synthetic_demo_is_processed_and_a_failed_one_skipped() {
     let (root, task_dir) = good_task("good");
+    // A demonstration recorded as failed (the reference's naming) is not learnt from.
+    let failed = task_dir.join("demo_001_fail");
+    std::fs::create_dir_all(&failed).unwrap();
+    std::fs::write(failed.join("cam_left.avi"), b"not a video").unwrap();
     let out = root.join("dataset.npz");
     let o = common::pp_demos(&[&"process", &task_dir, &"--out", &out]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let d = pp_demos::dataset::Dataset::load(&out).unwrap();
     assert_eq!(d.frames(), 34, "100 frames, every 3rd");
+    assert_eq!(d.meta.demos.len(), 1, "the failed demonstration is skipped");
     assert!(
         d.valid.iter().all(|&v| v),
         "a still scene is tracked throughout"
