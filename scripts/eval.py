@@ -53,11 +53,14 @@ def run(cmd, **kw):
     return subprocess.run(cmd, cwd=ROOT, check=True, **kw)
 
 
-def reference(task, out):
-    ref = os.path.join(out, "reference")
+def reference(task, out, novel=False):
+    """The annotated reference of the task's training instance (or of its novel instance), as
+    a user annotates a cell once per object."""
+    ref = os.path.join(out, "reference_novel" if novel else "reference")
     if not os.path.exists(os.path.join(ref, task, "reference", "annotation.json")):
         run(["target/release/pp-sim", "demos", "--task", task.replace("_", "-"), "--count", "0",
-             "--seed", str(REFERENCE_SEED), "--out", ref], stdout=subprocess.DEVNULL)
+             "--seed", str(REFERENCE_SEED), "--out", ref] + (["--novel"] if novel else []),
+            stdout=subprocess.DEVNULL)
     return ref
 
 
@@ -71,7 +74,8 @@ def run_row(task, row, episodes, seed, out, model, episode_s):
     config = template.format(
         name=f"ev{TASKS.index(task)}{list(ROWS).index(row)}", task=task, instance=instance, split=split,
         distractors=str(distractors).lower(), seed=seed, episodes=episodes, episode_s=episode_s,
-        out=row_dir, object_points=OBJECT_POINTS[task], reference=reference(task, out), model=model)
+        out=row_dir, object_points=OBJECT_POINTS[task], reference=reference(task, out),
+        novel_reference=reference(task, out, novel=True), model=model)
     path = os.path.join(row_dir, "deployment.toml")
     with open(path, "w") as f:
         f.write(config)
@@ -80,7 +84,13 @@ def run_row(task, row, episodes, seed, out, model, episode_s):
         run(["target/release/pointpolicy", "run", "--config", path, "--duration", str(episodes * (episode_s + 30)),
              "--report-json", os.path.join(row_dir, "report.json")], stdout=log, stderr=subprocess.STDOUT)
     wall = time.time() - started
+    chosen = {}
+    for line in open(os.path.join(row_dir, "run.log")):
+        if "instance chosen" in line:
+            which = "novel" if "reference_novel" in line else "training"
+            chosen[which] = chosen.get(which, 0) + 1
     sim = json.load(open(os.path.join(row_dir, "sim.json")))
+    sim["instances_chosen"] = chosen
     report = json.load(open(os.path.join(row_dir, "report.json")))
     return sim, report, wall, row_dir
 
@@ -102,8 +112,8 @@ def summarise(task, row, sim, report, wall, seed):
         "hold_time_share": report["verdict_time_s"]["hold"] / max(1e-9, sum(report["verdict_time_s"].values())),
         "cycles": sim["cycles"], "stalled_cycles": sim["stalled_cycles"], "wall_s": wall,
         "episodes_per_min": 60.0 * n / wall if wall else None, "cycles_per_s": sim["cycles"] / wall if wall else None,
-        "object_points": "training instance's annotation (SIFT correspondence)" if row != "novel"
-        else "training instance's annotation (SIFT correspondence; no reference of the novel instance)",
+        # Which instance's reference the tracker chose on each episode's first frame.
+        "instances_chosen": sim.get("instances_chosen", {}),
         "failed_seeds": [e["seed"] for e in eps if not e["success"]],
     }
 
@@ -115,20 +125,23 @@ def markdown(rows, args, started):
              f"services started once per row. Success rate with its 95 % Wilson interval.\n"]
     for task in dict.fromkeys(r["task"] for r in rows):
         lines.append(f"\n## {task}\n")
-        lines.append("| row | success | 95 % interval | episodes | seeds | time to success (median s) | collisions | Holds | deadline misses | episodes/min | cycles/s |")
-        lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        lines.append("| row | success | 95 % interval | episodes | seeds | time to success (median s) | collisions | Holds | deadline misses | references chosen | episodes/min | cycles/s |")
+        lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
         for r in (x for x in rows if x["task"] == task):
             t = r["time_to_success_s"]["median"]
             lines.append(
                 f"| {r['row']} | {100 * r['success_rate']:.0f} % ({r['successes']}/{r['episodes']}) | "
                 f"{100 * r['wilson95'][0]:.0f}-{100 * r['wilson95'][1]:.0f} % | {r['episodes']} | "
                 f"{r['seeds'][0]}-{r['seeds'][1]} | {'-' if t is None else f'{t:.1f}'} | {r['collisions']} | "
-                f"{r['holds']} | {r['deadline_misses']} | {r['episodes_per_min']:.1f} | {r['cycles_per_s']:.1f} |")
+                f"{r['holds']} | {r['deadline_misses']} | "
+                f"{', '.join(f'{k} {v}' for k, v in sorted(r['instances_chosen'].items())) or '-'} | "
+                f"{r['episodes_per_min']:.1f} | {r['cycles_per_s']:.1f} |")
         for r in (x for x in rows if x["task"] == task):
             if r["failed_seeds"]:
                 lines.append(f"\n{r['row']}: failed seeds {r['failed_seeds']} (pictures in failures/{task}_{r['row']}/)")
-        lines.append(f"\nObject points: {rows[0]['object_points']} in every row but novel; novel: "
-                     f"{[r for r in rows if r['row'] == 'novel'][0]['object_points'] if any(r['row'] == 'novel' for r in rows) else '-'}.")
+    lines.append("\nObject points: SIFT correspondence with the annotated reference of each instance (the "
+                 "training one and the novel one, each annotated once); the tracker follows, per episode, "
+                 "the instance its first frame matches best ('references chosen').")
     return "\n".join(lines) + "\n"
 
 

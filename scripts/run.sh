@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The main job: set-up (idempotent), a release build, the task's annotated reference, then every
 # service of the runtime on the MuJoCo simulator (deploy/config/sim.toml, lockstep, the tracker
-# following the bread and the plate) for 20 s (or the seconds given), ending with the launcher's
-# report and the simulator's episode summary.
+# following the bread and the plate, the trained policy putting the bread on the plate) for one
+# episode (it ends once it has succeeded, at 30 s of simulated time at most, or after the seconds
+# given), ending with the launcher's report and the simulator's episode summary.
 #
 #   scripts/run.sh [SECONDS]
 set -euo pipefail
@@ -16,7 +17,7 @@ mkdir -p target/report
 ./target/release/pp-sim demos --task bread-on-plate --count 0 --seed 1 --out target/sim/reference
 ./target/release/pointpolicy run \
   --config deploy/config/sim.toml \
-  --duration "${1:-20}" \
+  --duration "${1:-60}" \
   --report-json target/report/sim-pipeline.json
 python3 - target/report/sim.json <<'PY'
 import json, sys
@@ -26,6 +27,7 @@ print(f"cycles {s['cycles']} (stalled {s['stalled_cycles']}), frames {s['frames'
       f"stereo render p50 {s['stereo_render_ms']['p50']:.1f} ms p99 {s['stereo_render_ms']['p99']:.1f} ms, "
       f"sim {s['sim_s']:.1f} s in {s['wall_s']:.1f} s wall, hand travel {s['hand_travel_m']:.2f} m")
 for e in s["episodes"]:
-    print(f"episode {e['task']} seed {e['seed']}: success {e['success']} measure {e['measure']:.3f} "
-          f"time {e['time_s']:.1f} s collisions {e['collisions']}")
+    when = f", succeeded at {e['time_to_success_s']:.1f} s" if e.get("time_to_success_s") is not None else ""
+    print(f"episode {e['task']} seed {e['seed']}: success {e['success']}{when}, measure {e['measure']:.3f}, "
+          f"time {e['time_s']:.1f} s, collisions {e['collisions']}")
 PY

@@ -45,6 +45,12 @@ fn the_tracker_service_triangulates_the_annotated_object_points() {
         .parse()
         .unwrap();
     table.remove("deployment");
+    // The deployment's paths are the repository's: the trained policy's model.
+    let onnx = table["policy"]["onnx"].as_table_mut().unwrap();
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(onnx["model"].as_str().unwrap());
+    onnx.insert("model".into(), model.to_string_lossy().into_owned().into());
     table["sim"]
         .as_table_mut()
         .unwrap()

@@ -17,6 +17,12 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
         .parse()
         .unwrap();
     table.remove("deployment");
+    // The deployment's paths are the repository's: the trained policy's model.
+    let onnx = table["policy"]["onnx"].as_table_mut().unwrap();
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(onnx["model"].as_str().unwrap());
+    onnx.insert("model".into(), model.to_string_lossy().into_owned().into());
     let summary = t.dir.join("sim.json");
     let calibration = t.dir.join("calibration.json");
     let sim = table["sim"].as_table_mut().unwrap();
@@ -100,7 +106,7 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
     );
     assert!(
         s["hand_travel_m"].as_f64().unwrap() > 0.1,
-        "the scripted policy's circle moves the simulated hand: {s}"
+        "the trained policy moves the simulated hand: {s}"
     );
     assert!(s["episodes"][0]["task"] == "bread_on_plate", "{s}");
     let cal =

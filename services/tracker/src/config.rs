@@ -5,6 +5,7 @@
 //! object_points = 10                          # 0: robot points only
 //! calibration = "/etc/pointpolicy/calibration.json"
 //! annotation = "/etc/pointpolicy/task/annotation.json"
+//! other_instances = ["/etc/pointpolicy/task/small_bottle/annotation.json"]   # optional
 //! max_reprojection_px = 2.5
 //! rigid_tolerance_m = 0.006
 //! reacquire_every = 5
@@ -50,6 +51,11 @@ pub struct TrackerConfig {
     /// The task's annotation file; required with object points.
     #[serde(default)]
     pub annotation: Option<PathBuf>,
+    /// Annotations of other instances of the task's objects (the same points, marked once on a
+    /// reference pair of each): on an episode's first frame the tracker takes the instance whose
+    /// reference the frame matches best.
+    #[serde(default)]
+    pub other_instances: Vec<PathBuf>,
     #[serde(default = "default_max_reprojection")]
     pub max_reprojection_px: f64,
     /// Visible points under which tracking is Lost (default: half of them, rounded up).

@@ -4,7 +4,8 @@
 //! With `object_points > 0`, the object points come from [`objects::ObjectTracker`]
 //! (correspondence with the annotated reference on the first frame, then each rigid body's
 //! pose from its points and surface corners in both views, the robot's hand as a known
-//! occluder and carrier), built from the configuration by [`setup::object_tracker`]. The point
+//! occluder and carrier), built from the configuration by [`setup::instance_trackers`] (one per annotated instance of the
+//! objects, [`instances::InstanceChoice`] taking the one the first frame matches best). The point
 //! tracker is OpenCV's LK or an ONNX model ([`onnx_tracker`]); correspondence is SIFT/ORB or
 //! learned features ([`onnx_features`]).
 
@@ -13,6 +14,7 @@ pub mod body;
 pub mod config;
 pub mod correspond;
 pub mod history;
+pub mod instances;
 pub mod lk;
 pub mod objects;
 pub mod occluder;

@@ -4,6 +4,7 @@ use pp_geometry::isometry_from_pose;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
 use pp_tracker::history::RobotHistory;
+use pp_tracker::instances::InstanceChoice;
 use pp_tracker::occluder::Hand;
 use pp_tracker::{TrackerConfig, build_keypoints, fill_objects, setup};
 use shared_types::{
@@ -19,8 +20,14 @@ fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<TrackerConfig>(ServiceId::Tracker)?;
     opencv::core::set_num_threads(cfg.opencv_threads as i32)
         .map_err(|e| RuntimeError::Service(format!("opencv threads: {e}")))?;
+    let instances = || -> Result<InstanceChoice> {
+        Ok(InstanceChoice::new(setup::instance_trackers(
+            &ctx.config,
+            &cfg,
+        )?))
+    };
     let mut objects = if cfg.object_points > 0 {
-        Some(setup::object_tracker(&ctx.config, &cfg)?)
+        Some(instances()?)
     } else {
         None
     };
@@ -51,8 +58,8 @@ fn run() -> Result<()> {
             stereo.try_drain(|frame| {
                 if frame.header.stamps.episode != episode {
                     episode = frame.header.stamps.episode;
-                    if objects.is_some() {
-                        objects = Some(setup::object_tracker(&ctx.config, &cfg)?);
+                    if let Some(o) = objects.as_mut() {
+                        o.restart();
                         lost = false;
                     }
                     tracing::info!(episode, "new episode: objects from the annotation again");

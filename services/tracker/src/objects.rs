@@ -290,6 +290,46 @@ impl ObjectTracker {
         self.started
     }
 
+    /// What the last frame gave.
+    pub fn last_report(&self) -> &ObjectReport {
+        &self.last
+    }
+
+    /// Starts again as built, for a new episode: the next frame is placed by correspondence with
+    /// the reference, each body has its reference shape again, nothing is held, resting or
+    /// searched for. The references' features are kept (computing them is most of building).
+    pub fn restart(&mut self) {
+        self.started = false;
+        self.frames = 0;
+        self.shape = self.reference_shape;
+        self.lost_groups = 0;
+        self.poses = [None; MAX_OBJECT_POINTS];
+        self.hand = None;
+        self.last_tcp = None;
+        self.held = [None; MAX_OBJECT_POINTS];
+        self.was_grasped = false;
+        self.released = 0;
+        self.since_known = [0; MAX_OBJECT_POINTS];
+        self.since_corners = [[0; VIEWS]; MAX_OBJECT_POINTS];
+        self.since_reacquire = 0;
+        self.reacquirer.forget();
+        if self.corners.enabled() {
+            for g in 0..self.groups {
+                let body = (0..self.count)
+                    .filter(|&i| self.group_of[i] == Some(g))
+                    .filter_map(|i| self.shape[i])
+                    .collect();
+                self.corners.set_shape(g, body);
+            }
+        }
+        self.last.points_m = [[0.0; 3]; MAX_OBJECT_POINTS];
+        self.last.reprojection_px = [0.0; MAX_OBJECT_POINTS];
+        self.last.visible_mask = 0;
+        self.last.predicted_mask = 0;
+        self.last.status = TrackingStatus::Initialising;
+        self.last.pixels = [[TrackedPoint::default(); MAX_OBJECT_POINTS]; VIEWS];
+    }
+
     /// Processes one stereo pair (row-major RGB8 views).
     /// `hand`: the robot's hand at the frame's capture time, if known: what it hides is not
     /// taken as a measurement.

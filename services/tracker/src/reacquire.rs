@@ -77,6 +77,14 @@ impl Reacquirer {
         }
     }
 
+    /// Drops the search in flight, if any (a new episode: its placements are of the last one);
+    /// its answer is collected, and dropped, when it comes.
+    pub fn forget(&mut self) {
+        if self.due.take().is_some() {
+            self.abandoned = true;
+        }
+    }
+
     /// Whether a search is in flight.
     pub fn busy(&mut self) -> bool {
         if self.abandoned

@@ -1,6 +1,7 @@
-//! Building the object tracker: from the service's configuration ([`object_tracker`]: the
-//! calibration and annotation files it names), or from files already loaded
-//! ([`build_object_tracker`]: the demonstration tool, which finds them in the demo directory).
+//! Building the object tracker: from the service's configuration ([`instance_trackers`]: the
+//! calibration and the annotation files it names, one tracker per annotated instance), or from
+//! files already loaded ([`build_object_tracker`]: the demonstration tool, which finds them in
+//! the demo directory).
 //! One construction for both, so a demonstration is tracked exactly as the robot's cameras are.
 //! Every mistake names the deployment file (or the annotation), the key, and the file.
 
@@ -44,16 +45,31 @@ fn error(config: &Path, key: &str, message: impl Into<String>) -> ConfigError {
     }
 }
 
-/// The object tracker of `cfg` (which has object points), or the mistake that prevents it.
-pub fn object_tracker(config: &Path, cfg: &TrackerConfig) -> Result<ObjectTracker, ConfigError> {
+/// One object tracker per annotated instance of `cfg` (its `annotation`, then its
+/// `other_instances`), for [`crate::instances::InstanceChoice`].
+pub fn instance_trackers(
+    config: &Path,
+    cfg: &TrackerConfig,
+) -> Result<Vec<(std::path::PathBuf, ObjectTracker)>, ConfigError> {
     let cal_path = cfg.calibration.as_ref().expect("validated");
-    let ann_path = cfg.annotation.as_ref().expect("validated");
     let calibration =
         Calibration::load(cal_path).map_err(|e| error(config, "calibration", e.to_string()))?;
-    let annotation =
-        Annotation::load(ann_path).map_err(|e| error(config, "annotation", e.to_string()))?;
-    build_object_tracker(cfg, &calibration, cal_path, &annotation, ann_path)
-        .map_err(|e| error(config, e.key, e.message))
+    let primary = cfg.annotation.iter().map(|p| (p, "annotation".to_owned()));
+    let others = cfg
+        .other_instances
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (p, format!("other_instances[{i}]")));
+    primary
+        .chain(others)
+        .map(|(path, key)| {
+            let annotation =
+                Annotation::load(path).map_err(|e| error(config, &key, e.to_string()))?;
+            let tracker = build_object_tracker(cfg, &calibration, cal_path, &annotation, path)
+                .map_err(|e| error(config, e.key, e.message))?;
+            Ok((path.clone(), tracker))
+        })
+        .collect()
 }
 
 /// The object tracker of `cfg`'s settings for `annotation` (loaded from `ann_path`) seen by the

@@ -401,3 +401,60 @@ fn a_lost_object_is_found_again_when_it_comes_back_into_view() {
         "placed on the frame its search was due, not before (frame {k})"
     );
 }
+
+/// The frames of a scripted episode at 15 Hz (both views, the hand as the arm's state says it).
+fn episode_frames(task: Task, seed: u64, frames: usize) -> Vec<(Vec<u8>, Vec<u8>, Hand)> {
+    let rig = CameraRig::stereo();
+    let spec = SceneSpec::new(task);
+    let mut world = World::new(spec, rig).unwrap();
+    let placement = world.reset(seed, Split::Train);
+    let player = PlanPlayer::new(
+        home_pose(),
+        plan(
+            &placement,
+            spec.instance,
+            Outcome::Success,
+            &Variation::none(),
+            &home_pose(),
+        ),
+    );
+    (0..frames)
+        .map(|k| {
+            let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
+            world.render(0, &mut a).unwrap();
+            world.render(1, &mut b).unwrap();
+            let h = hand(&world);
+            let (pose, close) = player.at(k as f64 / 15.0);
+            world.command(pose, close);
+            world.step(66);
+            (a, b, h)
+        })
+        .collect()
+}
+
+#[test]
+fn a_restarted_tracker_follows_the_next_episode_as_a_fresh_one_does() {
+    let task = Task::BreadOnPlate;
+    let rig = CameraRig::stereo();
+    let cams = rig.calibration().cameras;
+    let reference = reference(task, 1000);
+    let first = episode_frames(task, 7, 60);
+    let next = episode_frames(task, 3, 60);
+    let mut used = tracker(task, &cams, &reference);
+    for (a, b, h) in &first {
+        used.process([a, b], Some(h)).unwrap();
+    }
+    used.restart();
+    assert!(!used.is_started(), "a restart places the points again");
+    let mut fresh = tracker(task, &cams, &reference);
+    for (k, (a, b, h)) in next.iter().enumerate() {
+        let r = *used.process([a, b], Some(h)).unwrap();
+        let f = *fresh.process([a, b], Some(h)).unwrap();
+        assert_eq!(r.status, f.status, "frame {k}");
+        assert_eq!(r.visible_mask, f.visible_mask, "frame {k}");
+        assert_eq!(
+            r.points_m, f.points_m,
+            "frame {k}: the same points, to the bit"
+        );
+    }
+}

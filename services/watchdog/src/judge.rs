@@ -65,6 +65,9 @@ pub struct Judge {
     last_cycle: u64,
     /// The episode of the newest frame (`CycleStamps::episode`).
     episode: u64,
+    /// The run (or episode) has reached Run: from then on misses in a row stop it. Before, the
+    /// arm has not moved and a slow start (a tracker placing its points) only holds.
+    ran: bool,
     verdict: Verdict,
     pub counters: JudgeCounters,
 }
@@ -82,6 +85,7 @@ impl Judge {
             healthy_cycles: 0,
             last_cycle: NO_CYCLE,
             episode: 0,
+            ran: false,
             verdict: Verdict {
                 state: SafetyState::Hold,
                 reason: VerdictReason::Startup,
@@ -142,6 +146,7 @@ impl Judge {
         self.pending = [None; CYCLES_IN_FLIGHT];
         self.consecutive_misses = 0;
         self.healthy_cycles = 0;
+        self.ran = false;
         if self.verdict.state != SafetyState::Stop {
             self.verdict = Verdict {
                 state: SafetyState::Hold,
@@ -213,6 +218,7 @@ impl Judge {
                 _ => {}
             }
         }
+        self.ran |= next.state == SafetyState::Run;
         self.verdict = next;
         changed
     }
@@ -231,7 +237,7 @@ impl Judge {
                 ..self.verdict
             };
         }
-        if self.consecutive_misses >= self.limits.stop_after_misses {
+        if self.ran && self.consecutive_misses >= self.limits.stop_after_misses {
             return v(SafetyState::Stop, VerdictReason::ConsecutiveMisses, None);
         }
         for &id in &self.limits.expected {
@@ -441,6 +447,25 @@ mod tests {
             SafetyState::Stop,
             "Stop latches across episodes"
         );
+    }
+
+    #[test]
+    fn misses_before_the_first_run_hold_and_do_not_stop() {
+        let mut j = judge();
+        let mut t = 1000 * MS;
+        // A slow start: three cycles whose commands never come, with everyone heartbeating.
+        for c in 0..3 {
+            for s in SERVICES {
+                j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+            }
+            j.on_keypoints(&kp(c, t));
+            j.evaluate(t + 170 * MS);
+            t += 200 * MS;
+        }
+        assert_eq!(j.counters.cycles_missed, 3);
+        assert_eq!(j.verdict().state, SafetyState::Hold, "not yet run: Hold, not Stop");
+        run_healthy(&mut j, 3, t, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run, "then it runs once healthy");
     }
 
     #[test]
