@@ -1,8 +1,9 @@
 //! The simulator's demonstrations of all three tasks, processed as a lab's are (the 2D hand
 //! landmarks triangulated, the object points tracked from the annotation with the person's
 //! hand as occluder), judged against the simulator's ground truth (the same human-to-robot
-//! conversion of the true 3D landmarks, the true object-point sites). Two demos per task here;
-//! the 25 of each task: `scripts/make_datasets.sh`, table in docs/benchmarks.md.
+//! conversion of the true 3D landmarks, the true object-point sites). Two demos per task here
+//! (the first two of the shipped datasets); the 25 of each task: `scripts/make_datasets.sh`,
+//! table in docs/benchmarks.md.
 
 mod common;
 
@@ -17,7 +18,8 @@ use pp_tracker::config::TrackerConfig;
 
 fn accuracy_of(task: Task) -> Accuracy {
     let root = common::scratch(task.name());
-    let task_dir = common::sim_demos(&root, task, 2, 500);
+    // The first two demos of the shipped datasets (scripts/make_datasets.sh: seeds 1001-1002).
+    let task_dir = common::sim_demos(&root, task, 2, 1000);
     let set = DemoSet::open(&task_dir, None, None, Some(task.name())).unwrap();
     let tracker = ConfigFile::read(std::path::Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
