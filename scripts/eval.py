@@ -154,6 +154,7 @@ def main():
     p.add_argument("--seeds", default="", help="row=first seed, ... (overrides the defaults)")
     p.add_argument("--models", default="models", help="<dir>/<task>/<task>.onnx")
     p.add_argument("--out", default="target/eval")
+    p.add_argument("--docs", help="also copy the report and up to 3 failure pictures per row here (docs/eval)")
     args = p.parse_args()
     out = os.path.abspath(os.path.join(ROOT, args.out))
     os.makedirs(out, exist_ok=True)
@@ -182,6 +183,19 @@ def main():
     with open(os.path.join(out, "eval.md"), "w") as f:
         f.write(markdown(results, args, started))
     print(os.path.join(out, "eval.md"))
+    if args.docs:
+        docs = os.path.join(ROOT, args.docs)
+        os.makedirs(docs, exist_ok=True)
+        for name in ("eval.md", "eval.json"):
+            shutil.copy(os.path.join(out, name), os.path.join(docs, name))
+        failures = os.path.join(out, "failures")
+        for row in sorted(os.listdir(failures)) if os.path.isdir(failures) else []:
+            dest = os.path.join(docs, "failures", row)
+            shutil.rmtree(dest, ignore_errors=True)
+            os.makedirs(dest)
+            for png in sorted(os.listdir(os.path.join(failures, row)))[:3]:
+                shutil.copy(os.path.join(failures, row, png), os.path.join(dest, png))
+        print(os.path.join(docs, "eval.md"))
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
 //! Several annotated instances of a task's objects (a user annotates a new object once, on a
 //! reference pair of its own): on an episode's first frame every instance's tracker places its
-//! points by correspondence with its own reference, and the one that places the most points in
-//! both views (the fewest reprojection pixels on a tie) follows the episode; the others are set
-//! aside until the next one.
+//! points by correspondence with its own reference, and the one whose placed points look most
+//! like its reference (the mean correlation of their reference patches with the frame) follows
+//! the episode; the others are set aside until the next one. Counting placed points does not
+//! tell: the matches around a body (the cabinet, the table) place another instance's points as
+//! well.
 
 use std::path::{Path, PathBuf};
 
@@ -47,26 +49,20 @@ impl InstanceChoice {
         if let Some(i) = self.chosen {
             return self.candidates[i].1.process(images, hand);
         }
-        let mut best: Option<(usize, u32, f32)> = None;
+        let mut best: Option<(usize, f32)> = None;
         for (i, (_, tracker)) in self.candidates.iter_mut().enumerate() {
-            let report = tracker.process(images, hand)?;
-            if report.status == TrackingStatus::Initialising {
+            if tracker.process(images, hand)?.status == TrackingStatus::Initialising {
                 continue;
             }
-            let placed = report.visible_mask.count_ones();
-            let error: f32 = report.reprojection_px[..report.count].iter().sum();
-            let better = match best {
-                None => true,
-                Some((_, p, e)) => placed > p || (placed == p && error < e),
-            };
-            if better {
-                best = Some((i, placed, error));
+            let score = tracker.resemblance()?;
+            if best.is_none_or(|(_, b)| score > b) {
+                best = Some((i, score));
             }
         }
         match best {
-            Some((i, ..)) => {
+            Some((i, score)) => {
                 self.chosen = Some(i);
-                tracing::info!(instance = %self.candidates[i].0.display(), "instance chosen");
+                tracing::info!(instance = %self.candidates[i].0.display(), resemblance = score, "instance chosen");
                 // Its report of this frame (the trackers keep their last).
                 Ok(self.candidates[i].1.last_report())
             }

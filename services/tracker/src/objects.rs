@@ -164,6 +164,9 @@ pub struct ObjectTracker {
     since_reacquire: u32,
     /// How many times a lost body was searched for (counted for the service's report).
     pub reacquisitions: u64,
+    /// Each point's 15 x 15 patch in each view's reference image (None: at its border), to
+    /// judge how well a first frame's placement looks like the reference.
+    reference_patches: [[Option<crate::patch::Patch<15>>; MAX_OBJECT_POINTS]; VIEWS],
 }
 
 impl ObjectTracker {
@@ -239,6 +242,7 @@ impl ObjectTracker {
             since_corners: [[0; VIEWS]; MAX_OBJECT_POINTS],
             since_reacquire: 0,
             reacquisitions: 0,
+            reference_patches: [[None; MAX_OBJECT_POINTS]; VIEWS],
             cameras,
             count,
             thresholds,
@@ -293,6 +297,40 @@ impl ObjectTracker {
     /// What the last frame gave.
     pub fn last_report(&self) -> &ObjectReport {
         &self.last
+    }
+
+    /// Keeps each point's patch of the reference images (grey, one per view), for
+    /// [`Self::resemblance`].
+    pub fn with_reference_images(mut self, images: [&Mat; VIEWS]) -> Result<Self, VisionError> {
+        for view in 0..VIEWS {
+            for i in 0..self.count {
+                let [x, y] = self.reference_pixels[view][i];
+                self.reference_patches[view][i] =
+                    crate::patch::Patch::<15>::at(images[view], opencv::core::Point2f::new(x, y))?;
+            }
+        }
+        Ok(self)
+    }
+
+    /// How much the last frame looks like the reference where the points were placed: the
+    /// mean correlation of each point's reference patch with the frame at its pixel, over the
+    /// points seen in both views (-1 with none). The instance that was annotated correlates
+    /// highly; another one, placed by the matches around it, does not.
+    pub fn resemblance(&self) -> Result<f32, VisionError> {
+        let (mut sum, mut n) = (0.0f32, 0);
+        for i in 0..self.count {
+            if self.last.visible_mask & (1 << i) == 0 {
+                continue;
+            }
+            for view in 0..VIEWS {
+                if let Some(patch) = &self.reference_patches[view][i] {
+                    let p = self.last.pixels[view][i];
+                    sum += patch.ncc(&self.gray[view], opencv::core::Point2f::new(p.x, p.y))?;
+                    n += 1;
+                }
+            }
+        }
+        Ok(if n == 0 { -1.0 } else { sum / n as f32 })
     }
 
     /// Starts again as built, for a new episode: the next frame is placed by correspondence with

@@ -170,5 +170,6 @@ pub fn build_object_tracker(
     )
     .with_table_height(cfg.table_height_m)
     .with_corners(cfg.lk, cfg.body)
+    .and_then(|t| t.with_reference_images([&references[0].0, &references[1].0]))
     .map_err(|e| setup_error("body", e.to_string()))
 }

@@ -186,10 +186,20 @@ impl Judge {
         }
     }
 
+    /// A cycle whose command did not come in time. Counted always; it counts towards a Stop
+    /// unless the pipeline is already held for a cause that withholds commands (tracking lost,
+    /// a faulted service: the policy publishes no action then), which is no failure to keep time.
     fn miss(&mut self) {
         self.counters.cycles_missed += 1;
-        self.consecutive_misses += 1;
         self.healthy_cycles = 0;
+        let withheld = self.verdict.state == SafetyState::Hold
+            && matches!(
+                self.verdict.reason,
+                VerdictReason::TrackingLost | VerdictReason::ServiceFault
+            );
+        if !withheld {
+            self.consecutive_misses += 1;
+        }
     }
 
     /// Expires overdue cycles and decides the verdict at `now_ns`. Returns true when it changed.
@@ -450,6 +460,43 @@ mod tests {
     }
 
     #[test]
+    fn cycles_without_action_while_held_for_a_policy_fault_are_missed_but_do_not_stop() {
+        let mut j = judge();
+        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        // The policy faults (tracking lost upstream): no command for five cycles.
+        for c in 3..8 {
+            for s in SERVICES {
+                let state = if s == ServiceId::Camera {
+                    ServiceState::Faulted
+                } else {
+                    ServiceState::Running
+                };
+                j.on_heartbeat(&hb(s, state), t + 170 * MS);
+            }
+            j.on_keypoints(&kp(c, t));
+            j.evaluate(t + 100 * MS);
+            j.evaluate(t + 170 * MS);
+            t += 200 * MS;
+        }
+        assert_eq!(
+            j.counters.cycles_missed, 5,
+            "every cycle without a command is missed"
+        );
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Hold, VerdictReason::ServiceFault),
+            "held for the fault, not stopped"
+        );
+        run_healthy(&mut j, 8, t, 3);
+        assert_eq!(
+            j.verdict().state,
+            SafetyState::Run,
+            "and it runs again once healthy"
+        );
+    }
+
+    #[test]
     fn misses_before_the_first_run_hold_and_do_not_stop() {
         let mut j = judge();
         let mut t = 1000 * MS;
@@ -463,9 +510,17 @@ mod tests {
             t += 200 * MS;
         }
         assert_eq!(j.counters.cycles_missed, 3);
-        assert_eq!(j.verdict().state, SafetyState::Hold, "not yet run: Hold, not Stop");
+        assert_eq!(
+            j.verdict().state,
+            SafetyState::Hold,
+            "not yet run: Hold, not Stop"
+        );
         run_healthy(&mut j, 3, t, 3);
-        assert_eq!(j.verdict().state, SafetyState::Run, "then it runs once healthy");
+        assert_eq!(
+            j.verdict().state,
+            SafetyState::Run,
+            "then it runs once healthy"
+        );
     }
 
     #[test]
