@@ -10,6 +10,11 @@ for s in camera tracker policy controller franka-bridge watchdog; do
   install -m 0755 "target/release/pp-$s" /usr/local/bin/
 done
 install -m 0755 target/release/pointpolicy /usr/local/bin/
+# ONNX Runtime for the units' ORT_DYLIB_PATH (scripts/setup.sh fetched it into .deps/).
+ort_lib="$(ls -d .deps/onnxruntime-*/lib/libonnxruntime.so 2>/dev/null | head -1)"
+[ -n "$ort_lib" ] || { echo "install.sh: no ONNX Runtime in .deps/: run scripts/setup.sh first" >&2; exit 1; }
+install -d -m 0755 /usr/local/lib/pointpolicy
+install -m 0644 "$(readlink -f "$ort_lib")" /usr/local/lib/pointpolicy/libonnxruntime.so
 id pointpolicy >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin pointpolicy
 install -d -m 0755 /etc/pointpolicy
 [ -f /etc/pointpolicy/pointpolicy.toml ] || install -m 0644 deploy/config/pointpolicy.toml /etc/pointpolicy/

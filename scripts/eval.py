@@ -49,6 +49,16 @@ def wilson(successes, n, z=1.96):
     return (max(0.0, c - h), min(1.0, c + h))
 
 
+def service_environment():
+    """scripts/env.sh's variables (ONNX Runtime's library, MuJoCo's), so that the command runs
+    from any shell: without them every policy start fails and a row holds for its whole time."""
+    out = subprocess.run(["bash", "-c", "source scripts/env.sh && env -0"], cwd=ROOT, check=True,
+                         capture_output=True).stdout
+    for entry in filter(None, out.split(b"\0")):
+        k, _, v = entry.decode().partition("=")
+        os.environ[k] = v
+
+
 def run(cmd, **kw):
     return subprocess.run(cmd, cwd=ROOT, check=True, **kw)
 
@@ -115,6 +125,8 @@ def summarise(task, row, sim, report, wall, seed):
         # Which instance's reference the tracker chose on each episode's first frame.
         "instances_chosen": sim.get("instances_chosen", {}),
         "failed_seeds": [e["seed"] for e in eps if not e["success"]],
+        # A service that restarted during the row (a crash): the row is not what it measures.
+        "restarts": {s["name"]: s["restarts"] for s in report.get("services", []) if s.get("restarts")},
     }
 
 
@@ -137,6 +149,8 @@ def markdown(rows, args, started):
                 f"{', '.join(f'{k} {v}' for k, v in sorted(r['instances_chosen'].items())) or '-'} | "
                 f"{r['episodes_per_min']:.1f} | {r['cycles_per_s']:.1f} |")
         for r in (x for x in rows if x["task"] == task):
+            if r["restarts"]:
+                lines.append(f"\n{r['row']}: **services restarted** {r['restarts']} (see runs/{task}_{r['row']}/run.log)")
             if r["failed_seeds"]:
                 lines.append(f"\n{r['row']}: failed seeds {r['failed_seeds']} (pictures in failures/{task}_{r['row']}/)")
     lines.append("\nObject points: SIFT correspondence with the annotated reference of each instance (the "
@@ -154,8 +168,9 @@ def main():
     p.add_argument("--seeds", default="", help="row=first seed, ... (overrides the defaults)")
     p.add_argument("--models", default="models", help="<dir>/<task>/<task>.onnx")
     p.add_argument("--out", default="target/eval")
-    p.add_argument("--docs", help="also copy the report and up to 3 failure pictures per row here (docs/eval)")
+    p.add_argument("--docs", help="also write each task's report (<task>.md, .json) and up to 3 failure pictures per row here (docs/eval)")
     args = p.parse_args()
+    service_environment()
     out = os.path.abspath(os.path.join(ROOT, args.out))
     os.makedirs(out, exist_ok=True)
     seeds = {k: v[3] for k, v in ROWS.items()}
@@ -186,8 +201,14 @@ def main():
     if args.docs:
         docs = os.path.join(ROOT, args.docs)
         os.makedirs(docs, exist_ok=True)
-        for name in ("eval.md", "eval.json"):
-            shutil.copy(os.path.join(out, name), os.path.join(docs, name))
+        # One report per task, so that tasks evaluated by separate runs keep their own tables.
+        for task in args.tasks.split(","):
+            rows = [r for r in results if r["task"] == task]
+            with open(os.path.join(docs, f"{task}.json"), "w") as f:
+                json.dump({"command": " ".join(sys.argv), "machine": platform.node(), "started_utc": started,
+                           "rows": rows}, f, indent=2)
+            with open(os.path.join(docs, f"{task}.md"), "w") as f:
+                f.write(markdown(rows, args, started))
         failures = os.path.join(out, "failures")
         for row in sorted(os.listdir(failures)) if os.path.isdir(failures) else []:
             dest = os.path.join(docs, "failures", row)
@@ -195,7 +216,7 @@ def main():
             os.makedirs(dest)
             for png in sorted(os.listdir(os.path.join(failures, row)))[:3]:
                 shutil.copy(os.path.join(failures, row, png), os.path.join(dest, png))
-        print(os.path.join(docs, "eval.md"))
+        print(docs)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,8 @@
 # scripts/make_datasets.sh) with Debian's PyTorch on the CPU, one thread each, the three tasks
 # side by side; exported beside their checkpoints in models/<task>/ (ONNX, statistics, card,
 # parity fixture, weights), the loss log and curve with them. About 45 minutes on 2 cores.
+# Bread on plate predicts absolute points (the reference's way): with offsets from the newest
+# observation its arm stalled above the bread in the closed loop (docs/learning.md).
 #
 #   scripts/train_models.sh [STEPS]
 set -euo pipefail
@@ -10,9 +12,11 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 steps="${1:-5000}"
 pids=()
+declare -A extra=([close_drawer]="" [bread_on_plate]="--absolute" [bottle_upright]="")
 for task in close_drawer bread_on_plate bottle_upright; do
+  # shellcheck disable=SC2086
   /usr/bin/python3 training/train.py --dataset "datasets/$task.npz" --out "models/$task" \
-    --steps "$steps" --lr 1e-3 --schedule cosine --warmup 200 > "models/$task.train.log" 2>&1 &
+    --steps "$steps" --lr 1e-3 --schedule cosine --warmup 200 ${extra[$task]} > "models/$task.train.log" 2>&1 &
   pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done

@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from pointpolicy import export  # noqa: E402
 from pointpolicy.data import Dataset, parity_frames, split_demos, windows  # noqa: E402
-from pointpolicy.model import MAX_TOKENS, PointPolicy, masked_nll  # noqa: E402
+from pointpolicy.model import MAX_TOKENS, PointPolicy, horizon_weights, masked_nll  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -41,12 +41,16 @@ def parse_args(argv=None):
     p.add_argument("--dropout", type=float, default=0.1)
     p.add_argument("--absolute", action="store_true",
                    help="predict absolute values as the reference does (default: offsets from the newest observation)")
+    p.add_argument("--extrapolate", action="store_true",
+                   help="offsets from the constant-velocity extrapolation of the robot points")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--weight-decay", type=float, default=1e-4)
     p.add_argument("--schedule", choices=["constant", "cosine"], default="constant",
                    help="constant (the reference) or cosine decay to lr/100 after a linear warm-up")
     p.add_argument("--warmup", type=int, default=0, help="warm-up steps of the cosine schedule")
+    p.add_argument("--horizon-weights", choices=["uniform", "inverse"], default="uniform",
+                   help="loss weight of the horizon steps: uniform (the reference) or 1/k")
     p.add_argument("--seed", type=int, default=2)
     p.add_argument("--held-out", type=int, default=3, help="last demos kept for judging, never trained on")
     p.add_argument("--demos", type=int, help="use only the first N demos (a smoke run)")
@@ -85,10 +89,12 @@ def main(argv=None):
     torch.manual_seed(args.seed)
     torch.use_deterministic_algorithms(True)
     model = PointPolicy(args.block_size, args.dim, args.layers, args.heads, args.dropout,
-                        residual=not args.absolute).to(device)
+                        residual=not args.absolute, extrapolate=args.extrapolate).to(device)
     projector, actor = model.parameter_groups()
     opts = [torch.optim.AdamW(ps, lr=args.lr, weight_decay=args.weight_decay) for ps in (projector, actor)]
     rng = np.random.default_rng(args.seed)
+    step_weights = horizon_weights(args.horizon_weights)
+    step_weights = None if step_weights is None else step_weights.to(device)
     step, log = 0, []
     ckpt_path = os.path.join(args.out, "checkpoint.pt")
     if args.resume and os.path.exists(ckpt_path):
@@ -131,7 +137,7 @@ def main(argv=None):
             for g in o.param_groups:
                 g["lr"] = lr_at(step)
         idx = torch.from_numpy(rng.integers(0, tok.shape[0], size=args.batch)).to(device)
-        loss = masked_nll(model(tok[idx]), tgt[idx], mask)
+        loss = masked_nll(model(tok[idx]), tgt[idx], mask, step_weights=step_weights)
         for o in opts:
             o.zero_grad(set_to_none=True)
         loss.backward()
@@ -165,7 +171,7 @@ def main(argv=None):
         "held_out_demos": [data.demo_names[i] for i in test_demos],
         "train_demos": len(train_demos),
         "seed": args.seed, "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
-        "warmup": args.warmup, "device": str(device),
+        "warmup": args.warmup, "horizon_weights": args.horizon_weights, "device": str(device),
     }, parity=parity_frames(data, test_demos[0], 12))
     for p in paths:
         print(p)

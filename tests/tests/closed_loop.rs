@@ -57,13 +57,12 @@ fn the_trained_policy_closes_the_drawer_from_held_out_positions() {
 }
 
 #[test]
-#[ignore = "issue 14: not met: the shipped bread model succeeds in 1 of 3 held-out episodes (the arm stalls above the bread); docs/eval.md"]
 fn the_trained_policy_puts_the_bread_on_the_plate_from_held_out_positions() {
     check("bread_on_plate");
 }
 
 #[test]
-#[ignore = "issue 14: not met: no bottle model is shipped (the trained one loses the bottle's points and holds in every episode); docs/eval.md"]
+#[ignore = "issue 14: not met: the shipped bottle model fails every episode (the tracker loses the bottle's points, the policy holds); docs/learning.md"]
 fn the_trained_policy_stands_the_bottle_up_from_held_out_positions() {
     check("bottle_upright");
 }

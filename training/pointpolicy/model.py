@@ -121,13 +121,17 @@ class PointPolicy(nn.Module):
     without a weight. The reference predicts the absolute values (`residual=False`, and its
     snapshots load that way); here the head starts from "stay where you are" and learns the
     motion, which is what a 150 ms step needs to be predicted to millimetres (docs).
+    `extrapolate` (with `residual`): the offsets are from the constant-velocity extrapolation
+    of the last two observations instead, for the robot points.
     """
 
-    def __init__(self, block_size=MAX_TOKENS, dim=256, layers=4, heads=2, dropout=0.1, residual=False):
+    def __init__(self, block_size=MAX_TOKENS, dim=256, layers=4, heads=2, dropout=0.1, residual=False,
+                 extrapolate=False):
         super().__init__()
         self.config = dict(block_size=block_size, dim=dim, layers=layers, heads=heads, dropout=dropout,
-                           residual=residual)
+                           residual=residual, extrapolate=extrapolate)
         self.residual = residual
+        self.extrapolate = extrapolate
         self.point_projector = nn.Sequential(nn.Linear(TOKEN_IN, REPR_DIM))
         self.actor = Actor(block_size, dim, layers, heads, dropout)
         # Every Linear orthogonal, biases zero (the reference's `weight_init`, which overrides
@@ -146,7 +150,16 @@ class PointPolicy(nn.Module):
             # Point tokens end with the newest xyz; the gripper token's 30 values are its 10
             # gripper values tiled 3 times, so its last three are (g9, g9, g9) too.
             newest = tokens[..., TOKEN_IN - 3:]
-            out = out + newest.repeat(1, 1, TOKEN_OUT // 3)
+            base = newest.repeat(1, 1, TOKEN_OUT // 3)
+            if self.extrapolate:
+                # Step k goes on from the newest at the last step's velocity, k times: the head
+                # learns what a constant-velocity guess misses. Not the gripper (the last
+                # token): a switch does not go on switching.
+                velocity = newest - tokens[..., TOKEN_IN - 6:TOKEN_IN - 3]
+                points = torch.cat([torch.ones_like(tokens[:, :-1, :1]), torch.zeros_like(tokens[:, -1:, :1])], dim=1)
+                steps = torch.arange(1, CHUNK + 1, dtype=tokens.dtype, device=tokens.device).repeat_interleave(3)
+                base = base + (velocity * points).repeat(1, 1, CHUNK) * steps
+            out = out + base
         return out
 
     def parameter_groups(self):
@@ -154,11 +167,25 @@ class PointPolicy(nn.Module):
         return list(self.point_projector.parameters()), list(self.actor.parameters())
 
 
-def masked_nll(pred, target, mask, std=0.1):
+def masked_nll(pred, target, mask, std=0.1, step_weights=None):
     """Negative log-likelihood of `target` under Normal(pred, std), each token weighted by
     `mask` (B, T) divided by the mask's mean (the reference's deterministic head): object
-    tokens (mask 0) get no loss."""
+    tokens (mask 0) get no loss. `step_weights` (CHUNK,), mean 1, weighs the horizon steps
+    (None: all alike, as the reference)."""
     var = std * std
     log_prob = -((target - pred) ** 2) / (2 * var) - math.log(std) - 0.5 * math.log(2 * math.pi)
+    if step_weights is not None:
+        b, t, _ = log_prob.shape
+        log_prob = (log_prob.view(b, t, CHUNK, -1) * step_weights[:, None]).view(b, t, -1)
     weighted = log_prob * mask[..., None] / mask.mean()
     return -weighted.mean()
+
+
+def horizon_weights(kind):
+    """The loss weights of the horizon steps: `uniform` (the reference) or `inverse` (step k
+    weighs 1/k, scaled to mean 1): the next step, which the controller follows first, gets
+    the precision the far ones do not need (docs/learning.md)."""
+    if kind == "uniform":
+        return None
+    w = 1.0 / torch.arange(1, CHUNK + 1, dtype=torch.float32)
+    return w / w.mean()

@@ -57,3 +57,25 @@ fn a_model_trained_here_gives_pytorchs_and_onnx_runtime_pythons_chunks() {
     );
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// Every task's shipped model (models/<task>/<task>.onnx) loads in the service as configured
+/// (card, statistics and shapes checked) and gives its fixture's PyTorch chunks to 1e-5.
+#[test]
+fn every_shipped_model_loads_and_gives_its_pytorch_chunks() {
+    for task in ["close_drawer", "bread_on_plate", "bottle_upright"] {
+        let model = common::repo().join(format!("models/{task}/{task}.onnx"));
+        assert!(model.is_file(), "{} is shipped", model.display());
+        let card = common::card(&model);
+        assert_eq!(card["task"], task);
+        common::load(&model);
+        let (chunk, tokens) = common::replay(&model);
+        assert!(
+            tokens < 1e-6,
+            "{task}: the service's tokens are training's: {tokens:e}"
+        );
+        assert!(
+            chunk < 1e-5,
+            "{task}: ONNX Runtime against PyTorch: {chunk:e}"
+        );
+    }
+}

@@ -159,3 +159,30 @@ fn missing_object_points_and_a_non_finite_output_are_faults_without_an_action() 
         shared_types::policy_faults::NON_FINITE
     );
 }
+
+/// Without ONNX Runtime's library the service stops at start-up with one line saying so, where
+/// ort itself would panic with a backtrace.
+#[test]
+fn a_missing_onnx_runtime_library_is_one_line_and_exit_2() {
+    for (value, says) in [
+        (None, "ORT_DYLIB_PATH is not set"),
+        (Some("/nonexistent/libonnxruntime.so"), "no such file"),
+    ] {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_pp-policy"));
+        cmd.current_dir(common::repo())
+            .args(["--config", "deploy/config/sim.toml"]);
+        match value {
+            None => cmd.env_remove("ORT_DYLIB_PATH"),
+            Some(v) => cmd.env("ORT_DYLIB_PATH", v),
+        };
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(says), "says {says:?}: {err}");
+        assert!(
+            err.contains("deploy/config/sim.toml"),
+            "names the file: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "one line: {err}");
+    }
+}

@@ -42,8 +42,28 @@ fn environment() -> Result<Environment, String> {
     static ENVIRONMENT: std::sync::OnceLock<Result<Environment, String>> =
         std::sync::OnceLock::new();
     ENVIRONMENT
-        .get_or_init(|| ort::init().build().map_err(|e| e.to_string()))
+        .get_or_init(|| {
+            library()?;
+            ort::init().build().map_err(|e| e.to_string())
+        })
         .clone()
+}
+
+/// The ONNX Runtime library ort is to load: ort panics when the dynamic load fails, so a
+/// missing library is found here first and said in one line.
+fn library() -> Result<PathBuf, String> {
+    match std::env::var_os("ORT_DYLIB_PATH") {
+        None => Err(
+            "ORT_DYLIB_PATH is not set: it names ONNX Runtime's libonnxruntime.so \
+                     (scripts/env.sh; the systemd units set it)"
+                .into(),
+        ),
+        Some(p) if Path::new(&p).is_file() => Ok(PathBuf::from(p)),
+        Some(p) => Err(format!(
+            "ORT_DYLIB_PATH={}: no such file (ONNX Runtime's libonnxruntime.so)",
+            Path::new(&p).display()
+        )),
+    }
 }
 
 fn error(path: &Path, message: impl std::fmt::Display) -> OnnxError {
