@@ -186,9 +186,9 @@ def main():
             r = summarise(task, row, sim, report, wall, seeds[row])
             results.append(r)
             failures = os.path.join(row_dir, "failures")
+            dest = os.path.join(out, "failures", f"{task}_{row}")
+            shutil.rmtree(dest, ignore_errors=True)
             if os.path.isdir(failures):
-                dest = os.path.join(out, "failures", f"{task}_{row}")
-                shutil.rmtree(dest, ignore_errors=True)
                 shutil.copytree(failures, dest)
             print(f"eval: {task} {row}: {r['successes']}/{r['episodes']} "
                   f"({100 * r['wilson95'][0]:.0f}-{100 * r['wilson95'][1]:.0f} %), {wall:.0f} s", flush=True)
@@ -209,8 +209,12 @@ def main():
                            "rows": rows}, f, indent=2)
             with open(os.path.join(docs, f"{task}.md"), "w") as f:
                 f.write(markdown(rows, args, started))
+        for r in results:  # a row evaluated again keeps no pictures of its last run
+            shutil.rmtree(os.path.join(docs, "failures", f"{r['task']}_{r['row']}"), ignore_errors=True)
         failures = os.path.join(out, "failures")
         for row in sorted(os.listdir(failures)) if os.path.isdir(failures) else []:
+            if not any(row == f"{r['task']}_{r['row']}" for r in results):
+                continue
             dest = os.path.join(docs, "failures", row)
             shutil.rmtree(dest, ignore_errors=True)
             os.makedirs(dest)

@@ -3,8 +3,9 @@
 # scripts/make_datasets.sh) with Debian's PyTorch on the CPU, one thread each, the three tasks
 # side by side; exported beside their checkpoints in models/<task>/ (ONNX, statistics, card,
 # parity fixture, weights), the loss log and curve with them. About 45 minutes on 2 cores.
-# Bread on plate predicts absolute points (the reference's way): with offsets from the newest
-# observation its arm stalled above the bread in the closed loop (docs/learning.md).
+# Close drawer and bottle upright predict offsets from the newest observation, the horizon's
+# step k weighted 1/k; bread on plate predicts absolute points (the reference's way): with
+# offsets its arm stalled above the bread in the closed loop (docs/learning.md).
 #
 #   scripts/train_models.sh [STEPS]
 set -euo pipefail
@@ -12,7 +13,8 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 steps="${1:-5000}"
 pids=()
-declare -A extra=([close_drawer]="" [bread_on_plate]="--absolute" [bottle_upright]="")
+declare -A extra=([close_drawer]="--horizon-weights inverse" [bread_on_plate]="--absolute"
+                  [bottle_upright]="--horizon-weights inverse")
 for task in close_drawer bread_on_plate bottle_upright; do
   # shellcheck disable=SC2086
   /usr/bin/python3 training/train.py --dataset "datasets/$task.npz" --out "models/$task" \
