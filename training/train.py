@@ -42,7 +42,8 @@ def parse_args(argv=None):
     p.add_argument("--absolute", action="store_true",
                    help="predict absolute values as the reference does (default: offsets from the newest observation)")
     p.add_argument("--extrapolate", action="store_true",
-                   help="offsets from the constant-velocity extrapolation of the robot points")
+                   help="offsets from the constant-velocity extrapolation of the robot points (best offline, "
+                        "diverges in closed loop: docs/learning.md)")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--weight-decay", type=float, default=1e-4)
