@@ -100,25 +100,28 @@ struct Episode {
     frames: usize,
 }
 
+/// The world of `task` at training placement `seed` and the arm's scripted, successful plan.
+fn scripted(task: Task, seed: u64, rig: CameraRig) -> (World, PlanPlayer) {
+    let spec = SceneSpec::new(task);
+    let mut world = World::new(spec, rig).unwrap();
+    let placement = world.reset(seed, Split::Train);
+    let plan = plan(
+        &placement,
+        spec.instance,
+        Outcome::Success,
+        &Variation::none(),
+        &home_pose(),
+    );
+    (world, PlanPlayer::new(home_pose(), plan))
+}
+
 /// Runs the scripted episode of `task` at `fps`, tracking with the arm's hand state.
 fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
     let rig = CameraRig::stereo();
     let cams = rig.calibration().cameras;
     let reference = reference(task, 1000);
     let mut t = tracker(task, &cams, &reference);
-    let spec = SceneSpec::new(task);
-    let mut world = World::new(spec, rig).unwrap();
-    let placement = world.reset(seed, Split::Train);
-    let player = PlanPlayer::new(
-        home_pose(),
-        plan(
-            &placement,
-            spec.instance,
-            Outcome::Success,
-            &Variation::none(),
-            &home_pose(),
-        ),
-    );
+    let (mut world, player) = scripted(task, seed, rig);
     let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
     let steps = (1000.0 / fps) as u32;
     let frames = (player.duration_s() * fps) as usize;
@@ -404,20 +407,7 @@ fn a_lost_object_is_found_again_when_it_comes_back_into_view() {
 
 /// The frames of a scripted episode at 15 Hz (both views, the hand as the arm's state says it).
 fn episode_frames(task: Task, seed: u64, frames: usize) -> Vec<(Vec<u8>, Vec<u8>, Hand)> {
-    let rig = CameraRig::stereo();
-    let spec = SceneSpec::new(task);
-    let mut world = World::new(spec, rig).unwrap();
-    let placement = world.reset(seed, Split::Train);
-    let player = PlanPlayer::new(
-        home_pose(),
-        plan(
-            &placement,
-            spec.instance,
-            Outcome::Success,
-            &Variation::none(),
-            &home_pose(),
-        ),
-    );
+    let (mut world, player) = scripted(task, seed, CameraRig::stereo());
     (0..frames)
         .map(|k| {
             let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
