@@ -22,15 +22,7 @@ fn a_model_trained_here_gives_pytorchs_and_onnx_runtime_pythons_chunks() {
     assert_eq!(card["tokens"], 16);
     assert_eq!(card["training"]["steps"], 200);
 
-    let (chunk, tokens) = common::replay(&model);
-    assert!(
-        tokens < 1e-6,
-        "the service's tokens are training's: {tokens:e}"
-    );
-    assert!(
-        chunk < 1e-5,
-        "ONNX Runtime in the service against PyTorch: {chunk:e}"
-    );
+    assert_replays(&model, "tiny");
 
     // ONNX Runtime's own Python package on the same fixture.
     let python = std::env::var("ORT_PYTHON").expect("ORT_PYTHON (scripts/env.sh)");
@@ -68,14 +60,20 @@ fn every_shipped_model_loads_and_gives_its_pytorch_chunks() {
         let card = common::card(&model);
         assert_eq!(card["task"], task);
         common::load(&model);
-        let (chunk, tokens) = common::replay(&model);
-        assert!(
-            tokens < 1e-6,
-            "{task}: the service's tokens are training's: {tokens:e}"
-        );
-        assert!(
-            chunk < 1e-5,
-            "{task}: ONNX Runtime against PyTorch: {chunk:e}"
-        );
+        assert_replays(&model, task);
     }
+}
+
+/// The service's tokens of the fixture's frames are training's, and ONNX Runtime in the
+/// service gives PyTorch's chunks.
+fn assert_replays(model: &std::path::Path, what: &str) {
+    let (chunk, tokens) = common::replay(model);
+    assert!(
+        tokens < 1e-6,
+        "{what}: the service's tokens are training's: {tokens:e}"
+    );
+    assert!(
+        chunk < 1e-5,
+        "{what}: ONNX Runtime in the service against PyTorch: {chunk:e}"
+    );
 }

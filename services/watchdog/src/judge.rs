@@ -378,6 +378,32 @@ mod tests {
     }
 
     /// Runs healthy cycles from `t` until Run; returns the time reached.
+    /// `n` cycles whose commands never come, every service heartbeating (the camera with
+    /// `camera`'s state); returns the time after them.
+    fn miss_cycles(
+        j: &mut Judge,
+        first_cycle: u64,
+        mut t: u64,
+        n: u64,
+        camera: ServiceState,
+    ) -> u64 {
+        for c in first_cycle..first_cycle + n {
+            for s in SERVICES {
+                let state = if s == ServiceId::Camera {
+                    camera
+                } else {
+                    ServiceState::Running
+                };
+                j.on_heartbeat(&hb(s, state), t + 170 * MS);
+            }
+            j.on_keypoints(&kp(c, t));
+            j.evaluate(t + 100 * MS);
+            j.evaluate(t + 170 * MS);
+            t += 200 * MS;
+        }
+        t
+    }
+
     fn run_healthy(j: &mut Judge, first_cycle: u64, mut t: u64, n: u64) -> u64 {
         for c in first_cycle..first_cycle + n {
             for s in SERVICES {
@@ -462,23 +488,10 @@ mod tests {
     #[test]
     fn cycles_without_action_while_held_for_a_policy_fault_are_missed_but_do_not_stop() {
         let mut j = judge();
-        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
         assert_eq!(j.verdict().state, SafetyState::Run);
         // The policy faults (tracking lost upstream): no command for five cycles.
-        for c in 3..8 {
-            for s in SERVICES {
-                let state = if s == ServiceId::Camera {
-                    ServiceState::Faulted
-                } else {
-                    ServiceState::Running
-                };
-                j.on_heartbeat(&hb(s, state), t + 170 * MS);
-            }
-            j.on_keypoints(&kp(c, t));
-            j.evaluate(t + 100 * MS);
-            j.evaluate(t + 170 * MS);
-            t += 200 * MS;
-        }
+        let t = miss_cycles(&mut j, 3, t, 5, ServiceState::Faulted);
         assert_eq!(
             j.counters.cycles_missed, 5,
             "every cycle without a command is missed"
@@ -499,16 +512,8 @@ mod tests {
     #[test]
     fn misses_before_the_first_run_hold_and_do_not_stop() {
         let mut j = judge();
-        let mut t = 1000 * MS;
         // A slow start: three cycles whose commands never come, with everyone heartbeating.
-        for c in 0..3 {
-            for s in SERVICES {
-                j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
-            }
-            j.on_keypoints(&kp(c, t));
-            j.evaluate(t + 170 * MS);
-            t += 200 * MS;
-        }
+        let t = miss_cycles(&mut j, 0, 1000 * MS, 3, ServiceState::Running);
         assert_eq!(j.counters.cycles_missed, 3);
         assert_eq!(
             j.verdict().state,
