@@ -14,6 +14,11 @@ pointpolicy/export.py) from one of:
 
       /usr/bin/python3 training/export.py --reference-snapshot snapshot.pt \\
           --dataset datasets/bread_on_plate.npz --out models/reference_bread
+
+- an exported model (its card, weights and parity fixture beside it): writes its ONNX graph
+  again, as the current exporter lays it out, and updates the card:
+
+      /usr/bin/python3 training/export.py --model models/bread_on_plate/bread_on_plate.onnx
 """
 
 import argparse
@@ -56,13 +61,19 @@ def main(argv=None):
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint")
     src.add_argument("--reference-snapshot")
+    src.add_argument("--model", help="an exported model's .onnx, written again from its weights")
     p.add_argument("--dataset", help="the data the model was trained on (statistics, parity frames)")
     p.add_argument("--heads", type=int, default=REFERENCE_HEADS, help="a reference snapshot's heads")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", help="the output directory (not with --model)")
     p.add_argument("--name")
     args = p.parse_args(argv)
     command = " ".join(["export.py"] + (argv if argv is not None else sys.argv[1:]))
 
+    if args.model:
+        print(export.rewrite_onnx(args.model, command))
+        return
+    if not args.out:
+        p.error("--out is needed with --checkpoint or --reference-snapshot")
     if args.checkpoint:
         ck = torch.load(args.checkpoint, map_location="cpu")
         a = ck["args"]

@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from pointpolicy import export  # noqa: E402
 from pointpolicy.data import Dataset, parity_frames, split_demos, windows  # noqa: E402
-from pointpolicy.model import MAX_TOKENS, PointPolicy, horizon_weights, masked_nll  # noqa: E402
+from pointpolicy.model import HISTORY, MAX_TOKENS, ROBOT_POINTS, PointPolicy, horizon_weights, masked_nll  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -52,6 +52,10 @@ def parse_args(argv=None):
     p.add_argument("--warmup", type=int, default=0, help="warm-up steps of the cosine schedule")
     p.add_argument("--horizon-weights", choices=["uniform", "inverse"], default="uniform",
                    help="loss weight of the horizon steps: uniform (the reference) or 1/k")
+    p.add_argument("--speed-augment", type=float, default=0.0, metavar="MAX",
+                   help="rescale each window's robot-point history about its newest observation by a "
+                        "factor drawn from U(0, MAX): the robot's own speed stops predicting its "
+                        "next motion (0: off)")
     p.add_argument("--seed", type=int, default=2)
     p.add_argument("--held-out", type=int, default=3, help="last demos kept for judging, never trained on")
     p.add_argument("--demos", type=int, help="use only the first N demos (a smoke run)")
@@ -70,6 +74,20 @@ def held_out_loss(model, tokens, targets, mask):
         loss = masked_nll(model(tokens), targets, mask).item()
     model.train()
     return loss
+
+
+def warp_robot_history(tokens, max_scale):
+    """`tokens` (B, T, 30) with each window's robot-point history moved towards (factor < 1)
+    or away from (> 1) its newest observation by one factor per window from U(0, max_scale):
+    the same place at another speed, standing still at 0. A closed-loop robot is slower than
+    the demonstrator's hand (its first target clamped, the controller's step limits), and a
+    model that reads the next motion from the last ones keeps it slow (docs/learning.md)."""
+    b = tokens.shape[0]
+    robot = tokens[:, :ROBOT_POINTS].reshape(b, ROBOT_POINTS, HISTORY, 3)
+    newest = robot[:, :, -1:]
+    scale = torch.rand(b, 1, 1, 1, device=tokens.device) * max_scale
+    warped = (newest + scale * (robot - newest)).reshape(b, ROBOT_POINTS, HISTORY * 3)
+    return torch.cat([warped, tokens[:, ROBOT_POINTS:]], dim=1)
 
 
 def main(argv=None):
@@ -138,7 +156,8 @@ def main(argv=None):
             for g in o.param_groups:
                 g["lr"] = lr_at(step)
         idx = torch.from_numpy(rng.integers(0, tok.shape[0], size=args.batch)).to(device)
-        loss = masked_nll(model(tok[idx]), tgt[idx], mask, step_weights=step_weights)
+        batch = tok[idx] if args.speed_augment <= 0 else warp_robot_history(tok[idx], args.speed_augment)
+        loss = masked_nll(model(batch), tgt[idx], mask, step_weights=step_weights)
         for o in opts:
             o.zero_grad(set_to_none=True)
         loss.backward()

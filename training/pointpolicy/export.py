@@ -38,12 +38,67 @@ def code_commit():
         return "unknown"
 
 
-def write_onnx(model, tokens, path):
-    """Writes the model for `tokens` tokens per observation, any batch."""
+class RuntimeGraph(torch.nn.Module):
+    """A trained PointPolicy's function for `tokens` tokens, laid out for ONNX Runtime's CPU
+    kernels (the cycle's latency is all inference, docs/learning.md):
+
+    - every token goes through the Linears as one row of a (batch x tokens, width) matrix, so
+      that each Linear is one `Gemm` (a 3-D input makes it a `MatMul` and an `Add`);
+    - the attention's reshapes use the token count as a constant (no `Shape`, `Gather`,
+      `Concat` chains for a dynamic one);
+    - the point projector and the transformer's input embedding, two Linears with nothing
+      between them, folded into one (W2 W1, W2 b1 + b2);
+    - the GELU in the form ONNX Runtime fuses (`gelu_tanh`).
+
+    The same function as the model to float rounding; `write_onnx` checks it (1e-5)."""
+
+    def __init__(self, model, tokens):
+        super().__init__()
+        model = model.eval()
+        self.model, self.tokens = model, tokens
+        policy = model.actor._policy
+        projector, wte = model.point_projector[0], policy.transformer.wte
+        self.embed = torch.nn.Linear(projector.in_features, wte.out_features)
+        with torch.no_grad():
+            self.embed.weight.copy_(wte.weight @ projector.weight)
+            self.embed.bias.copy_(wte.weight @ projector.bias + wte.bias)
+        self.register_buffer("position", policy.transformer.wpe.weight[:tokens].detach().clone())
+
+    def attention(self, attn, x):
+        t, width = self.tokens, attn.c_proj.in_features
+        q, k, v = attn.c_attn(x).split(width, dim=-1)
+        shape = (-1, t, attn.heads, width // attn.heads)
+        q, k, v = (a.reshape(shape).transpose(1, 2) for a in (q, k, v))
+        att = torch.softmax((q @ k.transpose(-2, -1)) * attn.scale, dim=-1)
+        return attn.c_proj((att @ v).transpose(1, 2).reshape(-1, width))
+
+    def forward(self, tokens):
+        t, width = self.tokens, self.position.shape[1]
+        policy = self.model.actor._policy
+        x = self.embed(tokens.reshape(-1, TOKEN_IN))
+        x = (x.reshape(-1, t, width) + self.position).reshape(-1, width)
+        for block in policy.transformer.h:
+            x = x + self.attention(block.attn, block.ln_1(x))
+            x = x + block.mlp(block.ln_2(x))
+        out = self.model.actor._action_head.net(policy.lm_head(policy.transformer.ln_f(x)))
+        out = out.reshape(-1, t, TOKEN_OUT)
+        return out + self.model.base(tokens) if self.model.residual else out
+
+
+def write_onnx(model, tokens, path, check=None):
+    """Writes the model for `tokens` tokens per observation, any batch, as `RuntimeGraph`
+    lays it out; `check` (tokens (K, T, 30)) are inputs on which the graph must give the
+    model's output."""
     model = model.eval()
+    graph = RuntimeGraph(model, tokens).eval()
+    check = torch.zeros(2, tokens, TOKEN_IN) if check is None else torch.as_tensor(check).float()
+    with torch.no_grad():
+        differ = (graph(check) - model(check)).abs().max().item()
+    if differ > 1e-5:
+        raise RuntimeError(f"export: the runtime graph differs from the model by {differ:.2e}")
     example = torch.zeros(1, tokens, TOKEN_IN)
     torch.onnx.export(
-        model, (example,), path, opset_version=OPSET, input_names=["tokens"], output_names=["chunk"],
+        graph, (example,), path, opset_version=OPSET, input_names=["tokens"], output_names=["chunk"],
         dynamic_axes={"tokens": {0: "batch"}, "chunk": {0: "batch"}}, do_constant_folding=True,
     )
 
@@ -58,7 +113,7 @@ def export(model, data, out_dir, name, training, parity, stats=None, point_names
     tokens = ROBOT_POINTS + len(point_names) + 1
     onnx_path, stats_path = base + ".onnx", base + ".stats.json"
     card_path, parity_path = base + ".card.json", base + ".parity.npz"
-    write_onnx(model, tokens, onnx_path)
+    write_onnx(model, tokens, onnx_path, check=parity["tokens"])
     # The weights for PyTorch (the benchmark's peer, the offline check): the network is
     # rebuilt from the card's `network` and these.
     torch.save(model.state_dict(), base + ".weights.pt")
@@ -104,6 +159,26 @@ def export(model, data, out_dir, name, training, parity, stats=None, point_names
     with open(card_path, "w") as f:
         json.dump(card, f, indent=2)
     return [onnx_path, stats_path, card_path, parity_path, base + ".weights.pt"]
+
+
+def rewrite_onnx(model_path, command):
+    """Writes `<name>.onnx` again from the weights and card beside it (a newer graph layout,
+    the same trained function): checked against the parity fixture's PyTorch chunks, and the
+    card's hash and export command updated. Returns the path."""
+    base = model_path[: -len(".onnx")]
+    card, net = load_torch(model_path)
+    fixture = np.load(base + ".parity.npz")
+    with torch.no_grad():
+        differ = (net(torch.from_numpy(fixture["tokens"])) - torch.from_numpy(fixture["chunk"])).abs().max().item()
+    if differ > 1e-5:
+        raise RuntimeError(f"export: {base}.weights.pt is not the model of {base}.parity.npz ({differ:.2e})")
+    write_onnx(net, card["tokens"], model_path, check=fixture["tokens"])
+    card["files"]["onnx_sha256"] = sha256_of(model_path)
+    card["exported"] = {"command": command, "code_commit": code_commit(), "torch": torch.__version__,
+                        "utc": datetime.datetime.utcnow().replace(microsecond=0).isoformat() + "Z"}
+    with open(base + ".card.json", "w") as f:
+        json.dump(card, f, indent=2)
+    return model_path
 
 
 def load_torch(model_path):

@@ -27,8 +27,9 @@ REPR_DIM = 512
 
 def gelu_tanh(x):
     """GELU in its tanh form (the reference's `new_gelu`), written out so that every exporter
-    and runtime computes the same function."""
-    return 0.5 * x * (1.0 + torch.tanh(math.sqrt(2.0 / math.pi) * (x + 0.044715 * x * x * x)))
+    and runtime computes the same function, in the order of operations (`Pow`, then `0.5 * x`
+    times the rest) that ONNX Runtime's graph optimiser fuses into one `FastGelu` kernel."""
+    return 0.5 * x * (1.0 + torch.tanh(math.sqrt(2.0 / math.pi) * (x + 0.044715 * torch.pow(x, 3.0))))
 
 
 class SelfAttention(nn.Module):
@@ -146,21 +147,25 @@ class PointPolicy(nn.Module):
 
     def forward(self, tokens):
         out = self.actor(self.point_projector(tokens))
-        if self.residual:
-            # Point tokens end with the newest xyz; the gripper token's 30 values are its 10
-            # gripper values tiled 3 times, so its last three are (g9, g9, g9) too.
-            newest = tokens[..., TOKEN_IN - 3:]
-            base = newest.repeat(1, 1, TOKEN_OUT // 3)
-            if self.extrapolate:
-                # Step k goes on from the newest at the last step's velocity, k times: the head
-                # learns what a constant-velocity guess misses. Not the gripper (the last
-                # token): a switch does not go on switching.
-                velocity = newest - tokens[..., TOKEN_IN - 6:TOKEN_IN - 3]
-                points = torch.cat([torch.ones_like(tokens[:, :-1, :1]), torch.zeros_like(tokens[:, -1:, :1])], dim=1)
-                steps = torch.arange(1, CHUNK + 1, dtype=tokens.dtype, device=tokens.device).repeat_interleave(3)
-                base = base + (velocity * points).repeat(1, 1, CHUNK) * steps
-            out = out + base
-        return out
+        return out + self.base(tokens) if self.residual else out
+
+    def base(self, tokens):
+        """What a residual model's head output is added to: per token, its newest observed
+        value repeated for the 20 steps (or, with `extrapolate`, the robot points' constant-
+        velocity extrapolation)."""
+        # Point tokens end with the newest xyz; the gripper token's 30 values are its 10
+        # gripper values tiled 3 times, so its last three are (g9, g9, g9) too.
+        newest = tokens[..., TOKEN_IN - 3:]
+        base = newest.repeat(1, 1, TOKEN_OUT // 3)
+        if self.extrapolate:
+            # Step k goes on from the newest at the last step's velocity, k times: the head
+            # learns what a constant-velocity guess misses. Not the gripper (the last
+            # token): a switch does not go on switching.
+            velocity = newest - tokens[..., TOKEN_IN - 6:TOKEN_IN - 3]
+            points = torch.cat([torch.ones_like(tokens[:, :-1, :1]), torch.zeros_like(tokens[:, -1:, :1])], dim=1)
+            steps = torch.arange(1, CHUNK + 1, dtype=tokens.dtype, device=tokens.device).repeat_interleave(3)
+            base = base + (velocity * points).repeat(1, 1, CHUNK) * steps
+        return base
 
     def parameter_groups(self):
         """The reference's two optimisers: the projector's parameters, the actor's."""
