@@ -15,6 +15,8 @@ mkdir -p target/report
 # The task's annotated reference (both views at the episode's start, the object points on
 # them) and the cameras' calibration, as a user would make them once for a cell.
 ./target/release/pp-sim demos --task bread-on-plate --count 0 --seed 1 --out target/sim/reference
+# A new simulated world: no Stop latched by an earlier run's arm.
+rm -rf target/sim/state
 ./target/release/pointpolicy run \
   --config deploy/config/sim.toml \
   --duration "${1:-60}" \

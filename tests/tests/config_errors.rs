@@ -110,6 +110,58 @@ fn value_out_of_range_is_named() {
 }
 
 #[test]
+fn a_watchdog_that_does_not_watch_the_bridge_is_refused() {
+    // Leaving the bridge out of the list silently turned off Stop on a bridge fault.
+    let t = TestDeployment::new("cfgnobridge");
+    let (code, lines, path) = run_with(
+        "pp-watchdog",
+        &[],
+        &t,
+        "[watchdog]\nservices = [\"camera\", \"tracker\", \"policy\", \"controller\"]\n",
+    );
+    assert_one_line_error(
+        code,
+        &lines,
+        &path,
+        "watchdog.services",
+        "expected the list to include \"franka-bridge\"",
+    );
+}
+
+#[test]
+fn real_time_priorities_above_the_units_limit_are_refused() {
+    // The units allow LimitRTPRIO=90: a priority above it passed validation and then failed
+    // (or, for the bridge's loop, franka-rs' default of 99 did) under systemd.
+    let t = TestDeployment::new("cfgprio");
+    let (code, lines, path) = run_with(
+        "pp-tracker",
+        &[],
+        &t,
+        "[tracker.realtime]\nfifo_priority = 95\n",
+    );
+    assert_one_line_error(
+        code,
+        &lines,
+        &path,
+        "tracker.realtime.fifo_priority",
+        "expected a value in 1..=90, found 95",
+    );
+    let (code, lines, path) = run_with(
+        "pp-franka-bridge",
+        &[],
+        &t,
+        "[franka-bridge]\nbackend = \"fci\"\n[franka-bridge.fci]\nhost = \"127.0.0.1\"\nloop_priority = 99\n",
+    );
+    assert_one_line_error(
+        code,
+        &lines,
+        &path,
+        "franka-bridge.fci.loop_priority",
+        "expected a value in 1..=90, found 99",
+    );
+}
+
+#[test]
 fn the_launcher_reports_its_own_section_the_same_way() {
     let t = TestDeployment::new("cfglaunch");
     let (code, lines, path) = run_with(

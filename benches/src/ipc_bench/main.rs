@@ -359,8 +359,6 @@ fn orchestrate(messages: u64, rounds: u64, json_path: &PathBuf, check: bool) {
             hist,
         })
         .collect();
-    // SAFETY: every subscriber process has exited and this process's nodes are dropped.
-    let _ = unsafe { pp_runtime::ipc::remove_domain_segment(&iox_deployment(&bench_deployment())) };
     rows.push(Row {
         what: "timer wake-up".into(),
         bytes: 0,

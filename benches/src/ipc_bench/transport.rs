@@ -60,6 +60,7 @@ pub fn iox_deployment(name: &str) -> Deployment {
         control_rate_hz: 6.0,
         heartbeat_hz: 50.0,
         iceoryx2_root: None,
+        state_dir: std::env::temp_dir().join("pointpolicy-bench-state"),
         config_path: "ipc-bench".into(),
     }
 }

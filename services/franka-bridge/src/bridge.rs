@@ -74,6 +74,23 @@ impl Bridge {
         self.stopped
     }
 
+    /// Starts in Stop: a Stop was latched before this process (a restarted bridge must not
+    /// move the arm again by itself).
+    pub fn latched_stop(&mut self) {
+        self.stopped = true;
+    }
+
+    /// The operator reset the latch: the Stop ends once the verdict is no longer Stop (the
+    /// watchdog then holds until every service is healthy). Returns whether it ended.
+    pub fn reset_stop(&mut self) -> bool {
+        if self.stopped && self.verdict != SafetyState::Stop {
+            self.stopped = false;
+            self.target = None;
+            return true;
+        }
+        false
+    }
+
     /// Why the arm holds now, if it does.
     pub fn hold_cause(&self, now_ns: u64) -> Option<HoldCause> {
         let stale = |t: u64| t == 0 || now_ns.saturating_sub(t) > self.deadman_ns;

@@ -105,6 +105,12 @@ impl Validate for BridgeConfig {
                     ));
                 }
                 check_range("fci.state_timeout_ms", f.state_timeout_ms, 5.0, 1000.0)?;
+                check_range(
+                    "fci.loop_priority",
+                    f.loop_priority,
+                    1,
+                    pp_runtime::realtime::MAX_FIFO_PRIORITY,
+                )?;
                 // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3.
                 check_range("fci.limits[0]", f.limits[0], 0.0, 3.0)?;
                 check_range("fci.limits[1]", f.limits[1], 0.0, 9.0)?;

@@ -39,9 +39,10 @@ pub struct FciConfig {
     /// Cartesian impedance torques.
     #[serde(default = "default_tracking")]
     pub tracking: String,
-    /// Loop thread `SCHED_FIFO` priority (franka-rs' default, the highest, when unset).
-    #[serde(default)]
-    pub loop_priority: Option<i32>,
+    /// Loop thread `SCHED_FIFO` priority, 1..=`MAX_FIFO_PRIORITY` (the units'
+    /// `LimitRTPRIO`; franka-rs' own default, 99, fails under them with `realtime = "enforce"`).
+    #[serde(default = "default_loop_priority")]
+    pub loop_priority: i32,
     /// CPU the loop thread is pinned to.
     #[serde(default)]
     pub loop_cpu: Option<usize>,
@@ -58,6 +59,10 @@ fn default_state_timeout() -> f64 {
     // 50 lost states: past FCI's own limit of 20 lost commands in a row, with room for a
     // loaded simulator's hiccups.
     50.0
+}
+
+fn default_loop_priority() -> i32 {
+    pp_runtime::realtime::MAX_FIFO_PRIORITY
 }
 
 fn default_realtime() -> String {
@@ -227,7 +232,7 @@ impl FciArm {
         let mut options = TargetControlOptions::default()
             .with_limits(limits(cfg.limits))
             .with_rotation_limits(limits(cfg.rotation_limits))
-            .with_realtime_priority(cfg.loop_priority)
+            .with_realtime_priority(Some(cfg.loop_priority))
             .with_cpu(cfg.loop_cpu);
         options = match cfg.tracking.as_str() {
             "robot" => options.with_backend(franka::Backend::RobotController),

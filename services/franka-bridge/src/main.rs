@@ -11,6 +11,7 @@ use pp_franka_bridge::sim::SimArm;
 use pp_franka_bridge::{Bridge, BridgeConfig, Motion, RobotBackend};
 use pp_geometry::pose_from_isometry;
 use pp_runtime::ipc::attach_tick;
+use pp_runtime::latch::StopLatch;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use shared_types::{
     NO_CYCLE, RobotMode, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
@@ -65,6 +66,12 @@ fn run() -> Result<()> {
     );
 
     let mut bridge = Bridge::new((cfg.deadman_ms * 1e6) as u64);
+    let latch = StopLatch::of(&ctx.deployment);
+    if let Some(r) = latch.read() {
+        bridge.latched_stop();
+        tracing::warn!(reason = %r.reason, by = %r.by, latch = %latch.path().display(),
+            "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
+    }
     let mut counters = ServiceCounters::default();
     let mut state_seq = 0u64;
     let mut last_cycle = NO_CYCLE;
@@ -105,7 +112,7 @@ fn run() -> Result<()> {
                 tracing::error!(
                     error_flags = m.error_flags,
                     reason = arm.fault_reason().unwrap_or("-"),
-                    "robot fault: motion stopped, restart the bridge to reset"
+                    "robot fault: motion stopped; restart the bridge and reset the Stop (pointpolicy reset)"
                 );
                 // The loop's timing up to the fault: lost cycles are the usual cause of a
                 // reflex on a machine that is not real-time.
@@ -140,6 +147,11 @@ fn run() -> Result<()> {
             })?;
         }
         if id.has_event_from(&beat_tick) {
+            // One `stat` at the heartbeat rate while stopped: the operator's reset ends the
+            // Stop (a robot fault needs the bridge restarted: the arm's error recovery).
+            if fault == 0 && bridge.stopped() && !latch.is_latched() && bridge.reset_stop() {
+                tracing::warn!("the Stop latch was reset: holding until the verdict is Run");
+            }
             let state = if fault != 0 {
                 ServiceState::Faulted
             } else if bridge.stopped() {

@@ -328,7 +328,12 @@ fn json_rows(
 impl Calibration {
     /// Reads a calibration in the project's format.
     pub fn load(path: &Path) -> Result<Calibration, CalibrationError> {
-        let bytes = read(path)?;
+        Calibration::parse(path, &read(path)?)
+    }
+
+    /// A calibration in the project's format from `bytes`, the contents of `path` (named in
+    /// errors).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<Calibration, CalibrationError> {
         let c = Checker { path };
         let mut de = serde_json::Deserializer::from_slice(&bytes);
         let file: FileRepr =
@@ -399,7 +404,12 @@ impl Calibration {
     /// Reads the reference implementation's calibration exported as `.json` or `.npz` (by
     /// extension); cameras in name order, image size [`REFERENCE_IMAGE_SIZE`].
     pub fn load_reference(path: &Path) -> Result<Calibration, CalibrationError> {
-        let bytes = read(path)?;
+        Calibration::parse_reference(path, &read(path)?)
+    }
+
+    /// [`Calibration::load_reference`] of `bytes`, the contents of `path` (its extension says
+    /// the format).
+    pub fn parse_reference(path: &Path, bytes: &[u8]) -> Result<Calibration, CalibrationError> {
         let c = Checker { path };
         let mut cams: Vec<ReadCamera> = Vec::new();
         if path.extension().is_some_and(|e| e == "npz") {

@@ -70,12 +70,26 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
         .filter(|s| !s.is_empty())
         .map(|s| s.parse().map_err(|_| format!("bad shape {shape_text}")))
         .collect::<Result<_, _>>()?;
-    let n: usize = shape.iter().product();
+    // A crafted header may declare any shape: every size is computed checked, and the data
+    // must be in the file before anything is allocated for it.
+    let n = shape
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .ok_or_else(|| format!("shape {shape_text} has too many values"))?;
     let body = &b[start + header_len..];
     if let Some(chars) = descr.strip_prefix("<U") {
         let chars: usize = chars.parse().map_err(|_| format!("bad dtype {descr}"))?;
+        let bytes = n
+            .checked_mul(chars)
+            .and_then(|v| v.checked_mul(4))
+            .ok_or_else(|| format!("shape {shape_text} of {descr} has too many bytes"))?;
+        if chars == 0 && n > body.len() {
+            return Err(format!(
+                "shape {shape_text} of empty strings is larger than the file"
+            ));
+        }
         let text = body
-            .get(..n * chars * 4)
+            .get(..bytes)
             .ok_or("truncated text data")?
             .chunks_exact((chars * 4).max(1))
             .map(|c| {
@@ -115,13 +129,16 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
             ));
         }
     };
-    if body.len() < n * size {
+    let bytes = n
+        .checked_mul(size)
+        .ok_or_else(|| format!("shape {shape_text} has too many bytes"))?;
+    if body.len() < bytes {
         return Err(format!(
             "truncated data: {} bytes for {n} values of {size} bytes",
             body.len()
         ));
     }
-    let mut data: Vec<f64> = body[..n * size].chunks_exact(size).map(read).collect();
+    let mut data: Vec<f64> = body[..bytes].chunks_exact(size).map(read).collect();
     if fortran && shape.len() == 2 {
         let (r, c) = (shape[0], shape[1]);
         let mut t = vec![0.0; n];
@@ -323,6 +340,53 @@ pub(crate) mod tests {
         );
         assert!(read_npz(b"not a zip").is_err());
         assert!(parse_npy(b"\x93NUMPY\x01\x00\x05\x00{'de").is_err());
+    }
+
+    /// A `.npy` whose header says `descr` and `shape` (text as NumPy writes it), with `body`.
+    fn crafted(descr: &str, shape: &str, body: &[u8]) -> Vec<u8> {
+        let header =
+            format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}\n");
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+        out.extend_from_slice(header.as_bytes());
+        out.extend_from_slice(body);
+        out
+    }
+
+    #[test]
+    fn a_shape_whose_size_overflows_is_an_error_not_a_panic() {
+        // 2^32 x 2^32 values wrap to 0 in 64 bits: before, an empty array "of" that shape, and
+        // the caller then indexed out of bounds; 2^62 x 8 bytes wrapped the byte count.
+        let cases = [
+            ("<f8", "(4294967296, 4294967296)"),
+            ("<f8", "(4611686018427387904,)"),
+            ("<f4", "(18446744073709551615, 2)"),
+            ("<U4", "(4611686018427387904,)"),
+            ("<U4611686018427387904", "(4,)"),
+            ("<U0", "(1000000000000,)"),
+        ];
+        for (descr, shape) in cases {
+            let e = parse_npy(&crafted(descr, shape, &[0u8; 64])).unwrap_err();
+            assert!(
+                e.contains("too many") || e.contains("truncated") || e.contains("larger"),
+                "{descr} {shape}: {e}"
+            );
+        }
+        // The same shapes as an .npz member: the error names the member.
+        let e = read_npz(&npz(&[(
+            "big",
+            crafted("<f8", "(4294967296, 4294967296)", &[]),
+        )]))
+        .unwrap_err();
+        assert!(e.starts_with("big.npy: "), "{e}");
+    }
+
+    #[test]
+    fn a_declared_shape_is_what_the_array_holds() {
+        let a = parse_npy(&crafted("<f8", "(2, 0, 3)", &[])).unwrap();
+        assert_eq!((a.shape.clone(), a.data.len()), (vec![2, 0, 3], 0));
+        let e = parse_npy(&crafted("<f8", "(2, 3)", &[0u8; 40])).unwrap_err();
+        assert!(e.contains("truncated"), "{e}");
     }
 
     #[test]

@@ -6,4 +6,5 @@ pub mod config;
 pub mod console;
 pub mod monitor;
 pub mod report;
+pub mod reset;
 pub mod supervisor;

@@ -49,6 +49,12 @@ enum Cmd {
         #[arg(long)]
         report_json: Option<PathBuf>,
     },
+    /// End a latched Stop: shows its cause, refuses while the arm moves, logs who reset it.
+    Reset {
+        /// The deployment file.
+        #[arg(long, short)]
+        config: PathBuf,
+    },
 }
 
 fn main() {
@@ -59,6 +65,13 @@ fn main() {
             duration,
             report_json,
         } => run(&config, duration, report_json.as_deref()),
+        Cmd::Reset { config } => ConfigFile::read(&config)
+            .and_then(|f| f.deployment())
+            .map_err(RuntimeError::from)
+            .and_then(|d| {
+                pp_runtime::logging::init("reset");
+                pp_launcher::reset::reset(&d, &pp_launcher::reset::operator()).map(|_| ())
+            }),
     };
     if let Err(e) = result {
         eprintln!("error: pointpolicy: {e}");
@@ -162,32 +175,44 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
     });
     let mut last_status = Instant::now();
     let mut failure = None;
-    let result = waitset.wait_and_process(|id| {
-        let now = Instant::now();
-        if let Err(e) = observed.poll(&monitor, now) {
-            failure = Some(e);
-            return CallbackProgression::Stop;
-        }
-        if id.has_event_from(&tick) {
-            sup.poll(now);
-            if now - last_status >= status_every {
-                last_status = now;
-                console.set_status(status_lines(&sup, &observed, now));
-                if !console.is_tty() {
-                    console.print_status();
+    // A signal other than SIGTERM / SIGINT (SIGCONT after a SIGSTOP, SIGWINCH) interrupts the
+    // wait too; only those two stop the deployment.
+    let result = loop {
+        let result = waitset.wait_and_process(|id| {
+            let now = Instant::now();
+            if let Err(e) = observed.poll(&monitor, now) {
+                failure = Some(e);
+                return CallbackProgression::Stop;
+            }
+            if id.has_event_from(&tick) {
+                sup.poll(now);
+                if now - last_status >= status_every {
+                    last_status = now;
+                    console.set_status(status_lines(&sup, &observed, now));
+                    if !console.is_tty() {
+                        console.print_status();
+                    }
                 }
             }
+            let over = cfg
+                .until_exits
+                .as_deref()
+                .is_some_and(|name| sup.exited(name));
+            if over || until.is_some_and(|u| now >= u) {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        match result {
+            Ok(iceoryx2::waitset::WaitSetRunResult::Interrupt)
+                if failure.is_none() && !pp_runtime::termination_requested() =>
+            {
+                continue;
+            }
+            other => break other,
         }
-        let over = cfg
-            .until_exits
-            .as_deref()
-            .is_some_and(|name| sup.exited(name));
-        if over || until.is_some_and(|u| now >= u) {
-            CallbackProgression::Stop
-        } else {
-            CallbackProgression::Continue
-        }
-    });
+    };
     drop(guards);
     let why = match &result {
         Ok(r) => format!("{r:?}"),
@@ -200,6 +225,15 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
     let _ = observed.poll(&monitor, Instant::now());
     let (text, json) = final_report(deployment.name.as_str(), ran_for, &sup, &observed, &killed);
     println!("{text}");
+    if let Some(r) = pp_runtime::latch::StopLatch::of(&deployment).read() {
+        println!(
+            "Stop latched: {} (source {}, by {}); `pointpolicy reset --config {}` ends it",
+            r.reason,
+            r.source.as_deref().unwrap_or("-"),
+            r.by,
+            config_path.display()
+        );
+    }
     if let Some(path) = report_json {
         std::fs::write(
             path,

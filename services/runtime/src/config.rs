@@ -110,6 +110,11 @@ pub struct DeploymentSection {
     /// Where iceoryx2 keeps its node and service files; its default when unset.
     #[serde(default)]
     pub iceoryx2_root: Option<PathBuf>,
+    /// Where the deployment keeps what outlives its processes (the Stop latch): when unset,
+    /// `<name>` under systemd's `$STATE_DIRECTORY` (the units' `StateDirectory=pointpolicy`),
+    /// else under `/var/lib/pointpolicy`.
+    #[serde(default)]
+    pub state_dir: Option<PathBuf>,
 }
 
 fn default_control_rate_hz() -> f64 {
@@ -137,6 +142,8 @@ pub struct Deployment {
     pub control_rate_hz: f64,
     pub heartbeat_hz: f64,
     pub iceoryx2_root: Option<PathBuf>,
+    /// The deployment's state folder (the Stop latch).
+    pub state_dir: PathBuf,
     /// The file it came from, for messages and for children the launcher starts.
     pub config_path: PathBuf,
 }
@@ -218,6 +225,17 @@ impl ConfigFile {
             control_rate_hz: d.control_rate_hz,
             heartbeat_hz: d.heartbeat_hz,
             iceoryx2_root: d.iceoryx2_root,
+            state_dir: d.state_dir.unwrap_or_else(|| {
+                std::env::var_os("STATE_DIRECTORY")
+                    // systemd may list several, separated by colons: the first is the unit's.
+                    .and_then(|v| {
+                        v.to_str()
+                            .and_then(|s| s.split(':').next())
+                            .map(PathBuf::from)
+                    })
+                    .unwrap_or_else(|| PathBuf::from("/var/lib/pointpolicy"))
+                    .join(&d.name)
+            }),
             config_path: self.path.clone(),
         })
     }

@@ -58,7 +58,16 @@ impl HeartbeatSender {
         self.systemd.ready();
     }
 
-    pub fn stopping(&self) {
+    /// Says the service ends on purpose (SIGTERM, its work done): one last heartbeat in
+    /// `Stopping`, so that the watchdog tells a shutdown from a crash (a bridge that goes
+    /// quiet after this is a Hold, one that goes quiet without it a Stop).
+    pub fn stopping(&mut self) {
         self.systemd.stopping();
+        self.beat.seq += 1;
+        self.beat.t_ns = monotonic_ns();
+        self.beat.state = ServiceState::Stopping as u32;
+        if let Err(e) = self.out.publish(&self.beat) {
+            tracing::warn!(error = %e, "could not send the last heartbeat");
+        }
     }
 }

@@ -48,19 +48,6 @@ pub fn iceoryx2_config(deployment: &Deployment) -> Result<Config> {
     Ok(config)
 }
 
-/// Removes the deployment's persistent iceoryx2 domain segment (a node counter iceoryx2 keeps
-/// per prefix), the one file a cleanly stopped deployment leaves.
-///
-/// # Safety
-/// No process of the deployment may be running (its nodes would lose their shared counter).
-pub unsafe fn remove_domain_segment(deployment: &Deployment) -> Result<()> {
-    let config = iceoryx2_config(deployment)?;
-    // SAFETY: forwarded to the caller.
-    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<IpcService>(&config) }
-        .map_err(|e| RuntimeError::ipc("remove domain segment", e))?;
-    Ok(())
-}
-
 /// Quality of service of one topic.
 #[derive(Debug, Clone, Copy)]
 pub struct Qos {
@@ -138,6 +125,19 @@ impl Ipc {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<IpcService>()
             .map_err(|e| RuntimeError::ipc(format!("node {node_name}"), e))?;
+        // iceoryx2 creates its domain's node counter (`<prefix>node.<version>.global_mgmt`)
+        // at the first node and keeps it forever, world-writable (0666), whatever ends the
+        // process. It is read only while a node is created, to make node ids unique with the
+        // process id and the creation time: done with it, remove it, so that nothing of a
+        // deployment stays in /dev/shm and nothing it leaves is writable by another user.
+        // SAFETY: iceoryx2's condition (no other process of the domain running) protects the
+        // counter's continuity; ids stay unique without it (pid, seconds and nanoseconds are
+        // in every id), and a node created at the same moment keeps its own mapping.
+        if let Err(e) =
+            unsafe { iceoryx2::testing::remove_global_mgmt_segment::<IpcService>(&config) }
+        {
+            tracing::warn!(error = ?e, "could not remove the domain's node counter segment");
+        }
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
             tracing::info!(

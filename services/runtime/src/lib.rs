@@ -18,6 +18,7 @@ pub mod config;
 pub mod error;
 pub mod heartbeat;
 pub mod ipc;
+pub mod latch;
 pub mod logging;
 pub mod onnx;
 pub mod realtime;
@@ -29,4 +30,5 @@ pub use clock::monotonic_ns;
 pub use error::{Result, RuntimeError};
 pub use service::{
     ServiceContext, ServiceSection, StopReason, exit_on_error, run_loop, run_loop_until, start,
+    termination_requested,
 };

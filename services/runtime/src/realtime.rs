@@ -7,13 +7,19 @@ use serde::Deserialize;
 
 use crate::config::{FieldError, Validate, check_range};
 
+/// The highest `SCHED_FIFO` priority a service may ask for: the units' `LimitRTPRIO`
+/// (deploy/systemd), so that a configuration that passes validation also starts under
+/// systemd. Above it are the kernel's own threads' priorities a lab may keep.
+pub const MAX_FIFO_PRIORITY: i32 = 90;
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RealtimeConfig {
     /// `mlockall(MCL_CURRENT | MCL_FUTURE)` after start-up, so no page fault stalls the loop.
     #[serde(default = "yes")]
     pub lock_memory: bool,
-    /// `SCHED_FIFO` priority 1..=99 for the whole process; unset keeps `SCHED_OTHER`.
+    /// `SCHED_FIFO` priority 1..=[`MAX_FIFO_PRIORITY`] for the whole process; unset keeps
+    /// `SCHED_OTHER`.
     #[serde(default)]
     pub fifo_priority: Option<i32>,
     /// CPUs the process may run on; empty keeps the inherited set.
@@ -44,7 +50,7 @@ impl Default for RealtimeConfig {
 impl Validate for RealtimeConfig {
     fn validate(&self) -> Result<(), FieldError> {
         if let Some(p) = self.fifo_priority {
-            check_range("fifo_priority", p, 1, 99)?;
+            check_range("fifo_priority", p, 1, MAX_FIFO_PRIORITY)?;
         }
         if let Some(us) = self.cpu_dma_latency_us {
             check_range("cpu_dma_latency_us", us, 0, 10_000)?;

@@ -123,11 +123,16 @@ pub fn exit_on_error(service: ServiceId, body: impl FnOnce() -> Result<()>) -> !
 /// Why a service loop ended without error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
-    /// SIGTERM (systemd stop, the launcher's shutdown) or SIGINT (Ctrl-C). iceoryx2 reports a
-    /// signal that interrupts the wait as an interrupt whichever it was, so the two are one here.
+    /// SIGTERM (systemd stop, the launcher's shutdown) or SIGINT (Ctrl-C); no other signal.
     Signal,
     /// The service asked to stop.
     Requested,
+}
+
+/// Whether SIGTERM or SIGINT reached the process (iceoryx2's handler, installed by every
+/// WaitSet of [`crate::ipc::Ipc`]).
+pub fn termination_requested() -> bool {
+    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
 /// Runs a service's loop on `waitset` until SIGTERM / SIGINT or an error. `on_wake` is called for
@@ -155,41 +160,52 @@ pub fn run_loop_until(
     let mut failure = None;
     let mut signalled = false;
     let mut done = false;
-    let result = waitset.wait_and_process(|id| {
-        match on_wake(id) {
-            Err(e) => {
-                failure = Some(e);
+    loop {
+        let result = waitset.wait_and_process(|id| {
+            match on_wake(id) {
+                Err(e) => {
+                    failure = Some(e);
+                    return CallbackProgression::Stop;
+                }
+                Ok(false) => {
+                    done = true;
+                    return CallbackProgression::Stop;
+                }
+                Ok(true) => {}
+            }
+            // A signal may land on another thread of the process (franka-rs' loop thread,
+            // say), which leaves this thread's wait uninterrupted: look at the flag on every
+            // wake-up.
+            if termination_requested() {
+                signalled = true;
                 return CallbackProgression::Stop;
             }
-            Ok(false) => {
-                done = true;
-                return CallbackProgression::Stop;
+            CallbackProgression::Continue
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        if signalled {
+            tracing::info!(reason = ?StopReason::Signal, "stopping");
+            return Ok(StopReason::Signal);
+        }
+        if done {
+            tracing::info!(reason = ?StopReason::Requested, "stopping");
+            return Ok(StopReason::Requested);
+        }
+        let reason = match result.map_err(|e| RuntimeError::ipc("waitset", e))? {
+            WaitSetRunResult::TerminationRequest => StopReason::Signal,
+            // Any signal that lands during the wait interrupts it: SIGCONT after a SIGSTOP
+            // (a debugger, `kill -STOP`, a frozen VM), SIGWINCH, SIGCHLD. Only SIGTERM and
+            // SIGINT end a service (an exit 0 is not restarted by the launcher nor by
+            // `Restart=on-failure`): anything else waits again.
+            WaitSetRunResult::Interrupt if termination_requested() => StopReason::Signal,
+            WaitSetRunResult::Interrupt => continue,
+            WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => {
+                StopReason::Requested
             }
-            Ok(true) => {}
-        }
-        // A signal may land on another thread of the process (franka-rs' loop thread, say),
-        // which leaves this thread's wait uninterrupted: look at the flag on every wake-up.
-        if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
-            signalled = true;
-            return CallbackProgression::Stop;
-        }
-        CallbackProgression::Continue
-    });
-    if let Some(e) = failure {
-        return Err(e);
+        };
+        tracing::info!(?reason, "stopping");
+        return Ok(reason);
     }
-    if signalled {
-        tracing::info!(reason = ?StopReason::Signal, "stopping");
-        return Ok(StopReason::Signal);
-    }
-    if done {
-        tracing::info!(reason = ?StopReason::Requested, "stopping");
-        return Ok(StopReason::Requested);
-    }
-    let reason = match result.map_err(|e| RuntimeError::ipc("waitset", e))? {
-        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt => StopReason::Signal,
-        WaitSetRunResult::StopRequest | WaitSetRunResult::AllEventsHandled => StopReason::Requested,
-    };
-    tracing::info!(?reason, "stopping");
-    Ok(reason)
 }

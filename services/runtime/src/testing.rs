@@ -38,12 +38,18 @@ impl TestDeployment {
         self.dir.join("iceoryx2")
     }
 
+    /// The deployment's state folder (its Stop latch).
+    pub fn state_dir(&self) -> PathBuf {
+        self.dir.join("state")
+    }
+
     /// The `[deployment]` section of this test deployment.
     pub fn deployment_section(&self) -> String {
         format!(
-            "[deployment]\nname = \"{}\"\niceoryx2_root = \"{}\"\n",
+            "[deployment]\nname = \"{}\"\niceoryx2_root = \"{}\"\nstate_dir = \"{}\"\n",
             self.name.as_str(),
-            self.iceoryx2_root().display()
+            self.iceoryx2_root().display(),
+            self.state_dir().display()
         )
     }
 
@@ -61,21 +67,32 @@ impl TestDeployment {
             control_rate_hz: 6.0,
             heartbeat_hz: 50.0,
             iceoryx2_root: Some(self.iceoryx2_root()),
+            state_dir: self.state_dir(),
             config_path: self.dir.join("config.toml"),
         }
     }
 
-    /// Files this deployment's iceoryx2 resources left: shared memory in /dev/shm and node or
+    /// Files this deployment's iceoryx2 resources left: shared memory in /dev/shm (the
+    /// domain's node counter included, which every node removes once created) and node or
     /// service files under its root. Empty after a clean shutdown and after dead-node cleanup.
-    ///
-    /// Not counted: the domain's `.global_mgmt` segment, a persistent node counter that iceoryx2
-    /// keeps per prefix by design (not a resource of any node); `Drop` removes it.
     pub fn leftovers(&self) -> Vec<PathBuf> {
         let prefix = iceoryx2_prefix(&self.name);
         let mut found = Vec::new();
         collect(Path::new("/dev/shm"), &prefix, &mut found);
         collect(&self.iceoryx2_root(), &prefix, &mut found);
-        found.retain(|p| !p.to_string_lossy().ends_with(".global_mgmt"));
+        found
+    }
+
+    /// Files in /dev/shm of this deployment that a user other than their owner may write.
+    pub fn writable_by_others(&self) -> Vec<PathBuf> {
+        use std::os::unix::fs::PermissionsExt;
+        let mut found = Vec::new();
+        collect(
+            Path::new("/dev/shm"),
+            &iceoryx2_prefix(&self.name),
+            &mut found,
+        );
+        found.retain(|p| std::fs::metadata(p).is_ok_and(|m| m.permissions().mode() & 0o022 != 0));
         found
     }
 }

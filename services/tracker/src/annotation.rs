@@ -89,12 +89,22 @@ struct ViewRepr {
 
 impl Annotation {
     pub fn load(path: &Path) -> Result<Annotation, AnnotationError> {
+        let bytes = std::fs::read(path).map_err(|e| AnnotationError {
+            path: path.to_owned(),
+            field: String::new(),
+            message: format!("cannot read: {e}"),
+        })?;
+        Annotation::parse(path, &bytes)
+    }
+
+    /// An annotation from `bytes`, the contents of `path` (named in errors; its images are
+    /// looked for beside it).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<Annotation, AnnotationError> {
         let err = |field: &str, message: String| AnnotationError {
             path: path.to_owned(),
             field: field.to_owned(),
             message,
         };
-        let bytes = std::fs::read(path).map_err(|e| err("", format!("cannot read: {e}")))?;
         let mut de = serde_json::Deserializer::from_slice(&bytes);
         let f: FileRepr = serde_path_to_error::deserialize(&mut de).map_err(|e| {
             let field = e.path().to_string();

@@ -86,6 +86,17 @@ impl Validate for WatchdogConfig {
                 Some(_) => {}
             }
         }
+        // Without the bridge's heartbeat a bridge fault would never be a Stop: the one service
+        // no deployment may leave out.
+        if !self.services.iter().any(|s| s == "franka-bridge") {
+            return Err(FieldError::new(
+                "services",
+                format!(
+                    "expected the list to include \"franka-bridge\" (a lost bridge must stop the arm); found {:?}",
+                    self.services
+                ),
+            ));
+        }
         check_range(
             "heartbeat_timeout_ms",
             self.heartbeat_timeout_ms,

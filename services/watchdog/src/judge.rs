@@ -100,6 +100,35 @@ impl Judge {
         self.verdict
     }
 
+    /// Starts (or goes on) in Stop for a cause latched before this process: a restarted
+    /// watchdog must not come back in Run by itself.
+    pub fn latched(&mut self, reason: VerdictReason, source: Option<ServiceId>) {
+        if self.verdict.state != SafetyState::Stop {
+            self.counters.stops += 1;
+        }
+        self.verdict = Verdict {
+            state: SafetyState::Stop,
+            reason,
+            source,
+            cycle_id: self.last_cycle,
+        };
+    }
+
+    /// The operator reset the latch (`pointpolicy reset`): from Stop to Hold, and from there
+    /// to Run as at start-up, once every service is healthy and cycles are on time again.
+    pub fn operator_reset(&mut self) {
+        self.pending = [None; CYCLES_IN_FLIGHT];
+        self.consecutive_misses = 0;
+        self.healthy_cycles = 0;
+        self.ran = false;
+        self.verdict = Verdict {
+            state: SafetyState::Hold,
+            reason: VerdictReason::Startup,
+            source: None,
+            cycle_id: self.last_cycle,
+        };
+    }
+
     /// Records a heartbeat; one from an unknown service id is ignored (returns false).
     pub fn on_heartbeat(&mut self, hb: &Heartbeat, now_ns: u64) -> bool {
         let Ok(id) = ServiceId::try_from(hb.service) else {
@@ -255,6 +284,12 @@ impl Judge {
                 None => return v(SafetyState::Hold, VerdictReason::Startup, Some(id)),
                 Some(b) if now_ns.saturating_sub(b.t_ns) > self.limits.heartbeat_timeout_ns => {
                     self.healthy_cycles = 0;
+                    // A bridge gone quiet without saying it stops (killed, crashed, hung) may
+                    // have left the arm to nobody: Stop. One that said Stopping was shut down
+                    // and brought the arm to rest itself: Hold.
+                    if id == ServiceId::FrankaBridge && b.state != ServiceState::Stopping as u32 {
+                        return v(SafetyState::Stop, VerdictReason::StaleHeartbeat, Some(id));
+                    }
                     return v(SafetyState::Hold, VerdictReason::StaleHeartbeat, Some(id));
                 }
                 Some(b) if b.state == ServiceState::Faulted as u32 => {
@@ -559,14 +594,45 @@ mod tests {
     }
 
     #[test]
-    fn a_silent_service_holds_and_a_bridge_fault_stops() {
+    fn a_silent_service_holds_a_silent_bridge_stops_and_a_bridge_fault_stops() {
+        // The camera goes quiet: Hold.
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        j.on_heartbeat(
+            &hb(ServiceId::FrankaBridge, ServiceState::Running),
+            t + 150 * MS,
+        );
+        j.evaluate(t + 150 * MS);
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason, j.verdict().source),
+            (
+                SafetyState::Hold,
+                VerdictReason::StaleHeartbeat,
+                Some(ServiceId::Camera)
+            )
+        );
+        // The bridge goes quiet without a word (killed, crashed): nobody holds the arm, Stop.
+        // Before, this was a Hold, and a restarted bridge ran again with no person involved.
         let mut j = judge();
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
         j.on_heartbeat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
         j.evaluate(t + 150 * MS);
-        assert_eq!(j.verdict().reason, VerdictReason::StaleHeartbeat);
-        assert_eq!(j.verdict().source, Some(ServiceId::FrankaBridge));
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason, j.verdict().source),
+            (
+                SafetyState::Stop,
+                VerdictReason::StaleHeartbeat,
+                Some(ServiceId::FrankaBridge)
+            )
+        );
+        // A bridge that said it stops (SIGTERM: it brought the arm to rest): Hold.
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        j.on_heartbeat(&hb(ServiceId::FrankaBridge, ServiceState::Stopping), t);
+        j.on_heartbeat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
+        j.evaluate(t + 150 * MS);
         assert_eq!(j.verdict().state, SafetyState::Hold);
+        // A bridge that reports a fault: Stop.
         j.on_heartbeat(
             &hb(ServiceId::FrankaBridge, ServiceState::Faulted),
             t + 160 * MS,
@@ -576,6 +642,21 @@ mod tests {
             (j.verdict().state, j.verdict().reason),
             (SafetyState::Stop, VerdictReason::BridgeFault)
         );
+    }
+
+    #[test]
+    fn a_latched_stop_holds_through_healthy_cycles_until_the_operator_resets_it() {
+        let mut j = judge();
+        j.latched(VerdictReason::BridgeFault, Some(ServiceId::FrankaBridge));
+        let t = run_healthy(&mut j, 0, 1000 * MS, 10);
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Stop, VerdictReason::BridgeFault)
+        );
+        j.operator_reset();
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        run_healthy(&mut j, 10, t, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
     }
 
     #[test]

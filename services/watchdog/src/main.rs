@@ -3,11 +3,12 @@
 use std::time::Duration;
 
 use pp_runtime::ipc::attach_tick;
+use pp_runtime::latch::{StopLatch, StopRecord, now_unix_s};
 use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use pp_watchdog::{Judge, WatchdogConfig};
 use shared_types::{
     Heartbeat, KeypointFrame, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
-    TargetCommand,
+    TargetCommand, VerdictReason,
 };
 
 fn main() {
@@ -17,6 +18,19 @@ fn main() {
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<WatchdogConfig>(ServiceId::Watchdog)?;
     let mut judge = Judge::new(cfg.limits(ctx.deployment.control_period().as_secs_f64()));
+    // A Stop outlives this process: one latched before it started stands until the operator
+    // resets it (`pointpolicy reset`), whatever the services say meanwhile.
+    let latch = StopLatch::of(&ctx.deployment);
+    let mut latched_on_disk = false;
+    if let Some(r) = latch.read() {
+        judge.latched(
+            reason_named(&r.reason),
+            r.source.as_deref().and_then(ServiceId::from_name),
+        );
+        latched_on_disk = true;
+        tracing::warn!(reason = %r.reason, by = %r.by, latch = %latch.path().display(),
+            "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
+    }
     let heartbeats = ctx.ipc.subscriber::<Heartbeat>()?;
     let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
     let commands = ctx.ipc.subscriber::<TargetCommand>()?;
@@ -56,6 +70,23 @@ fn run() -> Result<()> {
             let v = judge.verdict();
             tracing::warn!(state = ?v.state, reason = ?v.reason, source = ?v.source, "verdict");
         }
+        if changed && judge.verdict().state == SafetyState::Stop && !latched_on_disk {
+            // Published first (below), written right after: a Stop is rare, the write is off
+            // the cycle's path.
+            let v = judge.verdict();
+            let record = StopRecord {
+                reason: format!("{:?}", v.reason),
+                source: v.source.map(|s| s.as_str().to_owned()),
+                cycle_id: v.cycle_id,
+                unix_s: now_unix_s(),
+                by: format!("watchdog (pid {})", std::process::id()),
+            };
+            match latch.latch(&record) {
+                Ok(()) => latched_on_disk = true,
+                Err(e) => tracing::error!(error = %e, latch = %latch.path().display(),
+                    "could not latch the Stop on disk: it holds until this watchdog ends"),
+            }
+        }
         if changed || id.has_event_from(&verdict_tick) {
             let v = judge.verdict();
             seq += 1;
@@ -70,6 +101,11 @@ fn run() -> Result<()> {
             })?;
         }
         if id.has_event_from(&beat_tick) {
+            if latched_on_disk && !latch.is_latched() {
+                latched_on_disk = false;
+                judge.operator_reset();
+                tracing::warn!("the Stop latch was reset: Hold until every service is healthy");
+            }
             let c = judge.counters;
             let counters = ServiceCounters {
                 handled: c.cycles_on_time,
@@ -88,4 +124,13 @@ fn run() -> Result<()> {
     })?;
     beat.stopping();
     Ok(())
+}
+
+/// The verdict reason a latch file names (its `Debug` name); one this build does not know,
+/// or an unreadable file, is an operator's Stop.
+fn reason_named(name: &str) -> VerdictReason {
+    (0..32u32)
+        .filter_map(|i| VerdictReason::try_from(i).ok())
+        .find(|r| format!("{r:?}") == name)
+        .unwrap_or(VerdictReason::OperatorStop)
 }

@@ -1,0 +1,220 @@
+//! A Stop outlives the processes (issue: safety that survives faults). Before, a Stop lived in
+//! the watchdog's memory: a restarted watchdog came back in Run after a few good cycles, a
+//! crashed and restarted bridge reconnected and ran again, and a lost bridge was only a Hold.
+//! Here, on the real watchdog and bridge (loopback arm): a bridge killed mid-run is a Stop,
+//! latched on disk; a restarted bridge and a restarted watchdog start in Stop; only
+//! `pointpolicy reset` ends it, saying what latched it.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bin, signal, wait_with_deadline};
+use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use pp_runtime::latch::StopLatch;
+use pp_runtime::testing::TestDeployment;
+use shared_types::{RobotMode, RobotState, SafetyState, SafetyVerdict, VerdictReason};
+
+/// A service process, killed if the test fails before it stops it.
+struct Service(Child);
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+fn start(program: &str, config: &Path) -> Service {
+    Service(
+        Command::new(bin(program))
+            .arg("--config")
+            .arg(config)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("start {program}: {e}")),
+    )
+}
+
+/// Waits until the newest frame of `sub` satisfies `pred` (or `timeout`); returns it.
+fn wait_for<T: Copy + shared_types::Frame>(
+    sub: &FrameSubscriber<T>,
+    timeout: Duration,
+    pred: impl Fn(&T) -> bool,
+) -> Option<T> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        let mut newest = None;
+        sub.drain(|f| newest = Some(*f)).expect("receive");
+        if let Some(f) = newest
+            && pred(&f)
+        {
+            return Some(f);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
+}
+
+fn state(v: &SafetyVerdict) -> SafetyState {
+    SafetyState::try_from(v.state).expect("a verdict state")
+}
+
+fn stop(s: &mut Service) {
+    signal(&s.0, libc::SIGTERM);
+    assert_eq!(
+        wait_with_deadline(&mut s.0, Duration::from_secs(5)).code(),
+        Some(0)
+    );
+}
+
+fn kill(s: &mut Service) {
+    signal(&s.0, libc::SIGKILL);
+    wait_with_deadline(&mut s.0, Duration::from_secs(5));
+}
+
+#[test]
+fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_resets_it() {
+    let t = TestDeployment::new("latch");
+    let config = t.write_config(
+        "[franka-bridge]\nbackend = \"loopback\"\n[watchdog]\nservices = [\"franka-bridge\"]\n",
+    );
+    let latch = StopLatch::in_dir(&t.state_dir());
+    {
+        let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
+        let verdicts = ipc.subscriber::<SafetyVerdict>().unwrap();
+        let states = ipc.subscriber::<RobotState>().unwrap();
+        let mut watchdog = start("pp-watchdog", &config);
+        let mut bridge = start("pp-franka-bridge", &config);
+        // No camera: Hold (stale camera), never Stop.
+        let held = wait_for(&verdicts, Duration::from_secs(10), |v| {
+            v.reason == VerdictReason::StaleCamera as u32
+        });
+        assert!(
+            held.is_some(),
+            "the watchdog never judged the bridge healthy"
+        );
+        assert_eq!(state(&held.unwrap()), SafetyState::Hold);
+        assert!(!latch.is_latched());
+
+        // The bridge dies without a word: Stop within the heartbeat timeout, latched on disk.
+        let killed_at = Instant::now();
+        kill(&mut bridge);
+        let stopped = wait_for(&verdicts, Duration::from_secs(2), |v| {
+            state(v) == SafetyState::Stop
+        })
+        .expect("no Stop after the bridge was killed");
+        assert_eq!(stopped.reason, VerdictReason::StaleHeartbeat as u32);
+        assert!(
+            killed_at.elapsed() < Duration::from_millis(1000),
+            "Stop {:?} after the kill",
+            killed_at.elapsed()
+        );
+        let end = Instant::now() + Duration::from_secs(2);
+        while !latch.is_latched() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let record = latch.read().expect("the Stop is latched on disk");
+        assert_eq!(
+            (record.reason.as_str(), record.source.as_deref()),
+            ("StaleHeartbeat", Some("franka-bridge"))
+        );
+
+        // The bridge comes back: it starts stopped, and the verdict stays Stop.
+        let _ = wait_for(&states, Duration::from_millis(50), |_| false); // the dead one's
+        let mut bridge = start("pp-franka-bridge", &config);
+        let s = wait_for(&states, Duration::from_secs(10), |_| true)
+            .expect("no robot state from the restarted bridge");
+        assert_eq!(
+            s.mode,
+            RobotMode::Stopped as u32,
+            "the restarted bridge runs again"
+        );
+        std::thread::sleep(Duration::from_millis(700));
+        let v = wait_for(&verdicts, Duration::from_secs(1), |_| true).expect("verdicts");
+        assert_eq!(
+            state(&v),
+            SafetyState::Stop,
+            "the verdict left Stop by itself"
+        );
+
+        // The watchdog comes back: in Stop from its first verdict.
+        kill(&mut watchdog);
+        std::thread::sleep(Duration::from_millis(100));
+        let _ = wait_for(&verdicts, Duration::from_millis(50), |_| false);
+        let mut watchdog = start("pp-watchdog", &config);
+        let first = wait_for(&verdicts, Duration::from_secs(10), |_| true)
+            .expect("no verdict from the restarted watchdog");
+        assert_eq!(
+            state(&first),
+            SafetyState::Stop,
+            "the restarted watchdog forgot the Stop"
+        );
+        std::thread::sleep(Duration::from_millis(700));
+        let v = wait_for(&verdicts, Duration::from_secs(1), |_| true).expect("verdicts");
+        assert_eq!(state(&v), SafetyState::Stop);
+
+        // The operator resets it: the command says what latched it; Hold, not Stop, after.
+        let out = Command::new(bin("pointpolicy"))
+            .args(["reset", "--config"])
+            .arg(&config)
+            .env("SUDO_USER", "alice")
+            .output()
+            .expect("run pointpolicy reset");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "reset failed: {text} {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            text.contains("latched Stop: StaleHeartbeat (source franka-bridge"),
+            "{text}"
+        );
+        assert!(text.contains("reset by alice"), "{text}");
+        assert!(!latch.is_latched());
+        let v = wait_for(&verdicts, Duration::from_secs(2), |v| {
+            state(v) != SafetyState::Stop
+        })
+        .expect("still Stop after the reset");
+        assert_eq!(state(&v), SafetyState::Hold);
+        let s = wait_for(&states, Duration::from_secs(2), |s| {
+            s.mode != RobotMode::Stopped as u32
+        })
+        .expect("the bridge stayed stopped after the reset");
+        assert_eq!(s.mode, RobotMode::Holding as u32);
+        let history = std::fs::read_to_string(t.state_dir().join("stop-history.log")).unwrap();
+        assert!(history.contains("reset by alice"), "{history}");
+
+        // Nothing latched: a second reset says so and succeeds.
+        let out = Command::new(bin("pointpolicy"))
+            .args(["reset", "--config"])
+            .arg(&config)
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        assert!(String::from_utf8_lossy(&out.stdout).contains("no Stop is latched"));
+
+        // A bridge shut down on purpose (SIGTERM) is a Hold, not a Stop.
+        stop(&mut bridge);
+        std::thread::sleep(Duration::from_millis(500));
+        let v = wait_for(&verdicts, Duration::from_secs(1), |_| true).expect("verdicts");
+        assert_eq!(
+            state(&v),
+            SafetyState::Hold,
+            "a clean bridge shutdown latched a Stop"
+        );
+        assert!(!latch.is_latched());
+        stop(&mut watchdog);
+    }
+    assert_eq!(
+        t.leftovers(),
+        Vec::<std::path::PathBuf>::new(),
+        "iceoryx2 files left"
+    );
+}
