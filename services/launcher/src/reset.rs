@@ -93,3 +93,32 @@ pub fn operator() -> String {
         format!("{user} (uid {uid})")
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(mode: RobotMode, dq: f64) -> RobotState {
+        RobotState {
+            seq: 1,
+            t_ns: 0,
+            ee_pose: shared_types::Pose::IDENTITY,
+            q_rad: [0.0; 7],
+            dq_rad_s: [0.0, dq, 0.0, 0.0, 0.0, 0.0, 0.0],
+            gripper_width_m: 0.08,
+            gripper_grasped: 0,
+            mode: mode as u32,
+            error_flags: 0,
+            last_command_seq: 0,
+            last_command_stamps: shared_types::CycleStamps::default(),
+        }
+    }
+
+    #[test]
+    fn an_arm_that_follows_a_target_or_whose_joints_turn_is_moving() {
+        assert!(is_moving(&state(RobotMode::Moving, 0.0)));
+        assert!(is_moving(&state(RobotMode::Stopped, -0.05)));
+        assert!(!is_moving(&state(RobotMode::Stopped, 0.005)));
+        assert!(!is_moving(&state(RobotMode::Holding, 0.0)));
+    }
+}
