@@ -19,7 +19,10 @@ id pointpolicy >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr
 install -d -m 0755 /etc/pointpolicy
 [ -f /etc/pointpolicy/pointpolicy.toml ] || install -m 0644 deploy/config/pointpolicy.toml /etc/pointpolicy/
 install -m 0644 deploy/systemd/pointpolicy@.service deploy/systemd/pointpolicy.target /etc/systemd/system/
-install -d /etc/systemd/system/pointpolicy@franka-bridge.service.d
-install -m 0644 deploy/systemd/pointpolicy@franka-bridge.service.d/realtime.conf /etc/systemd/system/pointpolicy@franka-bridge.service.d/
+# Each service's drop-ins (what the hardened template takes away that it needs).
+for d in deploy/systemd/pointpolicy@*.service.d; do
+  install -d "/etc/systemd/system/$(basename "$d")"
+  install -m 0644 "$d"/*.conf "/etc/systemd/system/$(basename "$d")/"
+done
 systemctl daemon-reload
 echo "installed; start with: systemctl enable --now pointpolicy.target"

@@ -1,0 +1,99 @@
+//! The systemd units of deploy/systemd pass `systemd-analyze verify` and, per service (the
+//! template with its drop-ins), `systemd-analyze security --offline` at an exposure of at most
+//! 4.0 (issue: safety that survives faults, "Hardening"). Before, every unit rated 7.6
+//! (EXPOSED). `systemd-analyze` comes from Debian's `systemd` package (scripts/setup.sh).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use common::bin;
+
+const SERVICES: [&str; 6] = [
+    "camera",
+    "tracker",
+    "policy",
+    "controller",
+    "franka-bridge",
+    "watchdog",
+];
+
+/// `pointpolicy@<service>.service` as systemd assembles it: the template with `%i` filled and
+/// the service's drop-ins after it (later assignments override, empty ones reset); ExecStart
+/// is this build's binary, which `verify` requires to exist.
+fn instance(dir: &Path, service: &str) -> PathBuf {
+    let units = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd");
+    let mut text = std::fs::read_to_string(units.join("pointpolicy@.service"))
+        .expect("the template unit")
+        .replace("%i", service)
+        .replace(
+            &format!("/usr/local/bin/pp-{service}"),
+            &bin(&format!("pp-{service}")).display().to_string(),
+        );
+    let dropins = units.join(format!("pointpolicy@{service}.service.d"));
+    if let Ok(entries) = std::fs::read_dir(&dropins) {
+        let mut files: Vec<PathBuf> = entries.map(|e| e.unwrap().path()).collect();
+        files.sort();
+        for f in files {
+            text.push('\n');
+            text.push_str(&std::fs::read_to_string(f).unwrap());
+        }
+    }
+    let path = dir.join(format!("pointpolicy@{service}.service"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn units_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("pp-units-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn every_unit_verifies_without_a_warning() {
+    let dir = units_dir("verify");
+    let units = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd");
+    std::fs::copy(units.join("pointpolicy.target"), dir.join("pointpolicy.target")).unwrap();
+    let mut cmd = Command::new("systemd-analyze");
+    cmd.arg("verify").arg(dir.join("pointpolicy.target"));
+    for s in SERVICES {
+        cmd.arg(instance(&dir, s));
+    }
+    let out = cmd.output().expect("systemd-analyze (scripts/setup.sh installs systemd)");
+    let said = String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout);
+    // Lines about the host (its own units, a missing user) are not the units' own.
+    let ours: Vec<&str> = said.lines().filter(|l| l.contains("pointpolicy")).collect();
+    assert!(out.status.success() && ours.is_empty(), "systemd-analyze verify:\n{said}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn every_service_unit_is_exposed_at_most_4_0() {
+    let dir = units_dir("security");
+    let mut levels = Vec::new();
+    for s in SERVICES {
+        let unit = instance(&dir, s);
+        let out = Command::new("systemd-analyze")
+            .args(["security", "--offline=true", "--no-pager"])
+            .arg(&unit)
+            .output()
+            .expect("systemd-analyze (scripts/setup.sh installs systemd)");
+        let text = String::from_utf8_lossy(&out.stdout);
+        let level: f64 = text
+            .lines()
+            .find_map(|l| l.split("Overall exposure level for ").nth(1))
+            .and_then(|rest| rest.split(": ").nth(1))
+            .and_then(|v| v.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{s}: no exposure level in\n{text}"));
+        levels.push((s, level));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(
+        levels.iter().all(|(_, l)| *l <= 4.0),
+        "exposure above 4.0: {levels:?}"
+    );
+}
