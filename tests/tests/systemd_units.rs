@@ -56,17 +56,27 @@ fn units_dir(test: &str) -> PathBuf {
 fn every_unit_verifies_without_a_warning() {
     let dir = units_dir("verify");
     let units = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd");
-    std::fs::copy(units.join("pointpolicy.target"), dir.join("pointpolicy.target")).unwrap();
+    std::fs::copy(
+        units.join("pointpolicy.target"),
+        dir.join("pointpolicy.target"),
+    )
+    .unwrap();
     let mut cmd = Command::new("systemd-analyze");
     cmd.arg("verify").arg(dir.join("pointpolicy.target"));
     for s in SERVICES {
         cmd.arg(instance(&dir, s));
     }
-    let out = cmd.output().expect("systemd-analyze (scripts/setup.sh installs systemd)");
-    let said = String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout);
+    let out = cmd
+        .output()
+        .expect("systemd-analyze (scripts/setup.sh installs systemd)");
+    let said =
+        String::from_utf8_lossy(&out.stderr).to_string() + &String::from_utf8_lossy(&out.stdout);
     // Lines about the host (its own units, a missing user) are not the units' own.
     let ours: Vec<&str> = said.lines().filter(|l| l.contains("pointpolicy")).collect();
-    assert!(out.status.success() && ours.is_empty(), "systemd-analyze verify:\n{said}");
+    assert!(
+        out.status.success() && ours.is_empty(),
+        "systemd-analyze verify:\n{said}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -58,6 +58,11 @@ pub struct TrackerConfig {
     pub other_instances: Vec<PathBuf>,
     #[serde(default = "default_max_reprojection")]
     pub max_reprojection_px: f64,
+    /// A frame whose capture time is further than this from every robot state the tracker
+    /// has (a bridge gone quiet, a state stream that stalled) gets no robot points and no
+    /// KeypointFrame: robot points of an old pose would be wrong by the arm's motion since.
+    #[serde(default = "default_robot_state_max_gap")]
+    pub robot_state_max_gap_ms: f64,
     /// Visible points under which tracking is Lost (default: half of them, rounded up).
     #[serde(default)]
     pub min_visible: Option<u32>,
@@ -99,6 +104,11 @@ fn default_max_reprojection() -> f64 {
 fn default_rigid_tolerance() -> f64 {
     0.006
 }
+fn default_robot_state_max_gap() -> f64 {
+    // 25 states of the bridge's 100 Hz: far above a loaded machine's jitter, far below a
+    // stale stream.
+    250.0
+}
 fn default_reacquire_every() -> u32 {
     5
 }
@@ -108,6 +118,12 @@ fn default_opencv_threads() -> u32 {
 
 impl Validate for TrackerConfig {
     fn validate(&self) -> Result<(), FieldError> {
+        check_range(
+            "robot_state_max_gap_ms",
+            self.robot_state_max_gap_ms,
+            5.0,
+            2000.0,
+        )?;
         check_range(
             "object_points",
             self.object_points,

@@ -40,11 +40,12 @@ impl RobotHistory {
 
     /// The state at `t_ns`: interpolated between the two states around it (position linearly,
     /// orientation by slerp, finger width linearly; the later state's other fields); the oldest
-    /// or the newest when `t_ns` lies outside. Allocation-free.
-    pub fn at(&self, t_ns: u64) -> Option<RobotState> {
+    /// or the newest when `t_ns` lies outside, if within `max_gap_ns` of it (None past that:
+    /// the arm may have moved since). Allocation-free.
+    pub fn at(&self, t_ns: u64, max_gap_ns: u64) -> Option<RobotState> {
         let newest = *self.newest()?;
         if t_ns >= newest.t_ns {
-            return Some(newest);
+            return (t_ns - newest.t_ns <= max_gap_ns).then_some(newest);
         }
         let mut later = newest;
         for k in 2..=CAPACITY {
@@ -70,7 +71,7 @@ impl RobotHistory {
             }
             later = earlier;
         }
-        Some(later)
+        (later.t_ns - t_ns <= max_gap_ns).then_some(later)
     }
 }
 
@@ -94,11 +95,11 @@ mod tests {
     #[test]
     fn a_capture_between_two_states_gets_the_pose_in_between() {
         let mut h = RobotHistory::new();
-        assert!(h.at(5).is_none());
+        assert!(h.at(5, u64::MAX).is_none());
         h.push(state(0, 0.40, 0.08));
         h.push(state(10_000_000, 0.41, 0.06));
         h.push(state(20_000_000, 0.43, 0.04));
-        let s = h.at(15_000_000).unwrap();
+        let s = h.at(15_000_000, u64::MAX).unwrap();
         assert!(
             (s.ee_pose.position_m[0] - 0.42).abs() < 1e-12,
             "{:?}",
@@ -106,11 +107,16 @@ mod tests {
         );
         assert!((s.gripper_width_m - 0.05).abs() < 1e-12);
         assert_eq!(
-            h.at(30_000_000).unwrap().t_ns,
+            h.at(30_000_000, u64::MAX).unwrap().t_ns,
             20_000_000,
             "after the newest: the newest"
         );
-        assert_eq!(h.at(0).unwrap().ee_pose.position_m[0], 0.40);
+        assert_eq!(h.at(0, u64::MAX).unwrap().ee_pose.position_m[0], 0.40);
+        // States of any age were used before: a frame 300 ms after the newest (a bridge gone
+        // quiet) gets none within 250 ms.
+        let gap = 250_000_000;
+        assert!(h.at(320_000_000, gap).is_none());
+        assert_eq!(h.at(200_000_000, gap).unwrap().t_ns, 20_000_000);
     }
 
     #[test]
@@ -121,6 +127,11 @@ mod tests {
         }
         assert_eq!(h.newest().unwrap().t_ns, 990_000_000);
         // Older than the ring: the oldest kept.
-        assert_eq!(h.at(0).unwrap().t_ns, (100 - CAPACITY as u64) * 10_000_000);
+        assert_eq!(
+            h.at(0, u64::MAX).unwrap().t_ns,
+            (100 - CAPACITY as u64) * 10_000_000
+        );
+        // 680 ms before the oldest state kept: none.
+        assert!(h.at(0, 250_000_000).is_none());
     }
 }

@@ -42,6 +42,7 @@ fn run() -> Result<()> {
     ctx.ready(cfg.realtime(), &beat);
 
     let mut history = RobotHistory::new();
+    let max_gap_ns = (cfg.robot_state_max_gap_ms * 1e6) as u64;
     let mut lost = false;
     // The episode of the frames (the simulator's evaluation); a new one starts the objects
     // afresh from the annotation, as a restarted tracker would, without a restart.
@@ -65,8 +66,11 @@ fn run() -> Result<()> {
                     tracing::info!(episode, "new episode: objects from the annotation again");
                 }
                 // The arm at the capture time of the frame.
-                let Some(state) = history.at(frame.header.stamps.t_capture_latest_ns()) else {
-                    counters.rejected += 1; // no robot state yet: robot points unknown
+                let Some(state) = history.at(frame.header.stamps.t_capture_latest_ns(), max_gap_ns)
+                else {
+                    // No robot state near the capture (none yet, or the stream stalled): the
+                    // robot points are unknown, the cycle gets no KeypointFrame.
+                    counters.rejected += 1;
                     return Ok(());
                 };
                 let r = &state;

@@ -46,8 +46,15 @@ struct Pending {
 /// Counters for heartbeats and the report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct JudgeCounters {
+    /// Every cycle ends as exactly one of these four: its command came by the deadline and
+    /// was accepted (or rejected only because the arm was held: `cycles_rejected` too)...
     pub cycles_on_time: u64,
+    /// ...came after the deadline, but before the watchdog had judged the cycle missed...
+    pub cycles_late: u64,
+    /// ...did not come by the deadline (a late one after that is not counted again)...
     pub cycles_missed: u64,
+    /// ...came rejected by the controller (non-finite, stale, out of order, or the arm held).
+    pub cycles_rejected: u64,
     pub holds: u64,
     pub stops: u64,
 }
@@ -68,6 +75,8 @@ pub struct Judge {
     /// The run (or episode) has reached Run: from then on misses in a row stop it. Before, the
     /// arm has not moved and a slow start (a tracker placing its points) only holds.
     ran: bool,
+    /// A cycle ended late or rejected for a fault since the last evaluation: Hold as a miss.
+    faulted_cycle: bool,
     verdict: Verdict,
     pub counters: JudgeCounters,
 }
@@ -86,6 +95,7 @@ impl Judge {
             last_cycle: NO_CYCLE,
             episode: 0,
             ran: false,
+            faulted_cycle: false,
             verdict: Verdict {
                 state: SafetyState::Hold,
                 reason: VerdictReason::Startup,
@@ -118,6 +128,7 @@ impl Judge {
     /// to Run as at start-up, once every service is healthy and cycles are on time again.
     pub fn operator_reset(&mut self) {
         self.pending = [None; CYCLES_IN_FLIGHT];
+        self.faulted_cycle = false;
         self.consecutive_misses = 0;
         self.healthy_cycles = 0;
         self.ran = false;
@@ -148,23 +159,26 @@ impl Judge {
         }
         let captured = kp.stamps.t_capture_latest_ns();
         self.last_capture_ns = self.last_capture_ns.max(captured);
-        self.tracking_lost = kp.tracking == TrackingStatus::Lost as u32;
+        // A tracker still initialising (it never found the objects: a restarted tracker, an
+        // object not in view) has no object points to act on, as one that lost them.
+        self.tracking_lost = kp.tracking == TrackingStatus::Lost as u32
+            || kp.tracking == TrackingStatus::Initialising as u32;
         let stale = view_flags::DROPPED | view_flags::FROZEN;
         self.stale_view = kp.view_flags.iter().any(|f| f & stale != 0);
         if kp.cycle_id == NO_CYCLE {
             return;
         }
         let due_ns = captured + self.limits.deadline_ns;
-        let slot = self.pending.iter_mut().find(|p| p.is_none());
-        match slot {
-            Some(s) => {
-                *s = Some(Pending {
-                    cycle_id: kp.cycle_id,
-                    due_ns,
-                })
-            }
-            // More cycles in flight than slots: the oldest is certainly late.
-            None => self.expire_oldest(),
+        if self.pending.iter().all(|p| p.is_some()) {
+            // More cycles in flight than slots: the oldest is certainly missed. Before, the
+            // new cycle was then dropped, judged neither on time nor missed.
+            self.expire_oldest();
+        }
+        if let Some(s) = self.pending.iter_mut().find(|p| p.is_none()) {
+            *s = Some(Pending {
+                cycle_id: kp.cycle_id,
+                due_ns,
+            });
         }
     }
 
@@ -173,6 +187,7 @@ impl Judge {
     fn new_episode(&mut self, episode: u64) {
         self.episode = episode;
         self.pending = [None; CYCLES_IN_FLIGHT];
+        self.faulted_cycle = false;
         self.consecutive_misses = 0;
         self.healthy_cycles = 0;
         self.ran = false;
@@ -196,30 +211,50 @@ impl Judge {
         }
     }
 
-    /// A command closes its cycle, on time or not.
+    /// A command closes its cycle: on time, late, or rejected. A rejection because the arm is
+    /// held (`REJECTED_NOT_RUNNING`) is the pipeline keeping time and counts towards recovery;
+    /// one for a bad action (non-finite, stale, out of order) and a late command hold as a miss.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) {
+        use shared_types::command_flags::{REJECTED, REJECTED_NOT_RUNNING};
         for p in self.pending.iter_mut() {
             if let Some(pending) = *p
                 && pending.cycle_id == cmd.cycle_id
             {
                 *p = None;
-                if now_ns <= pending.due_ns {
+                self.last_cycle = cmd.cycle_id;
+                let on_time = now_ns <= pending.due_ns;
+                let rejected = cmd.flags & REJECTED != 0;
+                let held = cmd.flags & REJECTED_NOT_RUNNING != 0;
+                if rejected {
+                    self.counters.cycles_rejected += 1;
+                } else if on_time {
                     self.counters.cycles_on_time += 1;
+                } else {
+                    self.counters.cycles_late += 1;
+                }
+                if on_time && (!rejected || held) {
                     self.consecutive_misses = 0;
                     self.healthy_cycles = self.healthy_cycles.saturating_add(1);
+                } else {
+                    self.fault_cycle();
+                    self.faulted_cycle = true;
                 }
-                // A late command was already counted as a miss when its deadline passed.
-                self.last_cycle = cmd.cycle_id;
                 return;
             }
         }
+        // Not in flight: its cycle was already judged missed (or is of an earlier episode).
     }
 
-    /// A cycle whose command did not come in time. Counted always; it counts towards a Stop
-    /// unless the pipeline is already held for a cause that withholds commands (tracking lost,
-    /// a faulted service: the policy publishes no action then), which is no failure to keep time.
+    /// A cycle whose command did not come in time.
     fn miss(&mut self) {
         self.counters.cycles_missed += 1;
+        self.fault_cycle();
+    }
+
+    /// A cycle that failed to keep time or brought a bad action: it counts towards a Stop
+    /// unless the pipeline is already held for a cause that withholds commands (tracking lost,
+    /// a faulted service: the policy publishes no action then), which is no failure to keep time.
+    fn fault_cycle(&mut self) {
         self.healthy_cycles = 0;
         let withheld = self.verdict.state == SafetyState::Hold
             && matches!(
@@ -233,7 +268,7 @@ impl Judge {
 
     /// Expires overdue cycles and decides the verdict at `now_ns`. Returns true when it changed.
     pub fn evaluate(&mut self, now_ns: u64) -> bool {
-        let mut missed_now = false;
+        let mut missed_now = std::mem::take(&mut self.faulted_cycle);
         for i in 0..CYCLES_IN_FLIGHT {
             if let Some(pending) = self.pending[i]
                 && now_ns > pending.due_ns
@@ -691,6 +726,100 @@ mod tests {
         j.on_command(&cmd(3), t + 10 * MS);
         j.evaluate(t + 20 * MS);
         assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    fn cmd_flags(cycle: u64, flags: u32) -> TargetCommand {
+        TargetCommand {
+            flags,
+            ..cmd(cycle)
+        }
+    }
+
+    fn heartbeats(j: &mut Judge, t: u64) {
+        for s in SERVICES {
+            j.on_heartbeat(&hb(s, ServiceState::Running), t);
+        }
+    }
+
+    #[test]
+    fn every_cycle_ends_as_exactly_one_of_on_time_late_missed_or_rejected() {
+        use shared_types::command_flags::{REJECTED, REJECTED_NON_FINITE};
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let before = j.counters;
+        // Late, and judged before the watchdog's next evaluation: before, neither on time nor
+        // missed.
+        heartbeats(&mut j, t);
+        j.on_keypoints(&kp(3, t));
+        j.on_command(&cmd(3), t + 170 * MS);
+        j.evaluate(t + 171 * MS);
+        assert_eq!(j.counters.cycles_late, before.cycles_late + 1);
+        assert_eq!(j.verdict().state, SafetyState::Hold, "a late cycle holds");
+        let t = t + 200 * MS;
+        // Missed: no command by the deadline; the late one after it is not counted again.
+        heartbeats(&mut j, t);
+        j.on_keypoints(&kp(4, t));
+        j.evaluate(t + 170 * MS);
+        j.on_command(&cmd(4), t + 180 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
+        assert_eq!(j.counters.cycles_late, before.cycles_late + 1);
+        let c = j.counters;
+        let ended = |c: JudgeCounters| {
+            c.cycles_on_time + c.cycles_late + c.cycles_missed + c.cycles_rejected
+        };
+        assert_eq!(ended(c), 5, "{c:?}");
+        // A policy sending NaN forever: every cycle rejected, Hold, and a Stop once three in a
+        // row are (before: counted on time, and the watchdog said Run).
+        let mut j = judge();
+        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        for c in 3..6 {
+            heartbeats(&mut j, t);
+            j.on_keypoints(&kp(c, t));
+            j.on_command(&cmd_flags(c, REJECTED | REJECTED_NON_FINITE), t + 20 * MS);
+            j.evaluate(t + 30 * MS);
+            if c == 3 {
+                assert_eq!(j.verdict().state, SafetyState::Hold);
+            }
+            t += 50 * MS;
+        }
+        assert_eq!(j.counters.cycles_rejected, 3);
+        assert_eq!(
+            j.counters.cycles_on_time, 3,
+            "only the healthy cycles before"
+        );
+        assert_eq!(j.verdict().state, SafetyState::Stop);
+    }
+
+    #[test]
+    fn a_seventeenth_cycle_in_flight_is_judged_not_dropped() {
+        let mut j = judge();
+        let t = 1000 * MS;
+        heartbeats(&mut j, t);
+        for c in 0..=CYCLES_IN_FLIGHT as u64 {
+            j.on_keypoints(&kp(c, t + c * MS));
+        }
+        // The oldest went out as missed to make room; the newest is in flight and on time.
+        assert_eq!(j.counters.cycles_missed, 1);
+        j.on_command(&cmd(CYCLES_IN_FLIGHT as u64), t + 40 * MS);
+        assert_eq!(j.counters.cycles_on_time, 1);
+    }
+
+    #[test]
+    fn a_tracker_that_never_found_the_objects_holds() {
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        for s in SERVICES {
+            j.on_heartbeat(&hb(s, ServiceState::Running), t);
+        }
+        let mut frame = kp(3, t);
+        frame.tracking = TrackingStatus::Initialising as u32;
+        j.on_keypoints(&frame);
+        j.evaluate(t + 10 * MS);
+        assert_eq!(
+            (j.verdict().state, j.verdict().reason),
+            (SafetyState::Hold, VerdictReason::TrackingLost)
+        );
     }
 
     #[test]

@@ -56,6 +56,13 @@ fn run() -> Result<()> {
             heartbeats.drain(|hb| {
                 if !judge.on_heartbeat(hb, now) {
                     unknown += 1;
+                    if unknown == 1 {
+                        tracing::warn!(
+                            service = hb.service,
+                            pid = hb.pid,
+                            "a heartbeat of an unknown service id: ignored"
+                        );
+                    }
                 }
             })?;
         }
@@ -106,12 +113,14 @@ fn run() -> Result<()> {
                 judge.operator_reset();
                 tracing::warn!("the Stop latch was reset: Hold until every service is healthy");
             }
+            // The cycles' accounting (JudgeCounters): on time, rejected, and late or missed;
+            // `clamped` carries the Holds.
             let c = judge.counters;
             let counters = ServiceCounters {
                 handled: c.cycles_on_time,
-                rejected: unknown,
+                rejected: c.cycles_rejected,
                 clamped: c.holds,
-                late: c.cycles_missed,
+                late: c.cycles_late + c.cycles_missed,
             };
             let state = if judge.verdict().state == SafetyState::Stop {
                 ServiceState::Degraded
