@@ -3,35 +3,12 @@
 
 mod common;
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{bin, signal, wait_with_deadline};
-use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use common::{receive_stereo, signal, start_quiet, wait_with_deadline};
+use pp_runtime::ipc::Ipc;
 use pp_runtime::testing::TestDeployment;
 use shared_types::StereoFrame;
-
-fn start_camera(config: &std::path::Path) -> Child {
-    Command::new(bin("pp-camera"))
-        .arg("--config")
-        .arg(config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start pp-camera")
-}
-
-/// Frame sequence numbers received within `timeout`, at least `want` of them.
-fn receive(sub: &FrameSubscriber<StereoFrame>, want: usize, timeout: Duration) -> Vec<u64> {
-    let end = Instant::now() + timeout;
-    let mut seqs = Vec::new();
-    while seqs.len() < want && Instant::now() < end {
-        sub.drain(|f| seqs.push(f.header.frame_seq))
-            .expect("receive");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    seqs
-}
 
 #[test]
 fn subscriber_receives_again_from_a_new_publisher_after_sigkill() {
@@ -41,8 +18,8 @@ fn subscriber_receives_again_from_a_new_publisher_after_sigkill() {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let sub = ipc.subscriber::<StereoFrame>().unwrap();
 
-        let mut first = start_camera(&config);
-        let before = receive(&sub, 10, Duration::from_secs(10));
+        let mut first = start_quiet("camera", &config);
+        let before = receive_stereo(&sub, 10, Duration::from_secs(10));
         assert!(
             before.len() >= 10,
             "first publisher: only {} frames",
@@ -60,14 +37,14 @@ fn subscriber_receives_again_from_a_new_publisher_after_sigkill() {
             Some(libc::SIGKILL)
         );
         std::thread::sleep(Duration::from_millis(200));
-        let _ = receive(&sub, usize::MAX, Duration::from_millis(100)); // whatever was in flight
+        let _ = receive_stereo(&sub, usize::MAX, Duration::from_millis(100)); // whatever was in flight
         assert!(
-            receive(&sub, 1, Duration::from_millis(300)).is_empty(),
+            receive_stereo(&sub, 1, Duration::from_millis(300)).is_empty(),
             "frames from a dead publisher"
         );
 
-        let mut second = start_camera(&config);
-        let after = receive(&sub, 10, Duration::from_secs(10));
+        let mut second = start_quiet("camera", &config);
+        let after = receive_stereo(&sub, 10, Duration::from_secs(10));
         assert!(
             after.len() >= 10,
             "second publisher: only {} frames",

@@ -5,35 +5,12 @@
 
 mod common;
 
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{bin, signal, wait_with_deadline};
-use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use common::{receive_stereo, signal, start_quiet, wait_with_deadline};
+use pp_runtime::ipc::Ipc;
 use pp_runtime::testing::TestDeployment;
 use shared_types::StereoFrame;
-
-fn start_camera(config: &std::path::Path) -> Child {
-    Command::new(bin("pp-camera"))
-        .arg("--config")
-        .arg(config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start pp-camera")
-}
-
-/// Frame sequence numbers received within `timeout`, at most `want` of them.
-fn receive(sub: &FrameSubscriber<StereoFrame>, want: usize, timeout: Duration) -> Vec<u64> {
-    let end = Instant::now() + timeout;
-    let mut seqs = Vec::new();
-    while seqs.len() < want && Instant::now() < end {
-        sub.drain(|f| seqs.push(f.header.frame_seq))
-            .expect("receive");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    seqs
-}
 
 #[test]
 fn a_service_stopped_and_continued_goes_on_and_only_sigterm_ends_it() {
@@ -42,14 +19,14 @@ fn a_service_stopped_and_continued_goes_on_and_only_sigterm_ends_it() {
     {
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let sub = ipc.subscriber::<StereoFrame>().unwrap();
-        let mut camera = start_camera(&config);
-        let before = receive(&sub, 10, Duration::from_secs(10));
+        let mut camera = start_quiet("camera", &config);
+        let before = receive_stereo(&sub, 10, Duration::from_secs(10));
         assert!(before.len() >= 10, "only {} frames at first", before.len());
 
         for round in 0..3 {
             signal(&camera, libc::SIGSTOP);
             std::thread::sleep(Duration::from_millis(300));
-            let _ = receive(&sub, usize::MAX, Duration::from_millis(50));
+            let _ = receive_stereo(&sub, usize::MAX, Duration::from_millis(50));
             signal(&camera, libc::SIGCONT);
             // Signals a terminal or a parent sends in passing: not a stop either.
             signal(&camera, libc::SIGWINCH);
@@ -59,7 +36,7 @@ fn a_service_stopped_and_continued_goes_on_and_only_sigterm_ends_it() {
                 camera.try_wait().expect("poll the camera").is_none(),
                 "round {round}: the camera exited after SIGCONT"
             );
-            let after = receive(&sub, 5, Duration::from_secs(5));
+            let after = receive_stereo(&sub, 5, Duration::from_secs(5));
             assert!(
                 after.len() >= 5,
                 "round {round}: only {} frames after SIGCONT",

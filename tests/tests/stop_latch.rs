@@ -8,10 +8,10 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use common::{bin, signal, wait_with_deadline};
+use common::{bin, signal, start_quiet, wait_with_deadline};
 use pp_runtime::ipc::{FrameSubscriber, Ipc};
 use pp_runtime::latch::StopLatch;
 use pp_runtime::testing::TestDeployment;
@@ -29,16 +29,8 @@ impl Drop for Service {
     }
 }
 
-fn start(program: &str, config: &Path) -> Service {
-    Service(
-        Command::new(bin(program))
-            .arg("--config")
-            .arg(config)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("start {program}: {e}")),
-    )
+fn start(service: &str, config: &Path) -> Service {
+    Service(start_quiet(service, config))
 }
 
 /// Waits until the newest frame of `sub` satisfies `pred` (or `timeout`); returns it.
@@ -89,8 +81,8 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let verdicts = ipc.subscriber::<SafetyVerdict>().unwrap();
         let states = ipc.subscriber::<RobotState>().unwrap();
-        let mut watchdog = start("pp-watchdog", &config);
-        let mut bridge = start("pp-franka-bridge", &config);
+        let mut watchdog = start("watchdog", &config);
+        let mut bridge = start("franka-bridge", &config);
         // No camera: Hold (stale camera), never Stop.
         let held = wait_for(&verdicts, Duration::from_secs(10), |v| {
             v.reason == VerdictReason::StaleCamera as u32
@@ -127,7 +119,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
 
         // The bridge comes back: it starts stopped, and the verdict stays Stop.
         let _ = wait_for(&states, Duration::from_millis(50), |_| false); // the dead one's
-        let mut bridge = start("pp-franka-bridge", &config);
+        let mut bridge = start("franka-bridge", &config);
         let s = wait_for(&states, Duration::from_secs(10), |_| true)
             .expect("no robot state from the restarted bridge");
         assert_eq!(
@@ -147,7 +139,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         kill(&mut watchdog);
         std::thread::sleep(Duration::from_millis(100));
         let _ = wait_for(&verdicts, Duration::from_millis(50), |_| false);
-        let mut watchdog = start("pp-watchdog", &config);
+        let mut watchdog = start("watchdog", &config);
         let first = wait_for(&verdicts, Duration::from_secs(10), |_| true)
             .expect("no verdict from the restarted watchdog");
         assert_eq!(

@@ -114,3 +114,30 @@ pub fn proc_state(pid: u32) -> Option<char> {
     stat.rsplit_once(')')
         .and_then(|(_, rest)| rest.trim_start().chars().next())
 }
+
+/// Starts `pp-<service>` on `config`, its output discarded.
+pub fn start_quiet(service: &str, config: &std::path::Path) -> Child {
+    std::process::Command::new(bin(&format!("pp-{service}")))
+        .arg("--config")
+        .arg(config)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("start pp-{service}: {e}"))
+}
+
+/// Sequence numbers of the stereo frames `sub` receives within `timeout`, at most `want`.
+pub fn receive_stereo(
+    sub: &pp_runtime::ipc::FrameSubscriber<shared_types::StereoFrame>,
+    want: usize,
+    timeout: Duration,
+) -> Vec<u64> {
+    let end = Instant::now() + timeout;
+    let mut seqs = Vec::new();
+    while seqs.len() < want && Instant::now() < end {
+        sub.drain(|f| seqs.push(f.header.frame_seq))
+            .expect("receive");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    seqs
+}
