@@ -18,6 +18,7 @@ pub enum HoldCause {
 
 pub struct Bridge {
     deadman_ns: u64,
+    max_command_age_ns: u64,
     target: Option<(Isometry3<f64>, bool)>,
     verdict: SafetyState,
     last_command_ns: u64,
@@ -28,9 +29,13 @@ pub struct Bridge {
 }
 
 impl Bridge {
-    pub fn new(deadman_ns: u64) -> Self {
+    /// `max_command_age_ns`: a command sent (the controller's `t_command_ns`) longer ago than
+    /// this is refused, and does not feed the dead-man timer: a queue that delivers late, or a
+    /// replay, must not move the arm.
+    pub fn new(deadman_ns: u64, max_command_age_ns: u64) -> Self {
         Bridge {
             deadman_ns,
+            max_command_age_ns,
             target: None,
             verdict: SafetyState::Hold,
             last_command_ns: 0,
@@ -49,10 +54,13 @@ impl Bridge {
         }
     }
 
-    /// A command is taken only under Run, when the controller did not reject it and its pose is
-    /// finite; a taken command also feeds the dead-man timer.
+    /// A command is taken only under Run, when the controller did not reject it, its pose is
+    /// finite and it is fresh (sent within `max_command_age_ns`); a valid command also feeds
+    /// the dead-man timer.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) -> bool {
-        let valid = cmd.flags & command_flags::REJECTED == 0 && cmd.pose.is_finite();
+        let sent = cmd.stamps.t_command_ns;
+        let fresh = sent != 0 && now_ns.saturating_sub(sent) <= self.max_command_age_ns;
+        let valid = cmd.flags & command_flags::REJECTED == 0 && cmd.pose.is_finite() && fresh;
         if valid {
             self.last_command_ns = now_ns;
         }
@@ -126,11 +134,15 @@ mod tests {
     use super::*;
     use shared_types::Pose;
 
-    fn cmd(seq: u64, flags: u32) -> TargetCommand {
+    /// A command of `seq` the controller sent at `sent_ns`.
+    fn cmd_at(seq: u64, flags: u32, sent_ns: u64) -> TargetCommand {
         TargetCommand {
             seq,
             cycle_id: seq,
-            stamps: CycleStamps::default(),
+            stamps: CycleStamps {
+                t_command_ns: sent_ns,
+                ..CycleStamps::default()
+            },
             pose: Pose::IDENTITY,
             gripper_close: 0,
             flags,
@@ -139,9 +151,13 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
+    fn cmd(seq: u64, flags: u32) -> TargetCommand {
+        cmd_at(seq, flags, 1)
+    }
+
     #[test]
     fn follows_under_run_and_holds_when_the_link_goes_quiet() {
-        let mut b = Bridge::new(300 * MS);
+        let mut b = Bridge::new(300 * MS, u64::MAX);
         b.on_verdict(SafetyState::Run, 1000 * MS);
         assert!(b.on_command(&cmd(1, 0), 1000 * MS));
         assert!(matches!(b.motion(1100 * MS), Motion::Follow { .. }));
@@ -153,7 +169,7 @@ mod tests {
 
     #[test]
     fn refuses_rejected_repeated_and_held_commands_and_latches_stop() {
-        let mut b = Bridge::new(300 * MS);
+        let mut b = Bridge::new(300 * MS, u64::MAX);
         b.on_verdict(SafetyState::Run, 0);
         assert!(!b.on_command(&cmd(1, command_flags::REJECTED), 10));
         assert!(b.on_command(&cmd(2, 0), 10));
@@ -164,5 +180,18 @@ mod tests {
         b.on_verdict(SafetyState::Run, 60);
         assert!(!b.on_command(&cmd(4, 0), 70));
         assert_eq!(b.motion(80), Motion::Stop);
+    }
+
+    #[test]
+    fn an_old_command_is_refused_and_does_not_keep_the_dead_man_timer_alive() {
+        // Before, the bridge checked only finiteness and the rejected flag: a command sent a
+        // second ago (a stalled queue, a replay) moved the arm.
+        let mut b = Bridge::new(300 * MS, 100 * MS);
+        b.on_verdict(SafetyState::Run, 1000 * MS);
+        assert!(b.on_command(&cmd_at(1, 0, 990 * MS), 1000 * MS));
+        assert!(!b.on_command(&cmd_at(2, 0, 100 * MS), 1100 * MS), "1 s old");
+        assert!(!b.on_command(&cmd_at(3, 0, 0), 1100 * MS), "never stamped");
+        b.on_verdict(SafetyState::Run, 1350 * MS);
+        assert_eq!(b.hold_cause(1350 * MS), Some(HoldCause::DeadMan));
     }
 }

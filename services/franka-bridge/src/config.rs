@@ -25,6 +25,10 @@ pub struct BridgeConfig {
     /// No valid command or verdict for this long: hold (DESIGN 5).
     #[serde(default = "default_deadman")]
     pub deadman_ms: f64,
+    /// A command the controller sent longer ago than this is refused (not followed, not a
+    /// sign of life for the dead-man timer).
+    #[serde(default = "default_max_command_age")]
+    pub max_command_age_ms: f64,
     /// Start pose of the loopback arm: position, metres; the gripper points down.
     #[serde(default = "default_home")]
     pub home_position_m: [f64; 3],
@@ -49,6 +53,11 @@ fn default_state_hz() -> f64 {
 fn default_deadman() -> f64 {
     500.0
 }
+fn default_max_command_age() -> f64 {
+    // The controller's command reaches the bridge in well under a millisecond; a loaded
+    // machine's scheduling adds tens. Past this, a control period has gone by.
+    150.0
+}
 fn default_home() -> [f64; 3] {
     [0.5, 0.0, 0.35]
 }
@@ -63,6 +72,7 @@ impl Validate for BridgeConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("state_rate_hz", self.state_rate_hz, 100.0, 1000.0)?;
         check_range("deadman_ms", self.deadman_ms, 20.0, 5000.0)?;
+        check_range("max_command_age_ms", self.max_command_age_ms, 5.0, 1000.0)?;
         check_range("max_speed_m_s", self.max_speed_m_s, 0.0, 2.0)?;
         check_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, 2.5)?;
         match (&self.backend, &self.fci) {

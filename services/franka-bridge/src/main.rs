@@ -65,7 +65,10 @@ fn run() -> Result<()> {
         "bridge up"
     );
 
-    let mut bridge = Bridge::new((cfg.deadman_ms * 1e6) as u64);
+    let mut bridge = Bridge::new(
+        (cfg.deadman_ms * 1e6) as u64,
+        (cfg.max_command_age_ms * 1e6) as u64,
+    );
     let latch = StopLatch::of(&ctx.deployment);
     if let Some(r) = latch.read() {
         bridge.latched_stop();
