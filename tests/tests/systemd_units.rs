@@ -10,14 +10,13 @@ use std::process::Command;
 
 use common::bin;
 
-const SERVICES: [&str; 6] = [
-    "camera",
-    "tracker",
-    "policy",
-    "controller",
-    "franka-bridge",
-    "watchdog",
-];
+/// The services systemd runs: all but the simulator (the launcher's, for development).
+fn services() -> impl Iterator<Item = &'static str> {
+    shared_types::ServiceId::ALL
+        .into_iter()
+        .filter(|s| *s != shared_types::ServiceId::Sim)
+        .map(|s| s.as_str())
+}
 
 /// `pointpolicy@<service>.service` as systemd assembles it: the template with `%i` filled and
 /// the service's drop-ins after it (later assignments override, empty ones reset); ExecStart
@@ -63,7 +62,7 @@ fn every_unit_verifies_without_a_warning() {
     .unwrap();
     let mut cmd = Command::new("systemd-analyze");
     cmd.arg("verify").arg(dir.join("pointpolicy.target"));
-    for s in SERVICES {
+    for s in services() {
         cmd.arg(instance(&dir, s));
     }
     let out = cmd
@@ -84,7 +83,7 @@ fn every_unit_verifies_without_a_warning() {
 fn every_service_unit_is_exposed_at_most_4_0() {
     let dir = units_dir("security");
     let mut levels = Vec::new();
-    for s in SERVICES {
+    for s in services() {
         let unit = instance(&dir, s);
         let out = Command::new("systemd-analyze")
             .args(["security", "--offline=true", "--no-pager"])
@@ -102,6 +101,7 @@ fn every_service_unit_is_exposed_at_most_4_0() {
         levels.push((s, level));
     }
     let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(levels.len(), 6, "one unit per service: {levels:?}");
     assert!(
         levels.iter().all(|(_, l)| *l <= 4.0),
         "exposure above 4.0: {levels:?}"
