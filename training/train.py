@@ -55,7 +55,8 @@ def parse_args(argv=None):
     p.add_argument("--speed-augment", type=float, default=0.0, metavar="MAX",
                    help="rescale each window's robot-point history about its newest observation by a "
                         "factor drawn from U(0, MAX): the robot's own speed stops predicting its "
-                        "next motion (0: off)")
+                        "next motion (0: off; below constant velocity offline for bread, fails in "
+                        "closed loop: docs/learning.md)")
     p.add_argument("--seed", type=int, default=2)
     p.add_argument("--held-out", type=int, default=3, help="last demos kept for judging, never trained on")
     p.add_argument("--demos", type=int, help="use only the first N demos (a smoke run)")

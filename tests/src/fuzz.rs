@@ -145,9 +145,11 @@ fn mutate(b: &mut Vec<u8>, seeds: &[Vec<u8>], rng: &mut XorShift) {
         }
         6 => {
             // A run of digits becomes an extreme number.
+            // The first digit at or after a random place, wrapping round.
+            let from = rng.below(len);
             if let Some(start) = (0..len)
-                .map(|k| (rng.below(len.max(1)) + k) % len.max(1))
-                .find(|&k| k < len && b[k].is_ascii_digit())
+                .map(|k| (from + k) % len)
+                .find(|&k| b[k].is_ascii_digit())
             {
                 let end = (start..len)
                     .find(|&k| !b[k].is_ascii_digit() && b[k] != b'.')

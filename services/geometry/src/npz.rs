@@ -139,7 +139,8 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
         ));
     }
     let mut data: Vec<f64> = body[..bytes].chunks_exact(size).map(read).collect();
-    if fortran && shape.len() == 2 {
+    // No values, nothing to reorder: a shape of (2^64 - 1, 0) would loop over its rows.
+    if fortran && shape.len() == 2 && n > 0 {
         let (r, c) = (shape[0], shape[1]);
         let mut t = vec![0.0; n];
         for i in 0..r {
@@ -379,6 +380,16 @@ pub(crate) mod tests {
         )]))
         .unwrap_err();
         assert!(e.starts_with("big.npy: "), "{e}");
+    }
+
+    #[test]
+    fn an_empty_fortran_array_of_huge_rows_is_read_at_once() {
+        // Found by the fuzzer: the Fortran reordering looped over 2^64 - 1 empty rows.
+        let mut b = crafted("<f8", "(18446744073709551615, 0)", &[]);
+        let at = b.windows(5).position(|w| w == b"False").unwrap();
+        b.splice(at..at + 5, b"True ".iter().copied());
+        let a = parse_npy(&b).unwrap();
+        assert_eq!(a.data.len(), 0);
     }
 
     #[test]

@@ -11,7 +11,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand};
-use iceoryx2::prelude::*;
 use pp_launcher::backoff::Backoff;
 use pp_launcher::config::LauncherConfig;
 use pp_launcher::console::Console;
@@ -70,7 +69,7 @@ fn main() {
             .map_err(RuntimeError::from)
             .and_then(|d| {
                 pp_runtime::logging::init("reset");
-                pp_launcher::reset::reset(&d, &pp_launcher::reset::operator()).map(|_| ())
+                pp_launcher::reset::reset(&d, &pp_launcher::reset::operator())
             }),
     };
     if let Err(e) = result {
@@ -174,49 +173,31 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
         cfg.status_every_ms
     });
     let mut last_status = Instant::now();
-    let mut failure = None;
-    // A signal other than SIGTERM / SIGINT (SIGCONT after a SIGSTOP, SIGWINCH) interrupts the
-    // wait too; only those two stop the deployment.
-    let result = loop {
-        let result = waitset.wait_and_process(|id| {
-            let now = Instant::now();
-            if let Err(e) = observed.poll(&monitor, now) {
-                failure = Some(e);
-                return CallbackProgression::Stop;
-            }
-            if id.has_event_from(&tick) {
-                sup.poll(now);
-                if now - last_status >= status_every {
-                    last_status = now;
-                    console.set_status(status_lines(&sup, &observed, now));
-                    if !console.is_tty() {
-                        console.print_status();
-                    }
+    // The runtime's loop: only SIGTERM / SIGINT end it (any other signal that interrupts the
+    // wait is waited through), or the deployment's end, or a monitor failure.
+    let result = pp_runtime::run_loop_until(&waitset, |id| {
+        let now = Instant::now();
+        observed.poll(&monitor, now)?;
+        if id.has_event_from(&tick) {
+            sup.poll(now);
+            if now - last_status >= status_every {
+                last_status = now;
+                console.set_status(status_lines(&sup, &observed, now));
+                if !console.is_tty() {
+                    console.print_status();
                 }
             }
-            let over = cfg
-                .until_exits
-                .as_deref()
-                .is_some_and(|name| sup.exited(name));
-            if over || until.is_some_and(|u| now >= u) {
-                CallbackProgression::Stop
-            } else {
-                CallbackProgression::Continue
-            }
-        });
-        match result {
-            Ok(iceoryx2::waitset::WaitSetRunResult::Interrupt)
-                if failure.is_none() && !pp_runtime::termination_requested() =>
-            {
-                continue;
-            }
-            other => break other,
         }
-    };
+        let over = cfg
+            .until_exits
+            .as_deref()
+            .is_some_and(|name| sup.exited(name));
+        Ok(!(over || until.is_some_and(|u| now >= u)))
+    });
     drop(guards);
     let why = match &result {
         Ok(r) => format!("{r:?}"),
-        Err(e) => format!("{e:?}"),
+        Err(e) => format!("{e}"),
     };
     console.finish();
     console.line("launcher", &format!("stopping all services ({why})"));
@@ -244,8 +225,5 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
             source: e,
         })?;
     }
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    Ok(())
+    result.map(drop)
 }

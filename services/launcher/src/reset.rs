@@ -15,18 +15,12 @@ use shared_types::{RobotMode, RobotState};
 /// a few mrad/s).
 const MOVING_RAD_S: f64 = 0.02;
 
-/// What the reset did, for the caller's exit status.
-#[derive(Debug, PartialEq, Eq)]
-pub enum ResetOutcome {
-    NothingLatched,
-    Reset,
-}
-
-pub fn reset(deployment: &Deployment, who: &str) -> Result<ResetOutcome> {
+/// Resets the latch of `deployment` for the operator `who`; nothing latched is no error.
+pub fn reset(deployment: &Deployment, who: &str) -> Result<()> {
     let latch = StopLatch::of(deployment);
     let Some(record) = latch.read() else {
         println!("no Stop is latched in {}", latch.path().display());
-        return Ok(ResetOutcome::NothingLatched);
+        return Ok(());
     };
     println!(
         "latched Stop: {} (source {}, cycle {}, by {}, at unix {:.0})",
@@ -52,7 +46,7 @@ pub fn reset(deployment: &Deployment, who: &str) -> Result<ResetOutcome> {
         .map_err(|e| RuntimeError::Service(format!("{}: {e}", latch.path().display())))?;
     tracing::warn!(by = who, reason = %record.reason, "Stop latch reset by the operator");
     println!("reset by {who}: the watchdog holds until every service is healthy, then runs");
-    Ok(ResetOutcome::Reset)
+    Ok(())
 }
 
 fn fastest_joint(s: &RobotState) -> f64 {

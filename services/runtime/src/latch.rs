@@ -7,6 +7,7 @@
 //! An unreadable latch file counts as latched: a Stop must not be lost to a torn disk write.
 
 use std::io::Write;
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -81,7 +82,7 @@ impl StopLatch {
                 .write(true)
                 .create(true)
                 .truncate(true)
-                .mode_0600()
+                .mode(0o600)
                 .open(&tmp)?;
             f.write_all(&serde_json::to_vec_pretty(record).expect("a plain record"))?;
             f.sync_all()?;
@@ -122,7 +123,7 @@ impl StopLatch {
         let mut f = std::fs::OpenOptions::new()
             .append(true)
             .create(true)
-            .mode_0600()
+            .mode(0o600)
             .open(self.dir.join(HISTORY))?;
         writeln!(f, "{line}")?;
         f.sync_all()
@@ -144,16 +145,6 @@ pub fn now_unix_s() -> f64 {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_secs_f64())
         .unwrap_or(0.0)
-}
-
-trait Mode0600 {
-    fn mode_0600(&mut self) -> &mut Self;
-}
-
-impl Mode0600 for std::fs::OpenOptions {
-    fn mode_0600(&mut self) -> &mut Self {
-        std::os::unix::fs::OpenOptionsExt::mode(self, 0o600)
-    }
 }
 
 #[cfg(test)]

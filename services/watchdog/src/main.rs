@@ -49,20 +49,18 @@ fn run() -> Result<()> {
     ctx.ready(cfg.realtime(), &beat);
 
     let mut seq = 0u64;
-    let mut unknown = 0u64;
+    let mut warned_unknown = false;
     run_loop(&waitset, |id| {
         let now = monotonic_ns();
         if id.has_event_from(&on_heartbeat) {
             heartbeats.drain(|hb| {
-                if !judge.on_heartbeat(hb, now) {
-                    unknown += 1;
-                    if unknown == 1 {
-                        tracing::warn!(
-                            service = hb.service,
-                            pid = hb.pid,
-                            "a heartbeat of an unknown service id: ignored"
-                        );
-                    }
+                if !judge.on_heartbeat(hb, now) && !warned_unknown {
+                    warned_unknown = true;
+                    tracing::warn!(
+                        service = hb.service,
+                        pid = hb.pid,
+                        "a heartbeat of an unknown service id: ignored"
+                    );
                 }
             })?;
         }
@@ -77,9 +75,22 @@ fn run() -> Result<()> {
             let v = judge.verdict();
             tracing::warn!(state = ?v.state, reason = ?v.reason, source = ?v.source, "verdict");
         }
+        if changed || id.has_event_from(&verdict_tick) {
+            let v = judge.verdict();
+            seq += 1;
+            out.publish(&SafetyVerdict {
+                seq,
+                t_ns: monotonic_ns(),
+                cycle_id: v.cycle_id,
+                state: v.state as u32,
+                reason: v.reason as u32,
+                source: v.source.map(|s| s as u32).unwrap_or(0),
+                _reserved: 0,
+            })?;
+        }
         if changed && judge.verdict().state == SafetyState::Stop && !latched_on_disk {
-            // Published first (below), written right after: a Stop is rare, the write is off
-            // the cycle's path.
+            // Written once the Stop is published (above): the fsyncs take milliseconds, which
+            // must not delay the verdict; a Stop is rare.
             let v = judge.verdict();
             let record = StopRecord {
                 reason: format!("{:?}", v.reason),
@@ -93,19 +104,6 @@ fn run() -> Result<()> {
                 Err(e) => tracing::error!(error = %e, latch = %latch.path().display(),
                     "could not latch the Stop on disk: it holds until this watchdog ends"),
             }
-        }
-        if changed || id.has_event_from(&verdict_tick) {
-            let v = judge.verdict();
-            seq += 1;
-            out.publish(&SafetyVerdict {
-                seq,
-                t_ns: monotonic_ns(),
-                cycle_id: v.cycle_id,
-                state: v.state as u32,
-                reason: v.reason as u32,
-                source: v.source.map(|s| s as u32).unwrap_or(0),
-                _reserved: 0,
-            })?;
         }
         if id.has_event_from(&beat_tick) {
             if latched_on_disk && !latch.is_latched() {
