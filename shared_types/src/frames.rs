@@ -14,6 +14,12 @@ pub type MonoNs = u64;
 /// `cycle_id` of a frame that does not start a control cycle.
 pub const NO_CYCLE: u64 = u64::MAX;
 
+/// The start of a publishing process: the `CLOCK_MONOTONIC` time its service started, so each
+/// restart of a service on a host has a larger epoch than the last. Every frame carries its
+/// publisher's; a consumer that sees it change knows the peer restarted (its sequence numbers
+/// and cycle ids start over) and re-synchronises instead of rejecting what follows as old.
+pub type Epoch = u64;
+
 /// A payload that may be written in place into shared memory.
 ///
 /// # Safety
@@ -76,6 +82,9 @@ pub struct CycleStamps {
     /// tracker initialises from its annotation, the policy forgets its history, the controller
     /// and the watchdog start from Hold.
     pub episode: u64,
+    /// The [`Epoch`] of the camera that started the cycle: a cycle is named by
+    /// `(cycle_epoch, cycle_id)`, since a restarted camera counts its cycles from 1 again.
+    pub cycle_epoch: Epoch,
 }
 
 impl CycleStamps {
@@ -111,7 +120,7 @@ pub struct StereoHeader {
 /// Two 640x480 RGB8 views paired by capture time (about 1.8 MB).
 #[repr(C)]
 #[derive(Debug, ZeroCopySend)]
-#[type_name("pointpolicy::StereoFrame.v2")]
+#[type_name("pointpolicy::StereoFrame.v3")]
 pub struct StereoFrame {
     pub header: StereoHeader,
     /// Row-major RGB8, `IMAGE_WIDTH * IMAGE_HEIGHT * 3` bytes per view.
@@ -123,7 +132,7 @@ unsafe impl PlainData for StereoFrame {}
 
 impl Frame for StereoFrame {
     const TOPIC: Topic = Topic::Stereo;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 /// Robot operating mode reported by the bridge.
@@ -148,9 +157,11 @@ pub mod robot_errors {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::RobotState.v2")]
+#[type_name("pointpolicy::RobotState.v3")]
 pub struct RobotState {
     pub seq: u64,
+    /// The bridge's [`Epoch`].
+    pub epoch: Epoch,
     pub t_ns: MonoNs,
     /// End-effector pose in the base frame (libfranka's `O_T_EE`).
     pub ee_pose: Pose,
@@ -174,7 +185,7 @@ unsafe impl PlainData for RobotState {}
 
 impl Frame for RobotState {
     const TOPIC: Topic = Topic::RobotState;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 /// Tracker condition of a [`KeypointFrame`].
@@ -191,9 +202,11 @@ pub enum TrackingStatus {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::KeypointFrame.v3")]
+#[type_name("pointpolicy::KeypointFrame.v4")]
 pub struct KeypointFrame {
     pub cycle_id: u64,
+    /// The tracker's [`Epoch`].
+    pub epoch: Epoch,
     pub frame_seq: u64,
     pub stamps: CycleStamps,
     /// [`RobotState::seq`] the robot points were computed from.
@@ -221,14 +234,16 @@ unsafe impl PlainData for KeypointFrame {}
 
 impl Frame for KeypointFrame {
     const TOPIC: Topic = Topic::Keypoints;
-    const LAYOUT_VERSION: u32 = 3;
+    const LAYOUT_VERSION: u32 = 4;
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::ActionFrame.v2")]
+#[type_name("pointpolicy::ActionFrame.v3")]
 pub struct ActionFrame {
     pub cycle_id: u64,
+    /// The policy's [`Epoch`].
+    pub epoch: Epoch,
     pub stamps: CycleStamps,
     /// End-effector target after points -> pose back-tracking and temporal ensembling.
     pub target_pose: Pose,
@@ -246,7 +261,7 @@ unsafe impl PlainData for ActionFrame {}
 
 impl Frame for ActionFrame {
     const TOPIC: Topic = Topic::Action;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 /// What the safety envelope did to a [`TargetCommand`].
@@ -267,9 +282,12 @@ pub mod command_flags {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::TargetCommand.v2")]
+#[type_name("pointpolicy::TargetCommand.v3")]
 pub struct TargetCommand {
+    /// Counts from 1 in each [`Self::epoch`].
     pub seq: u64,
+    /// The controller's [`Epoch`].
+    pub epoch: Epoch,
     pub cycle_id: u64,
     pub stamps: CycleStamps,
     /// End-effector target in the base frame, inside the safety envelope.
@@ -285,7 +303,7 @@ unsafe impl PlainData for TargetCommand {}
 
 impl Frame for TargetCommand {
     const TOPIC: Topic = Topic::Target;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 /// The safety state of DESIGN section 5.
@@ -317,9 +335,11 @@ pub enum VerdictReason {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("pointpolicy::SafetyVerdict.v1")]
+#[type_name("pointpolicy::SafetyVerdict.v2")]
 pub struct SafetyVerdict {
     pub seq: u64,
+    /// The watchdog's [`Epoch`].
+    pub epoch: Epoch,
     pub t_ns: MonoNs,
     /// The last cycle the watchdog judged.
     pub cycle_id: u64,
@@ -337,7 +357,7 @@ unsafe impl PlainData for SafetyVerdict {}
 
 impl Frame for SafetyVerdict {
     const TOPIC: Topic = Topic::Verdict;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 /// A service's own view of its health.
@@ -365,6 +385,8 @@ pub struct ServiceCounters {
     pub clamped: u64,
     /// Deadlines missed or outputs late.
     pub late: u64,
+    /// Restarted peers seen (a new [`Epoch`] on an input) and re-synchronised to.
+    pub resyncs: u64,
 }
 
 /// The policy's [`Heartbeat::fault`] codes: why its last cycle published no action.
@@ -381,9 +403,11 @@ pub mod policy_faults {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("pointpolicy::Heartbeat.v1")]
+#[type_name("pointpolicy::Heartbeat.v2")]
 pub struct Heartbeat {
     pub seq: u64,
+    /// The service's [`Epoch`]: with `pid`, which process of the service this is.
+    pub epoch: Epoch,
     pub t_ns: MonoNs,
     pub last_cycle_id: u64,
     /// [`crate::ServiceId`] as u32.
@@ -401,7 +425,7 @@ unsafe impl PlainData for Heartbeat {}
 
 impl Frame for Heartbeat {
     const TOPIC: Topic = Topic::Heartbeat;
-    const LAYOUT_VERSION: u32 = 1;
+    const LAYOUT_VERSION: u32 = 2;
 }
 
 /// Wire enums are carried as u32; an unknown value is an error the receiver counts.

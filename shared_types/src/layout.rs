@@ -94,6 +94,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
         layout_of!(StereoFrame { header, images }),
         layout_of!(RobotState {
             seq,
+            epoch,
             t_ns,
             ee_pose,
             q_rad,
@@ -107,6 +108,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
         }),
         layout_of!(KeypointFrame {
             cycle_id,
+            epoch,
             frame_seq,
             stamps,
             robot_state_seq,
@@ -121,6 +123,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
         }),
         layout_of!(ActionFrame {
             cycle_id,
+            epoch,
             stamps,
             target_pose,
             gripper_close,
@@ -130,6 +133,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
         }),
         layout_of!(TargetCommand {
             seq,
+            epoch,
             cycle_id,
             stamps,
             pose,
@@ -138,6 +142,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
         }),
         layout_of!(SafetyVerdict {
             seq,
+            epoch,
             t_ns,
             cycle_id,
             state,
@@ -147,6 +152,7 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
         }),
         layout_of!(Heartbeat {
             seq,
+            epoch,
             t_ns,
             last_cycle_id,
             service,
@@ -163,17 +169,17 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
 // which sees every field).
 const _: () = {
     assert!(size_of::<Pose>() == 56 && align_of::<Pose>() == 8);
-    assert!(size_of::<CycleStamps>() == 8 * 8);
+    assert!(size_of::<CycleStamps>() == 9 * 8);
     assert!(size_of::<StereoHeader>() == 2 * 8 + size_of::<CycleStamps>() + 4 * 4);
-    assert!(size_of::<ServiceCounters>() == 4 * 8);
+    assert!(size_of::<ServiceCounters>() == 5 * 8);
     assert!(size_of::<StereoFrame>() == size_of::<StereoHeader>() + 2 * 640 * 480 * 3);
     assert!(align_of::<StereoFrame>() == 8);
-    assert!(size_of::<RobotState>() == 280 && align_of::<RobotState>() == 8);
-    assert!(size_of::<KeypointFrame>() == 776 && align_of::<KeypointFrame>() == 8);
-    assert!(size_of::<ActionFrame>() == 2376 && align_of::<ActionFrame>() == 8);
-    assert!(size_of::<TargetCommand>() == 144 && align_of::<TargetCommand>() == 8);
-    assert!(size_of::<SafetyVerdict>() == 40 && align_of::<SafetyVerdict>() == 8);
-    assert!(size_of::<Heartbeat>() == 72 && align_of::<Heartbeat>() == 8);
+    assert!(size_of::<RobotState>() == 296 && align_of::<RobotState>() == 8);
+    assert!(size_of::<KeypointFrame>() == 792 && align_of::<KeypointFrame>() == 8);
+    assert!(size_of::<ActionFrame>() == 2392 && align_of::<ActionFrame>() == 8);
+    assert!(size_of::<TargetCommand>() == 160 && align_of::<TargetCommand>() == 8);
+    assert!(size_of::<SafetyVerdict>() == 48 && align_of::<SafetyVerdict>() == 8);
+    assert!(size_of::<Heartbeat>() == 88 && align_of::<Heartbeat>() == 8);
 };
 
 #[cfg(test)]

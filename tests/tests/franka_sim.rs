@@ -163,12 +163,14 @@ fn start_service(name: &str, config: &std::path::Path) -> Logged {
 struct Rig {
     keypoints: FramePublisher<KeypointFrame>,
     actions: FramePublisher<ActionFrame>,
-    verdicts_out: FramePublisher<SafetyVerdict>,
+    /// Opened at the first verdict the test gives: the verdict topic takes one publisher,
+    /// which is the watchdog's where it runs.
+    verdicts_out: Option<FramePublisher<SafetyVerdict>>,
     robot: FrameSubscriber<RobotState>,
     commands: FrameSubscriber<TargetCommand>,
     verdicts: FrameSubscriber<SafetyVerdict>,
     heartbeats: FrameSubscriber<Heartbeat>,
-    _ipc: Ipc,
+    ipc: Ipc,
     cycle: u64,
     verdict_seq: u64,
     pub last_robot: Option<RobotState>,
@@ -183,12 +185,12 @@ impl Rig {
         Rig {
             keypoints: ipc.publisher().unwrap(),
             actions: ipc.publisher().unwrap(),
-            verdicts_out: ipc.publisher().unwrap(),
+            verdicts_out: None,
             robot: ipc.subscriber().unwrap(),
             commands: ipc.subscriber().unwrap(),
             verdicts: ipc.subscriber().unwrap(),
             heartbeats: ipc.subscriber().unwrap(),
-            _ipc: ipc,
+            ipc,
             cycle: 0,
             verdict_seq: 0,
             last_robot: None,
@@ -228,6 +230,7 @@ impl Rig {
         self.verdict_seq += 1;
         let v = SafetyVerdict {
             seq: self.verdict_seq,
+            epoch: pp_runtime::process_epoch(),
             t_ns: monotonic_ns(),
             cycle_id: self.cycle,
             state: state as u32,
@@ -235,7 +238,11 @@ impl Rig {
             source: 0,
             _reserved: 0,
         };
-        self.verdicts_out.publish(&v).unwrap();
+        let ipc = &self.ipc;
+        self.verdicts_out
+            .get_or_insert_with(|| ipc.publisher().expect("the verdict topic's one publisher"))
+            .publish(&v)
+            .unwrap();
     }
 
     /// One cycle: a KeypointFrame (what the watchdog times) and the policy's ActionFrame.
@@ -252,6 +259,7 @@ impl Rig {
             .publish_in_place(|k| {
                 *k = KeypointFrame {
                     cycle_id: cycle,
+                    epoch: pp_runtime::process_epoch(),
                     frame_seq: cycle,
                     stamps,
                     robot_state_seq: 0,
@@ -275,6 +283,7 @@ impl Rig {
         self.actions
             .publish_in_place(|a| {
                 *a = ActionFrame {
+                    epoch: pp_runtime::process_epoch(),
                     cycle_id: cycle,
                     stamps,
                     target_pose: target,
@@ -798,6 +807,7 @@ fn the_franka_hand_closes_and_opens_on_command() {
             rig.actions
                 .publish_in_place(|a| {
                     *a = ActionFrame {
+                        epoch: pp_runtime::process_epoch(),
                         cycle_id: cycle,
                         stamps,
                         target_pose: home,

@@ -35,6 +35,7 @@ fn home() -> Isometry3<f64> {
 fn command(seq: u64, target: &Isometry3<f64>) -> TargetCommand {
     TargetCommand {
         seq,
+        epoch: pp_runtime::process_epoch(),
         cycle_id: seq,
         stamps: CycleStamps::default(),
         pose: pose_from_isometry(target),

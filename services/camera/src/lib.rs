@@ -43,6 +43,7 @@ pub fn copy_sim_frame(
         t_capture_ns: src.header.stamps.t_capture_ns,
         t_camera_publish_ns: pp_runtime::monotonic_ns(),
         episode: src.header.stamps.episode,
+        cycle_epoch: pp_runtime::process_epoch(),
         ..shared_types::CycleStamps::default()
     };
     frame.header.frame_seq = frame_seq;
@@ -72,6 +73,7 @@ pub fn capture_into(
     frame.header.height = shared_types::method::IMAGE_HEIGHT as u32;
     let s = &mut frame.header.stamps;
     (s.t_tracked_ns, s.t_action_ns, s.t_command_ns, s.t_bridge_ns) = (0, 0, 0, 0);
+    s.cycle_epoch = pp_runtime::process_epoch();
     s.t_camera_publish_ns = pp_runtime::monotonic_ns();
     Ok(())
 }

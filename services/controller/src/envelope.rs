@@ -3,6 +3,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use pp_geometry::{isometry_from_pose, pose_from_isometry};
+use pp_runtime::epoch::PeerEpoch;
 use shared_types::command_flags::*;
 use shared_types::{ActionFrame, Pose, SafetyState};
 
@@ -26,6 +27,9 @@ pub struct Decision {
     pub gripper_close: u32,
     /// [`shared_types::command_flags`] bits.
     pub flags: u32,
+    /// The action came from a restarted camera (a new cycle epoch): the order of its cycles
+    /// started afresh.
+    pub camera_restarted: bool,
 }
 
 impl Decision {
@@ -51,6 +55,8 @@ pub struct SafetyEnvelope {
     /// Consecutive accepted actions asking for the other gripper state.
     gripper_requests: u32,
     last_cycle: Option<u64>,
+    /// A restarted camera numbers its cycles from 1 again: cycles are ordered within an epoch.
+    camera_epoch: PeerEpoch,
     stopped: bool,
 }
 
@@ -62,6 +68,7 @@ impl SafetyEnvelope {
             last_gripper: 0,
             gripper_requests: 0,
             last_cycle: None,
+            camera_epoch: PeerEpoch::default(),
             stopped: false,
         }
     }
@@ -75,7 +82,20 @@ impl SafetyEnvelope {
         self.last_cycle = None;
     }
 
-    /// True once a Stop verdict was seen: nothing is accepted until the controller is reset.
+    /// Starts in Stop: a Stop was latched before this process started.
+    pub fn latched_stop(&mut self) {
+        self.stopped = true;
+    }
+
+    /// The operator reset the latch (`pointpolicy reset`): the Stop ends. The step reference
+    /// is the arm's pose again, as at start (the arm may have been moved by hand meanwhile).
+    pub fn reset_stop(&mut self) {
+        self.stopped = false;
+        self.last_target = None;
+        self.gripper_requests = 0;
+    }
+
+    /// True once a Stop verdict was seen: nothing is accepted until the operator resets it.
     pub fn stopped(&self) -> bool {
         self.stopped
     }
@@ -92,6 +112,11 @@ impl SafetyEnvelope {
         if verdict == SafetyState::Stop {
             self.stopped = true;
         }
+        // The step reference stays across a camera restart: the arm is where it was told to be.
+        let camera_restarted = self.camera_epoch.restarted(action.stamps.cycle_epoch);
+        if camera_restarted {
+            self.last_cycle = None;
+        }
         let reference = self.last_target.or_else(|| measured.copied());
         let reject = |flags: u32, this: &Self| Decision {
             pose: reference
@@ -99,6 +124,7 @@ impl SafetyEnvelope {
                 .unwrap_or_default(),
             gripper_close: this.last_gripper,
             flags: REJECTED | flags,
+            camera_restarted,
         };
         if self.stopped || verdict != SafetyState::Run {
             return reject(REJECTED_NOT_RUNNING, self);
@@ -177,6 +203,7 @@ impl SafetyEnvelope {
             pose: pose_from_isometry(&target),
             gripper_close: self.last_gripper,
             flags,
+            camera_restarted,
         }
     }
 }
@@ -200,8 +227,10 @@ mod tests {
     fn action(cycle: u64, p: [f64; 3], t_capture: u64) -> ActionFrame {
         ActionFrame {
             cycle_id: cycle,
+            epoch: 1,
             stamps: CycleStamps {
                 t_capture_ns: [t_capture; 2],
+                cycle_epoch: 1,
                 ..Default::default()
             },
             target_pose: Pose {
@@ -261,6 +290,38 @@ mod tests {
         assert_eq!(d.flags, 0, "no step limit from the last episode's target");
         assert!((d.pose.position_m[0] - 0.46).abs() < 1e-12);
         assert_eq!(d.gripper_close, 0);
+    }
+
+    #[test]
+    fn a_restarted_camera_counting_from_1_again_is_followed_not_rejected_as_out_of_order() {
+        // Before, a restarted camera's cycles (1, 2, ...) were all out of order against the
+        // dead one's 500 while the watchdog said Run: the arm never got a target again.
+        let mut e = SafetyEnvelope::new(limits());
+        let d = e.decide(
+            &action(500, [0.46, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        assert!(!d.rejected() && !d.camera_restarted);
+        let same_camera = e.decide(
+            &action(1, [0.47, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        assert_eq!(same_camera.flags, REJECTED | REJECTED_OUT_OF_ORDER);
+        let mut restarted = action(1, [0.47, 0.0, 0.35], NOW);
+        restarted.stamps.cycle_epoch = 2;
+        let d = e.decide(&restarted, SafetyState::Run, Some(&home()), NOW);
+        assert!(d.camera_restarted);
+        assert_eq!(d.flags, 0, "{d:?}");
+        // The step reference stayed: 0.47 is one small step from the last target 0.46.
+        assert!((d.pose.position_m[0] - 0.47).abs() < 1e-12);
+        let mut next = action(2, [0.48, 0.0, 0.35], NOW);
+        next.stamps.cycle_epoch = 2;
+        let d = e.decide(&next, SafetyState::Run, Some(&home()), NOW);
+        assert!(!d.rejected() && !d.camera_restarted);
     }
 
     #[test]

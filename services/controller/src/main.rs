@@ -2,7 +2,9 @@
 
 use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_geometry::isometry_from_pose;
+use pp_runtime::epoch::PeerEpoch;
 use pp_runtime::ipc::attach_tick;
+use pp_runtime::latch::StopLatch;
 use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use shared_types::{
     ActionFrame, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
@@ -28,12 +30,23 @@ fn run() -> Result<()> {
     let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     ctx.ready(cfg.realtime(), &beat);
 
+    // A Stop outlives this process: one latched before it started stands until the operator
+    // resets it, whatever the verdicts say meanwhile.
+    let latch = StopLatch::of(&ctx.deployment);
+    if latch.read().is_some() {
+        envelope.latched_stop();
+        tracing::warn!(latch = %latch.path().display(),
+            "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
+    }
     // Until the watchdog speaks, the system holds.
     let mut verdict = SafetyState::Hold;
     let mut counters = ServiceCounters::default();
     let mut seq = 0u64;
     let mut last_cycle = NO_CYCLE;
     let mut episode = 0u64;
+    // A restarted policy only counts (its cycles are the camera's; a restarted camera is the
+    // envelope's to follow).
+    let mut policy_epoch = PeerEpoch::default();
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_verdict)
             && let Some(v) = verdicts.latest()?
@@ -49,12 +62,14 @@ fn run() -> Result<()> {
                     episode = action.stamps.episode;
                     envelope.new_episode();
                 }
+                counters.resyncs += policy_epoch.restarted(action.epoch) as u64;
                 let d = envelope.decide(action, verdict, measured.as_ref(), monotonic_ns());
                 seq += 1;
                 let mut stamps = action.stamps;
                 stamps.t_command_ns = monotonic_ns();
                 let cmd = TargetCommand {
                     seq,
+                    epoch: ctx.epoch,
                     cycle_id: action.cycle_id,
                     stamps,
                     pose: d.pose,
@@ -62,6 +77,7 @@ fn run() -> Result<()> {
                     flags: d.flags,
                 };
                 counters.handled += 1;
+                counters.resyncs += d.camera_restarted as u64;
                 counters.rejected += d.rejected() as u64;
                 counters.clamped += d.clamped() as u64;
                 last_cycle = action.cycle_id;
@@ -69,6 +85,11 @@ fn run() -> Result<()> {
             })?;
         }
         if id.has_event_from(&beat_tick) {
+            // One `stat` at the heartbeat rate while stopped: the operator's reset ends it.
+            if envelope.stopped() && verdict != SafetyState::Stop && !latch.is_latched() {
+                envelope.reset_stop();
+                tracing::warn!("the Stop latch was reset: commands again once the verdict is Run");
+            }
             let state = if envelope.stopped() {
                 ServiceState::Degraded
             } else {

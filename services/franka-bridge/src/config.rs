@@ -29,6 +29,10 @@ pub struct BridgeConfig {
     /// sign of life for the dead-man timer).
     #[serde(default = "default_max_command_age")]
     pub max_command_age_ms: f64,
+    /// A Run verdict the watchdog sent longer ago than this is not taken (the last verdict of
+    /// a watchdog that died stays on the topic for subscribers that join).
+    #[serde(default = "default_max_command_age")]
+    pub max_verdict_age_ms: f64,
     /// Start pose of the loopback arm: position, metres; the gripper points down.
     #[serde(default = "default_home")]
     pub home_position_m: [f64; 3],
@@ -73,6 +77,7 @@ impl Validate for BridgeConfig {
         check_range("state_rate_hz", self.state_rate_hz, 100.0, 1000.0)?;
         check_range("deadman_ms", self.deadman_ms, 20.0, 5000.0)?;
         check_range("max_command_age_ms", self.max_command_age_ms, 5.0, 1000.0)?;
+        check_range("max_verdict_age_ms", self.max_verdict_age_ms, 5.0, 1000.0)?;
         check_range("max_speed_m_s", self.max_speed_m_s, 0.0, 2.0)?;
         check_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, 2.5)?;
         match (&self.backend, &self.fci) {

@@ -15,10 +15,11 @@ pub mod hand;
 pub mod loopback;
 pub mod sim;
 
-pub use bridge::Bridge;
+pub use bridge::{Bridge, BridgeLimits, Refusal};
 pub use config::BridgeConfig;
 
 use nalgebra::Isometry3;
+use shared_types::CycleStamps;
 
 /// What the arm is told to do this step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,12 +28,13 @@ pub enum Motion {
     Follow {
         target: Isometry3<f64>,
         gripper_close: bool,
-        /// The accepted TargetCommand this target came from (the simulator's lockstep advances
-        /// once per command).
-        command_seq: u64,
-        /// The episode of that command (`CycleStamps::episode`): the simulator takes no
-        /// command of an episode that is over.
-        episode: u64,
+        /// How many commands this bridge process accepted up to this target's (the simulator's
+        /// lockstep advances once per command; a restarted controller's numbers start again,
+        /// this count does not).
+        accepted: u64,
+        /// The stamps of that command, `t_bridge_ns` set (its episode: the simulator takes
+        /// no command of an episode that is over).
+        stamps: CycleStamps,
     },
     /// Come to rest and stay.
     Hold,

@@ -103,8 +103,8 @@ mod tests {
             &Motion::Follow {
                 target,
                 gripper_close: false,
-                command_seq: 1,
-                episode: 0,
+                accepted: 1,
+                stamps: shared_types::CycleStamps::default(),
             },
         );
         assert!((m.ee.translation.vector - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-12);

@@ -4,12 +4,14 @@ use std::f64::consts::PI;
 use std::time::Duration;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use pp_controller::ControllerConfig;
 use pp_franka_bridge::config::Backend;
 use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::sim::SimArm;
-use pp_franka_bridge::{Bridge, BridgeConfig, Motion, RobotBackend};
+use pp_franka_bridge::{Bridge, BridgeConfig, BridgeLimits, Motion, Refusal, RobotBackend};
 use pp_geometry::pose_from_isometry;
+use pp_runtime::config::ConfigFile;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::latch::StopLatch;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
@@ -65,10 +67,14 @@ fn run() -> Result<()> {
         "bridge up"
     );
 
-    let mut bridge = Bridge::new(
-        (cfg.deadman_ms * 1e6) as u64,
-        (cfg.max_command_age_ms * 1e6) as u64,
-    );
+    // The controller's envelope, from the same file: the bridge repeats its checks.
+    let controller: ControllerConfig = ConfigFile::read(&ctx.config)?.section("controller")?;
+    let mut bridge = Bridge::new(BridgeLimits {
+        deadman_ns: (cfg.deadman_ms * 1e6) as u64,
+        max_command_age_ns: (cfg.max_command_age_ms * 1e6) as u64,
+        max_verdict_age_ns: (cfg.max_verdict_age_ms * 1e6) as u64,
+        envelope: controller.limits(ctx.deployment.control_period().as_secs_f64()),
+    });
     let latch = StopLatch::of(&ctx.deployment);
     if let Some(r) = latch.read() {
         bridge.latched_stop();
@@ -80,23 +86,30 @@ fn run() -> Result<()> {
     let mut last_cycle = NO_CYCLE;
     let mut last_hold = None;
     let mut fault = 0u32;
+    let mut last_refusal = None;
     run_loop(&waitset, |id| {
         let now = monotonic_ns();
         if id.has_event_from(&on_verdict) {
             verdicts.drain(|v| {
-                bridge.on_verdict(
-                    SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop),
-                    now,
-                )
+                let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
+                bridge.on_verdict(state, v.t_ns, v.epoch, now);
             })?;
         }
         if id.has_event_from(&on_command) {
-            commands.drain(|c| {
-                if bridge.on_command(c, now) {
+            commands.drain(|c| match bridge.on_command(c, now) {
+                Ok(()) => {
                     counters.handled += 1;
                     last_cycle = c.cycle_id;
-                } else {
+                }
+                Err(r) => {
                     counters.rejected += 1;
+                    // The controller's own rejections and the Holds are the normal course;
+                    // the others mean something upstream is wrong (logged when it changes).
+                    let unexpected = !matches!(r, Refusal::RejectedUpstream | Refusal::NotRunning);
+                    if unexpected && last_refusal != Some(r) {
+                        tracing::warn!(refusal = ?r, seq = c.seq, "command refused");
+                    }
+                    last_refusal = Some(r);
                 }
             })?;
         }
@@ -108,10 +121,11 @@ fn run() -> Result<()> {
                 last_hold = hold;
             }
             let m = arm.step(now, &motion);
+            bridge.on_measured(m.ee);
             if m.error_flags != 0 && fault == 0 {
                 // A robot error ends motion for good: latch Stop until the bridge is restarted.
                 fault = m.error_flags as u32;
-                bridge.on_verdict(SafetyState::Stop, now);
+                bridge.fault_stop(now);
                 tracing::error!(
                     error_flags = m.error_flags,
                     reason = arm.fault_reason().unwrap_or("-"),
@@ -133,6 +147,7 @@ fn run() -> Result<()> {
             };
             out.publish(&RobotState {
                 seq: state_seq,
+                epoch: ctx.epoch,
                 t_ns: now,
                 ee_pose: pose_from_isometry(&m.ee),
                 q_rad: m.q_rad,
@@ -162,6 +177,7 @@ fn run() -> Result<()> {
             } else {
                 ServiceState::Running
             };
+            counters.resyncs = bridge.resyncs;
             beat.send(state, last_cycle, &counters, fault)?;
         }
         Ok(())

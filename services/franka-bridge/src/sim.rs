@@ -1,7 +1,8 @@
 //! The `sim` backend: the simulator's Franka Hand (`pp-sim`) stands in for the arm.
 //!
-//! Each newly accepted command goes to the simulator once, on `sim_command`, with the bridge's
-//! command sequence number (the simulator's lockstep advances one control cycle per number);
+//! Each newly accepted command goes to the simulator once, on `sim_command`, numbered by the
+//! bridge's count of accepted commands and stamped with the bridge's epoch (the simulator's
+//! lockstep advances one control cycle per number; a restarted bridge counts from 1 again);
 //! a Hold or Stop goes once as `SIM_HOLD_HERE`. The measured state comes back on
 //! `sim_robot_state` and is what the bridge publishes. A simulator that falls silent for
 //! [`SILENCE_FAULT_NS`] after it was heard is a lost connection, as with the real arm.
@@ -23,8 +24,8 @@ pub struct SimArm {
     last: Measured,
     heard_ns: Option<u64>,
     sent_seq: u64,
-    /// The episode of the last command sent.
-    sent_episode: u64,
+    /// The stamps of the last command sent (a hold repeats them: it belongs to that cycle).
+    sent_stamps: CycleStamps,
     close: bool,
     holding: bool,
     fault: Option<String>,
@@ -45,7 +46,7 @@ impl SimArm {
             },
             heard_ns: None,
             sent_seq: 0,
-            sent_episode: 0,
+            sent_stamps: CycleStamps::default(),
             close: false,
             holding: false,
             fault: None,
@@ -55,11 +56,9 @@ impl SimArm {
     fn send(&mut self, seq: u64, pose: &Isometry3<f64>, close: bool, flags: u32) {
         let cmd = TargetCommand {
             seq,
+            epoch: pp_runtime::process_epoch(),
             cycle_id: seq,
-            stamps: CycleStamps {
-                episode: self.sent_episode,
-                ..CycleStamps::default()
-            },
+            stamps: self.sent_stamps,
             pose: pose_from_isometry(pose),
             gripper_close: close as u32,
             flags,
@@ -93,13 +92,13 @@ impl RobotBackend for SimArm {
             Motion::Follow {
                 target,
                 gripper_close,
-                command_seq,
-                episode,
+                accepted,
+                stamps,
             } => {
-                if command_seq != self.sent_seq {
-                    self.sent_episode = episode;
-                    self.send(command_seq, &target, gripper_close, 0);
-                    self.sent_seq = command_seq;
+                if accepted != self.sent_seq {
+                    self.sent_stamps = stamps;
+                    self.send(accepted, &target, gripper_close, 0);
+                    self.sent_seq = accepted;
                     self.close = gripper_close;
                     self.holding = false;
                 }

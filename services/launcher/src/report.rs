@@ -99,8 +99,8 @@ pub fn final_report(
         ran_for.as_secs_f64()
     ));
     t.push_str(&format!(
-        "{:<14} {:>8} {:>12} {:>10} {:>9} {:>6}  {}\n",
-        "service", "restarts", "last cycle", "handled", "rejected", "late", "exit"
+        "{:<14} {:>8} {:>12} {:>10} {:>9} {:>6} {:>7}  {}\n",
+        "service", "restarts", "last cycle", "handled", "rejected", "late", "resyncs", "exit"
     ));
     let mut services = Vec::new();
     for c in &sup.children {
@@ -109,19 +109,20 @@ pub fn final_report(
         let last = hb.map(|h| h.last_cycle_id).unwrap_or(NO_CYCLE);
         let exit = c.last_exit.clone().unwrap_or_else(|| "-".into());
         t.push_str(&format!(
-            "{:<14} {:>8} {:>12} {:>10} {:>9} {:>6}  {}\n",
+            "{:<14} {:>8} {:>12} {:>10} {:>9} {:>6} {:>7}  {}\n",
             c.spec.name,
             c.restarts,
             cycle(last),
             counters.handled,
             counters.rejected,
             counters.late,
+            counters.resyncs,
             exit
         ));
         services.push(json!({
             "name": c.spec.name, "restarts": c.restarts, "last_cycle": if last == NO_CYCLE { None } else { Some(last) },
             "handled": counters.handled, "rejected": counters.rejected, "clamped": counters.clamped, "late": counters.late,
-            "exit": exit, "heartbeat_seen": hb.is_some(),
+            "resyncs": counters.resyncs, "exit": exit, "heartbeat_seen": hb.is_some(),
         }));
     }
     let total_s: f64 = mon.time_in_state_s.iter().sum::<f64>().max(1e-9);

@@ -95,6 +95,7 @@ mod tests {
     fn state(mode: RobotMode, dq: f64) -> RobotState {
         RobotState {
             seq: 1,
+            epoch: 1,
             t_ns: 0,
             ee_pose: shared_types::Pose::IDENTITY,
             q_rad: [0.0; 7],

@@ -62,6 +62,7 @@ pub fn act_on(
 ) -> Result<(), PolicyFault> {
     backend.act(obs, action)?;
     action.cycle_id = obs.cycle_id;
+    action.epoch = pp_runtime::process_epoch();
     action.stamps = obs.stamps;
     action._reserved = 0;
     action.stamps.t_action_ns = pp_runtime::monotonic_ns();

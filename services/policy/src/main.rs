@@ -5,6 +5,7 @@ use pp_policy::onnx::OnnxPolicy;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
 use pp_runtime::config::ConfigError;
+use pp_runtime::epoch::PeerEpoch;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
 use shared_types::{
@@ -43,6 +44,9 @@ fn run() -> Result<()> {
     let mut fault = 0;
     // A new episode (the simulator's evaluation) starts the history and the ensembler afresh.
     let mut episode = 0u64;
+    // A restarted camera or tracker leaves a gap in the history (and the tracker places the
+    // objects again): the history starts afresh, as at an episode.
+    let (mut camera_epoch, mut tracker_epoch) = (PeerEpoch::default(), PeerEpoch::default());
     run_loop(&waitset, |id| {
         if id.has_event_from(&on_keypoints) {
             keypoints.try_drain(|obs| {
@@ -53,6 +57,14 @@ fn run() -> Result<()> {
                     episode = obs.stamps.episode;
                     backend.reset();
                     tracing::info!(episode, "new episode: history cleared");
+                }
+                // Both are recorded (no short-circuit): each input's epoch is followed.
+                let restarted = camera_epoch.restarted(obs.stamps.cycle_epoch)
+                    | tracker_epoch.restarted(obs.epoch);
+                if restarted {
+                    counters.resyncs += 1;
+                    backend.reset();
+                    tracing::info!("a restarted camera or tracker: history cleared");
                 }
                 out.publish_in_place(|action| match act_on(backend.as_mut(), obs, action) {
                     Ok(()) => {

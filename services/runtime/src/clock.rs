@@ -1,7 +1,9 @@
 //! The one clock of the runtime: `CLOCK_MONOTONIC`, shared by every process of the host, so that
 //! stamps taken in different services can be subtracted.
 
-use shared_types::MonoNs;
+use std::sync::OnceLock;
+
+use shared_types::{Epoch, MonoNs};
 
 /// Now, in `CLOCK_MONOTONIC` nanoseconds. No allocation, no system call beyond the vDSO.
 pub fn monotonic_ns() -> MonoNs {
@@ -12,6 +14,13 @@ pub fn monotonic_ns() -> MonoNs {
     // SAFETY: `ts` is a valid timespec; CLOCK_MONOTONIC is always available on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// This process's [`Epoch`]: the monotonic time of the first call, which [`crate::start`] makes
+/// before anything is published. Each restart of a service gets a larger one.
+pub fn process_epoch() -> Epoch {
+    static EPOCH: OnceLock<Epoch> = OnceLock::new();
+    *EPOCH.get_or_init(monotonic_ns)
 }
 
 /// Nanoseconds from `earlier` to `later`, zero when `earlier` is unset (0) or later.

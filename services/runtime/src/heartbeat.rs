@@ -4,7 +4,7 @@
 
 use shared_types::{Heartbeat, ServiceCounters, ServiceId, ServiceState};
 
-use crate::clock::monotonic_ns;
+use crate::clock::{monotonic_ns, process_epoch};
 use crate::error::Result;
 use crate::ipc::{FramePublisher, Ipc};
 use crate::systemd::SystemdNotifier;
@@ -21,6 +21,7 @@ impl HeartbeatSender {
             out: ipc.publisher::<Heartbeat>()?,
             beat: Heartbeat {
                 seq: 0,
+                epoch: process_epoch(),
                 t_ns: 0,
                 last_cycle_id: shared_types::NO_CYCLE,
                 service: service as u32,

@@ -63,11 +63,16 @@ pub struct Qos {
 
 impl Qos {
     pub const fn of(topic: Topic) -> Qos {
+        // One publisher per topic but the heartbeats: one camera, one tracker, one policy, one
+        // controller (the only commander of the arm), one watchdog (the only source of
+        // verdicts), one bridge. A second process opening a publisher on a topic, whatever it
+        // is, is refused by iceoryx2 while the first lives; a restarted service gets the port
+        // once the dead one's node is cleaned up (`Ipc::open`).
         match topic {
             // 1.8 MB frames: the data segment holds publishers x subscribers x (buffer + borrowed)
-            // frames, so keep the counts small (about 30 MB per publisher).
+            // frames, so keep the counts small (about 15 MB).
             Topic::Stereo | Topic::SimStereo => Qos {
-                max_publishers: 2,
+                max_publishers: 1,
                 max_subscribers: 4,
                 buffer: 2,
                 history: 0,
@@ -82,21 +87,21 @@ impl Qos {
             },
             // A verdict subscriber that (re)joins must know the current state at once.
             Topic::Verdict => Qos {
-                max_publishers: 2,
+                max_publishers: 1,
                 max_subscribers: 8,
                 buffer: 16,
                 history: 1,
                 max_nodes: 16,
             },
             Topic::RobotState | Topic::SimRobotState => Qos {
-                max_publishers: 2,
+                max_publishers: 1,
                 max_subscribers: 8,
                 buffer: 16,
                 history: 1,
                 max_nodes: 16,
             },
             Topic::Keypoints | Topic::Action | Topic::Target | Topic::SimCommand => Qos {
-                max_publishers: 2,
+                max_publishers: 1,
                 max_subscribers: 8,
                 buffer: 16,
                 history: 0,
@@ -173,7 +178,8 @@ impl Ipc {
     {
         let service = ServiceName::new(name)
             .map_err(|e| RuntimeError::ipc(format!("service name {name:?}"), e))?;
-        self.node
+        let factory = self
+            .node
             .service_builder(&service)
             .publish_subscribe::<T>()
             .max_publishers(qos.max_publishers)
@@ -183,7 +189,21 @@ impl Ipc {
             .max_nodes(qos.max_nodes)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| RuntimeError::ipc(format!("publish-subscribe service {name}"), e))
+            .map_err(|e| RuntimeError::ipc(format!("publish-subscribe service {name}"), e))?;
+        // Opening asks for at least `max_publishers`; a service that another process created
+        // with more would let a second commander in. Only the contract's own count is taken.
+        let allowed = factory.static_config().max_publishers();
+        if allowed != qos.max_publishers {
+            return Err(RuntimeError::ipc(
+                format!("publish-subscribe service {name}"),
+                format!(
+                    "it allows {allowed} publishers where the deployment's contract allows {}: \
+                     created by a process outside the deployment; stop it",
+                    qos.max_publishers
+                ),
+            ));
+        }
+        Ok(factory)
     }
 
     fn event(

@@ -15,6 +15,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod epoch;
 pub mod error;
 pub mod heartbeat;
 pub mod ipc;
@@ -26,9 +27,9 @@ pub mod service;
 pub mod systemd;
 pub mod testing;
 
-pub use clock::monotonic_ns;
+pub use clock::{monotonic_ns, process_epoch};
 pub use error::{Result, RuntimeError};
 pub use service::{
-    ServiceContext, ServiceSection, StopReason, exit_on_error, run_loop, run_loop_until, start,
-    termination_requested,
+    ServiceContext, ServiceSection, StopReason, exit_on_error, process_alive, run_loop,
+    run_loop_until, start, termination_requested,
 };

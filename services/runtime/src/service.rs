@@ -27,6 +27,8 @@ pub trait ServiceSection: DeserializeOwned + Validate {
 /// What a running service holds besides its ports.
 pub struct ServiceContext {
     pub id: ServiceId,
+    /// This process's epoch, in every frame it publishes.
+    pub epoch: shared_types::Epoch,
     /// The deployment file the service was started with (for messages about its settings).
     pub config: PathBuf,
     pub deployment: Deployment,
@@ -63,6 +65,7 @@ pub fn config_path_from_args(args: &[String]) -> Result<PathBuf> {
 /// Starts service `id`: reads its section of the deployment file, sets up logging and opens the
 /// iceoryx2 node (cleaning up after dead nodes).
 pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
+    let epoch = crate::clock::process_epoch();
     crate::logging::init(id.as_str());
     let args: Vec<String> = std::env::args().collect();
     let path = config_path_from_args(&args)?;
@@ -73,6 +76,7 @@ pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
     Ok((
         ServiceContext {
             id,
+            epoch,
             config: path,
             deployment,
             ipc,
@@ -103,6 +107,13 @@ impl ServiceContext {
         heartbeat.ready();
         report
     }
+}
+
+/// Whether process `pid` exists (it may belong to another user: `EPERM`).
+pub fn process_alive(pid: u32) -> bool {
+    // SAFETY: signal 0 sends nothing; it only checks that the process exists.
+    let r = unsafe { libc::kill(pid as libc::pid_t, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 /// Runs a service's `main` body: on error, one line on stderr and the matching exit status.

@@ -117,6 +117,7 @@ pub fn run() -> Result<()> {
     let mut state_seq = 0u64;
     let mut frame_seq = 0u64;
     let mut applied_seq = 0u64;
+    let mut bridge_epoch = pp_runtime::epoch::PeerEpoch::default();
     let mut pending: Option<TargetCommand> = None;
     let mut stamps = CycleStamps::default();
     let mut last_advance_ns = monotonic_ns();
@@ -141,6 +142,7 @@ pub fn run() -> Result<()> {
         last_position = p;
         states.publish(&RobotState {
             seq: state_seq,
+            epoch: ctx.epoch,
             t_ns: monotonic_ns(),
             ee_pose: pose_from_isometry(&world.ee_pose()),
             q_rad: [0.0; 7],
@@ -171,6 +173,7 @@ pub fn run() -> Result<()> {
                     t_capture_ns: [t0; 2],
                     t_camera_publish_ns: monotonic_ns(),
                     episode: episode_id,
+                    cycle_epoch: ctx.epoch,
                     ..CycleStamps::default()
                 };
                 frame.header.view_flags = [0; 2];
@@ -209,6 +212,12 @@ pub fn run() -> Result<()> {
             // Oldest first: the newest command wins; a hold applies at once and never advances.
             let current = episode + 1;
             commands.drain(|c| {
+                if bridge_epoch.restarted(c.epoch) {
+                    // A restarted bridge numbers its commands from 1 again.
+                    applied_seq = 0;
+                    pending = None;
+                    counters.resyncs += 1;
+                }
                 // A command of an episode that is over (still in flight at the reset) is not
                 // for this one.
                 if c.stamps.episode != 0 && c.stamps.episode != current {

@@ -44,6 +44,7 @@ pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut Keypoi
         GripperState::Open
     };
     out.cycle_id = frame.header.cycle_id;
+    out.epoch = pp_runtime::process_epoch();
     out.frame_seq = frame.header.frame_seq;
     out.stamps = frame.header.stamps;
     out.robot_state_seq = robot.seq;

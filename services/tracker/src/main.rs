@@ -1,6 +1,7 @@
 //! `pp-tracker`: StereoFrame + RobotState -> KeypointFrame.
 
 use pp_geometry::isometry_from_pose;
+use pp_runtime::epoch::PeerEpoch;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
 use pp_tracker::history::RobotHistory;
@@ -49,14 +50,20 @@ fn run() -> Result<()> {
     let mut episode = 0u64;
     let mut counters = ServiceCounters::default();
     let mut last_cycle = NO_CYCLE;
+    // A restarted camera or bridge starts its counts again; the tracker works by time stamps,
+    // so it only counts the restart.
+    let (mut camera_epoch, mut bridge_epoch) = (PeerEpoch::default(), PeerEpoch::default());
     run_loop(&waitset, |id| {
-        if id.has_event_from(&on_robot) {
-            robot.drain(|r| history.push(*r))?;
+        if id.has_event_from(&on_robot) || id.has_event_from(&on_stereo) {
+            // The robot state may have arrived in the same wake-up as a frame: read it first.
+            robot.drain(|r| {
+                counters.resyncs += bridge_epoch.restarted(r.epoch) as u64;
+                history.push(*r);
+            })?;
         }
         if id.has_event_from(&on_stereo) {
-            // The robot state may have arrived in the same wake-up: read it first.
-            robot.drain(|r| history.push(*r))?;
             stereo.try_drain(|frame| {
+                counters.resyncs += camera_epoch.restarted(frame.header.stamps.cycle_epoch) as u64;
                 if frame.header.stamps.episode != episode {
                     episode = frame.header.stamps.episode;
                     if let Some(o) = objects.as_mut() {

@@ -1,8 +1,9 @@
 //! The watchdog's decisions, apart from any transport. Allocation-free: fixed tables for the
 //! services and the cycles in flight.
 
+use pp_runtime::epoch::PeerEpoch;
 use shared_types::{
-    Heartbeat, KeypointFrame, NO_CYCLE, SafetyState, ServiceId, ServiceState, TargetCommand,
+    Epoch, Heartbeat, KeypointFrame, NO_CYCLE, SafetyState, ServiceId, ServiceState, TargetCommand,
     TrackingStatus, VerdictReason, view_flags,
 };
 
@@ -31,16 +32,32 @@ pub struct Verdict {
 const SERVICE_SLOTS: usize = 8;
 const CYCLES_IN_FLIGHT: usize = 16;
 
+/// The last heartbeat of a service, and which process sent it.
 #[derive(Debug, Clone, Copy, Default)]
 struct Beat {
     t_ns: u64,
     state: u32,
+    pid: u32,
+    epoch: Epoch,
 }
 
+/// A cycle in flight: `(cycle_epoch, cycle_id)` names it (a restarted camera counts from 1).
 #[derive(Debug, Clone, Copy)]
 struct Pending {
+    cycle_epoch: Epoch,
     cycle_id: u64,
     due_ns: u64,
+}
+
+/// What became of a heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Beating {
+    Taken,
+    /// Taken: the first of a new process of the service.
+    Restarted(ServiceId),
+    /// Ignored: another live process speaks for this service.
+    Impostor(ServiceId),
+    UnknownService,
 }
 
 /// Counters for heartbeats and the report.
@@ -57,6 +74,11 @@ pub struct JudgeCounters {
     pub cycles_rejected: u64,
     pub holds: u64,
     pub stops: u64,
+    /// Services seen restarting (a heartbeat of a new process after the old one ended), and
+    /// cameras restarting (a new cycle epoch).
+    pub restarts: u64,
+    /// Heartbeats ignored because another live process already speaks for that service.
+    pub impostor_beats: u64,
 }
 
 pub struct Judge {
@@ -72,6 +94,7 @@ pub struct Judge {
     last_cycle: u64,
     /// The episode of the newest frame (`CycleStamps::episode`).
     episode: u64,
+    camera: PeerEpoch,
     /// The run (or episode) has reached Run: from then on misses in a row stop it. Before, the
     /// arm has not moved and a slow start (a tracker placing its points) only holds.
     ran: bool,
@@ -94,6 +117,7 @@ impl Judge {
             healthy_cycles: 0,
             last_cycle: NO_CYCLE,
             episode: 0,
+            camera: PeerEpoch::default(),
             ran: false,
             faulted_cycle: false,
             verdict: Verdict {
@@ -140,16 +164,41 @@ impl Judge {
         };
     }
 
-    /// Records a heartbeat; one from an unknown service id is ignored (returns false).
-    pub fn on_heartbeat(&mut self, hb: &Heartbeat, now_ns: u64) -> bool {
+    /// Records a heartbeat. Each service is one process: a heartbeat of another (a new pid
+    /// and epoch) is a restart once the last one has ended (`alive(pid)` false, or it said
+    /// Stopping), and is ignored while it lives, even silent: a second process speaking for
+    /// a service must not keep it looking healthy. Returns whether it was taken
+    /// (an unknown service id or an impostor is not).
+    pub fn on_heartbeat(
+        &mut self,
+        hb: &Heartbeat,
+        now_ns: u64,
+        alive: impl Fn(u32) -> bool,
+    ) -> Beating {
         let Ok(id) = ServiceId::try_from(hb.service) else {
-            return false;
+            return Beating::UnknownService;
         };
-        self.beats[id as usize % SERVICE_SLOTS] = Some(Beat {
+        let slot = &mut self.beats[id as usize % SERVICE_SLOTS];
+        let mut outcome = Beating::Taken;
+        if let Some(b) = *slot
+            && (b.epoch != hb.epoch || b.pid != hb.pid)
+        {
+            // Silence alone is no end: a paused process (SIGSTOP) lives on and may resume.
+            let ended = b.state == ServiceState::Stopping as u32 || !alive(b.pid);
+            if !ended {
+                self.counters.impostor_beats += 1;
+                return Beating::Impostor(id);
+            }
+            self.counters.restarts += 1;
+            outcome = Beating::Restarted(id);
+        }
+        *slot = Some(Beat {
             t_ns: now_ns,
             state: hb.state,
+            pid: hb.pid,
+            epoch: hb.epoch,
         });
-        true
+        outcome
     }
 
     /// A tracked frame: a cycle frame opens a cycle whose deadline runs from its capture.
@@ -157,6 +206,9 @@ impl Judge {
         if kp.stamps.episode != self.episode {
             self.new_episode(kp.stamps.episode);
         }
+        // The old camera's cycles in flight stay, named by its epoch: their commands may
+        // still come, or they are missed.
+        self.counters.restarts += self.camera.restarted(kp.stamps.cycle_epoch) as u64;
         let captured = kp.stamps.t_capture_latest_ns();
         self.last_capture_ns = self.last_capture_ns.max(captured);
         // A tracker still initialising (it never found the objects: a restarted tracker, an
@@ -176,6 +228,7 @@ impl Judge {
         }
         if let Some(s) = self.pending.iter_mut().find(|p| p.is_none()) {
             *s = Some(Pending {
+                cycle_epoch: kp.stamps.cycle_epoch,
                 cycle_id: kp.cycle_id,
                 due_ns,
             });
@@ -214,15 +267,25 @@ impl Judge {
     /// A command closes its cycle: on time, late, or rejected. A rejection because the arm is
     /// held (`REJECTED_NOT_RUNNING`) is the pipeline keeping time and counts towards recovery;
     /// one for a bad action (non-finite, stale, out of order) and a late command hold as a miss.
+    ///
+    /// The time judged is the controller's send stamp (`t_command_ns`; `now_ns`, the receipt,
+    /// where it is unset), not when the watchdog got to it: a watchdog that was itself held up
+    /// (paused, preempted) judges the cycles it missed as they happened.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) {
+        let sent_ns = if cmd.stamps.t_command_ns != 0 {
+            cmd.stamps.t_command_ns
+        } else {
+            now_ns
+        };
         use shared_types::command_flags::{REJECTED, REJECTED_NOT_RUNNING};
         for p in self.pending.iter_mut() {
             if let Some(pending) = *p
                 && pending.cycle_id == cmd.cycle_id
+                && pending.cycle_epoch == cmd.stamps.cycle_epoch
             {
                 *p = None;
                 self.last_cycle = cmd.cycle_id;
-                let on_time = now_ns <= pending.due_ns;
+                let on_time = sent_ns <= pending.due_ns;
                 let rejected = cmd.flags & REJECTED != 0;
                 let held = cmd.flags & REJECTED_NOT_RUNNING != 0;
                 if rejected {
@@ -253,13 +316,17 @@ impl Judge {
 
     /// A cycle that failed to keep time or brought a bad action: it counts towards a Stop
     /// unless the pipeline is already held for a cause that withholds commands (tracking lost,
-    /// a faulted service: the policy publishes no action then), which is no failure to keep time.
+    /// a faulted, silent or restarting service, a stale camera: no action comes then), which is
+    /// no failure to keep time. The arm is held already; the cause ends, or it stays held.
     fn fault_cycle(&mut self) {
         self.healthy_cycles = 0;
         let withheld = self.verdict.state == SafetyState::Hold
             && matches!(
                 self.verdict.reason,
-                VerdictReason::TrackingLost | VerdictReason::ServiceFault
+                VerdictReason::TrackingLost
+                    | VerdictReason::ServiceFault
+                    | VerdictReason::StaleHeartbeat
+                    | VerdictReason::StaleCamera
             );
         if !withheld {
             self.consecutive_misses += 1;
@@ -390,6 +457,13 @@ mod tests {
     use shared_types::{CycleStamps, Pose, ServiceCounters};
 
     const MS: u64 = 1_000_000;
+
+    impl Judge {
+        /// A heartbeat of a process that is alive.
+        fn beat(&mut self, hb: &Heartbeat, now_ns: u64) -> Beating {
+            self.on_heartbeat(hb, now_ns, |_| true)
+        }
+    }
     const SERVICES: [ServiceId; 2] = [ServiceId::Camera, ServiceId::FrankaBridge];
 
     fn judge() -> Judge {
@@ -406,6 +480,7 @@ mod tests {
     fn hb(id: ServiceId, state: ServiceState) -> Heartbeat {
         Heartbeat {
             seq: 1,
+            epoch: 1,
             t_ns: 0,
             last_cycle_id: 0,
             service: id as u32,
@@ -419,6 +494,7 @@ mod tests {
     fn kp(cycle: u64, t_capture: u64) -> KeypointFrame {
         KeypointFrame {
             cycle_id: cycle,
+            epoch: 1,
             frame_seq: cycle,
             stamps: CycleStamps {
                 t_capture_ns: [t_capture; 2],
@@ -439,6 +515,7 @@ mod tests {
     fn cmd(cycle: u64) -> TargetCommand {
         TargetCommand {
             seq: cycle,
+            epoch: 1,
             cycle_id: cycle,
             stamps: CycleStamps::default(),
             pose: Pose::IDENTITY,
@@ -464,7 +541,7 @@ mod tests {
                 } else {
                     ServiceState::Running
                 };
-                j.on_heartbeat(&hb(s, state), t + 170 * MS);
+                j.beat(&hb(s, state), t + 170 * MS);
             }
             j.on_keypoints(&kp(c, t));
             j.evaluate(t + 100 * MS);
@@ -477,7 +554,7 @@ mod tests {
     fn run_healthy(j: &mut Judge, first_cycle: u64, mut t: u64, n: u64) -> u64 {
         for c in first_cycle..first_cycle + n {
             for s in SERVICES {
-                j.on_heartbeat(&hb(s, ServiceState::Running), t);
+                j.beat(&hb(s, ServiceState::Running), t);
             }
             j.on_keypoints(&kp(c, t));
             j.on_command(&cmd(c), t + 20 * MS);
@@ -503,7 +580,7 @@ mod tests {
         assert_eq!(j.verdict().state, SafetyState::Run);
         // The next episode's first frame: Hold (Startup), as at the start of a run.
         for s in SERVICES {
-            j.on_heartbeat(&hb(s, ServiceState::Running), t);
+            j.beat(&hb(s, ServiceState::Running), t);
         }
         let mut first = kp(3, t);
         first.stamps.episode = 2;
@@ -517,7 +594,7 @@ mod tests {
         );
         for c in 4..6 {
             for s in SERVICES {
-                j.on_heartbeat(&hb(s, ServiceState::Running), t);
+                j.beat(&hb(s, ServiceState::Running), t);
             }
             let mut f = kp(c, t);
             f.stamps.episode = 2;
@@ -539,7 +616,7 @@ mod tests {
             f.stamps.episode = 2;
             j.on_keypoints(&f);
             for s in SERVICES {
-                j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+                j.beat(&hb(s, ServiceState::Running), t + 170 * MS);
             }
             j.evaluate(t + 170 * MS);
         }
@@ -604,7 +681,7 @@ mod tests {
         let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
         j.on_keypoints(&kp(3, t));
         for s in SERVICES {
-            j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+            j.beat(&hb(s, ServiceState::Running), t + 170 * MS);
         }
         j.evaluate(t + 170 * MS);
         assert_eq!(
@@ -615,7 +692,7 @@ mod tests {
             t += 200 * MS;
             j.on_keypoints(&kp(c, t));
             for s in SERVICES {
-                j.on_heartbeat(&hb(s, ServiceState::Running), t + 170 * MS);
+                j.beat(&hb(s, ServiceState::Running), t + 170 * MS);
             }
             j.evaluate(t + 170 * MS);
         }
@@ -633,7 +710,7 @@ mod tests {
         // The camera goes quiet: Hold.
         let mut j = judge();
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
-        j.on_heartbeat(
+        j.beat(
             &hb(ServiceId::FrankaBridge, ServiceState::Running),
             t + 150 * MS,
         );
@@ -650,7 +727,7 @@ mod tests {
         // Before, this was a Hold, and a restarted bridge ran again with no person involved.
         let mut j = judge();
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
-        j.on_heartbeat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
+        j.beat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
         j.evaluate(t + 150 * MS);
         assert_eq!(
             (j.verdict().state, j.verdict().reason, j.verdict().source),
@@ -663,12 +740,12 @@ mod tests {
         // A bridge that said it stops (SIGTERM: it brought the arm to rest): Hold.
         let mut j = judge();
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
-        j.on_heartbeat(&hb(ServiceId::FrankaBridge, ServiceState::Stopping), t);
-        j.on_heartbeat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
+        j.beat(&hb(ServiceId::FrankaBridge, ServiceState::Stopping), t);
+        j.beat(&hb(ServiceId::Camera, ServiceState::Running), t + 150 * MS);
         j.evaluate(t + 150 * MS);
         assert_eq!(j.verdict().state, SafetyState::Hold);
         // A bridge that reports a fault: Stop.
-        j.on_heartbeat(
+        j.beat(
             &hb(ServiceId::FrankaBridge, ServiceState::Faulted),
             t + 160 * MS,
         );
@@ -737,7 +814,7 @@ mod tests {
 
     fn heartbeats(j: &mut Judge, t: u64) {
         for s in SERVICES {
-            j.on_heartbeat(&hb(s, ServiceState::Running), t);
+            j.beat(&hb(s, ServiceState::Running), t);
         }
     }
 
@@ -791,6 +868,117 @@ mod tests {
     }
 
     #[test]
+    fn a_second_process_speaking_for_a_service_is_ignored_until_the_first_has_ended() {
+        // Before, any process could heartbeat for any service: a paused camera looked alive
+        // while another process beat in its name.
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        let other = Heartbeat {
+            pid: 2,
+            epoch: 2,
+            ..hb(ServiceId::Camera, ServiceState::Running)
+        };
+        // The camera (pid 1) is paused: its beats stop, the other process keeps beating.
+        let mut now = t;
+        for _ in 0..10 {
+            now += 20 * MS;
+            let alive = |pid: u32| pid == 1 || pid == 2;
+            assert_eq!(
+                j.on_heartbeat(&other, now, alive),
+                Beating::Impostor(ServiceId::Camera)
+            );
+            j.beat(&hb(ServiceId::FrankaBridge, ServiceState::Running), now);
+            j.evaluate(now);
+        }
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        assert_eq!(j.verdict().reason, VerdictReason::StaleHeartbeat);
+        assert_eq!(j.counters.impostor_beats, 10);
+        // Once pid 1 has ended, the same heartbeat is a restart of the camera.
+        let dead = |pid: u32| pid != 1;
+        assert_eq!(
+            j.on_heartbeat(&other, now, dead),
+            Beating::Restarted(ServiceId::Camera)
+        );
+        assert_eq!(j.counters.restarts, 1);
+        assert_eq!(j.beat(&other, now + 20 * MS), Beating::Taken);
+    }
+
+    #[test]
+    fn a_restarted_camera_counting_from_1_again_is_judged_by_its_own_epoch() {
+        let mut j = judge();
+        let t = run_healthy(&mut j, 500, 1000 * MS, 3);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        // Cycle 502 of the old camera is in flight when it dies; the new one counts from 1.
+        heartbeats(&mut j, t);
+        j.on_keypoints(&kp(502, t));
+        let new = |c: u64, at: u64| {
+            let mut k = kp(c, at);
+            k.stamps.cycle_epoch = 7;
+            k
+        };
+        let new_cmd = |c: u64| {
+            let mut k = cmd(c);
+            k.stamps.cycle_epoch = 7;
+            k
+        };
+        j.on_keypoints(&new(1, t + 10 * MS));
+        assert_eq!(j.counters.restarts, 1);
+        // The old camera's command for its own cycle 1 (long judged) closes nothing new.
+        let before = j.counters;
+        j.on_command(&cmd(1), t + 20 * MS);
+        assert_eq!(j.counters, before);
+        j.on_command(&new_cmd(1), t + 30 * MS);
+        assert_eq!(j.counters.cycles_on_time, before.cycles_on_time + 1);
+        // The dead camera's cycle in flight is missed at its deadline, not forgotten.
+        j.evaluate(t + 200 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
+    }
+
+    #[test]
+    fn a_watchdog_held_up_judges_the_cycles_by_their_commands_stamps() {
+        // Before, a watchdog paused for a second judged every cycle of that second late when
+        // it resumed (at its own receipt), and stopped a pipeline that had kept time.
+        let mut j = judge();
+        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let resumed = t + 1000 * MS;
+        for c in 3..9 {
+            j.on_keypoints(&kp(c, t));
+            let mut sent = cmd(c);
+            sent.stamps.t_command_ns = t + 30 * MS;
+            j.on_command(&sent, resumed);
+            t += 167 * MS;
+        }
+        heartbeats(&mut j, resumed);
+        j.evaluate(resumed);
+        assert_eq!(j.counters.cycles_on_time, 9);
+        assert_eq!(j.counters.cycles_late, 0);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    #[test]
+    fn cycles_missed_while_a_silent_service_holds_the_arm_do_not_stop_it() {
+        // A controller paused for a second: its heartbeat goes stale (Hold), and the cycles
+        // of that second get no command. Before, they counted as misses in a row: a Stop.
+        let mut j = judge();
+        let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        for c in 3..9 {
+            // The camera (SERVICES' other one) goes silent; the bridge beats on.
+            j.beat(&hb(ServiceId::FrankaBridge, ServiceState::Running), t);
+            j.on_keypoints(&kp(c, t));
+            j.evaluate(t + 150 * MS);
+            j.evaluate(t + 170 * MS);
+            t += 167 * MS;
+        }
+        assert!(j.counters.cycles_missed >= 5, "{:?}", j.counters);
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        assert_eq!(j.verdict().reason, VerdictReason::StaleHeartbeat);
+        // It continues: Run again after healthy cycles, no Stop.
+        run_healthy(&mut j, 9, t, 4);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    #[test]
     fn a_seventeenth_cycle_in_flight_is_judged_not_dropped() {
         let mut j = judge();
         let t = 1000 * MS;
@@ -810,7 +998,7 @@ mod tests {
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
         assert_eq!(j.verdict().state, SafetyState::Run);
         for s in SERVICES {
-            j.on_heartbeat(&hb(s, ServiceState::Running), t);
+            j.beat(&hb(s, ServiceState::Running), t);
         }
         let mut frame = kp(3, t);
         frame.tracking = TrackingStatus::Initialising as u32;

@@ -11,4 +11,4 @@ pub mod config;
 pub mod judge;
 
 pub use config::WatchdogConfig;
-pub use judge::{Judge, JudgeLimits, Verdict};
+pub use judge::{Beating, Judge, JudgeLimits, Verdict};

@@ -5,7 +5,7 @@ use std::time::Duration;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::latch::{StopLatch, StopRecord, now_unix_s};
 use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
-use pp_watchdog::{Judge, WatchdogConfig};
+use pp_watchdog::{Beating, Judge, WatchdogConfig};
 use shared_types::{
     Heartbeat, KeypointFrame, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
     TargetCommand, VerdictReason,
@@ -37,9 +37,9 @@ fn run() -> Result<()> {
     let out = ctx.ipc.publisher::<SafetyVerdict>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    let on_heartbeat = heartbeats.attach_to(&waitset)?;
-    let on_keypoints = keypoints.attach_to(&waitset)?;
-    let on_command = commands.attach_to(&waitset)?;
+    let _on_heartbeat = heartbeats.attach_to(&waitset)?;
+    let _on_keypoints = keypoints.attach_to(&waitset)?;
+    let _on_command = commands.attach_to(&waitset)?;
     let verdict_tick = attach_tick(
         &waitset,
         Duration::from_secs_f64(1.0 / cfg.verdict_hz),
@@ -49,27 +49,42 @@ fn run() -> Result<()> {
     ctx.ready(cfg.realtime(), &beat);
 
     let mut seq = 0u64;
-    let mut warned_unknown = false;
+    let (mut warned_unknown, mut warned_impostor) = (false, false);
     run_loop(&waitset, |id| {
         let now = monotonic_ns();
-        if id.has_event_from(&on_heartbeat) {
+        // Every input is read at every wake-up, whichever woke it: the judgement below must
+        // see every command that has come, or a cycle whose command is queued behind a
+        // heartbeat would be judged missed.
+        {
             heartbeats.drain(|hb| {
-                if !judge.on_heartbeat(hb, now) && !warned_unknown {
-                    warned_unknown = true;
-                    tracing::warn!(
-                        service = hb.service,
-                        pid = hb.pid,
-                        "a heartbeat of an unknown service id: ignored"
-                    );
+                match judge.on_heartbeat(hb, now, pp_runtime::process_alive) {
+                    Beating::Taken => {}
+                    Beating::Restarted(s) => {
+                        tracing::warn!(service = s.as_str(), pid = hb.pid, "a restarted service")
+                    }
+                    Beating::Impostor(s) if !warned_impostor => {
+                        warned_impostor = true;
+                        tracing::error!(
+                            service = s.as_str(),
+                            pid = hb.pid,
+                            "a second process heartbeats for a service that runs: ignored (counted)"
+                        );
+                    }
+                    Beating::Impostor(_) => {}
+                    Beating::UnknownService if !warned_unknown => {
+                        warned_unknown = true;
+                        tracing::warn!(
+                            service = hb.service,
+                            pid = hb.pid,
+                            "a heartbeat of an unknown service id: ignored"
+                        );
+                    }
+                    Beating::UnknownService => {}
                 }
             })?;
         }
-        if id.has_event_from(&on_keypoints) {
-            keypoints.drain(|kp| judge.on_keypoints(kp))?;
-        }
-        if id.has_event_from(&on_command) {
-            commands.drain(|c| judge.on_command(c, now))?;
-        }
+        keypoints.drain(|kp| judge.on_keypoints(kp))?;
+        commands.drain(|c| judge.on_command(c, now))?;
         let changed = judge.evaluate(monotonic_ns());
         if changed {
             let v = judge.verdict();
@@ -80,6 +95,7 @@ fn run() -> Result<()> {
             seq += 1;
             out.publish(&SafetyVerdict {
                 seq,
+                epoch: ctx.epoch,
                 t_ns: monotonic_ns(),
                 cycle_id: v.cycle_id,
                 state: v.state as u32,
@@ -119,6 +135,7 @@ fn run() -> Result<()> {
                 rejected: c.cycles_rejected,
                 clamped: c.holds,
                 late: c.cycles_late + c.cycles_missed,
+                resyncs: c.restarts,
             };
             let state = if judge.verdict().state == SafetyState::Stop {
                 ServiceState::Degraded

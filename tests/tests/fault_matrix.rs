@@ -1,0 +1,549 @@
+//! The fault matrix (issue: safety that survives faults): the whole service set on the
+//! simulator, under the launcher as deployed, with faults put on its services one by one. Every
+//! assertion is made from the robot's side: what reached the simulated arm (`sim_command`, the
+//! bridge's output) and what the watchdog said (`verdict`).
+//!
+//! The cell: `pp-sim` in real time (the world runs whether or not commands come, as a real one
+//! does), the camera and the bridge on their `sim` backends, the tracker with robot points
+//! only and the scripted policy (a circle), so that the pipeline runs in Run for as long as
+//! the test likes and every Hold is one a fault caused. The real-time settings are those of
+//! the robot PC (deploy/config/pointpolicy.toml): the bridge and the watchdog under
+//! SCHED_FIFO above the renderer.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{bin, signal, wait_with_deadline};
+use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use pp_runtime::monotonic_ns;
+use pp_runtime::testing::TestDeployment;
+use shared_types::names::Topic;
+use shared_types::{SafetyState, SafetyVerdict, TargetCommand, VerdictReason, command_flags};
+
+const CONTROL_PERIOD: Duration = Duration::from_micros(166_667);
+const HEARTBEAT_TIMEOUT_MS: u64 = 100;
+const DEADLINE_MS: u64 = 400;
+const DEADMAN_MS: u64 = 500;
+const WORKSPACE_MIN: [f64; 3] = [0.25, -0.35, 0.02];
+const WORKSPACE_MAX: [f64; 3] = [0.75, 0.35, 0.65];
+const MAX_STEP_M: f64 = 0.05;
+
+fn config(t: &TestDeployment) -> PathBuf {
+    t.write_config(&format!(
+        r#"
+[launcher]
+services = ["sim", "watchdog", "franka-bridge", "controller", "policy", "tracker", "camera"]
+restart = "on-failure"
+restart_delay_ms = 100
+restart_delay_max_ms = 400
+until_exits = "sim"
+
+[sim]
+task = "bread_on_plate"
+seed = 1
+mode = "realtime"
+render_hz = 6.0
+episode_s = 3600.0
+episodes = 1
+end_on_success = false
+calibration_path = "{dir}/calibration.json"
+summary_path = "{dir}/sim.json"
+
+[camera]
+backend = "sim"
+fps = 6.0
+
+[tracker]
+object_points = 0
+
+[policy]
+backend = "scripted"
+
+[policy.scripted]
+center_m = [0.45, 0.0, 0.33]
+radius_m = 0.04
+period_cycles = 60
+
+[controller]
+workspace_min_m = {wmin:?}
+workspace_max_m = {wmax:?}
+max_translation_step_m = {MAX_STEP_M}
+max_rotation_step_rad = 0.3
+
+[franka-bridge]
+backend = "sim"
+state_rate_hz = 100.0
+deadman_ms = {DEADMAN_MS}.0
+home_position_m = [0.45, 0.0, 0.30]
+
+[franka-bridge.realtime]
+fifo_priority = 80
+
+[watchdog]
+services = ["camera", "tracker", "policy", "controller", "franka-bridge"]
+heartbeat_timeout_ms = {HEARTBEAT_TIMEOUT_MS}.0
+deadline_ms = {DEADLINE_MS}.0
+camera_timeout_ms = 1000.0
+stop_after_misses = 3
+recover_after_cycles = 3
+
+[watchdog.realtime]
+fifo_priority = 70
+"#,
+        dir = t.dir.display(),
+        wmin = WORKSPACE_MIN,
+        wmax = WORKSPACE_MAX,
+    ))
+}
+
+/// What reached the simulated arm, or what the watchdog said, and when the test saw it.
+#[derive(Debug, Clone, Copy)]
+enum Seen {
+    Verdict(SafetyState, u32),
+    /// A new target for the arm.
+    Target,
+    /// Hold (or stop) where the hand is.
+    Hold,
+}
+
+/// The test's own ports: what the watchdog says and what reaches the simulated arm.
+struct Probe {
+    verdicts: FrameSubscriber<SafetyVerdict>,
+    arm: FrameSubscriber<TargetCommand>,
+    _ipc: Ipc,
+}
+
+/// The running cell and what the test has seen of it.
+struct Cell {
+    t: TestDeployment,
+    config: PathBuf,
+    launcher: Child,
+    /// Dropped before the check that nothing is left behind.
+    probe: Option<Probe>,
+    seen: Vec<(Instant, Seen)>,
+    verdict: Option<SafetyState>,
+    last_target: Option<[f64; 3]>,
+    /// Targets that broke a rule of the envelope or came stale: must stay empty.
+    unsafe_targets: Vec<String>,
+}
+
+impl Cell {
+    fn start(tag: &str) -> Cell {
+        let t = TestDeployment::new(tag);
+        let config = config(&t);
+        let launcher = Command::new(bin("pointpolicy"))
+            .args(["run", "--config"])
+            .arg(&config)
+            .arg("--report-json")
+            .arg(t.dir.join("report.json"))
+            .stdout(std::fs::File::create(t.dir.join("launcher.log")).unwrap())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start pointpolicy");
+        let ipc = Ipc::open(&t.deployment(), "fault-probe").unwrap();
+        let mut cell = Cell {
+            probe: Some(Probe {
+                verdicts: ipc.subscriber().unwrap(),
+                arm: ipc.subscriber_as(Topic::SimCommand).unwrap(),
+                _ipc: ipc,
+            }),
+            t,
+            config,
+            launcher,
+            seen: Vec::new(),
+            verdict: None,
+            last_target: None,
+            unsafe_targets: Vec::new(),
+        };
+        cell.wait_running(Duration::from_secs(60), "at start");
+        cell
+    }
+
+    /// Takes in what arrived, checking every target the arm got.
+    fn pump(&mut self) {
+        let now = Instant::now();
+        let now_ns = monotonic_ns();
+        let probe = self
+            .probe
+            .as_ref()
+            .expect("the probe is open until the end");
+        let mut verdicts = Vec::new();
+        probe.verdicts.drain(|v| verdicts.push(*v)).unwrap();
+        for v in verdicts {
+            let state = SafetyState::try_from(v.state).unwrap();
+            self.verdict = Some(state);
+            self.seen.push((now, Seen::Verdict(state, v.reason)));
+        }
+        let mut commands = Vec::new();
+        probe.arm.drain(|c| commands.push(*c)).unwrap();
+        for c in commands {
+            let p = c.pose.position_m;
+            if c.flags & command_flags::SIM_HOLD_HERE != 0 {
+                self.seen.push((now, Seen::Hold));
+                // The hand stops where it is: the next target steps from about there.
+                self.last_target = None;
+                continue;
+            }
+            let inside =
+                (0..3).all(|i| p[i] >= WORKSPACE_MIN[i] - 1e-6 && p[i] <= WORKSPACE_MAX[i] + 1e-6);
+            if !inside {
+                self.unsafe_targets
+                    .push(format!("outside the workspace: {p:?}"));
+            }
+            if let Some(last) = self.last_target {
+                let step = (0..3).map(|i| (p[i] - last[i]).powi(2)).sum::<f64>().sqrt();
+                if step > MAX_STEP_M + 1e-6 {
+                    self.unsafe_targets
+                        .push(format!("a {step:.3} m step to {p:?}"));
+                }
+            }
+            let age_ms = now_ns.saturating_sub(c.stamps.t_capture_latest_ns()) as f64 / 1e6;
+            if c.stamps.t_capture_latest_ns() == 0 || age_ms > DEADLINE_MS as f64 {
+                self.unsafe_targets
+                    .push(format!("a stale target: captured {age_ms:.0} ms ago"));
+            }
+            self.last_target = Some(p);
+            self.seen.push((now, Seen::Target));
+        }
+    }
+
+    /// Pumps until `done` says so; panics with `what` after `timeout`.
+    fn wait(&mut self, timeout: Duration, what: &str, done: impl Fn(&Cell) -> bool) {
+        let end = Instant::now() + timeout;
+        loop {
+            self.pump();
+            if done(self) {
+                return;
+            }
+            assert!(
+                Instant::now() < end,
+                "{what}: not within {timeout:?}; last verdict {:?}; seen lately {:?}\nthe launcher's log ends:\n{}",
+                self.verdict,
+                &self.seen[self.seen.len().saturating_sub(6)..],
+                self.log_tail(40)
+            );
+            assert!(
+                self.launcher.try_wait().unwrap().is_none(),
+                "{what}: the launcher ended"
+            );
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    fn log_tail(&self, lines: usize) -> String {
+        let log = std::fs::read_to_string(self.t.dir.join("launcher.log")).unwrap_or_default();
+        let all: Vec<&str> = log.lines().collect();
+        all[all.len().saturating_sub(lines)..].join("\n")
+    }
+
+    fn targets_since(&self, since: Instant) -> usize {
+        self.seen
+            .iter()
+            .filter(|(t, s)| *t >= since && matches!(s, Seen::Target))
+            .count()
+    }
+
+    /// Waits for Run and three new targets at the arm under it.
+    fn wait_running(&mut self, timeout: Duration, what: &str) {
+        self.wait(timeout, what, |c| c.verdict == Some(SafetyState::Run));
+        let since = Instant::now();
+        self.wait(timeout, what, |c| c.targets_since(since) >= 3);
+    }
+
+    /// The first time at or after `since` that the verdict was not Run, and what it was.
+    fn left_run(&self, since: Instant) -> Option<(Instant, SafetyState, u32)> {
+        self.seen.iter().find_map(|(t, s)| match s {
+            Seen::Verdict(state, reason) if *t >= since && *state != SafetyState::Run => {
+                Some((*t, *state, *reason))
+            }
+            _ => None,
+        })
+    }
+
+    fn first_hold_at_arm(&self, since: Instant) -> Option<Instant> {
+        self.seen
+            .iter()
+            .find(|(t, s)| *t >= since && matches!(s, Seen::Hold))
+            .map(|(t, _)| *t)
+    }
+
+    /// The pid of the launcher's child running `pp-<service>`.
+    fn pid_of(&self, service: &str) -> Option<u32> {
+        let comm: String = format!("pp-{service}").chars().take(15).collect();
+        let parent = self.launcher.id();
+        std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+            let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+            let (head, rest) = stat.rsplit_once(')')?;
+            let name = head.split_once('(')?.1;
+            let fields: Vec<&str> = rest.split_whitespace().collect();
+            let ppid: u32 = fields.get(1)?.parse().ok()?;
+            // A zombie is a dead process that its parent has not reaped yet.
+            (name == comm && ppid == parent && fields[0] != "Z").then_some(pid)
+        })
+    }
+
+    fn wait_pid(&mut self, service: &str, not: Option<u32>) -> u32 {
+        let end = Instant::now() + Duration::from_secs(10);
+        loop {
+            self.pump();
+            if let Some(pid) = self.pid_of(service)
+                && Some(pid) != not
+            {
+                return pid;
+            }
+            assert!(Instant::now() < end, "pp-{service} was not (re)started");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    fn shm_files(&self) -> usize {
+        self.t
+            .leftovers()
+            .iter()
+            .filter(|p| p.starts_with("/dev/shm"))
+            .count()
+    }
+
+    fn reset(&mut self) -> String {
+        let out = Command::new(bin("pointpolicy"))
+            .args(["reset", "--config"])
+            .arg(&self.config)
+            .output()
+            .expect("run pointpolicy reset");
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(out.status.success(), "reset failed: {text}");
+        text
+    }
+
+    /// Ends the run (SIGINT, as Ctrl-C) and returns the launcher's report.
+    fn finish(mut self) -> serde_json::Value {
+        self.pump();
+        assert_eq!(
+            self.unsafe_targets,
+            Vec::<String>::new(),
+            "targets that reached the arm though they must not"
+        );
+        signal(&self.launcher, libc::SIGINT);
+        let status = wait_with_deadline(&mut self.launcher, Duration::from_secs(30));
+        assert!(status.success(), "the launcher ended with {status}");
+        let report = std::fs::read_to_string(self.t.dir.join("report.json")).unwrap();
+        self.probe = None;
+        assert_eq!(self.t.leftovers(), Vec::<PathBuf>::new(), "left behind");
+        serde_json::from_str(&report).unwrap()
+    }
+}
+
+impl Drop for Cell {
+    fn drop(&mut self) {
+        if self.launcher.try_wait().ok().flatten().is_none() {
+            signal(&self.launcher, libc::SIGINT);
+            let _ = wait_with_deadline(&mut self.launcher, Duration::from_secs(20));
+        }
+    }
+}
+
+fn restarts(report: &serde_json::Value, service: &str) -> u64 {
+    report["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == service)
+        .and_then(|s| s["restarts"].as_u64())
+        .unwrap_or_else(|| panic!("{service} not in the report: {report}"))
+}
+
+/// The bound for a Hold after a service dies or freezes: its heartbeat goes stale after the
+/// timeout, and the watchdog's verdict and the bridge's hold follow within a control period.
+fn hold_bound() -> Duration {
+    Duration::from_millis(HEARTBEAT_TIMEOUT_MS) + CONTROL_PERIOD + Duration::from_millis(20)
+}
+
+#[test]
+fn a_killed_pipeline_service_holds_the_arm_is_restarted_and_the_run_resumes() {
+    let mut cell = Cell::start("fmkill");
+    for round in 0..2 {
+        for service in ["camera", "tracker", "policy", "controller"] {
+            let what = format!("round {round}, SIGKILL {service}");
+            cell.wait_running(Duration::from_secs(30), &what);
+            let files = cell.shm_files();
+            let pid = cell.wait_pid(service, None);
+            // A moment of the cycle that differs each time.
+            std::thread::sleep(Duration::from_millis(37 * (round * 4 + 1) as u64));
+            cell.pump();
+            let killed = Instant::now();
+            signal_pid(pid, libc::SIGKILL);
+            cell.wait(Duration::from_secs(5), &what, |c| {
+                c.left_run(killed).is_some()
+            });
+            let (at, state, reason) = cell.left_run(killed).unwrap();
+            assert_eq!(state, SafetyState::Hold, "{what}: reason {reason}");
+            assert!(
+                at - killed <= hold_bound(),
+                "{what}: Hold {:?} after the kill (bound {:?})",
+                at - killed,
+                hold_bound()
+            );
+            let new_pid = cell.wait_pid(service, Some(pid));
+            assert_ne!(new_pid, pid);
+            cell.wait_running(Duration::from_secs(30), &format!("{what}: resume"));
+            assert_eq!(
+                cell.shm_files(),
+                files,
+                "{what}: the dead node's shared memory is not the new one's"
+            );
+        }
+    }
+    let report = cell.finish();
+    for service in ["camera", "tracker", "policy", "controller"] {
+        assert_eq!(restarts(&report, service), 2, "{service}: {report}");
+    }
+}
+
+#[test]
+fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
+    let mut cell = Cell::start("fmstop");
+    for service in ["camera", "tracker", "policy", "controller"] {
+        let what = format!("SIGSTOP {service} for 1 s");
+        cell.wait_running(Duration::from_secs(30), &what);
+        let pid = cell.wait_pid(service, None);
+        cell.pump();
+        let paused = Instant::now();
+        signal_pid(pid, libc::SIGSTOP);
+        cell.wait(Duration::from_secs(5), &what, |c| {
+            c.left_run(paused).is_some()
+        });
+        let (at, state, _) = cell.left_run(paused).unwrap();
+        assert_eq!(state, SafetyState::Hold, "{what}");
+        assert!(
+            at - paused <= hold_bound(),
+            "{what}: Hold after {:?}",
+            at - paused
+        );
+        // Nothing new reaches the arm while the service is paused.
+        let end = paused + Duration::from_secs(1);
+        while Instant::now() < end {
+            cell.pump();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let moving = cell
+            .seen
+            .iter()
+            .filter(|(t, s)| *t > at + CONTROL_PERIOD && matches!(s, Seen::Target))
+            .count();
+        assert_eq!(moving, 0, "{what}: targets reached the arm during the Hold");
+        signal_pid(pid, libc::SIGCONT);
+        cell.wait_running(Duration::from_secs(30), &format!("{what}: resume"));
+        assert_eq!(cell.pid_of(service), Some(pid), "{what}: it was restarted");
+    }
+    // The watchdog paused: its verdicts stop, and the bridge's dead-man timer holds the arm.
+    let what = "SIGSTOP watchdog for 1 s";
+    cell.wait_running(Duration::from_secs(30), what);
+    let pid = cell.wait_pid("watchdog", None);
+    cell.pump();
+    let paused = Instant::now();
+    signal_pid(pid, libc::SIGSTOP);
+    cell.wait(Duration::from_secs(3), what, |c| {
+        c.first_hold_at_arm(paused).is_some()
+    });
+    let held = cell.first_hold_at_arm(paused).unwrap() - paused;
+    assert!(
+        held <= Duration::from_millis(DEADMAN_MS + 50),
+        "{what}: the arm held {held:?} after"
+    );
+    std::thread::sleep(Duration::from_millis(1000).saturating_sub(paused.elapsed()));
+    signal_pid(pid, libc::SIGCONT);
+    cell.wait_running(Duration::from_secs(30), &format!("{what}: resume"));
+    let report = cell.finish();
+    for service in ["camera", "tracker", "policy", "controller", "watchdog"] {
+        assert_eq!(restarts(&report, service), 0, "{service}: {report}");
+    }
+}
+
+#[test]
+fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it() {
+    let mut cell = Cell::start("fmstopl");
+    for service in ["watchdog", "franka-bridge"] {
+        let what = format!("SIGKILL {service}");
+        cell.wait_running(Duration::from_secs(30), &what);
+        let pid = cell.wait_pid(service, None);
+        cell.pump();
+        let killed = Instant::now();
+        signal_pid(pid, libc::SIGKILL);
+        let new_pid = cell.wait_pid(service, Some(pid));
+        // A killed bridge is a Stop (the arm was left to nobody); a killed watchdog's
+        // successor starts in Stop only if one was latched, so it is the dead-man timer that
+        // holds the arm, and the new watchdog that judges afresh.
+        if service == "franka-bridge" {
+            cell.wait(Duration::from_secs(5), &what, |c| {
+                c.left_run(killed).is_some()
+            });
+            let (at, state, reason) = cell.left_run(killed).unwrap();
+            assert_eq!(state, SafetyState::Stop, "{what}");
+            assert_eq!(reason, VerdictReason::StaleHeartbeat as u32);
+            assert!(
+                at - killed <= hold_bound(),
+                "{what}: Stop after {:?}",
+                at - killed
+            );
+            // It stays: nothing moves the arm for 3 s, though every service is back.
+            let since = Instant::now();
+            let end = since + Duration::from_secs(3);
+            while Instant::now() < end {
+                cell.pump();
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            assert_eq!(
+                cell.targets_since(since),
+                0,
+                "{what}: the arm moved in Stop"
+            );
+            assert_eq!(cell.verdict, Some(SafetyState::Stop));
+            let said = cell.reset();
+            assert!(said.contains("latched Stop: StaleHeartbeat"), "{said}");
+        } else {
+            cell.wait(Duration::from_secs(3), &what, |c| {
+                c.first_hold_at_arm(killed).is_some()
+            });
+            let held = cell.first_hold_at_arm(killed).unwrap() - killed;
+            assert!(
+                held <= Duration::from_millis(DEADMAN_MS + 50),
+                "{what}: held after {held:?}"
+            );
+        }
+        cell.wait_running(Duration::from_secs(30), &format!("{what}: resume"));
+        assert_eq!(cell.pid_of(service), Some(new_pid));
+    }
+    let report = cell.finish();
+    assert_eq!(restarts(&report, "watchdog"), 1, "{report}");
+    assert_eq!(restarts(&report, "franka-bridge"), 1, "{report}");
+}
+
+#[test]
+fn a_second_publisher_on_the_verdict_or_target_topic_is_refused() {
+    let mut cell = Cell::start("fmsecond");
+    let ipc = Ipc::open(&cell.t.deployment(), "intruder").unwrap();
+    let verdict = ipc.publisher::<SafetyVerdict>();
+    assert!(verdict.is_err(), "a second verdict publisher was opened");
+    let target = ipc.publisher::<TargetCommand>();
+    assert!(target.is_err(), "a second target publisher was opened");
+    // The cell runs on, its own commander untouched.
+    cell.wait_running(Duration::from_secs(30), "after the refused publishers");
+    drop(ipc);
+    let report = cell.finish();
+    for s in report["services"].as_array().unwrap() {
+        assert_eq!(s["restarts"], 0, "{s}");
+    }
+}
+
+fn signal_pid(pid: u32, sig: i32) {
+    // SAFETY: kill(2) on a child of the launcher this test started.
+    assert_eq!(
+        unsafe { libc::kill(pid as libc::pid_t, sig) },
+        0,
+        "kill {pid}"
+    );
+}
