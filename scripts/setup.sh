@@ -13,7 +13,8 @@ root=$(pwd)
 # Debian packages. clang/libclang: bindgen for the opencv crate; libzmq: the ZeroMQ peer of the
 # IPC benchmark (the reference Python stack's transport); libopencv-dev: images and classical vision;
 # EGL + Mesa: the simulator's off-screen rendering (Mesa's software device where there is no GPU);
-# systemd for `systemd-analyze` (the units' test: verify, security --offline).
+# systemd for `systemd-analyze` (the units' test: verify, security --offline); stress-ng for the
+# load benchmark (scripts/bench_load.py).
 # PyTorch (CPU), numpy and matplotlib for Debian's own python3 (/usr/bin/python3): training,
 # export and the tests that read the datasets as numpy does (OpenBLAS' threaded build: DESIGN 10).
 apt_packages=(
@@ -23,7 +24,7 @@ apt_packages=(
   python3-venv
   libegl1 libegl-mesa0 libgl1-mesa-dri
   python3-torch python3-numpy python3-matplotlib libopenblas0-pthread
-  systemd
+  systemd stress-ng
 )
 
 missing=()

@@ -17,25 +17,63 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{bin, signal, wait_with_deadline};
-use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use pp_runtime::ipc::{FramePublisher, FrameSubscriber, Ipc};
 use pp_runtime::monotonic_ns;
 use pp_runtime::testing::TestDeployment;
 use shared_types::names::Topic;
-use shared_types::{SafetyState, SafetyVerdict, TargetCommand, VerdictReason, command_flags};
+use shared_types::{
+    ActionFrame, Heartbeat, KeypointFrame, NO_CYCLE, Pose, SafetyState, SafetyVerdict, ServiceId,
+    TargetCommand, VerdictReason, command_flags,
+};
 
 const CONTROL_PERIOD: Duration = Duration::from_micros(166_667);
 const HEARTBEAT_TIMEOUT_MS: u64 = 100;
 const DEADLINE_MS: u64 = 400;
 const DEADMAN_MS: u64 = 500;
+/// The deadline of the delay tests (below two control periods: see `config`).
+const DELAY_DEADLINE_MS: u64 = 300;
 const WORKSPACE_MIN: [f64; 3] = [0.25, -0.35, 0.02];
 const WORKSPACE_MAX: [f64; 3] = [0.75, 0.35, 0.65];
 const MAX_STEP_M: f64 = 0.05;
 
-fn config(t: &TestDeployment) -> PathBuf {
+/// Test knobs of a cell: a service's output held until this long after capture.
+#[derive(Default, Clone, Copy)]
+struct Knobs {
+    tracker_delay_ms: Option<u64>,
+    policy_delay_ms: Option<u64>,
+    /// The test plays the policy (publishes the ActionFrames) instead of `pp-policy`.
+    test_is_the_policy: bool,
+}
+
+fn config(t: &TestDeployment, knobs: Knobs) -> PathBuf {
+    let delay = |ms: Option<u64>| {
+        ms.map(|ms| format!("test_delay_until_ms = {ms}.0"))
+            .unwrap_or_default()
+    };
+    // The held tracker reads the arm's states late, and the newest 16 (160 ms) are kept.
+    let tracker_delay = knobs
+        .tracker_delay_ms
+        .map(|ms| format!("{}\nrobot_state_max_gap_ms = 1000.0", delay(Some(ms))))
+        .unwrap_or_default();
+    let policy = if knobs.test_is_the_policy {
+        ""
+    } else {
+        "\"policy\", "
+    };
+    // A service held by the delay knob does not heartbeat while it waits (up to the deadline).
+    let delayed = knobs.tracker_delay_ms.is_some() || knobs.policy_delay_ms.is_some();
+    let heartbeat_timeout_ms = if delayed { 600 } else { HEARTBEAT_TIMEOUT_MS };
+    // And it holds its input queue meanwhile: the tracker's holds two frames, so its hold
+    // must stay under two control periods (a shorter deadline for the delay tests).
+    let deadline_ms = if delayed {
+        DELAY_DEADLINE_MS
+    } else {
+        DEADLINE_MS
+    };
     t.write_config(&format!(
         r#"
 [launcher]
-services = ["sim", "watchdog", "franka-bridge", "controller", "policy", "tracker", "camera"]
+services = ["sim", "watchdog", "franka-bridge", "controller", {policy}"tracker", "camera"]
 restart = "on-failure"
 restart_delay_ms = 100
 restart_delay_max_ms = 400
@@ -58,9 +96,17 @@ fps = 6.0
 
 [tracker]
 object_points = 0
+{tracker_delay}
+
+[tracker.realtime]
+fifo_priority = 60
 
 [policy]
 backend = "scripted"
+{policy_delay}
+
+[policy.realtime]
+fifo_priority = 60
 
 [policy.scripted]
 center_m = [0.45, 0.0, 0.33]
@@ -72,6 +118,11 @@ workspace_min_m = {wmin:?}
 workspace_max_m = {wmax:?}
 max_translation_step_m = {MAX_STEP_M}
 max_rotation_step_rad = 0.3
+# The watchdog's deadline is what the delay tests put cycles against, not the staleness.
+stale_after_ms = 1000.0
+
+[controller.realtime]
+fifo_priority = 65
 
 [franka-bridge]
 backend = "sim"
@@ -83,9 +134,9 @@ home_position_m = [0.45, 0.0, 0.30]
 fifo_priority = 80
 
 [watchdog]
-services = ["camera", "tracker", "policy", "controller", "franka-bridge"]
-heartbeat_timeout_ms = {HEARTBEAT_TIMEOUT_MS}.0
-deadline_ms = {DEADLINE_MS}.0
+services = ["camera", "tracker", {policy}"controller", "franka-bridge"]
+heartbeat_timeout_ms = {heartbeat_timeout_ms}.0
+deadline_ms = {deadline_ms}.0
 camera_timeout_ms = 1000.0
 stop_after_misses = 3
 recover_after_cycles = 3
@@ -96,6 +147,8 @@ fifo_priority = 70
         dir = t.dir.display(),
         wmin = WORKSPACE_MIN,
         wmax = WORKSPACE_MAX,
+        tracker_delay = tracker_delay,
+        policy_delay = delay(knobs.policy_delay_ms),
     ))
 }
 
@@ -112,7 +165,12 @@ enum Seen {
 /// The test's own ports: what the watchdog says and what reaches the simulated arm.
 struct Probe {
     verdicts: FrameSubscriber<SafetyVerdict>,
+    heartbeats: FrameSubscriber<Heartbeat>,
     arm: FrameSubscriber<TargetCommand>,
+    /// Where the test plays the policy: the tracker's frames in, actions out.
+    policy: Option<(FrameSubscriber<KeypointFrame>, FramePublisher<ActionFrame>)>,
+    /// The tracker's cycle frames, as the watchdog sees them.
+    keypoints: FrameSubscriber<KeypointFrame>,
     _ipc: Ipc,
 }
 
@@ -125,6 +183,12 @@ struct Cell {
     probe: Option<Probe>,
     seen: Vec<(Instant, Seen)>,
     verdict: Option<SafetyState>,
+    /// The watchdog's newest heartbeat (its cycle accounting).
+    watchdog: Option<Heartbeat>,
+    /// What the test, playing the policy, asks for each cycle.
+    action: Pose,
+    /// The cycles the tracker published.
+    cycles_seen: Vec<u64>,
     last_target: Option<[f64; 3]>,
     /// Targets that broke a rule of the envelope or came stale: must stay empty.
     unsafe_targets: Vec<String>,
@@ -132,8 +196,14 @@ struct Cell {
 
 impl Cell {
     fn start(tag: &str) -> Cell {
+        let mut cell = Cell::start_with(tag, Knobs::default());
+        cell.wait_running(Duration::from_secs(60), "at start");
+        cell
+    }
+
+    fn start_with(tag: &str, knobs: Knobs) -> Cell {
         let t = TestDeployment::new(tag);
-        let config = config(&t);
+        let config = config(&t, knobs);
         let launcher = Command::new(bin("pointpolicy"))
             .args(["run", "--config"])
             .arg(&config)
@@ -144,10 +214,15 @@ impl Cell {
             .spawn()
             .expect("start pointpolicy");
         let ipc = Ipc::open(&t.deployment(), "fault-probe").unwrap();
-        let mut cell = Cell {
+        Cell {
             probe: Some(Probe {
                 verdicts: ipc.subscriber().unwrap(),
+                heartbeats: ipc.subscriber().unwrap(),
                 arm: ipc.subscriber_as(Topic::SimCommand).unwrap(),
+                policy: knobs
+                    .test_is_the_policy
+                    .then(|| (ipc.subscriber().unwrap(), ipc.publisher().unwrap())),
+                keypoints: ipc.subscriber().unwrap(),
                 _ipc: ipc,
             }),
             t,
@@ -155,11 +230,15 @@ impl Cell {
             launcher,
             seen: Vec::new(),
             verdict: None,
+            watchdog: None,
+            action: Pose {
+                position_m: [0.45, 0.0, 0.33],
+                orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+            },
             last_target: None,
             unsafe_targets: Vec::new(),
-        };
-        cell.wait_running(Duration::from_secs(60), "at start");
-        cell
+            cycles_seen: Vec::new(),
+        }
     }
 
     /// Takes in what arrived, checking every target the arm got.
@@ -177,6 +256,48 @@ impl Cell {
             self.verdict = Some(state);
             self.seen.push((now, Seen::Verdict(state, v.reason)));
         }
+        if let Some((keypoints, actions)) = &probe.policy {
+            let mut cycles = Vec::new();
+            keypoints
+                .drain(|k| {
+                    if k.cycle_id != NO_CYCLE {
+                        cycles.push((k.cycle_id, k.stamps));
+                    }
+                })
+                .unwrap();
+            for (cycle_id, mut stamps) in cycles {
+                stamps.t_action_ns = monotonic_ns();
+                let target_pose = self.action;
+                actions
+                    .publish_in_place(|a| {
+                        a.cycle_id = cycle_id;
+                        a.epoch = pp_runtime::process_epoch();
+                        a.stamps = stamps;
+                        a.target_pose = target_pose;
+                        a.gripper_close = 0;
+                        true
+                    })
+                    .unwrap();
+            }
+        }
+        let seen = &mut self.cycles_seen;
+        probe
+            .keypoints
+            .drain(|k| {
+                if k.cycle_id != NO_CYCLE {
+                    seen.push(k.cycle_id);
+                }
+            })
+            .unwrap();
+        let watchdog = &mut self.watchdog;
+        probe
+            .heartbeats
+            .drain(|h| {
+                if h.service == ServiceId::Watchdog as u32 {
+                    *watchdog = Some(*h);
+                }
+            })
+            .unwrap();
         let mut commands = Vec::new();
         probe.arm.drain(|c| commands.push(*c)).unwrap();
         for c in commands {
@@ -381,6 +502,7 @@ fn a_killed_pipeline_service_holds_the_arm_is_restarted_and_the_run_resumes() {
             });
             let (at, state, reason) = cell.left_run(killed).unwrap();
             assert_eq!(state, SafetyState::Hold, "{what}: reason {reason}");
+            eprintln!("{what}: Hold after {:?}", at - killed);
             assert!(
                 at - killed <= hold_bound(),
                 "{what}: Hold {:?} after the kill (bound {:?})",
@@ -418,6 +540,7 @@ fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
         });
         let (at, state, _) = cell.left_run(paused).unwrap();
         assert_eq!(state, SafetyState::Hold, "{what}");
+        eprintln!("{what}: Hold after {:?}", at - paused);
         assert!(
             at - paused <= hold_bound(),
             "{what}: Hold after {:?}",
@@ -517,6 +640,44 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
         cell.wait_running(Duration::from_secs(30), &format!("{what}: resume"));
         assert_eq!(cell.pid_of(service), Some(new_pid));
     }
+    // A bridge paused for a second is a bridge gone quiet without a word: Stop, and it stays
+    // when the bridge goes on, until the operator resets it.
+    let what = "SIGSTOP franka-bridge for 1 s";
+    cell.wait_running(Duration::from_secs(30), what);
+    let pid = cell.wait_pid("franka-bridge", None);
+    cell.pump();
+    let paused = Instant::now();
+    signal_pid(pid, libc::SIGSTOP);
+    cell.wait(Duration::from_secs(5), what, |c| {
+        c.left_run(paused).is_some()
+    });
+    let (at, state, _) = cell.left_run(paused).unwrap();
+    assert_eq!(state, SafetyState::Stop, "{what}");
+    assert!(
+        at - paused <= hold_bound(),
+        "{what}: Stop after {:?}",
+        at - paused
+    );
+    std::thread::sleep(Duration::from_millis(1000).saturating_sub(paused.elapsed()));
+    signal_pid(pid, libc::SIGCONT);
+    let since = Instant::now();
+    let end = since + Duration::from_secs(2);
+    while Instant::now() < end {
+        cell.pump();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        cell.verdict,
+        Some(SafetyState::Stop),
+        "{what}: it went on by itself"
+    );
+    assert_eq!(
+        cell.targets_since(since),
+        0,
+        "{what}: the arm moved in Stop"
+    );
+    cell.reset();
+    cell.wait_running(Duration::from_secs(30), &format!("{what}: after the reset"));
     let report = cell.finish();
     assert_eq!(restarts(&report, "watchdog"), 1, "{report}");
     assert_eq!(restarts(&report, "franka-bridge"), 1, "{report}");
@@ -537,6 +698,219 @@ fn a_second_publisher_on_the_verdict_or_target_topic_is_refused() {
     for s in report["services"].as_array().unwrap() {
         assert_eq!(s["restarts"], 0, "{s}");
     }
+}
+
+impl Cell {
+    /// The watchdog's accounting once cycle `after` or a later one is judged and settled: the
+    /// newest heartbeat that still names the same last cycle, 60 ms on (a late command comes
+    /// a moment after its cycle was judged missed, and turns it late).
+    fn settled_accounting(&mut self, after: u64) -> Heartbeat {
+        self.wait(
+            Duration::from_secs(20),
+            "the watchdog judging cycles",
+            |c| {
+                c.watchdog
+                    .is_some_and(|h| h.last_cycle_id != NO_CYCLE && h.last_cycle_id >= after)
+            },
+        );
+        let judged = self.watchdog.unwrap().last_cycle_id;
+        let end = Instant::now() + Duration::from_millis(60);
+        let mut settled = self.watchdog.unwrap();
+        while Instant::now() < end {
+            self.pump();
+            let h = self.watchdog.unwrap();
+            if h.last_cycle_id == judged {
+                settled = h;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        settled
+    }
+}
+
+#[test]
+fn delays_2_ms_under_and_over_the_deadline_are_counted_exactly() {
+    // Before, a late command judged before the watchdog's next evaluation counted as neither
+    // on time nor missed, and one after it not at all.
+    for (service, delay_ms) in [
+        ("tracker", DELAY_DEADLINE_MS - 2),
+        ("tracker", DELAY_DEADLINE_MS + 2),
+        ("policy", DELAY_DEADLINE_MS - 2),
+        ("policy", DELAY_DEADLINE_MS + 2),
+    ] {
+        let what = format!("{service} held to {delay_ms} ms after capture");
+        let knobs = match service {
+            "tracker" => Knobs {
+                tracker_delay_ms: Some(delay_ms),
+                ..Knobs::default()
+            },
+            _ => Knobs {
+                policy_delay_ms: Some(delay_ms),
+                ..Knobs::default()
+            },
+        };
+        let mut cell = Cell::start_with("fmdelay", knobs);
+        let on_time = delay_ms < DELAY_DEADLINE_MS;
+        if on_time {
+            cell.wait_running(Duration::from_secs(60), &what);
+        }
+        let a = cell.settled_accounting(10);
+        let b = cell.settled_accounting(a.last_cycle_id + 18);
+        let cycles = b.last_cycle_id - a.last_cycle_id;
+        // A cycle the tracker never published (its two-frame input queue overflows now and
+        // then while the knob holds it) is missed at the watchdog, and counted so.
+        let published = cell
+            .cycles_seen
+            .iter()
+            .filter(|&&c| c > a.last_cycle_id && c <= b.last_cycle_id)
+            .count() as u64;
+        let dropped = cycles - published;
+        let d = |f: fn(&Heartbeat) -> u64| f(&b) - f(&a);
+        let (on_time_n, late_n, rejected_n) = (
+            d(|h| h.counters.handled),
+            d(|h| h.counters.late),
+            d(|h| h.counters.rejected),
+        );
+        eprintln!(
+            "{what}: {cycles} cycles ({dropped} never published): {on_time_n} on time, \
+             {late_n} late or missed, {rejected_n} rejected"
+        );
+        if on_time {
+            // Not one published cycle late; those after a dropped one's Hold are on time but
+            // held (rejected: the arm is held).
+            assert_eq!(
+                (late_n, on_time_n + rejected_n),
+                (dropped, published),
+                "{what}\n{}",
+                cell.log_tail(60)
+            );
+            if dropped == 0 {
+                assert_eq!((on_time_n, rejected_n), (cycles, 0), "{what}");
+                assert_eq!(cell.verdict, Some(SafetyState::Run), "{what}");
+            }
+        } else {
+            assert_eq!(
+                (on_time_n, late_n, rejected_n),
+                (0, cycles, 0),
+                "{what}\n{}",
+                cell.log_tail(60)
+            );
+            assert_ne!(cell.verdict, Some(SafetyState::Run), "{what}");
+            let moved = cell
+                .seen
+                .iter()
+                .filter(|(_, s)| matches!(s, Seen::Target))
+                .count();
+            assert_eq!(moved, 0, "{what}: a late cycle's target reached the arm");
+        }
+        cell.finish();
+    }
+}
+
+#[test]
+fn a_policy_gone_wrong_never_moves_the_arm_outside_the_envelope() {
+    // The test is the policy: what a broken model or a bad normalisation would send, past
+    // pp-policy's own checks, through controller, bridge and watchdog to the arm.
+    let knobs = Knobs {
+        test_is_the_policy: true,
+        ..Knobs::default()
+    };
+    let mut cell = Cell::start_with("fmwrong", knobs);
+    cell.wait_running(Duration::from_secs(60), "a sane policy at first");
+    // Two metres away, and below the table: the arm gets steps of the envelope, inside it.
+    for far in [[2.0, 0.0, 0.33], [0.45, 0.9, -0.5]] {
+        cell.action.position_m = far;
+        let since = Instant::now();
+        cell.wait(
+            Duration::from_secs(20),
+            "targets towards a far point",
+            |c| c.targets_since(since) >= 8,
+        );
+        assert_eq!(
+            cell.verdict,
+            Some(SafetyState::Run),
+            "clamped actions are no fault"
+        );
+    }
+    // The arm got there by steps, and no further than the box: x at its edge.
+    let x = cell.last_target.map(|p| p[0]);
+    assert!(
+        x.is_some_and(|x| (x - WORKSPACE_MAX[0]).abs() < 0.3),
+        "{x:?}"
+    );
+    // NaN: nothing reaches the arm, the watchdog holds at once and stops after three.
+    cell.action.position_m = [f64::NAN, 0.0, 0.33];
+    let since = Instant::now();
+    cell.wait(Duration::from_secs(10), "a Stop after NaN actions", |c| {
+        c.verdict == Some(SafetyState::Stop)
+    });
+    let (at, state, _) = cell.left_run(since).unwrap();
+    assert_eq!(state, SafetyState::Hold, "the first rejected cycle holds");
+    assert!(
+        at - since <= Duration::from_millis(DEADLINE_MS) + CONTROL_PERIOD,
+        "{:?}",
+        at - since
+    );
+    assert_eq!(
+        cell.targets_since(since + CONTROL_PERIOD),
+        0,
+        "a target after the NaN"
+    );
+    cell.finish();
+}
+
+#[test]
+fn a_frozen_simulator_holds_at_once_and_is_a_stop_once_the_robot_link_is_lost() {
+    // pp-sim paused: no image comes (the camera's view stands still) and the arm's state
+    // stops (the robot link is gone). The camera's silence holds the arm within its timeout;
+    // the bridge judges the link lost and stops for good.
+    let mut cell = Cell::start("fmlink");
+    let pid = cell.wait_pid("sim", None);
+    cell.pump();
+    let frozen = Instant::now();
+    signal_pid(pid, libc::SIGSTOP);
+    cell.wait(Duration::from_secs(5), "Hold on a frozen view", |c| {
+        c.left_run(frozen).is_some()
+    });
+    let (at, state, reason) = cell.left_run(frozen).unwrap();
+    assert_eq!(state, SafetyState::Hold);
+    assert!(
+        at - frozen <= Duration::from_millis(1000) + CONTROL_PERIOD,
+        "{:?}, reason {reason}",
+        at - frozen
+    );
+    cell.wait(Duration::from_secs(10), "Stop on the lost link", |c| {
+        c.verdict == Some(SafetyState::Stop)
+    });
+    let stop = cell.seen.iter().rev().find_map(|(t, s)| match s {
+        Seen::Verdict(SafetyState::Stop, r) => Some((*t, *r)),
+        _ => None,
+    });
+    let (stopped_at, reason) = stop.unwrap();
+    assert_eq!(reason, VerdictReason::BridgeFault as u32);
+    let after = stopped_at - frozen;
+    assert!(
+        after <= Duration::from_millis(5500),
+        "Stop {after:?} after the link was lost"
+    );
+    eprintln!(
+        "frozen simulator: Hold after {:?}, Stop after {after:?}",
+        at - frozen
+    );
+    signal_pid(pid, libc::SIGCONT);
+    let since = Instant::now();
+    let end = since + Duration::from_secs(2);
+    while Instant::now() < end {
+        cell.pump();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert_eq!(
+        cell.verdict,
+        Some(SafetyState::Stop),
+        "the link came back: still Stop"
+    );
+    assert_eq!(cell.targets_since(since), 0);
+    cell.finish();
 }
 
 fn signal_pid(pid: u32, sig: i32) {

@@ -126,9 +126,9 @@ impl SafetyEnvelope {
             flags: REJECTED | flags,
             camera_restarted,
         };
-        if self.stopped || verdict != SafetyState::Run {
-            return reject(REJECTED_NOT_RUNNING, self);
-        }
+        // What is wrong with the action itself comes first, held or not: a policy sending
+        // NaN while the arm is held must show as that, not as a held cycle that keeps time
+        // (the watchdog would let it run again, and again).
         let finite = action.target_pose.is_finite()
             && action
                 .target_pose
@@ -146,6 +146,9 @@ impl SafetyEnvelope {
         let captured = action.stamps.t_capture_latest_ns();
         if captured == 0 || now_ns.saturating_sub(captured) > self.limits.stale_after_ns {
             return reject(REJECTED_STALE, self);
+        }
+        if self.stopped || verdict != SafetyState::Run {
+            return reject(REJECTED_NOT_RUNNING, self);
         }
         let Some(reference) = reference else {
             // No measured pose yet: no step reference, so no safe way to move.

@@ -37,6 +37,10 @@ pub struct PolicyConfig {
     pub scripted: ScriptedConfig,
     #[serde(default)]
     pub onnx: Option<OnnxPolicyConfig>,
+    /// Test only (the fault matrix): hold each ActionFrame until this long after its cycle's
+    /// capture, to put the cycle a set time before or after its deadline.
+    #[serde(default)]
+    pub test_delay_until_ms: Option<f64>,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -48,6 +52,9 @@ fn default_backend() -> Backend {
 impl Validate for PolicyConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("scripted.radius_m", self.scripted.radius_m, 0.0, 0.3)?;
+        if let Some(ms) = self.test_delay_until_ms {
+            check_range("test_delay_until_ms", ms, 0.0, 5000.0)?;
+        }
         check_range(
             "scripted.period_cycles",
             self.scripted.period_cycles,

@@ -4,6 +4,7 @@ use pp_policy::config::Backend;
 use pp_policy::onnx::OnnxPolicy;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
+use pp_runtime::clock::sleep_until_ns;
 use pp_runtime::config::ConfigError;
 use pp_runtime::epoch::PeerEpoch;
 use pp_runtime::ipc::attach_tick;
@@ -11,6 +12,15 @@ use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
 use shared_types::{
     ActionFrame, KeypointFrame, NO_CYCLE, ServiceCounters, ServiceId, ServiceState,
 };
+
+/// Faulted while the last cycle published no action (its fault code says why).
+fn health(fault: u32) -> ServiceState {
+    if fault == 0 {
+        ServiceState::Running
+    } else {
+        ServiceState::Faulted
+    }
+}
 
 fn main() {
     exit_on_error(ServiceId::Policy, run);
@@ -39,6 +49,13 @@ fn run() -> Result<()> {
     tracing::info!(backend = backend.name(), "acting on cycle frames");
 
     let mut counters = ServiceCounters::default();
+    let delay_ns = cfg.test_delay_until_ms.map(|ms| (ms * 1e6) as u64);
+    if let Some(ms) = cfg.test_delay_until_ms {
+        tracing::warn!(
+            ms,
+            "test knob: each action held until this long after its capture"
+        );
+    }
     let mut last_cycle = NO_CYCLE;
     // The fault of the last cycle (0: it published its action).
     let mut fault = 0;
@@ -69,6 +86,9 @@ fn run() -> Result<()> {
                 out.publish_in_place(|action| match act_on(backend.as_mut(), obs, action) {
                     Ok(()) => {
                         fault = 0;
+                        if let Some(d) = delay_ns {
+                            sleep_until_ns(obs.stamps.t_capture_latest_ns() + d);
+                        }
                         true
                     }
                     Err(f) => {
@@ -82,16 +102,14 @@ fn run() -> Result<()> {
                     counters.rejected += 1;
                 }
                 last_cycle = obs.cycle_id;
+                if beat.due() {
+                    beat.send(health(fault), last_cycle, &counters, fault)?;
+                }
                 Ok(())
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            let state = if fault == 0 {
-                ServiceState::Running
-            } else {
-                ServiceState::Faulted
-            };
-            beat.send(state, last_cycle, &counters, fault)?;
+            beat.send(health(fault), last_cycle, &counters, fault)?;
         }
         Ok(())
     })?;

@@ -23,6 +23,27 @@ pub fn process_epoch() -> Epoch {
     *EPOCH.get_or_init(monotonic_ns)
 }
 
+/// Sleeps until the monotonic time `t_ns` (at once if it has passed): an absolute
+/// `clock_nanosleep`, so the wake-up does not drift by the time it took to get here.
+pub fn sleep_until_ns(t_ns: MonoNs) {
+    let ts = libc::timespec {
+        tv_sec: (t_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (t_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: a valid timespec; EINTR (a signal) only ends the sleep early, which the loop
+    // repeats.
+    while monotonic_ns() < t_ns {
+        unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        };
+    }
+}
+
 /// Nanoseconds from `earlier` to `later`, zero when `earlier` is unset (0) or later.
 pub fn elapsed_ns(earlier: MonoNs, later: MonoNs) -> u64 {
     if earlier == 0 {

@@ -12,13 +12,16 @@ use crate::systemd::SystemdNotifier;
 pub struct HeartbeatSender {
     out: FramePublisher<Heartbeat>,
     beat: Heartbeat,
+    period_ns: u64,
     systemd: SystemdNotifier,
 }
 
 impl HeartbeatSender {
-    pub fn new(ipc: &Ipc, service: ServiceId) -> Result<Self> {
+    /// `period`: the deployment's heartbeat period (what [`Self::due`] measures against).
+    pub fn new(ipc: &Ipc, service: ServiceId, period: core::time::Duration) -> Result<Self> {
         Ok(HeartbeatSender {
             out: ipc.publisher::<Heartbeat>()?,
+            period_ns: period.as_nanos() as u64,
             beat: Heartbeat {
                 seq: 0,
                 epoch: process_epoch(),
@@ -32,6 +35,13 @@ impl HeartbeatSender {
             },
             systemd: SystemdNotifier::from_env(),
         })
+    }
+
+    /// A heartbeat period has gone by since the last one: a service working through a backlog
+    /// of inputs (each `drain` callback) sends one between inputs, so that it does not look
+    /// dead while it catches up.
+    pub fn due(&self) -> bool {
+        monotonic_ns().saturating_sub(self.beat.t_ns) >= self.period_ns
     }
 
     /// Sends one heartbeat (and pings systemd's watchdog when due). Allocation-free.

@@ -87,7 +87,7 @@ pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
 
 impl ServiceContext {
     pub fn heartbeat(&self) -> Result<HeartbeatSender> {
-        HeartbeatSender::new(&self.ipc, self.id)
+        HeartbeatSender::new(&self.ipc, self.id, self.deployment.heartbeat_period())
     }
 
     /// Once the ports exist: real-time set-up (warnings, not failures), then READY to systemd.

@@ -63,6 +63,10 @@ pub struct TrackerConfig {
     /// KeypointFrame: robot points of an old pose would be wrong by the arm's motion since.
     #[serde(default = "default_robot_state_max_gap")]
     pub robot_state_max_gap_ms: f64,
+    /// Test only (the fault matrix): hold each cycle's KeypointFrame until this long after
+    /// its capture, to put the cycle a set time before or after its deadline.
+    #[serde(default)]
+    pub test_delay_until_ms: Option<f64>,
     /// Visible points under which tracking is Lost (default: half of them, rounded up).
     #[serde(default)]
     pub min_visible: Option<u32>,
@@ -124,6 +128,9 @@ impl Validate for TrackerConfig {
             5.0,
             2000.0,
         )?;
+        if let Some(ms) = self.test_delay_until_ms {
+            check_range("test_delay_until_ms", ms, 0.0, 5000.0)?;
+        }
         check_range(
             "object_points",
             self.object_points,

@@ -1,6 +1,7 @@
 //! `pp-tracker`: StereoFrame + RobotState -> KeypointFrame.
 
 use pp_geometry::isometry_from_pose;
+use pp_runtime::clock::sleep_until_ns;
 use pp_runtime::epoch::PeerEpoch;
 use pp_runtime::ipc::attach_tick;
 use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
@@ -12,6 +13,15 @@ use shared_types::{
     KeypointFrame, NO_CYCLE, RobotState, ServiceCounters, ServiceId, ServiceState, StereoFrame,
     TrackingStatus,
 };
+
+/// Running with the arm's state and the objects in hand; Degraded without either.
+fn health(has_robot_state: bool, lost: bool) -> ServiceState {
+    if has_robot_state && !lost {
+        ServiceState::Running
+    } else {
+        ServiceState::Degraded
+    }
+}
 
 fn main() {
     exit_on_error(ServiceId::Tracker, run);
@@ -49,6 +59,13 @@ fn run() -> Result<()> {
     // afresh from the annotation, as a restarted tracker would, without a restart.
     let mut episode = 0u64;
     let mut counters = ServiceCounters::default();
+    let delay_ns = cfg.test_delay_until_ms.map(|ms| (ms * 1e6) as u64);
+    if let Some(ms) = cfg.test_delay_until_ms {
+        tracing::warn!(
+            ms,
+            "test knob: each cycle's points held until this long after capture"
+        );
+    }
     let mut last_cycle = NO_CYCLE;
     // A restarted camera or bridge starts its counts again; the tracker works by time stamps,
     // so it only counts the restart.
@@ -101,6 +118,11 @@ fn run() -> Result<()> {
                             }
                         }
                     }
+                    if let Some(d) = delay_ns
+                        && frame.header.cycle_id != NO_CYCLE
+                    {
+                        sleep_until_ns(frame.header.stamps.t_capture_latest_ns() + d);
+                    }
                     true
                 })?;
                 if let Some(e) = failed {
@@ -110,15 +132,15 @@ fn run() -> Result<()> {
                 if frame.header.cycle_id != NO_CYCLE {
                     last_cycle = frame.header.cycle_id;
                 }
+                if beat.due() {
+                    let state = health(history.newest().is_some(), lost);
+                    beat.send(state, last_cycle, &counters, 0)?;
+                }
                 Ok(())
             })?;
         }
         if id.has_event_from(&beat_tick) {
-            let state = if history.newest().is_some() && !lost {
-                ServiceState::Running
-            } else {
-                ServiceState::Degraded
-            };
+            let state = health(history.newest().is_some(), lost);
             beat.send(state, last_cycle, &counters, 0)?;
         }
         Ok(())

@@ -64,13 +64,15 @@ pub enum Beating {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct JudgeCounters {
     /// Every cycle ends as exactly one of these four: its command came by the deadline and
-    /// was accepted (or rejected only because the arm was held: `cycles_rejected` too)...
+    /// was accepted...
     pub cycles_on_time: u64,
-    /// ...came after the deadline, but before the watchdog had judged the cycle missed...
+    /// ...came after the deadline (whatever its flags; judged at its send stamp)...
     pub cycles_late: u64,
-    /// ...did not come by the deadline (a late one after that is not counted again)...
+    /// ...has not come (the cycle was judged at its deadline, and the arm held; if its
+    /// command comes after all, of the last 16 such, the cycle moves to late)...
     pub cycles_missed: u64,
-    /// ...came rejected by the controller (non-finite, stale, out of order, or the arm held).
+    /// ...came by the deadline, rejected by the controller (non-finite, stale, out of order,
+    /// or the arm held).
     pub cycles_rejected: u64,
     pub holds: u64,
     pub stops: u64,
@@ -85,6 +87,11 @@ pub struct Judge {
     limits: JudgeLimits,
     beats: [Option<Beat>; SERVICE_SLOTS],
     pending: [Option<Pending>; CYCLES_IN_FLIGHT],
+    /// The last cycles judged missed, in case their command comes after all (late).
+    missed: [Option<Pending>; CYCLES_IN_FLIGHT],
+    next_missed: usize,
+    /// The newest cycle opened, `(cycle_epoch, cycle_id)`.
+    last_opened: Option<(Epoch, u64)>,
     last_capture_ns: u64,
     tracking_lost: bool,
     /// The newest frame had a dropped or frozen view: its points are not of now.
@@ -110,6 +117,9 @@ impl Judge {
             limits,
             beats: [None; SERVICE_SLOTS],
             pending: [None; CYCLES_IN_FLIGHT],
+            missed: [None; CYCLES_IN_FLIGHT],
+            next_missed: 0,
+            last_opened: None,
             last_capture_ns: 0,
             tracking_lost: false,
             stale_view: false,
@@ -152,6 +162,7 @@ impl Judge {
     /// to Run as at start-up, once every service is healthy and cycles are on time again.
     pub fn operator_reset(&mut self) {
         self.pending = [None; CYCLES_IN_FLIGHT];
+        self.last_opened = None;
         self.faulted_cycle = false;
         self.consecutive_misses = 0;
         self.healthy_cycles = 0;
@@ -220,6 +231,20 @@ impl Judge {
         if kp.cycle_id == NO_CYCLE {
             return;
         }
+        // The camera numbers its cycles one by one: ids skipped since the last cycle opened
+        // are cycles the tracker never published (a frame dropped, no robot state at its
+        // capture). No command comes for them: missed, and the arm holds.
+        if let Some((epoch, last)) = self.last_opened
+            && epoch == kp.stamps.cycle_epoch
+            && kp.cycle_id > last + 1
+        {
+            for _ in last + 1..kp.cycle_id {
+                self.counters.cycles_missed += 1;
+                self.fault_cycle();
+            }
+            self.faulted_cycle = true;
+        }
+        self.last_opened = Some((kp.stamps.cycle_epoch, kp.cycle_id));
         let due_ns = captured + self.limits.deadline_ns;
         if self.pending.iter().all(|p| p.is_some()) {
             // More cycles in flight than slots: the oldest is certainly missed. Before, the
@@ -240,6 +265,7 @@ impl Judge {
     fn new_episode(&mut self, episode: u64) {
         self.episode = episode;
         self.pending = [None; CYCLES_IN_FLIGHT];
+        self.last_opened = None;
         self.faulted_cycle = false;
         self.consecutive_misses = 0;
         self.healthy_cycles = 0;
@@ -259,8 +285,8 @@ impl Judge {
             .filter(|&i| self.pending[i].is_some())
             .min_by_key(|&i| self.pending[i].map(|p| p.due_ns))
         {
-            self.pending[i] = None;
-            self.miss();
+            let p = self.pending[i].take().expect("filtered");
+            self.miss(p);
         }
     }
 
@@ -288,12 +314,13 @@ impl Judge {
                 let on_time = sent_ns <= pending.due_ns;
                 let rejected = cmd.flags & REJECTED != 0;
                 let held = cmd.flags & REJECTED_NOT_RUNNING != 0;
-                if rejected {
-                    self.counters.cycles_rejected += 1;
-                } else if on_time {
-                    self.counters.cycles_on_time += 1;
-                } else {
+                // Time first: a command after the deadline is late, whatever else it is.
+                if !on_time {
                     self.counters.cycles_late += 1;
+                } else if rejected {
+                    self.counters.cycles_rejected += 1;
+                } else {
+                    self.counters.cycles_on_time += 1;
                 }
                 if on_time && (!rejected || held) {
                     self.consecutive_misses = 0;
@@ -305,13 +332,27 @@ impl Judge {
                 return;
             }
         }
-        // Not in flight: its cycle was already judged missed (or is of an earlier episode).
+        // Not in flight: its cycle was judged missed (it is late, then: its fault was counted
+        // at the deadline), or is of an earlier episode.
+        for m in self.missed.iter_mut() {
+            if m.is_some_and(|p| {
+                p.cycle_id == cmd.cycle_id && p.cycle_epoch == cmd.stamps.cycle_epoch
+            }) {
+                *m = None;
+                self.counters.cycles_missed -= 1;
+                self.counters.cycles_late += 1;
+                return;
+            }
+        }
     }
 
-    /// A cycle whose command did not come in time.
-    fn miss(&mut self) {
+    /// A cycle whose command did not come by its deadline: the arm holds now. It counts as
+    /// missed until its command comes after all, which makes it late instead.
+    fn miss(&mut self, cycle: Pending) {
         self.counters.cycles_missed += 1;
         self.fault_cycle();
+        self.missed[self.next_missed] = Some(cycle);
+        self.next_missed = (self.next_missed + 1) % CYCLES_IN_FLIGHT;
     }
 
     /// A cycle that failed to keep time or brought a bad action: it counts towards a Stop
@@ -342,7 +383,7 @@ impl Judge {
             {
                 self.pending[i] = None;
                 self.last_cycle = pending.cycle_id;
-                self.miss();
+                self.miss(pending);
                 missed_now = true;
             }
         }
@@ -700,7 +741,7 @@ mod tests {
             (j.verdict().state, j.verdict().reason),
             (SafetyState::Stop, VerdictReason::ConsecutiveMisses)
         );
-        run_healthy(&mut j, 10, t + 1000 * MS, 5);
+        run_healthy(&mut j, 6, t + 1000 * MS, 5);
         assert_eq!(j.verdict().state, SafetyState::Stop, "Stop must latch");
         assert_eq!(j.counters.cycles_missed, 3);
     }
@@ -833,18 +874,27 @@ mod tests {
         assert_eq!(j.counters.cycles_late, before.cycles_late + 1);
         assert_eq!(j.verdict().state, SafetyState::Hold, "a late cycle holds");
         let t = t + 200 * MS;
-        // Missed: no command by the deadline; the late one after it is not counted again.
+        // Missed at the deadline (the arm holds then); its command coming after all makes
+        // it late, counted once.
         heartbeats(&mut j, t);
         j.on_keypoints(&kp(4, t));
         j.evaluate(t + 170 * MS);
-        j.on_command(&cmd(4), t + 180 * MS);
         assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
-        assert_eq!(j.counters.cycles_late, before.cycles_late + 1);
+        j.on_command(&cmd(4), t + 180 * MS);
+        j.on_command(&cmd(4), t + 190 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed);
+        assert_eq!(j.counters.cycles_late, before.cycles_late + 2);
+        // Missed for good: no command ever.
+        let t = t + 200 * MS;
+        heartbeats(&mut j, t);
+        j.on_keypoints(&kp(5, t));
+        j.evaluate(t + 170 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
         let c = j.counters;
         let ended = |c: JudgeCounters| {
             c.cycles_on_time + c.cycles_late + c.cycles_missed + c.cycles_rejected
         };
-        assert_eq!(ended(c), 5, "{c:?}");
+        assert_eq!(ended(c), 6, "{c:?}");
         // A policy sending NaN forever: every cycle rejected, Hold, and a Stop once three in a
         // row are (before: counted on time, and the watchdog said Run).
         let mut j = judge();
@@ -976,6 +1026,27 @@ mod tests {
         // It continues: Run again after healthy cycles, no Stop.
         run_healthy(&mut j, 9, t, 4);
         assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    #[test]
+    fn a_cycle_the_tracker_never_published_is_missed() {
+        // Before, a cycle frame the tracker dropped (a full input queue, no robot state at its
+        // capture) was never opened: judged neither on time nor missed.
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let before = j.counters;
+        heartbeats(&mut j, t);
+        j.on_keypoints(&kp(5, t)); // 3 and 4 never came
+        j.on_command(&cmd(5), t + 20 * MS);
+        j.evaluate(t + 30 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 2);
+        assert_eq!(j.counters.cycles_on_time, before.cycles_on_time + 1);
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        // A new camera (epoch) counts from 1 again: no gap.
+        let mut k = kp(1, t + 100 * MS);
+        k.stamps.cycle_epoch = 9;
+        j.on_keypoints(&k);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 2);
     }
 
     #[test]
