@@ -37,15 +37,18 @@ const WORKSPACE_MAX: [f64; 3] = [0.75, 0.35, 0.65];
 const MAX_STEP_M: f64 = 0.05;
 
 /// Test knobs of a cell: a service's output held until this long after capture.
-#[derive(Default, Clone, Copy)]
+#[derive(Default, Clone)]
 struct Knobs {
     tracker_delay_ms: Option<u64>,
     policy_delay_ms: Option<u64>,
     /// The test plays the policy (publishes the ActionFrames) instead of `pp-policy`.
     test_is_the_policy: bool,
+    /// The simulator's task and the tracker's objects (`[tracker]` lines), when not the
+    /// default (bread on plate, robot points only).
+    scene: Option<(&'static str, String)>,
 }
 
-fn config(t: &TestDeployment, knobs: Knobs) -> PathBuf {
+fn config(t: &TestDeployment, knobs: &Knobs) -> PathBuf {
     let delay = |ms: Option<u64>| {
         ms.map(|ms| format!("test_delay_until_ms = {ms}.0"))
             .unwrap_or_default()
@@ -80,7 +83,7 @@ restart_delay_max_ms = 400
 until_exits = "sim"
 
 [sim]
-task = "bread_on_plate"
+task = "{task}"
 seed = 1
 mode = "realtime"
 render_hz = 6.0
@@ -95,7 +98,7 @@ backend = "sim"
 fps = 6.0
 
 [tracker]
-object_points = 0
+{tracker_objects}
 {tracker_delay}
 
 [tracker.realtime]
@@ -148,6 +151,11 @@ fifo_priority = 70
         wmin = WORKSPACE_MIN,
         wmax = WORKSPACE_MAX,
         tracker_delay = tracker_delay,
+        task = knobs.scene.as_ref().map_or("bread_on_plate", |s| s.0),
+        tracker_objects = knobs
+            .scene
+            .as_ref()
+            .map_or("object_points = 0".to_owned(), |s| s.1.clone()),
         policy_delay = delay(knobs.policy_delay_ms),
     ))
 }
@@ -203,7 +211,7 @@ impl Cell {
 
     fn start_with(tag: &str, knobs: Knobs) -> Cell {
         let t = TestDeployment::new(tag);
-        let config = config(&t, knobs);
+        let config = config(&t, &knobs);
         let launcher = Command::new(bin("pointpolicy"))
             .args(["run", "--config"])
             .arg(&config)
@@ -589,10 +597,16 @@ fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
 #[test]
 fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it() {
     let mut cell = Cell::start("fmstopl");
-    for service in ["watchdog", "franka-bridge"] {
-        let what = format!("SIGKILL {service}");
+    for (round, service) in [
+        (0, "watchdog"),
+        (0, "franka-bridge"),
+        (1, "watchdog"),
+        (1, "franka-bridge"),
+    ] {
+        let what = format!("round {round}, SIGKILL {service}");
         cell.wait_running(Duration::from_secs(30), &what);
         let pid = cell.wait_pid(service, None);
+        std::thread::sleep(Duration::from_millis(53 * (round + 1)));
         cell.pump();
         let killed = Instant::now();
         signal_pid(pid, libc::SIGKILL);
@@ -679,8 +693,8 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
     cell.reset();
     cell.wait_running(Duration::from_secs(30), &format!("{what}: after the reset"));
     let report = cell.finish();
-    assert_eq!(restarts(&report, "watchdog"), 1, "{report}");
-    assert_eq!(restarts(&report, "franka-bridge"), 1, "{report}");
+    assert_eq!(restarts(&report, "watchdog"), 2, "{report}");
+    assert_eq!(restarts(&report, "franka-bridge"), 2, "{report}");
 }
 
 #[test]
@@ -910,6 +924,76 @@ fn a_frozen_simulator_holds_at_once_and_is_a_stop_once_the_robot_link_is_lost() 
         "the link came back: still Stop"
     );
     assert_eq!(cell.targets_since(since), 0);
+    cell.finish();
+}
+
+#[test]
+#[ignore = "fails: the tracker places bread and plate that are not in the scene from matches on \
+            the table and the cabinet around their reference position, and the watchdog says \
+            Run on phantom points (found by this test; the tracker's correspondence must check \
+            the body's own appearance)"]
+fn an_object_the_tracker_cannot_find_holds_the_arm() {
+    // The tracker is told to follow the bread and the plate (their reference, as a user
+    // annotates it once) in a cell where they are not: the drawer task's. It never places
+    // them, and the arm is never given a target.
+    let reference = std::env::temp_dir().join(format!("pp-fm-reference-{}", std::process::id()));
+    let made = Command::new(bin("pp-sim"))
+        .args([
+            "demos",
+            "--task",
+            "bread-on-plate",
+            "--count",
+            "0",
+            "--seed",
+            "1",
+            "--out",
+        ])
+        .arg(&reference)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let tracker = format!(
+        "object_points = 10\ncalibration = \"{}\"\nannotation = \"{}\"",
+        reference.join("calibration.json").display(),
+        reference
+            .join("bread_on_plate/reference/annotation.json")
+            .display()
+    );
+    let knobs = Knobs {
+        scene: Some(("close_drawer", tracker)),
+        ..Knobs::default()
+    };
+    let mut cell = Cell::start_with("fmlost", knobs);
+    let since = Instant::now();
+    let end = since + Duration::from_secs(8);
+    while Instant::now() < end {
+        cell.pump();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let _ = std::fs::remove_dir_all(&reference);
+    let reasons: Vec<u32> = cell
+        .seen
+        .iter()
+        .filter_map(|(_, s)| match s {
+            Seen::Verdict(_, r) => Some(*r),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        reasons.contains(&(VerdictReason::TrackingLost as u32)),
+        "never held for the lost objects: {reasons:?}"
+    );
+    assert!(
+        cell.seen
+            .iter()
+            .all(|(_, s)| !matches!(s, Seen::Verdict(SafetyState::Run, _))),
+        "Run without the objects"
+    );
+    assert_eq!(cell.targets_since(since), 0, "the arm got a target");
     cell.finish();
 }
 
