@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bin, signal, wait_with_deadline};
+use common::{bin, signal, wait_with_deadline, write_sim_reference};
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber, Ipc};
 use pp_runtime::monotonic_ns;
 use pp_runtime::testing::TestDeployment;
@@ -362,6 +362,33 @@ impl Cell {
         }
     }
 
+    /// Pumps for `how_long`; returns when it started.
+    fn watch(&mut self, how_long: Duration) -> Instant {
+        let since = Instant::now();
+        while since.elapsed() < how_long {
+            self.pump();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        since
+    }
+
+    /// Sends `sig` to `pid` and waits (up to `timeout`) for the first verdict after it that
+    /// is not Run: when the signal went, when that verdict came, the verdict and its reason.
+    fn fault(
+        &mut self,
+        pid: u32,
+        sig: i32,
+        timeout: Duration,
+        what: &str,
+    ) -> (Instant, Instant, SafetyState, u32) {
+        self.pump();
+        let sent = Instant::now();
+        signal_pid(pid, sig);
+        self.wait(timeout, what, |c| c.left_run(sent).is_some());
+        let (at, state, reason) = self.left_run(sent).unwrap();
+        (sent, at, state, reason)
+    }
+
     fn log_tail(&self, lines: usize) -> String {
         let log = std::fs::read_to_string(self.t.dir.join("launcher.log")).unwrap_or_default();
         let all: Vec<&str> = log.lines().collect();
@@ -502,13 +529,8 @@ fn a_killed_pipeline_service_holds_the_arm_is_restarted_and_the_run_resumes() {
             let pid = cell.wait_pid(service, None);
             // A moment of the cycle that differs each time.
             std::thread::sleep(Duration::from_millis(37 * (round * 4 + 1) as u64));
-            cell.pump();
-            let killed = Instant::now();
-            signal_pid(pid, libc::SIGKILL);
-            cell.wait(Duration::from_secs(5), &what, |c| {
-                c.left_run(killed).is_some()
-            });
-            let (at, state, reason) = cell.left_run(killed).unwrap();
+            let (killed, at, state, reason) =
+                cell.fault(pid, libc::SIGKILL, Duration::from_secs(5), &what);
             assert_eq!(state, SafetyState::Hold, "{what}: reason {reason}");
             eprintln!("{what}: Hold after {:?}", at - killed);
             assert!(
@@ -540,13 +562,7 @@ fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
         let what = format!("SIGSTOP {service} for 1 s");
         cell.wait_running(Duration::from_secs(30), &what);
         let pid = cell.wait_pid(service, None);
-        cell.pump();
-        let paused = Instant::now();
-        signal_pid(pid, libc::SIGSTOP);
-        cell.wait(Duration::from_secs(5), &what, |c| {
-            c.left_run(paused).is_some()
-        });
-        let (at, state, _) = cell.left_run(paused).unwrap();
+        let (paused, at, state, _) = cell.fault(pid, libc::SIGSTOP, Duration::from_secs(5), &what);
         assert_eq!(state, SafetyState::Hold, "{what}");
         eprintln!("{what}: Hold after {:?}", at - paused);
         assert!(
@@ -555,11 +571,7 @@ fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
             at - paused
         );
         // Nothing new reaches the arm while the service is paused.
-        let end = paused + Duration::from_secs(1);
-        while Instant::now() < end {
-            cell.pump();
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        cell.watch(Duration::from_secs(1).saturating_sub(paused.elapsed()));
         let moving = cell
             .seen
             .iter()
@@ -627,12 +639,7 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
                 at - killed
             );
             // It stays: nothing moves the arm for 3 s, though every service is back.
-            let since = Instant::now();
-            let end = since + Duration::from_secs(3);
-            while Instant::now() < end {
-                cell.pump();
-                std::thread::sleep(Duration::from_millis(5));
-            }
+            let since = cell.watch(Duration::from_secs(3));
             assert_eq!(
                 cell.targets_since(since),
                 0,
@@ -659,13 +666,7 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
     let what = "SIGSTOP franka-bridge for 1 s";
     cell.wait_running(Duration::from_secs(30), what);
     let pid = cell.wait_pid("franka-bridge", None);
-    cell.pump();
-    let paused = Instant::now();
-    signal_pid(pid, libc::SIGSTOP);
-    cell.wait(Duration::from_secs(5), what, |c| {
-        c.left_run(paused).is_some()
-    });
-    let (at, state, _) = cell.left_run(paused).unwrap();
+    let (paused, at, state, _) = cell.fault(pid, libc::SIGSTOP, Duration::from_secs(5), what);
     assert_eq!(state, SafetyState::Stop, "{what}");
     assert!(
         at - paused <= hold_bound(),
@@ -674,12 +675,7 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
     );
     std::thread::sleep(Duration::from_millis(1000).saturating_sub(paused.elapsed()));
     signal_pid(pid, libc::SIGCONT);
-    let since = Instant::now();
-    let end = since + Duration::from_secs(2);
-    while Instant::now() < end {
-        cell.pump();
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let since = cell.watch(Duration::from_secs(2));
     assert_eq!(
         cell.verdict,
         Some(SafetyState::Stop),
@@ -880,13 +876,12 @@ fn a_frozen_simulator_holds_at_once_and_is_a_stop_once_the_robot_link_is_lost() 
     // the bridge judges the link lost and stops for good.
     let mut cell = Cell::start("fmlink");
     let pid = cell.wait_pid("sim", None);
-    cell.pump();
-    let frozen = Instant::now();
-    signal_pid(pid, libc::SIGSTOP);
-    cell.wait(Duration::from_secs(5), "Hold on a frozen view", |c| {
-        c.left_run(frozen).is_some()
-    });
-    let (at, state, reason) = cell.left_run(frozen).unwrap();
+    let (frozen, at, state, reason) = cell.fault(
+        pid,
+        libc::SIGSTOP,
+        Duration::from_secs(5),
+        "Hold on a frozen view",
+    );
     assert_eq!(state, SafetyState::Hold);
     assert!(
         at - frozen <= Duration::from_millis(1000) + CONTROL_PERIOD,
@@ -912,12 +907,7 @@ fn a_frozen_simulator_holds_at_once_and_is_a_stop_once_the_robot_link_is_lost() 
         at - frozen
     );
     signal_pid(pid, libc::SIGCONT);
-    let since = Instant::now();
-    let end = since + Duration::from_secs(2);
-    while Instant::now() < end {
-        cell.pump();
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let since = cell.watch(Duration::from_secs(2));
     assert_eq!(
         cell.verdict,
         Some(SafetyState::Stop),
@@ -937,25 +927,7 @@ fn an_object_the_tracker_cannot_find_holds_the_arm() {
     // annotates it once) in a cell where they are not: the drawer task's. It never places
     // them, and the arm is never given a target.
     let reference = std::env::temp_dir().join(format!("pp-fm-reference-{}", std::process::id()));
-    let made = Command::new(bin("pp-sim"))
-        .args([
-            "demos",
-            "--task",
-            "bread-on-plate",
-            "--count",
-            "0",
-            "--seed",
-            "1",
-            "--out",
-        ])
-        .arg(&reference)
-        .output()
-        .unwrap();
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
+    write_sim_reference("bread-on-plate", 1, &reference);
     let tracker = format!(
         "object_points = 10\ncalibration = \"{}\"\nannotation = \"{}\"",
         reference.join("calibration.json").display(),
@@ -968,12 +940,7 @@ fn an_object_the_tracker_cannot_find_holds_the_arm() {
         ..Knobs::default()
     };
     let mut cell = Cell::start_with("fmlost", knobs);
-    let since = Instant::now();
-    let end = since + Duration::from_secs(8);
-    while Instant::now() < end {
-        cell.pump();
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    let since = cell.watch(Duration::from_secs(8));
     let _ = std::fs::remove_dir_all(&reference);
     let reasons: Vec<u32> = cell
         .seen

@@ -8,7 +8,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bin, wait_with_deadline};
+use common::{bin, wait_with_deadline, write_sim_reference};
 use pp_runtime::ipc::Ipc;
 use pp_runtime::testing::TestDeployment;
 use shared_types::{KeypointFrame, TrackingStatus};
@@ -17,25 +17,7 @@ use shared_types::{KeypointFrame, TrackingStatus};
 fn the_tracker_service_triangulates_the_annotated_object_points() {
     let t = TestDeployment::new("simobj");
     let demos = t.dir.join("demos");
-    let out = Command::new(bin("pp-sim"))
-        .args([
-            "demos",
-            "--task",
-            "bread-on-plate",
-            "--count",
-            "0",
-            "--seed",
-            "3",
-            "--out",
-        ])
-        .arg(&demos)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    write_sim_reference("bread-on-plate", 3, &demos);
     let annotation = demos.join("bread_on_plate/reference/annotation.json");
     let ann: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&annotation).unwrap()).unwrap();

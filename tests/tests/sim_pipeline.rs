@@ -6,7 +6,7 @@ mod common;
 
 use std::process::{Command, Stdio};
 
-use common::bin;
+use common::{bin, write_sim_reference};
 use pp_geometry::calibration::Calibration;
 use pp_runtime::testing::TestDeployment;
 
@@ -36,26 +36,8 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
     );
     // The annotated reference the main job makes before it runs (scripts/run.sh).
     let reference = t.dir.join("reference");
-    let seed = table["sim"]["seed"].as_integer().unwrap().to_string();
-    let made = Command::new(bin("pp-sim"))
-        .args([
-            "demos",
-            "--task",
-            "bread-on-plate",
-            "--count",
-            "0",
-            "--seed",
-            &seed,
-            "--out",
-        ])
-        .arg(&reference)
-        .output()
-        .unwrap();
-    assert!(
-        made.status.success(),
-        "{}",
-        String::from_utf8_lossy(&made.stderr)
-    );
+    let seed = table["sim"]["seed"].as_integer().unwrap() as u64;
+    write_sim_reference("bread-on-plate", seed, &reference);
     let tracker = table["tracker"].as_table_mut().unwrap();
     for (key, file) in [
         ("calibration", "calibration.json"),

@@ -115,6 +115,24 @@ pub fn proc_state(pid: u32) -> Option<char> {
         .and_then(|(_, rest)| rest.trim_start().chars().next())
 }
 
+/// Writes the simulator's reference of `task` (`bread-on-plate`, ...) at `seed` into `out`: the
+/// cameras' calibration and the annotated first stereo pair, what a user makes once per cell
+/// (`pp-sim demos --count 0`; scripts/run.sh does it before the main job).
+pub fn write_sim_reference(task: &str, seed: u64, out: &std::path::Path) {
+    let made = std::process::Command::new(bin("pp-sim"))
+        .args(["demos", "--task", task, "--count", "0", "--seed"])
+        .arg(seed.to_string())
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("run pp-sim demos");
+    assert!(
+        made.status.success(),
+        "pp-sim demos: {}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+}
+
 /// Starts `pp-<service>` on `config`, its output discarded.
 pub fn start_quiet(service: &str, config: &std::path::Path) -> Child {
     std::process::Command::new(bin(&format!("pp-{service}")))
