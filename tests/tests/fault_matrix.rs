@@ -372,6 +372,21 @@ impl Cell {
         since
     }
 
+    /// Watches for `how_long`: the verdict stays Stop and no target reaches the arm.
+    fn assert_stays_stopped(&mut self, how_long: Duration, what: &str) {
+        let since = self.watch(how_long);
+        assert_eq!(
+            self.verdict,
+            Some(SafetyState::Stop),
+            "{what}: Stop ended by itself"
+        );
+        assert_eq!(
+            self.targets_since(since),
+            0,
+            "{what}: the arm moved in Stop"
+        );
+    }
+
     /// Sends `sig` to `pid` and waits (up to `timeout`) for the first verdict after it that
     /// is not Run: when the signal went, when that verdict came, the verdict and its reason.
     fn fault(
@@ -639,13 +654,7 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
                 at - killed
             );
             // It stays: nothing moves the arm for 3 s, though every service is back.
-            let since = cell.watch(Duration::from_secs(3));
-            assert_eq!(
-                cell.targets_since(since),
-                0,
-                "{what}: the arm moved in Stop"
-            );
-            assert_eq!(cell.verdict, Some(SafetyState::Stop));
+            cell.assert_stays_stopped(Duration::from_secs(3), &what);
             let said = cell.reset();
             assert!(said.contains("latched Stop: StaleHeartbeat"), "{said}");
         } else {
@@ -675,17 +684,7 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
     );
     std::thread::sleep(Duration::from_millis(1000).saturating_sub(paused.elapsed()));
     signal_pid(pid, libc::SIGCONT);
-    let since = cell.watch(Duration::from_secs(2));
-    assert_eq!(
-        cell.verdict,
-        Some(SafetyState::Stop),
-        "{what}: it went on by itself"
-    );
-    assert_eq!(
-        cell.targets_since(since),
-        0,
-        "{what}: the arm moved in Stop"
-    );
+    cell.assert_stays_stopped(Duration::from_secs(2), &format!("{what}: after SIGCONT"));
     cell.reset();
     cell.wait_running(Duration::from_secs(30), &format!("{what}: after the reset"));
     let report = cell.finish();
@@ -907,13 +906,7 @@ fn a_frozen_simulator_holds_at_once_and_is_a_stop_once_the_robot_link_is_lost() 
         at - frozen
     );
     signal_pid(pid, libc::SIGCONT);
-    let since = cell.watch(Duration::from_secs(2));
-    assert_eq!(
-        cell.verdict,
-        Some(SafetyState::Stop),
-        "the link came back: still Stop"
-    );
-    assert_eq!(cell.targets_since(since), 0);
+    cell.assert_stays_stopped(Duration::from_secs(2), "the link came back");
     cell.finish();
 }
 

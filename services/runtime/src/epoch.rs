@@ -18,10 +18,6 @@ impl PeerEpoch {
         self.seen = Some(epoch);
         restarted
     }
-
-    pub fn current(&self) -> Option<Epoch> {
-        self.seen
-    }
 }
 
 #[cfg(test)]
@@ -35,6 +31,5 @@ mod tests {
         assert!(!p.restarted(10));
         assert!(p.restarted(20));
         assert!(!p.restarted(20));
-        assert_eq!(p.current(), Some(20));
     }
 }
