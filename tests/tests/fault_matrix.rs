@@ -73,8 +73,10 @@ fn config(t: &TestDeployment, knobs: &Knobs) -> PathBuf {
     } else {
         DEADLINE_MS
     };
-    t.write_config(&format!(
-        r#"
+    t.write_config_with(
+        &format!("cycle_deadline_ms = {deadline_ms}.0\n"),
+        &format!(
+            r#"
 [launcher]
 services = ["sim", "watchdog", "franka-bridge", "controller", {policy}"tracker", "camera"]
 restart = "on-failure"
@@ -121,8 +123,6 @@ workspace_min_m = {wmin:?}
 workspace_max_m = {wmax:?}
 max_translation_step_m = {MAX_STEP_M}
 max_rotation_step_rad = 0.3
-# The watchdog's deadline is what the delay tests put cycles against, not the staleness.
-stale_after_ms = 1000.0
 
 [controller.realtime]
 fifo_priority = 65
@@ -139,7 +139,6 @@ fifo_priority = 80
 [watchdog]
 services = ["camera", "tracker", {policy}"controller", "franka-bridge"]
 heartbeat_timeout_ms = {heartbeat_timeout_ms}.0
-deadline_ms = {deadline_ms}.0
 camera_timeout_ms = 1000.0
 stop_after_misses = 3
 recover_after_cycles = 3
@@ -147,17 +146,18 @@ recover_after_cycles = 3
 [watchdog.realtime]
 fifo_priority = 70
 "#,
-        dir = t.dir.display(),
-        wmin = WORKSPACE_MIN,
-        wmax = WORKSPACE_MAX,
-        tracker_delay = tracker_delay,
-        task = knobs.scene.as_ref().map_or("bread_on_plate", |s| s.0),
-        tracker_objects = knobs
-            .scene
-            .as_ref()
-            .map_or("object_points = 0".to_owned(), |s| s.1.clone()),
-        policy_delay = delay(knobs.policy_delay_ms),
-    ))
+            dir = t.dir.display(),
+            wmin = WORKSPACE_MIN,
+            wmax = WORKSPACE_MAX,
+            tracker_delay = tracker_delay,
+            task = knobs.scene.as_ref().map_or("bread_on_plate", |s| s.0),
+            tracker_objects = knobs
+                .scene
+                .as_ref()
+                .map_or("object_points = 0".to_owned(), |s| s.1.clone()),
+            policy_delay = delay(knobs.policy_delay_ms),
+        ),
+    )
 }
 
 /// What reached the simulated arm, or what the watchdog said, and when the test saw it.

@@ -16,7 +16,11 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
     let mut table: toml::Table = include_str!("../../deploy/config/sim.toml")
         .parse()
         .unwrap();
-    table.remove("deployment");
+    // The test deployment's name and folders; the file's timing (its cycle deadline) stays.
+    let mut deployment = table.remove("deployment").unwrap();
+    let deployment = deployment.as_table_mut().unwrap();
+    deployment.remove("name");
+    deployment.remove("state_dir");
     // The deployment's paths are the repository's: the trained policy's model.
     let onnx = table["policy"]["onnx"].as_table_mut().unwrap();
     let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -46,7 +50,10 @@ fn the_pipeline_runs_on_the_simulator_in_lockstep() {
         let path = reference.join(file).to_string_lossy().into_owned();
         tracker.insert(key.into(), path.into());
     }
-    let config = t.write_config(&toml::to_string(&table).unwrap());
+    let config = t.write_config_with(
+        &toml::to_string(&deployment).unwrap(),
+        &toml::to_string(&table).unwrap(),
+    );
     let report = t.dir.join("report.json");
     let out = Command::new(bin("pointpolicy"))
         .args(["run", "--duration", "14", "--config"])

@@ -59,6 +59,7 @@ pub fn iox_deployment(name: &str) -> Deployment {
         name: DeploymentName::new(name).expect("bench deployment name"),
         control_rate_hz: 6.0,
         heartbeat_hz: 50.0,
+        cycle_deadline: std::time::Duration::from_secs_f64(1.0 / 6.0),
         iceoryx2_root: None,
         state_dir: std::env::temp_dir().join("pointpolicy-bench-state"),
         config_path: "ipc-bench".into(),

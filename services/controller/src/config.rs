@@ -21,9 +21,6 @@ pub struct ControllerConfig {
     /// Largest rotation between two consecutive targets, radians.
     #[serde(default = "default_rot")]
     pub max_rotation_step_rad: f64,
-    /// An action older than this (from capture) is stale; default one control period.
-    #[serde(default)]
-    pub stale_after_ms: Option<f64>,
     /// Consecutive actions that must ask for a gripper change before it is sent.
     #[serde(default = "default_debounce")]
     pub gripper_debounce_cycles: u32,
@@ -48,14 +45,15 @@ fn default_debounce() -> u32 {
 }
 
 impl ControllerConfig {
-    pub fn limits(&self, control_period_s: f64) -> EnvelopeLimits {
-        let stale_ms = self.stale_after_ms.unwrap_or(control_period_s * 1e3);
+    /// The envelope's limits: an action from a capture older than the deployment's
+    /// `cycle_deadline` is stale.
+    pub fn limits(&self, cycle_deadline: std::time::Duration) -> EnvelopeLimits {
         EnvelopeLimits {
             workspace_min_m: self.workspace_min_m,
             workspace_max_m: self.workspace_max_m,
             max_translation_step_m: self.max_translation_step_m,
             max_rotation_step_rad: self.max_rotation_step_rad,
-            stale_after_ns: (stale_ms * 1e6) as u64,
+            stale_after_ns: cycle_deadline.as_nanos() as u64,
             gripper_debounce_cycles: self.gripper_debounce_cycles,
         }
     }
@@ -95,9 +93,6 @@ impl Validate for ControllerConfig {
             1,
             60,
         )?;
-        if let Some(ms) = self.stale_after_ms {
-            check_range("stale_after_ms", ms, 1.0, 2000.0)?;
-        }
         self.realtime.validate_nested()
     }
 }

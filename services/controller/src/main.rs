@@ -17,8 +17,7 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<ControllerConfig>(ServiceId::Controller)?;
-    let mut envelope =
-        SafetyEnvelope::new(cfg.limits(ctx.deployment.control_period().as_secs_f64()));
+    let mut envelope = SafetyEnvelope::new(cfg.limits(ctx.deployment.cycle_deadline));
     let actions = ctx.ipc.subscriber::<ActionFrame>()?;
     let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
     let robot = ctx.ipc.subscriber::<RobotState>()?;

@@ -73,7 +73,7 @@ fn run() -> Result<()> {
         deadman_ns: (cfg.deadman_ms * 1e6) as u64,
         max_command_age_ns: (cfg.max_command_age_ms * 1e6) as u64,
         max_verdict_age_ns: (cfg.max_verdict_age_ms * 1e6) as u64,
-        envelope: controller.limits(ctx.deployment.control_period().as_secs_f64()),
+        envelope: controller.limits(ctx.deployment.cycle_deadline),
     });
     let latch = StopLatch::of(&ctx.deployment);
     if let Some(r) = latch.read() {

@@ -107,6 +107,13 @@ pub struct DeploymentSection {
     /// Rate of every service's heartbeat (DESIGN 3: at least 50 Hz).
     #[serde(default = "default_heartbeat_hz")]
     pub heartbeat_hz: f64,
+    /// The cycle deadline, from capture to command (DESIGN 4: one control period when unset).
+    /// One number for the deployment: the watchdog misses a cycle past it, and the controller
+    /// refuses an action from a capture older than it as stale. Two numbers could disagree,
+    /// and an action the watchdog would judge on time would be refused, which it counts as a
+    /// fault (three in a row stop the arm).
+    #[serde(default)]
+    pub cycle_deadline_ms: Option<f64>,
     /// Where iceoryx2 keeps its node and service files; its default when unset.
     #[serde(default)]
     pub iceoryx2_root: Option<PathBuf>,
@@ -131,6 +138,9 @@ impl Validate for DeploymentSection {
             .map_err(|e| FieldError::new("name", format!("expected {e}")))?;
         check_range("control_rate_hz", self.control_rate_hz, 0.5, 60.0)?;
         check_range("heartbeat_hz", self.heartbeat_hz, 50.0, 1000.0)?;
+        if let Some(d) = self.cycle_deadline_ms {
+            check_range("cycle_deadline_ms", d, 1.0, 2000.0)?;
+        }
         Ok(())
     }
 }
@@ -141,6 +151,8 @@ pub struct Deployment {
     pub name: DeploymentName,
     pub control_rate_hz: f64,
     pub heartbeat_hz: f64,
+    /// From capture to command; one control period unless the file sets it.
+    pub cycle_deadline: std::time::Duration,
     pub iceoryx2_root: Option<PathBuf>,
     /// The deployment's state folder (the Stop latch).
     pub state_dir: PathBuf,
@@ -224,6 +236,9 @@ impl ConfigFile {
             name: DeploymentName::new(&d.name).expect("validated"),
             control_rate_hz: d.control_rate_hz,
             heartbeat_hz: d.heartbeat_hz,
+            cycle_deadline: std::time::Duration::from_secs_f64(
+                d.cycle_deadline_ms.unwrap_or(1e3 / d.control_rate_hz) / 1e3,
+            ),
             iceoryx2_root: d.iceoryx2_root,
             state_dir: d.state_dir.unwrap_or_else(|| {
                 std::env::var_os("STATE_DIRECTORY")
@@ -373,5 +388,19 @@ mod tests {
             f.deployment().unwrap_err().key.as_deref(),
             Some("deployment.name")
         );
+    }
+
+    #[test]
+    fn the_cycle_deadline_is_one_control_period_unless_set() {
+        let d = |text: &str| ConfigFile::parse(Path::new("x.toml"), text)?.deployment();
+        let default = d("[deployment]\nname = \"a\"\ncontrol_rate_hz = 5.0\n").unwrap();
+        assert_eq!(
+            default.cycle_deadline,
+            std::time::Duration::from_millis(200)
+        );
+        let set = d("[deployment]\nname = \"a\"\ncycle_deadline_ms = 400.0\n").unwrap();
+        assert_eq!(set.cycle_deadline, std::time::Duration::from_millis(400));
+        let e = d("[deployment]\nname = \"a\"\ncycle_deadline_ms = 0.0\n").unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("deployment.cycle_deadline_ms"));
     }
 }

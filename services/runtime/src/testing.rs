@@ -55,9 +55,18 @@ impl TestDeployment {
 
     /// Writes `config.toml`: the deployment section followed by `rest`; returns its path.
     pub fn write_config(&self, rest: &str) -> PathBuf {
+        self.write_config_with("", rest)
+    }
+
+    /// As `write_config`, with more keys of `[deployment]` (`deployment_keys`, TOML lines: a
+    /// control rate, a cycle deadline) than the test deployment's own.
+    pub fn write_config_with(&self, deployment_keys: &str, rest: &str) -> PathBuf {
         let path = self.dir.join("config.toml");
-        std::fs::write(&path, format!("{}\n{rest}", self.deployment_section()))
-            .expect("write config");
+        std::fs::write(
+            &path,
+            format!("{}{deployment_keys}\n{rest}", self.deployment_section()),
+        )
+        .expect("write config");
         path
     }
 
@@ -66,6 +75,7 @@ impl TestDeployment {
             name: self.name.clone(),
             control_rate_hz: 6.0,
             heartbeat_hz: 50.0,
+            cycle_deadline: std::time::Duration::from_secs_f64(1.0 / 6.0),
             iceoryx2_root: Some(self.iceoryx2_root()),
             state_dir: self.state_dir(),
             config_path: self.dir.join("config.toml"),

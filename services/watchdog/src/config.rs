@@ -16,9 +16,6 @@ pub struct WatchdogConfig {
     pub services: Vec<String>,
     #[serde(default = "default_hb_timeout")]
     pub heartbeat_timeout_ms: f64,
-    /// Cycle deadline from capture to command; default one control period (DESIGN 4).
-    #[serde(default)]
-    pub deadline_ms: Option<f64>,
     #[serde(default = "default_camera_timeout")]
     pub camera_timeout_ms: f64,
     #[serde(default = "default_stop_after")]
@@ -54,7 +51,8 @@ fn default_verdict_hz() -> f64 {
 }
 
 impl WatchdogConfig {
-    pub fn limits(&self, control_period_s: f64) -> JudgeLimits {
+    /// The judge's limits; `cycle_deadline` is the deployment's (`[deployment]`).
+    pub fn limits(&self, cycle_deadline: std::time::Duration) -> JudgeLimits {
         let ns = |ms: f64| (ms * 1e6) as u64;
         JudgeLimits {
             expected: self
@@ -63,7 +61,7 @@ impl WatchdogConfig {
                 .filter_map(|s| ServiceId::from_name(s))
                 .collect(),
             heartbeat_timeout_ns: ns(self.heartbeat_timeout_ms),
-            deadline_ns: ns(self.deadline_ms.unwrap_or(control_period_s * 1e3)),
+            deadline_ns: cycle_deadline.as_nanos() as u64,
             camera_timeout_ns: ns(self.camera_timeout_ms),
             stop_after_misses: self.stop_after_misses,
             recover_after_cycles: self.recover_after_cycles,
@@ -103,9 +101,6 @@ impl Validate for WatchdogConfig {
             20.0,
             5000.0,
         )?;
-        if let Some(d) = self.deadline_ms {
-            check_range("deadline_ms", d, 1.0, 2000.0)?;
-        }
         check_range("camera_timeout_ms", self.camera_timeout_ms, 50.0, 10_000.0)?;
         check_range("stop_after_misses", self.stop_after_misses, 1, 1000)?;
         check_range("recover_after_cycles", self.recover_after_cycles, 1, 1000)?;

@@ -17,7 +17,7 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<WatchdogConfig>(ServiceId::Watchdog)?;
-    let mut judge = Judge::new(cfg.limits(ctx.deployment.control_period().as_secs_f64()));
+    let mut judge = Judge::new(cfg.limits(ctx.deployment.cycle_deadline));
     // A Stop outlives this process: one latched before it started stands until the operator
     // resets it (`pointpolicy reset`), whatever the services say meanwhile.
     let latch = StopLatch::of(&ctx.deployment);
