@@ -84,6 +84,16 @@ if [ ! -x "$ort_venv/bin/python" ] || ! "$ort_venv/bin/python" -c "import onnxru
   "$ort_venv/bin/pip" install --quiet "onnxruntime==$ORT_VERSION"
 fi
 
+# PyPI's mcap (Foxglove's own reader): the recorder's tests read its files with it, and
+# scripts/mcap_summary.py prints what a recording holds.
+MCAP_PY_VERSION=1.6.0
+mcap_venv="$root/.deps/mcap-venv"
+if [ ! -x "$mcap_venv/bin/python" ] || ! "$mcap_venv/bin/python" -c "import mcap, lz4" 2>/dev/null; then
+  echo "setup: installing mcap $MCAP_PY_VERSION (.deps/mcap-venv)"
+  python3 -m venv "$mcap_venv"
+  "$mcap_venv/bin/pip" install --quiet "mcap==$MCAP_PY_VERSION" "lz4==4.4.5"
+fi
+
 # MuJoCo: mujoco-rs 7.0.0 binds MuJoCo 3.17.0; the PyPI wheel ships libmujoco.so, linked at build
 # time (MUJOCO_DYNAMIC_LINK_DIR) and loaded at run time (rpath, LD_LIBRARY_PATH), scripts/env.sh.
 MUJOCO_VERSION=3.17.0

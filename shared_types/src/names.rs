@@ -103,10 +103,12 @@ pub enum ServiceId {
     FrankaBridge = 5,
     Watchdog = 6,
     Sim = 7,
+    /// Off the control path: no verdict waits on it.
+    Recorder = 8,
 }
 
 impl ServiceId {
-    pub const ALL: [ServiceId; 7] = [
+    pub const ALL: [ServiceId; 8] = [
         ServiceId::Camera,
         ServiceId::Tracker,
         ServiceId::Policy,
@@ -114,6 +116,7 @@ impl ServiceId {
         ServiceId::FrankaBridge,
         ServiceId::Watchdog,
         ServiceId::Sim,
+        ServiceId::Recorder,
     ];
 
     /// The name of the service: its binary is `pp-<name>`, its unit `pointpolicy-<name>.service`.
@@ -126,6 +129,7 @@ impl ServiceId {
             ServiceId::FrankaBridge => "franka-bridge",
             ServiceId::Watchdog => "watchdog",
             ServiceId::Sim => "sim",
+            ServiceId::Recorder => "recorder",
         }
     }
 

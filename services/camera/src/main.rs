@@ -125,7 +125,7 @@ fn run_device(
         }
         Ok(())
     })?;
-    beat.stopping();
+    beat.stopping(last_cycle, &counters);
     Ok(())
 }
 
@@ -167,6 +167,6 @@ fn run_sim(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
         }
         Ok(())
     })?;
-    beat.stopping();
+    beat.stopping(last_cycle, &counters);
     Ok(())
 }

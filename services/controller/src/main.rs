@@ -98,6 +98,6 @@ fn run() -> Result<()> {
         }
         Ok(())
     })?;
-    beat.stopping();
+    beat.stopping(last_cycle, &counters);
     Ok(())
 }

@@ -182,7 +182,7 @@ fn run() -> Result<()> {
         }
         Ok(())
     })?;
-    beat.stopping();
+    beat.stopping(last_cycle, &counters);
     drop(arm);
     if let Some(stats) = fci_stats {
         tracing::info!("{}", stats.summary());

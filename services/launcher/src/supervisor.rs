@@ -191,8 +191,6 @@ impl Supervisor {
         }
     }
 
-    /// SIGTERM to every child in reverse start order, SIGKILL to those still up after
-    /// `timeout`, and every one reaped. Returns the names of those that needed SIGKILL.
     /// Whether child `name` has exited and will not be started again.
     pub fn exited(&self, name: &str) -> bool {
         self.children
@@ -200,20 +198,24 @@ impl Supervisor {
             .any(|c| c.spec.name == name && c.state == ChildState::Exited)
     }
 
+    /// Stops every child in reverse start order, one after the other: SIGTERM, then SIGKILL if
+    /// it is still up after `timeout`, and reaped before the next is signalled. Those started
+    /// first (the recorder, the simulator) see everything the later ones did to the end.
+    /// Returns the names of those that needed SIGKILL.
     pub fn stop_all(&mut self, timeout: Duration) -> Vec<String> {
-        for c in self.children.iter_mut().rev() {
+        for c in self.children.iter_mut() {
             c.state = ChildState::Exited;
-            if let (Some(_), Some(pid)) = (c.child.as_ref(), c.pid) {
-                // SAFETY: signalling our own, not yet reaped, child.
-                unsafe { libc::kill(pid as i32, libc::SIGTERM) };
-            }
         }
-        let deadline = Instant::now() + timeout;
         let mut killed = Vec::new();
         for c in self.children.iter_mut().rev() {
             let Some(mut child) = c.child.take() else {
                 continue;
             };
+            if let Some(pid) = c.pid {
+                // SAFETY: signalling our own, not yet reaped, child.
+                unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+            }
+            let deadline = Instant::now() + timeout;
             loop {
                 match child.try_wait() {
                     Ok(Some(status)) => {
@@ -221,7 +223,7 @@ impl Supervisor {
                         break;
                     }
                     Ok(None) if Instant::now() < deadline => {
-                        std::thread::sleep(Duration::from_millis(10))
+                        std::thread::sleep(Duration::from_millis(2))
                     }
                     _ => {
                         let _ = child.kill();

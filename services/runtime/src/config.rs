@@ -30,6 +30,7 @@ pub const SECTIONS: &[&str] = &[
     "franka-bridge",
     "watchdog",
     "sim",
+    "recorder",
 ];
 
 /// A configuration mistake: which file, which key (dotted, from the top), what was wrong.

@@ -71,12 +71,15 @@ impl HeartbeatSender {
 
     /// Says the service ends on purpose (SIGTERM, its work done): one last heartbeat in
     /// `Stopping`, so that the watchdog tells a shutdown from a crash (a bridge that goes
-    /// quiet after this is a Hold, one that goes quiet without it a Stop).
-    pub fn stopping(&mut self) {
+    /// quiet after this is a Hold, one that goes quiet without it a Stop). It carries the final
+    /// counters: the launcher's report counts what the service did to its last frame.
+    pub fn stopping(&mut self, last_cycle_id: u64, counters: &ServiceCounters) {
         self.systemd.stopping();
         self.beat.seq += 1;
         self.beat.t_ns = monotonic_ns();
         self.beat.state = ServiceState::Stopping as u32;
+        self.beat.last_cycle_id = last_cycle_id;
+        self.beat.counters = *counters;
         if let Err(e) = self.out.publish(&self.beat) {
             tracing::warn!(error = %e, "could not send the last heartbeat");
         }

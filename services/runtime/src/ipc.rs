@@ -78,9 +78,10 @@ impl Qos {
                 history: 0,
                 max_nodes: 8,
             },
+            // The watchdog, the launcher, the recorder, and room for tools.
             Topic::Heartbeat => Qos {
                 max_publishers: 16,
-                max_subscribers: 4,
+                max_subscribers: 8,
                 buffer: 64,
                 history: 0,
                 max_nodes: 24,

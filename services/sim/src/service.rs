@@ -346,7 +346,7 @@ pub fn run() -> Result<()> {
         }
         Ok(true)
     })?;
-    beat.stopping();
+    beat.stopping(applied_seq, &counters);
     report.hand_travel_m = travel;
     let finished = stop == pp_runtime::StopReason::Requested;
     if !finished && (cycle > 0 || report.episodes.is_empty()) {

@@ -73,7 +73,8 @@ impl Validate for WatchdogConfig {
     fn validate(&self) -> Result<(), FieldError> {
         for (i, s) in self.services.iter().enumerate() {
             match ServiceId::from_name(s) {
-                Some(ServiceId::Watchdog) | None => {
+                // The recorder is off the control path: a full disk must not hold the arm.
+                Some(ServiceId::Watchdog | ServiceId::Recorder) | None => {
                     return Err(FieldError::new(
                         format!("services[{i}]"),
                         format!(

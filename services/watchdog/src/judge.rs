@@ -29,7 +29,8 @@ pub struct Verdict {
     pub cycle_id: u64,
 }
 
-const SERVICE_SLOTS: usize = 8;
+/// One slot per service id (they count from 1).
+const SERVICE_SLOTS: usize = ServiceId::ALL.len() + 1;
 const CYCLES_IN_FLIGHT: usize = 16;
 
 /// The last heartbeat of a service, and which process sent it.

@@ -127,16 +127,7 @@ fn run() -> Result<()> {
                 judge.operator_reset();
                 tracing::warn!("the Stop latch was reset: Hold until every service is healthy");
             }
-            // The cycles' accounting (JudgeCounters): on time, rejected, and late or missed;
-            // `clamped` carries the Holds.
-            let c = judge.counters;
-            let counters = ServiceCounters {
-                handled: c.cycles_on_time,
-                rejected: c.cycles_rejected,
-                clamped: c.holds,
-                late: c.cycles_late + c.cycles_missed,
-                resyncs: c.restarts,
-            };
+            let counters = service_counters(&judge);
             let state = if judge.verdict().state == SafetyState::Stop {
                 ServiceState::Degraded
             } else {
@@ -146,8 +137,21 @@ fn run() -> Result<()> {
         }
         Ok(())
     })?;
-    beat.stopping();
+    beat.stopping(judge.verdict().cycle_id, &service_counters(&judge));
     Ok(())
+}
+
+/// The cycles' accounting (JudgeCounters) as a heartbeat's: on time, rejected, and late or
+/// missed; `clamped` carries the Holds.
+fn service_counters(judge: &Judge) -> ServiceCounters {
+    let c = judge.counters;
+    ServiceCounters {
+        handled: c.cycles_on_time,
+        rejected: c.cycles_rejected,
+        clamped: c.holds,
+        late: c.cycles_late + c.cycles_missed,
+        resyncs: c.restarts,
+    }
 }
 
 /// The verdict reason a latch file names (its `Debug` name); one this build does not know,

@@ -159,3 +159,77 @@ pub fn receive_stereo(
     }
     seqs
 }
+
+/// The simulator's deployment (deploy/config/sim.toml) as a test deployment of its own: the
+/// trained policy's model from the repository, the reference written into the test's folder,
+/// the simulator's summary, calibration and the recorder's files there too. `edit` changes the
+/// file's sections before it is written. Returns the config's path.
+pub fn sim_deployment(
+    t: &pp_runtime::testing::TestDeployment,
+    edit: impl FnOnce(&mut toml::Table),
+) -> PathBuf {
+    let mut table: toml::Table = include_str!("../../../deploy/config/sim.toml")
+        .parse()
+        .unwrap();
+    // The test deployment's name and folders; the file's timing (its cycle deadline) stays.
+    let mut deployment = table.remove("deployment").unwrap();
+    let deployment = deployment.as_table_mut().unwrap();
+    deployment.remove("name");
+    deployment.remove("state_dir");
+    let onnx = table["policy"]["onnx"].as_table_mut().unwrap();
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(onnx["model"].as_str().unwrap());
+    onnx.insert("model".into(), model.to_string_lossy().into_owned().into());
+    let path =
+        |name: &str| -> toml::Value { t.dir.join(name).to_string_lossy().into_owned().into() };
+    let sim = table["sim"].as_table_mut().unwrap();
+    sim.insert("summary_path".into(), path("sim.json"));
+    sim.insert("calibration_path".into(), path("calibration.json"));
+    // The annotated reference the main job makes before it runs (scripts/run.sh).
+    let seed = table["sim"]["seed"].as_integer().unwrap() as u64;
+    write_sim_reference("bread-on-plate", seed, &t.dir.join("reference"));
+    let tracker = table["tracker"].as_table_mut().unwrap();
+    tracker.insert("calibration".into(), path("reference/calibration.json"));
+    tracker.insert(
+        "annotation".into(),
+        path("reference/bread_on_plate/reference/annotation.json"),
+    );
+    if let Some(recorder) = table.get_mut("recorder").and_then(|r| r.as_table_mut()) {
+        recorder.insert("folder".into(), path("recordings"));
+        recorder.insert("calibration".into(), path("reference/calibration.json"));
+    }
+    edit(&mut table);
+    t.write_config_with(
+        &toml::to_string(&deployment).unwrap(),
+        &toml::to_string(&table).unwrap(),
+    )
+}
+
+/// Runs `pointpolicy run` on `config` for `seconds`; returns its stdout and its JSON report,
+/// after asserting that it exited 0.
+pub fn run_deployment(
+    t: &pp_runtime::testing::TestDeployment,
+    config: &std::path::Path,
+    seconds: u32,
+) -> (String, serde_json::Value) {
+    let report = t.dir.join("report.json");
+    let out = std::process::Command::new(bin("pointpolicy"))
+        .args(["run", "--duration", &seconds.to_string(), "--config"])
+        .arg(config)
+        .arg("--report-json")
+        .arg(&report)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    (stdout, r)
+}

@@ -1,0 +1,241 @@
+//! The MCAP files of a recording: chunked, written out at least once per `flush_ms`, closed and
+//! the next begun past a size or an age, and stopped (never retried) at the first failed write.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use foxglove::{Context, McapCompression, McapWriteOptions, McapWriter, McapWriterHandle};
+
+/// When a file is closed and the next one begun.
+#[derive(Debug, Clone, Copy)]
+pub struct Rotation {
+    pub max_bytes: u64,
+    pub max_age: Duration,
+}
+
+/// The first write error of a file, kept: Foxglove's SDK logs a failed write and goes on, and
+/// the recorder must know that its disk is full.
+#[derive(Debug, Default, Clone)]
+pub struct WriteFailure(Arc<Mutex<Option<String>>>);
+
+impl WriteFailure {
+    pub fn get(&self) -> Option<String> {
+        self.0.lock().expect("failure lock").clone()
+    }
+
+    fn set(&self, e: &io::Error) {
+        let mut slot = self.0.lock().expect("failure lock");
+        if slot.is_none() {
+            *slot = Some(e.to_string());
+        }
+    }
+}
+
+/// A file that remembers its first failed write and refuses every write after it (a file with
+/// a hole is worse than a short one).
+struct Guarded {
+    file: File,
+    failure: WriteFailure,
+}
+
+impl Write for Guarded {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        if self.failure.get().is_some() {
+            return Err(io::Error::other("an earlier write to this file failed"));
+        }
+        self.file.write(buf).inspect_err(|e| self.failure.set(e))
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.file.flush().inspect_err(|e| self.failure.set(e))
+    }
+}
+
+impl Seek for Guarded {
+    fn seek(&mut self, pos: SeekFrom) -> io::Result<u64> {
+        self.file.seek(pos)
+    }
+}
+
+/// The file being written, registered as a sink of the recorder's Foxglove context.
+pub struct Recording {
+    ctx: Arc<Context>,
+    folder: PathBuf,
+    prefix: String,
+    chunk_bytes: u64,
+    rotation: Rotation,
+    handle: Option<McapWriterHandle<BufWriter<Guarded>>>,
+    path: PathBuf,
+    opened: Instant,
+    failure: WriteFailure,
+    /// Files begun so far (the index in the next name).
+    files: u32,
+    /// Bytes of the files closed so far.
+    closed_bytes: u64,
+}
+
+impl Recording {
+    /// Begins the first file under `folder` (created if absent), named
+    /// `<prefix>_<UTC start>_<index>.mcap`.
+    pub fn begin(
+        ctx: &Arc<Context>,
+        folder: &Path,
+        prefix: &str,
+        chunk_bytes: u64,
+        rotation: Rotation,
+    ) -> io::Result<Recording> {
+        std::fs::create_dir_all(folder)?;
+        let mut r = Recording {
+            ctx: ctx.clone(),
+            folder: folder.to_owned(),
+            prefix: prefix.to_owned(),
+            chunk_bytes,
+            rotation,
+            handle: None,
+            path: PathBuf::new(),
+            opened: Instant::now(),
+            failure: WriteFailure::default(),
+            files: 0,
+            closed_bytes: 0,
+        };
+        r.open_next()?;
+        Ok(r)
+    }
+
+    fn open_next(&mut self) -> io::Result<()> {
+        let path = self.folder.join(format!(
+            "{}_{}_{:03}.mcap",
+            self.prefix,
+            utc_stamp(SystemTime::now()),
+            self.files
+        ));
+        let file = File::create_new(&path)?;
+        let failure = WriteFailure::default();
+        let guarded = Guarded {
+            file,
+            failure: failure.clone(),
+        };
+        let options = McapWriteOptions::new()
+            .chunk_size(Some(self.chunk_bytes))
+            .compression(Some(McapCompression::Lz4));
+        let handle = McapWriter::with_options(options)
+            .context(&self.ctx)
+            .create(BufWriter::new(guarded))
+            .map_err(io::Error::other)?;
+        self.handle = Some(handle);
+        self.path = path;
+        self.failure = failure;
+        self.opened = Instant::now();
+        self.files += 1;
+        Ok(())
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The first failed write of the current file, if one failed.
+    pub fn failure(&self) -> Option<String> {
+        self.failure.get()
+    }
+
+    /// Bytes written by every file of the recording.
+    pub fn bytes(&self) -> u64 {
+        self.closed_bytes + self.current_bytes()
+    }
+
+    fn current_bytes(&self) -> u64 {
+        // What reached the file; the open chunk is in memory until the next flush.
+        match self.handle {
+            Some(_) => std::fs::metadata(&self.path).map_or(0, |m| m.len()),
+            None => 0,
+        }
+    }
+
+    /// Writes the open chunk out (a kill after this loses nothing before it), then begins the
+    /// next file when this one is due. Returns the path of a file it closed.
+    pub fn flush_and_rotate(&mut self) -> io::Result<Option<PathBuf>> {
+        let Some(handle) = self.handle.as_ref() else {
+            return Ok(None);
+        };
+        handle.flush().map_err(io::Error::other)?;
+        if let Some(e) = self.failure() {
+            return Err(io::Error::other(e));
+        }
+        let size = std::fs::metadata(&self.path)?.len();
+        if size < self.rotation.max_bytes && self.opened.elapsed() < self.rotation.max_age {
+            return Ok(None);
+        }
+        let closed = self.path.clone();
+        self.close()?;
+        self.closed_bytes += size;
+        self.open_next()?;
+        Ok(Some(closed))
+    }
+
+    /// Ends the current file with its summary (a reader seeks it by its index).
+    pub fn close(&mut self) -> io::Result<()> {
+        if let Some(handle) = self.handle.take() {
+            handle.close().map_err(io::Error::other)?;
+        }
+        match self.failure() {
+            Some(e) => Err(io::Error::other(e)),
+            None => Ok(()),
+        }
+    }
+
+    /// Stops recording after a failure: the sink leaves the context, nothing more is written.
+    pub fn abandon(&mut self) {
+        if let Some(handle) = self.handle.take() {
+            // The file is short of its summary: a reader takes it up to the last chunk.
+            let _ = handle.close();
+        }
+    }
+}
+
+/// `YYYYmmddTHHMMSSZ` of `t`.
+fn utc_stamp(t: SystemTime) -> String {
+    let s = t.duration_since(UNIX_EPOCH).unwrap_or_default().as_secs() as i64;
+    let (days, rem) = (s.div_euclid(86_400), s.rem_euclid(86_400));
+    let (y, m, d) = civil_from_days(days);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
+
+/// The proleptic Gregorian date of `days` since 1970-01-01 (H. Hinnant's algorithm).
+fn civil_from_days(days: i64) -> (i64, u32, u32) {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    (y, m, d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_names_carry_the_utc_start() {
+        assert_eq!(utc_stamp(UNIX_EPOCH), "19700101T000000Z");
+        // 2026-12-17 15:21:38 UTC.
+        let t = UNIX_EPOCH + Duration::from_secs(1_797_520_898);
+        assert_eq!(utc_stamp(t), "20261217T152138Z");
+        // A leap day.
+        let t = UNIX_EPOCH + Duration::from_secs(951_782_400);
+        assert_eq!(utc_stamp(t), "20000229T000000Z");
+    }
+}
