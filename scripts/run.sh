@@ -33,3 +33,9 @@ for e in s["episodes"]:
     print(f"episode {e['task']} seed {e['seed']}: success {e['success']}{when}, measure {e['measure']:.3f}, "
           f"time {e['time_s']:.1f} s, collisions {e['collisions']}")
 PY
+# What the recorder kept of the run (the newest file), read back with Foxglove's own reader.
+latest=$(ls -t target/sim/recordings/*.mcap 2>/dev/null | head -1 || true)
+if [ -n "$latest" ]; then
+  echo "== recording: $latest (open it in Foxglove) =="
+  .deps/mcap-venv/bin/python scripts/mcap_summary.py "$latest"
+fi

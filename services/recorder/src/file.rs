@@ -172,7 +172,6 @@ impl Recording {
         }
         let closed = self.path.clone();
         self.close()?;
-        self.closed_bytes += size;
         self.open_next()?;
         Ok(Some(closed))
     }
@@ -181,6 +180,7 @@ impl Recording {
     pub fn close(&mut self) -> io::Result<()> {
         if let Some(handle) = self.handle.take() {
             handle.close().map_err(io::Error::other)?;
+            self.closed_bytes += std::fs::metadata(&self.path).map_or(0, |m| m.len());
         }
         match self.failure() {
             Some(e) => Err(io::Error::other(e)),
@@ -227,6 +227,83 @@ fn civil_from_days(days: i64) -> (i64, u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use foxglove::ChannelBuilder;
+    use foxglove::schemas::Log;
+
+    const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+    fn folder(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("pp-recorder-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        d
+    }
+
+    #[test]
+    fn a_file_past_its_size_is_closed_with_its_summary_and_the_next_begun() {
+        let dir = folder("rotate");
+        let ctx = Context::new();
+        let ch = ChannelBuilder::new("/log").context(&ctx).build::<Log>();
+        let rotation = Rotation {
+            max_bytes: 20_000,
+            max_age: Duration::from_secs(3600),
+        };
+        let mut r = Recording::begin(&ctx, &dir, "t", 4096, rotation).unwrap();
+        let mut closed = vec![];
+        // Text LZ4 cannot shrink (a xorshift's digits): the file grows as it is written.
+        let mut x = 0x2545_f491_4f6c_dd1du64;
+        for i in 0..400 {
+            let noise: String = (0..8)
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    format!("{x:016x}")
+                })
+                .collect();
+            ch.log(&Log {
+                message: format!("message {i} {noise}"),
+                ..Default::default()
+            });
+            if i % 20 == 19
+                && let Some(c) = r.flush_and_rotate().unwrap()
+            {
+                closed.push(c);
+            }
+        }
+        r.close().unwrap();
+        assert!(closed.len() >= 2, "{closed:?}");
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        files.sort();
+        assert_eq!(files.len(), closed.len() + 1);
+        for f in &files {
+            let bytes = std::fs::read(f).unwrap();
+            // Whole files: the magic at both ends (the footer written).
+            assert!(
+                bytes.starts_with(MCAP_MAGIC) && bytes.ends_with(MCAP_MAGIC),
+                "{f:?}"
+            );
+        }
+        assert!(r.bytes() >= 40_000, "{}", r.bytes());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_first_failed_write_is_kept_and_no_later_write_lands() {
+        // /dev/full: every write fails as on a full disk (ENOSPC).
+        let failure = WriteFailure::default();
+        let mut g = Guarded {
+            file: File::options().write(true).open("/dev/full").unwrap(),
+            failure: failure.clone(),
+        };
+        assert!(g.write(b"chunk").is_err());
+        let first = failure.get().expect("kept");
+        assert!(first.contains("No space left"), "{first}");
+        assert!(g.write(b"next").is_err());
+        assert_eq!(failure.get().unwrap(), first, "the first error stays");
+    }
 
     #[test]
     fn file_names_carry_the_utc_start() {

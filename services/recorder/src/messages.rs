@@ -513,3 +513,46 @@ impl Beat {
 fn service_name(id: u32) -> String {
     ServiceId::try_from(id).map_or_else(|_| format!("unknown {id}"), |s| s.as_str().to_owned())
 }
+
+/// The JSON messages, named in the runtime's namespace (`pointpolicy.Command`) with their JSON
+/// schema, subschemas inlined (Foxglove resolves no references).
+macro_rules! json_messages {
+    ($($t:ty => $name:literal),* $(,)?) => {$(
+        impl foxglove::Encode for $t {
+            type Error = serde_json::Error;
+
+            fn get_schema() -> Option<foxglove::Schema> {
+                Some(json_schema::<$t>($name))
+            }
+
+            fn get_message_encoding() -> String {
+                "json".into()
+            }
+
+            fn encode(&self, buf: &mut impl bytes::BufMut) -> Result<(), Self::Error> {
+                serde_json::to_writer(bytes::BufMut::writer(buf), self)
+            }
+        }
+    )*};
+}
+
+json_messages! {
+    Cycle => "pointpolicy.Cycle",
+    Action => "pointpolicy.Action",
+    Robot => "pointpolicy.RobotState",
+    Command => "pointpolicy.Command",
+    VerdictRecord => "pointpolicy.Verdict",
+    Beat => "pointpolicy.Heartbeat",
+}
+
+fn json_schema<T: JsonSchema>(name: &str) -> foxglove::Schema {
+    let generator = schemars::generate::SchemaSettings::draft07()
+        .with(|s| s.inline_subschemas = true)
+        .into_generator();
+    let schema = generator.into_root_schema_for::<T>();
+    foxglove::Schema::new(
+        name,
+        "jsonschema",
+        serde_json::to_vec(&schema).expect("a JSON schema serialises"),
+    )
+}
