@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use common::{bin, run_deployment, sim_deployment, start_quiet};
 use pp_runtime::ipc::Ipc;
 use pp_runtime::testing::TestDeployment;
-use shared_types::{Heartbeat, SafetyVerdict, ServiceId, StereoFrame};
+use shared_types::{Heartbeat, KeypointFrame, SafetyVerdict, ServiceId, StereoFrame};
 
 /// What `scripts/mcap_summary.py --json` reads in the recording's files.
 fn read_recording(folder: &Path) -> serde_json::Value {
@@ -304,4 +304,107 @@ fn a_full_disk_stops_the_recording_and_the_pipeline_keeps_its_verdicts() {
     assert!(count(&rec, "/camera/left/image") > 0, "{rec}");
     drop(disk);
     assert!(bin("pp-recorder").exists());
+}
+
+#[test]
+fn a_websocket_client_of_the_live_view_receives_the_views_and_the_points() {
+    let t = TestDeployment::new("reclive");
+    let folder = t.dir.join("recordings");
+    // A free port of the loopback.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let config = t.write_config(&format!(
+        "[recorder]\nfolder = \"{}\"\n\n[recorder.live]\nenabled = true\nport = {port}\n",
+        folder.display()
+    ));
+    let ipc = Ipc::open(&t.deployment(), "test").unwrap();
+    let beats = ipc.subscriber::<Heartbeat>().unwrap();
+    let stereo = ipc.publisher::<StereoFrame>().unwrap();
+    let keypoints = ipc.publisher::<KeypointFrame>().unwrap();
+    let mut recorder = start_quiet("recorder", &config);
+    wait_for_recorder(&beats);
+
+    use tungstenite::client::IntoClientRequest;
+    let mut request = format!("ws://127.0.0.1:{port}")
+        .into_client_request()
+        .unwrap();
+    request
+        .headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (mut ws, _) = tungstenite::connect(request).expect("connect to the live view");
+    if let tungstenite::stream::MaybeTlsStream::Plain(s) = ws.get_ref() {
+        s.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+    }
+    let wanted = ["/camera/left/image", "/scene/points"];
+    let mut subscribed = false;
+    let mut received = [0u32; 2];
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let mut seq = 0;
+    while received.iter().any(|&n| n == 0) && Instant::now() < deadline {
+        seq += 1;
+        publish_noise(&stereo, seq);
+        keypoints
+            .publish_in_place(|k| {
+                k.cycle_id = seq;
+                k.object_count = 2;
+                k.object_visible_mask = 0b11;
+                k.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
+                true
+            })
+            .unwrap();
+        loop {
+            match ws.read() {
+                Ok(tungstenite::Message::Text(text)) => {
+                    let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+                    if m["op"] == "advertise" && !subscribed {
+                        let subscriptions: Vec<_> = m["channels"]
+                            .as_array()
+                            .unwrap()
+                            .iter()
+                            .filter_map(|c| {
+                                let i = wanted.iter().position(|w| c["topic"] == *w)?;
+                                Some(serde_json::json!({"id": i + 1, "channelId": c["id"]}))
+                            })
+                            .collect();
+                        assert_eq!(subscriptions.len(), 2, "advertised: {m}");
+                        let subscribe =
+                            serde_json::json!({"op": "subscribe", "subscriptions": subscriptions});
+                        ws.send(tungstenite::Message::Text(subscribe.to_string().into()))
+                            .unwrap();
+                        subscribed = true;
+                    }
+                }
+                Ok(tungstenite::Message::Binary(data)) => {
+                    // Message data: opcode 1, subscription id, log time, the message.
+                    if data.first() == Some(&1) && data.len() > 13 {
+                        let sub = u32::from_le_bytes(data[1..5].try_into().unwrap());
+                        if (1..=2).contains(&sub) {
+                            received[sub as usize - 1] += 1;
+                        }
+                    }
+                }
+                Ok(_) => {}
+                Err(tungstenite::Error::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    break;
+                }
+                Err(e) => panic!("live view: {e}"),
+            }
+        }
+    }
+    assert!(subscribed, "no channel was advertised");
+    assert!(
+        received.iter().all(|&n| n > 0),
+        "messages received per channel {wanted:?}: {received:?}"
+    );
+    recorder.kill().unwrap();
+    recorder.wait().unwrap();
+    drop(ipc);
 }

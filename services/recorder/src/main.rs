@@ -17,6 +17,8 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<RecorderConfig>(ServiceId::Recorder)?;
+    // Before any thread starts: they all inherit it.
+    pp_recorder::writer::lowest_priority();
     let stereo = ctx.ipc.subscriber::<StereoFrame>()?;
     let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
     let actions = ctx.ipc.subscriber::<ActionFrame>()?;

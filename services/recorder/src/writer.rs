@@ -223,7 +223,10 @@ impl Writer {
         let flush = Duration::from_secs_f64(cfg.flush_ms / 1e3);
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
-            .spawn(move || state.run(records_rx, images_rx, free_tx, flush))?;
+            .spawn(move || {
+                lowest_priority();
+                state.run(records_rx, images_rx, free_tx, flush)
+            })?;
         Ok((
             Writer {
                 thread: Some(thread),
@@ -245,6 +248,21 @@ impl Writer {
         {
             tracing::error!("the writer thread panicked; the file ends at its last chunk");
         }
+    }
+}
+
+/// The recorder runs only when nothing else wants the CPU (SCHED_IDLE; the threads it starts
+/// inherit it), and OpenCV encodes on the writer's thread alone: on the 2-core development VM,
+/// recording 60 views a second at SCHED_OTHER took the skeleton pipeline's p99 from 0.6 to
+/// 1.4 ms (docs/benchmarks.md).
+pub fn lowest_priority() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; SCHED_IDLE takes priority 0.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
+        tracing::warn!(error = %std::io::Error::last_os_error(), "the writer keeps its priority");
+    }
+    if let Err(e) = opencv::core::set_num_threads(1) {
+        tracing::warn!(error = %e, "OpenCV may encode on several threads");
     }
 }
 

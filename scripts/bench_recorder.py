@@ -1,0 +1,132 @@
+#!/usr/bin/env python3
+"""What recording costs the pipeline: a deployment run with and without pp-recorder,
+alternating, and the capture-to-command latency of each run from the launcher's report.
+
+    scripts/bench_recorder.py [--deployment sim|skeleton] [--rounds 3] [--seconds 14]
+                              [--json target/bench/recorder-<deployment>.json]
+
+`sim`: deploy/config/sim.toml (software rendering, the tracker, the trained policy, lockstep
+at 6 Hz; the recorder encodes 12 views a second). `skeleton`: deploy/config/skeleton.toml (the
+test-pattern camera at 30 frames a second, so the recorder encodes 60 views a second, the
+scripted policy, the loopback arm), where the pipeline's own latency is a few milliseconds and
+a cost of the recorder would show.
+
+Run after scripts/run.sh (the release build and the task's reference). Prints the median over
+the rounds of each run's p50 and p99 and the ratio with/without; the goal is p99 worse by at
+most 5 %.
+"""
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import tomllib
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def environment():
+    out = subprocess.run(["bash", "-c", "source scripts/env.sh && env -0"], cwd=ROOT, check=True,
+                         capture_output=True).stdout
+    for entry in filter(None, out.split(b"\0")):
+        k, _, v = entry.decode().partition("=")
+        os.environ[k] = v
+
+
+def toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    return repr(v)
+
+
+def write_toml(table, path):
+    """Writes a two-level table (sections and their sub-tables) as TOML."""
+    lines = []
+
+    def section(name, t):
+        lines.append(f"[{name}]")
+        subs = []
+        for k, v in t.items():
+            if isinstance(v, dict):
+                subs.append((f"{name}.{k}", v))
+            else:
+                lines.append(f"{k} = {toml_value(v)}")
+        lines.append("")
+        for n, s in subs:
+            section(n, s)
+
+    for name, t in table.items():
+        section(name, t)
+    with open(path, "w") as f:
+        f.write("\n".join(lines))
+
+
+def run(deployment, with_recorder, seconds, out):
+    with open(os.path.join(ROOT, f"deploy/config/{deployment}.toml"), "rb") as f:
+        cfg = tomllib.load(f)
+    if "recorder" not in cfg:
+        cfg["recorder"] = {}
+        cfg["launcher"]["services"].insert(0, "recorder")
+    tag = "with" if with_recorder else "without"
+    cfg["deployment"]["name"] = f"benchrec-{deployment}-{tag}"
+    cfg["deployment"]["state_dir"] = os.path.join(out, f"state-{tag}")
+    shutil.rmtree(cfg["deployment"]["state_dir"], ignore_errors=True)
+    cfg["recorder"]["folder"] = os.path.join(out, "recordings")
+    if not with_recorder:
+        cfg["launcher"]["services"] = [s for s in cfg["launcher"]["services"] if s != "recorder"]
+    path = os.path.join(out, f"{tag}.toml")
+    write_toml(cfg, path)
+    report = os.path.join(out, f"{tag}.json")
+    subprocess.run([os.path.join(ROOT, "target/release/pointpolicy"), "run", "--config", path,
+                    "--duration", str(seconds), "--report-json", report], cwd=ROOT, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with open(report) as f:
+        r = json.load(f)
+    lat = r["latency"]["capture->command"]
+    rec = next((s for s in r["services"] if s["name"] == "recorder"), None)
+    return {"p50_ms": lat["p50_ms"], "p99_ms": lat["p99_ms"], "samples": lat["samples"],
+            "views_dropped": rec["rejected"] if rec else None}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--deployment", choices=["sim", "skeleton"], default="sim")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--seconds", type=int, default=14)
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    a.json = a.json or os.path.join(ROOT, f"target/bench/recorder-{a.deployment}.json")
+    environment()
+    out = os.path.join(ROOT, f"target/bench/recorder-{a.deployment}")
+    shutil.rmtree(out, ignore_errors=True)
+    os.makedirs(out)
+    runs = {"without": [], "with": []}
+    for i in range(a.rounds):
+        for tag in ("without", "with"):
+            r = run(a.deployment, tag == "with", a.seconds, out)
+            runs[tag].append(r)
+            print(f"round {i + 1} {tag:7} recorder: capture->command p50 {r['p50_ms']:.2f} ms "
+                  f"p99 {r['p99_ms']:.2f} ms ({r['samples']} cycles, views dropped "
+                  f"{r['views_dropped']})", flush=True)
+    med = {t: {k: statistics.median(x[k] for x in rs) for k in ("p50_ms", "p99_ms")}
+           for t, rs in runs.items()}
+    print()
+    print("| capture -> command (ms, median of runs) | p50 | p99 |")
+    print("|---|---|---|")
+    for t in ("without", "with"):
+        print(f"| {t} the recorder | {med[t]['p50_ms']:.2f} | {med[t]['p99_ms']:.2f} |")
+    ratio = {k: med["with"][k] / med["without"][k] for k in ("p50_ms", "p99_ms")}
+    print(f"| ratio with / without | {ratio['p50_ms']:.3f} | {ratio['p99_ms']:.3f} |")
+    os.makedirs(os.path.dirname(a.json), exist_ok=True)
+    with open(a.json, "w") as f:
+        json.dump({"runs": runs, "median": med, "ratio": ratio}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
