@@ -11,6 +11,7 @@ With several files (a rotated recording) the counts add up.
 """
 
 import json
+import struct
 import sys
 
 from mcap.exceptions import McapError
@@ -47,7 +48,7 @@ def summarise(path, channels, schemas):
                     messages += 1
                 if isinstance(r, Footer):
                     complete = True
-        except (McapError, EOFError, ValueError) as e:
+        except (McapError, EOFError, ValueError, struct.error) as e:
             # A file cut short (its writer killed): what came before the cut stands.
             return {"path": path, "complete": False, "messages": messages, "cut": type(e).__name__}
     return {"path": path, "complete": complete, "messages": messages}

@@ -101,7 +101,8 @@ fn every_service_unit_is_exposed_at_most_4_0() {
         levels.push((s, level));
     }
     let _ = std::fs::remove_dir_all(&dir);
-    assert_eq!(levels.len(), 6, "one unit per service: {levels:?}");
+    // Camera, tracker, policy, controller, bridge, watchdog, recorder (the simulator has none).
+    assert_eq!(levels.len(), 7, "one unit per service: {levels:?}");
     assert!(
         levels.iter().all(|(_, l)| *l <= 4.0),
         "exposure above 4.0: {levels:?}"
