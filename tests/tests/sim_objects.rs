@@ -45,6 +45,15 @@ fn the_tracker_service_triangulates_the_annotated_object_points() {
         "calibration_path".into(),
         t.dir.join("cal.json").to_string_lossy().into_owned().into(),
     );
+    // The recorder's files in the test's folder, not the repository's.
+    table["recorder"].as_table_mut().unwrap().insert(
+        "folder".into(),
+        t.dir
+            .join("recordings")
+            .to_string_lossy()
+            .into_owned()
+            .into(),
+    );
     let tracker = table["tracker"].as_table_mut().unwrap();
     tracker.insert("object_points".into(), 10.into());
     tracker.insert(
