@@ -20,7 +20,8 @@ rm -rf target/sim/state
 ./target/release/pointpolicy run \
   --config deploy/config/sim.toml \
   --duration "${1:-60}" \
-  --report-json target/report/sim-pipeline.json
+  --report-json target/report/sim-pipeline.json \
+  --plots target/report/plots
 python3 - target/report/sim.json <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1]))

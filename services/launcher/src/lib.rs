@@ -5,6 +5,7 @@ pub mod backoff;
 pub mod config;
 pub mod console;
 pub mod monitor;
+pub mod plots;
 pub mod report;
 pub mod reset;
 pub mod supervisor;

@@ -47,6 +47,9 @@ enum Cmd {
         /// Also write the report as JSON here.
         #[arg(long)]
         report_json: Option<PathBuf>,
+        /// Also draw the run here (SVG): latency over time with the verdicts, its histogram.
+        #[arg(long)]
+        plots: Option<PathBuf>,
     },
     /// End a latched Stop: shows its cause, refuses while the arm moves, logs who reset it.
     Reset {
@@ -63,7 +66,8 @@ fn main() {
             config,
             duration,
             report_json,
-        } => run(&config, duration, report_json.as_deref()),
+            plots,
+        } => run(&config, duration, report_json.as_deref(), plots.as_deref()),
         Cmd::Reset { config } => ConfigFile::read(&config)
             .and_then(|f| f.deployment())
             .map_err(RuntimeError::from)
@@ -116,7 +120,12 @@ fn child_specs(cfg: &LauncherConfig, config_path: &Path) -> Vec<ChildSpec> {
     specs
 }
 
-fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) -> Result<()> {
+fn run(
+    config_path: &Path,
+    duration: Option<f64>,
+    report_json: Option<&Path>,
+    plots: Option<&Path>,
+) -> Result<()> {
     let file = ConfigFile::read(config_path)?;
     let deployment = file.deployment()?;
     let cfg: LauncherConfig = file.section("launcher")?;
@@ -214,6 +223,16 @@ fn run(config_path: &Path, duration: Option<f64>, report_json: Option<&Path>) ->
             r.by,
             config_path.display()
         );
+    }
+    if let Some(dir) = plots {
+        match pp_launcher::plots::write(dir, &observed, ran_for.as_secs_f32()) {
+            Ok(files) => {
+                for f in files {
+                    println!("plot: {}", f.display());
+                }
+            }
+            Err(e) => eprintln!("error: pointpolicy: plots in {}: {e}", dir.display()),
+        }
     }
     if let Some(path) = report_json {
         std::fs::write(

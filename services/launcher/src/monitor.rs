@@ -67,8 +67,40 @@ impl Monitor {
     }
 }
 
+/// Cycles and verdict changes kept for the report's plots: about 100 minutes at 6 Hz, the
+/// room taken at start (later ones are counted, not kept).
+pub const TIMELINE_CYCLES: usize = 36_000;
+const TIMELINE_VERDICTS: usize = 4_096;
+
+/// The run over time: each accepted command's stage latencies, and each verdict change.
+pub struct Timeline {
+    started: Instant,
+    /// (seconds since start, milliseconds per stage as in [`STAGES`], the bridge's left out:
+    /// it comes later, with the robot state).
+    pub cycles: Vec<(f32, [f32; 6])>,
+    /// (seconds since start, the new state).
+    pub verdicts: Vec<(f32, u32)>,
+    pub not_kept: u64,
+}
+
+impl Timeline {
+    fn new(started: Instant) -> Timeline {
+        Timeline {
+            started,
+            cycles: Vec::with_capacity(TIMELINE_CYCLES),
+            verdicts: Vec::with_capacity(TIMELINE_VERDICTS),
+            not_kept: 0,
+        }
+    }
+
+    fn at(&self, now: Instant) -> f32 {
+        (now - self.started).as_secs_f32()
+    }
+}
+
 /// What the launcher learnt from the subscriptions.
 pub struct Observed {
+    pub timeline: Timeline,
     pub last_beat: BTreeMap<u32, (Heartbeat, Instant)>,
     pub stages: Vec<Latency>,
     pub commands_total: u64,
@@ -85,6 +117,7 @@ pub struct Observed {
 impl Observed {
     pub fn new() -> Self {
         Observed {
+            timeline: Timeline::new(Instant::now()),
             last_beat: BTreeMap::new(),
             stages: STAGES.iter().map(|_| Latency::new()).collect(),
             commands_total: 0,
@@ -104,11 +137,13 @@ impl Observed {
         m.heartbeats.drain(|hb| {
             beats.insert(hb.service, (*hb, now));
         })?;
-        let (stages, total, rejected, clamped) = (
+        let t = self.timeline.at(now);
+        let (stages, total, rejected, clamped, timeline) = (
             &mut self.stages,
             &mut self.commands_total,
             &mut self.commands_rejected,
             &mut self.commands_clamped,
+            &mut self.timeline,
         );
         m.commands.drain(|c| {
             *total += 1;
@@ -126,6 +161,20 @@ impl Observed {
             stages[2].record_ns(elapsed_ns(s.t_tracked_ns, s.t_action_ns));
             stages[3].record_ns(elapsed_ns(s.t_action_ns, s.t_command_ns));
             stages[5].record_ns(elapsed_ns(captured, s.t_command_ns));
+            let ms = |a, b| elapsed_ns(a, b) as f32 / 1e6;
+            let cycle = [
+                ms(captured, s.t_camera_publish_ns),
+                ms(s.t_camera_publish_ns, s.t_tracked_ns),
+                ms(s.t_tracked_ns, s.t_action_ns),
+                ms(s.t_action_ns, s.t_command_ns),
+                f32::NAN,
+                ms(captured, s.t_command_ns),
+            ];
+            if timeline.cycles.len() < TIMELINE_CYCLES {
+                timeline.cycles.push((t, cycle));
+            } else {
+                timeline.not_kept += 1;
+            }
         })?;
         let (stages, last_seq) = (&mut self.stages, &mut self.last_bridge_seq);
         m.robot.drain(|r| {
@@ -142,11 +191,18 @@ impl Observed {
             self.time_in_state_s[i] += (now - last).as_secs_f64();
         }
         self.last_poll = Some(now);
-        let (verdict, stops) = (&mut self.verdict, &mut self.stops);
+        let (verdict, stops, timeline) = (&mut self.verdict, &mut self.stops, &mut self.timeline);
         m.verdicts.drain(|v| {
-            if v.state == SafetyState::Stop as u32 && verdict.is_none_or(|old| old.state != v.state)
-            {
+            let changed = verdict.is_none_or(|old| old.state != v.state);
+            if v.state == SafetyState::Stop as u32 && changed {
                 *stops += 1;
+            }
+            if changed {
+                if timeline.verdicts.len() < TIMELINE_VERDICTS {
+                    timeline.verdicts.push((t, v.state));
+                } else {
+                    timeline.not_kept += 1;
+                }
             }
             *verdict = Some(*v);
         })?;
