@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ "$(id -u)" -eq 0 ] || { echo "install.sh: run as root" >&2; exit 1; }
-for s in camera tracker policy controller franka-bridge watchdog; do
+for s in camera tracker policy controller franka-bridge watchdog recorder; do
   install -m 0755 "target/release/pp-$s" /usr/local/bin/
 done
 install -m 0755 target/release/pointpolicy /usr/local/bin/

@@ -22,6 +22,7 @@ fn check(file: &str) {
     ok(f.section::<pp_franka_bridge::BridgeConfig>("franka-bridge"));
     ok(f.section::<pp_watchdog::WatchdogConfig>("watchdog"));
     ok(f.section::<pp_launcher::config::LauncherConfig>("launcher"));
+    ok(f.section::<pp_recorder::RecorderConfig>("recorder"));
 }
 
 #[test]
@@ -30,7 +31,6 @@ fn simulator_deployment_is_valid_for_every_service() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/config/sim.toml");
     let f = ConfigFile::read(&path).unwrap_or_else(|e| panic!("{e}"));
     ok(f.section::<pp_sim::config::SimConfig>("sim"));
-    ok(f.section::<pp_recorder::RecorderConfig>("recorder"));
 }
 
 #[test]
