@@ -54,7 +54,6 @@ pub struct WriterStatus {
     pub records_dropped: AtomicU64,
     /// Recording stopped on a failed write (a full disk): the service goes on, Degraded.
     pub failed: AtomicBool,
-    pub bytes: AtomicU64,
 }
 
 impl WriterStatus {
@@ -360,9 +359,6 @@ impl WriterState {
             }
             Ok(None) => {}
             Err(e) => self.fail(e.to_string()),
-        }
-        if let Some(r) = self.recording.as_ref() {
-            self.status.bytes.store(r.bytes(), Ordering::Relaxed);
         }
     }
 
