@@ -189,3 +189,20 @@ fn unknown_section_and_bad_deployment_name_are_named() {
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr.contains("key `deployment.name`"), "{stderr}");
 }
+
+#[test]
+fn a_replay_without_its_recording_or_of_a_file_that_is_not_one_is_named() {
+    let t = TestDeployment::new("cfgreplay");
+    let (code, lines, path) = run_with("pp-camera", &[], &t, "[camera]\nbackend = \"mcap\"\n");
+    assert_one_line_error(code, &lines, &path, "camera.mcap", "[camera.mcap]");
+
+    let not_mcap = t.dir.join("notes.mcap");
+    std::fs::write(&not_mcap, "not a recording\n").unwrap();
+    let body = format!(
+        "[camera]\nbackend = \"mcap\"\n[camera.mcap]\npath = {:?}\n",
+        not_mcap.display().to_string()
+    );
+    let (code, lines, path) = run_with("pp-camera", &[], &t, &body);
+    assert_one_line_error(code, &lines, &path, "camera.mcap.path", "not an MCAP file");
+    assert!(lines[0].contains("notes.mcap"), "{}", lines[0]);
+}

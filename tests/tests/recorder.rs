@@ -77,6 +77,7 @@ fn a_recorded_simulator_run_opens_with_foxglove_schemas_and_holds_every_frame_th
         assert_eq!(t["encoding"], "protobuf", "{topic}");
     }
     for topic in [
+        "/camera/frame",
         "/tracker/cycle",
         "/policy/action",
         "/robot/state",
@@ -102,6 +103,7 @@ fn a_recorded_simulator_run_opens_with_foxglove_schemas_and_holds_every_frame_th
     assert!(camera >= 30, "{stdout}");
     assert_eq!(count(&rec, "/camera/left/image"), camera, "{rec}\n{stdout}");
     assert_eq!(count(&rec, "/camera/right/image"), camera);
+    assert_eq!(count(&rec, "/camera/frame"), camera);
     assert_eq!(count(&rec, "/tracker/cycle"), tracker, "{rec}\n{stdout}");
     assert_eq!(count(&rec, "/camera/left/points"), tracker);
     assert_eq!(count(&rec, "/scene/points"), tracker);
@@ -227,6 +229,18 @@ fn a_recorder_killed_mid_run_leaves_its_file_readable_to_the_last_chunk() {
         "{verdicts_read} of {sent} verdicts read back: {rec}"
     );
     assert!(count(&rec, "/camera/left/image") >= sent / 8 - 3, "{rec}");
+    // The replay's reader takes the same file to its last whole chunk: every frame there is
+    // whole (its header and both views).
+    let path = folder.join(file["path"].as_str().unwrap());
+    let run = pp_recorder::replay::RecordedRun::read(&path).unwrap();
+    assert_eq!(
+        (run.frames.len() + run.incomplete) as u64,
+        count(&rec, "/camera/frame"),
+        "{:?}",
+        run.truncated
+    );
+    assert!(run.incomplete <= 1, "only the frame the kill cut");
+    assert!(run.frames.len() as u64 >= sent / 8 - 4);
     drop(ipc);
 }
 

@@ -16,6 +16,68 @@ pub enum Backend {
     File,
     /// A V4L2 capture node per view (`[camera.v4l2]`).
     V4l2,
+    /// A recording of `pp-recorder` played back (`[camera.mcap]`): its views and, by default, its
+    /// robot states, so that a deployment without the arm re-runs perception on a recorded run.
+    Mcap,
+}
+
+/// Which recorded frames a replay publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReplayFrames {
+    /// Every frame the recording holds.
+    All,
+    /// Only those the live tracker published points for: the tracker sees what it saw live
+    /// (a frame it missed while busy is not replayed), so the two runs can be compared.
+    Tracked,
+}
+
+/// When a replay publishes the next frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReplayPace {
+    /// Once the tracker has published the points of the last one (or `answer_timeout_ms`
+    /// passed): as fast as the tracker goes, no frame lost on the way.
+    Lockstep,
+    /// At `fps`, whatever the tracker does (a timing check).
+    Rate,
+}
+
+/// `[camera.mcap]`: the recording of the `mcap` backend.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct McapConfig {
+    /// One file of `pp-recorder` (`<deployment>_<time>_<index>.mcap`).
+    pub path: String,
+    #[serde(default = "default_replay_frames")]
+    pub frames: ReplayFrames,
+    #[serde(default = "default_replay_pace")]
+    pub pace: ReplayPace,
+    /// Publish the recorded robot states too (the deployment then runs no bridge: one
+    /// publisher per topic), each before the first frame captured after it.
+    #[serde(default = "default_true")]
+    pub robot_state: bool,
+    /// Lockstep: how long to wait for the tracker's points of a frame before going on (counted
+    /// late). Before the first answer the first frame is sent again at this period: the
+    /// tracker may still be starting.
+    #[serde(default = "default_answer_timeout_ms")]
+    pub answer_timeout_ms: f64,
+}
+
+fn default_replay_frames() -> ReplayFrames {
+    ReplayFrames::All
+}
+
+fn default_replay_pace() -> ReplayPace {
+    ReplayPace::Lockstep
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_answer_timeout_ms() -> f64 {
+    5000.0
 }
 
 /// `[camera.v4l2]`: the devices of the `v4l2` backend.
@@ -51,6 +113,9 @@ pub struct CameraConfig {
     /// The `v4l2` backend's devices (required with `backend = "v4l2"`).
     #[serde(default)]
     pub v4l2: Option<V4l2Config>,
+    /// The `mcap` backend's recording (required with `backend = "mcap"`).
+    #[serde(default)]
+    pub mcap: Option<McapConfig>,
     #[serde(default)]
     pub realtime: RealtimeConfig,
 }
@@ -102,6 +167,21 @@ impl Validate for CameraConfig {
                     ),
                 ));
             }
+            _ => {}
+        }
+        match (&self.backend, &self.mcap) {
+            (Backend::Mcap, None) => {
+                return Err(FieldError::new(
+                    "mcap",
+                    "expected a [camera.mcap] section with `path` for backend \"mcap\"",
+                ));
+            }
+            (_, Some(m)) => check_range(
+                "mcap.answer_timeout_ms",
+                m.answer_timeout_ms,
+                10.0,
+                600_000.0,
+            )?,
             _ => {}
         }
         self.realtime.validate_nested()

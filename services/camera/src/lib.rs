@@ -2,15 +2,16 @@
 //! into shared memory, and marks every k-th frame as the start of a control cycle (DESIGN 4).
 //!
 //! Device backends sit behind [`CameraBackend`]; today the `pattern` backend (a synthetic test
-//! pattern, like V4L2's vivid driver); `v4l2` and `file` come with the perception issue. The
-//! `sim` backend is event-driven instead: each frame the simulator publishes becomes one
-//! StereoFrame ([`copy_sim_frame`]).
+//! pattern, like V4L2's vivid driver), `v4l2` and `file`. The `sim` backend is event-driven
+//! instead: each frame the simulator publishes becomes one StereoFrame ([`copy_sim_frame`]);
+//! `mcap` plays a recording of `pp-recorder` back ([`replay`]).
 
 pub mod backend;
 pub mod config;
 pub mod cycle;
 pub mod file;
 pub mod pattern;
+pub mod replay;
 pub mod v4l2;
 
 pub use backend::CameraBackend;

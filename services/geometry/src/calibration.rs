@@ -335,7 +335,7 @@ impl Calibration {
     /// errors).
     pub fn parse(path: &Path, bytes: &[u8]) -> Result<Calibration, CalibrationError> {
         let c = Checker { path };
-        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        let mut de = serde_json::Deserializer::from_slice(bytes);
         let file: FileRepr =
             serde_path_to_error::deserialize(&mut de).map_err(|e| json_error(path, e))?;
         if file.format != FORMAT {
@@ -413,7 +413,7 @@ impl Calibration {
         let c = Checker { path };
         let mut cams: Vec<ReadCamera> = Vec::new();
         if path.extension().is_some_and(|e| e == "npz") {
-            let arrays = crate::npz::read_npz(&bytes).map_err(|m| c.err("", m))?;
+            let arrays = crate::npz::read_npz(bytes).map_err(|m| c.err("", m))?;
             let mut names: Vec<&str> = arrays
                 .keys()
                 .filter_map(|k| k.strip_suffix("/int"))
@@ -444,7 +444,7 @@ impl Calibration {
                 cams.push((name.to_owned(), rows(k, 3), d.data.clone(), rows(e, 4)));
             }
         } else {
-            let mut de = serde_json::Deserializer::from_slice(&bytes);
+            let mut de = serde_json::Deserializer::from_slice(bytes);
             let map: std::collections::BTreeMap<String, ReferenceCamera> =
                 serde_path_to_error::deserialize(&mut de).map_err(|e| json_error(path, e))?;
             for (name, cam) in map {

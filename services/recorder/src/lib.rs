@@ -10,6 +10,26 @@
 pub mod config;
 pub mod file;
 pub mod messages;
+pub mod replay;
 pub mod writer;
 
 pub use config::RecorderConfig;
+
+/// The channels a replay and a reader of the files rely on (the rest are for viewing).
+pub mod topics {
+    use shared_types::method::VIEWS;
+
+    /// The views' names in the topics: `/camera/left/...`, `/camera/right/...`.
+    pub const VIEW_NAMES: [&str; VIEWS] = ["left", "right"];
+    /// A stereo frame's header ([`crate::messages::CameraFrame`]), just before its two views.
+    pub const CAMERA_FRAME: &str = "/camera/frame";
+    /// Every KeypointFrame the tracker published ([`crate::messages::Cycle`]).
+    pub const TRACKER_CYCLE: &str = "/tracker/cycle";
+    /// Every RobotState the bridge published ([`crate::messages::Robot`]).
+    pub const ROBOT_STATE: &str = "/robot/state";
+
+    /// `/camera/left/<suffix>`, `/camera/right/<suffix>`.
+    pub fn per_view(suffix: &str) -> [String; VIEWS] {
+        VIEW_NAMES.map(|v| format!("/camera/{v}/{suffix}"))
+    }
+}

@@ -14,11 +14,11 @@ use foxglove::schemas::{
 use nalgebra::Vector3;
 use pp_geometry::calibration::Calibration;
 use schemars::JsonSchema;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use shared_types::method::{CHUNK_LEN, ROBOT_POINTS};
 use shared_types::{
     ActionFrame, CycleStamps, Heartbeat, KeypointFrame, Pose, RobotState, SafetyState,
-    SafetyVerdict, ServiceId, TargetCommand, TrackingStatus,
+    SafetyVerdict, ServiceId, StereoHeader, TargetCommand, TrackingStatus,
 };
 
 /// The monotonic clock the frames are stamped with, read as wall-clock time (what MCAP and
@@ -304,7 +304,7 @@ pub fn chunk_on_view(
 }
 
 /// The stamps of a cycle, monotonic nanoseconds as the services took them.
-#[derive(Debug, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Stamps {
     pub episode: u64,
     pub cycle_epoch: u64,
@@ -331,14 +331,53 @@ impl From<&CycleStamps> for Stamps {
     }
 }
 
-/// A tracked cycle: its stamps and how well the objects were tracked.
-#[derive(Debug, Serialize, JsonSchema)]
+impl From<&Stamps> for CycleStamps {
+    fn from(s: &Stamps) -> Self {
+        CycleStamps {
+            episode: s.episode,
+            cycle_epoch: s.cycle_epoch,
+            t_capture_ns: s.t_capture_ns,
+            t_camera_publish_ns: s.t_camera_publish_ns,
+            t_tracked_ns: s.t_tracked_ns,
+            t_action_ns: s.t_action_ns,
+            t_command_ns: s.t_command_ns,
+            t_bridge_ns: s.t_bridge_ns,
+        }
+    }
+}
+
+/// A stereo frame's header, written just before its two views: what a replay needs to publish
+/// the frame again as the camera did (its sequence, cycle mark, flags and stamps).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraFrame {
+    pub frame_seq: u64,
+    pub cycle_id: u64,
+    pub view_flags: [u32; 2],
+    pub stamps: Stamps,
+}
+
+impl CameraFrame {
+    pub fn of(h: &StereoHeader) -> CameraFrame {
+        CameraFrame {
+            frame_seq: h.frame_seq,
+            cycle_id: h.cycle_id,
+            view_flags: h.view_flags,
+            stamps: (&h.stamps).into(),
+        }
+    }
+}
+
+/// A tracked frame: its stamps, how well the objects were tracked, and the points (base frame,
+/// m) for analysis without the 3D scene's protobuf.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 pub struct Cycle {
     pub cycle_id: u64,
     pub frame_seq: u64,
     pub tracking: String,
     pub object_count: u32,
     pub object_visible_mask: u32,
+    pub object_points_m: Vec<[f64; 3]>,
+    pub robot_points_m: Vec<[f64; 3]>,
     pub object_reprojection_px: Vec<f32>,
     pub gripper_closed: bool,
     pub view_flags: [u32; 2],
@@ -355,6 +394,8 @@ impl Cycle {
                 .map_or_else(|_| format!("unknown {}", kp.tracking), |t| format!("{t:?}")),
             object_count: kp.object_count,
             object_visible_mask: kp.object_visible_mask,
+            object_points_m: kp.object_points_m[..n].to_vec(),
+            robot_points_m: kp.robot_points_m.to_vec(),
             object_reprojection_px: kp.object_reprojection_px[..n].to_vec(),
             gripper_closed: kp.gripper_closed != 0,
             view_flags: kp.view_flags,
@@ -388,7 +429,7 @@ impl Action {
 }
 
 /// The arm as the bridge reports it.
-#[derive(Debug, Serialize, JsonSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 pub struct Robot {
     pub seq: u64,
     pub t_ns: u64,
@@ -417,6 +458,28 @@ impl Robot {
             mode: s.mode,
             error_flags: s.error_flags,
             last_command_seq: s.last_command_seq,
+        }
+    }
+
+    /// The state again, as a replay publishes it: the bridge's epoch is `epoch`, the stamps
+    /// of its last command are not recorded (zero).
+    pub fn to_state(&self, epoch: u64) -> RobotState {
+        RobotState {
+            seq: self.seq,
+            epoch,
+            t_ns: self.t_ns,
+            ee_pose: Pose {
+                position_m: self.position_m,
+                orientation_xyzw: self.orientation_xyzw,
+            },
+            q_rad: self.q_rad,
+            dq_rad_s: self.dq_rad_s,
+            gripper_width_m: self.gripper_width_m,
+            gripper_grasped: u32::from(self.gripper_grasped),
+            mode: self.mode,
+            error_flags: self.error_flags,
+            last_command_seq: self.last_command_seq,
+            last_command_stamps: CycleStamps::default(),
         }
     }
 }
@@ -537,6 +600,7 @@ macro_rules! json_messages {
 }
 
 json_messages! {
+    CameraFrame => "pointpolicy.CameraFrame",
     Cycle => "pointpolicy.Cycle",
     Action => "pointpolicy.Action",
     Robot => "pointpolicy.RobotState",

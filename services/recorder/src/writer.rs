@@ -23,7 +23,10 @@ use shared_types::{
 
 use crate::config::{ImageFormat, RecorderConfig};
 use crate::file::{Recording, Rotation};
-use crate::messages::{self, Action, Beat, Command, Cycle, Robot, VerdictRecord, WallClock};
+use crate::messages::{
+    self, Action, Beat, CameraFrame, Command, Cycle, Robot, VerdictRecord, WallClock,
+};
+use crate::topics;
 
 /// Every frame but the views, copied as it came.
 #[derive(Clone, Copy)]
@@ -113,6 +116,7 @@ fn blank_frame() -> Box<StereoFrame> {
 
 /// The channels of a recording, in the context its sinks (the files, the live view) share.
 struct Channels {
+    camera_frame: Channel<CameraFrame>,
     images: [Channel<CompressedImage>; VIEWS],
     points_on_view: [Channel<ImageAnnotations>; VIEWS],
     chunk_on_view: [Channel<ImageAnnotations>; VIEWS],
@@ -127,25 +131,22 @@ struct Channels {
     heartbeat: Channel<Beat>,
 }
 
-/// The views' topic prefix: `/camera/left`, `/camera/right`.
-pub const VIEW_NAMES: [&str; VIEWS] = ["left", "right"];
-
 impl Channels {
     fn new(ctx: &Arc<Context>) -> Channels {
         fn ch<T: foxglove::Encode>(ctx: &Arc<Context>, topic: String) -> Channel<T> {
             ChannelBuilder::new(topic).context(ctx).build()
         }
-        let per_view = |suffix: &str| VIEW_NAMES.map(|v| format!("/camera/{v}/{suffix}"));
         Channels {
-            images: per_view("image").map(|t| ch(ctx, t)),
-            points_on_view: per_view("points").map(|t| ch(ctx, t)),
-            chunk_on_view: per_view("chunk").map(|t| ch(ctx, t)),
+            camera_frame: ch(ctx, topics::CAMERA_FRAME.into()),
+            images: topics::per_view("image").map(|t| ch(ctx, t)),
+            points_on_view: topics::per_view("points").map(|t| ch(ctx, t)),
+            chunk_on_view: topics::per_view("chunk").map(|t| ch(ctx, t)),
             points: ch(ctx, "/scene/points".into()),
             chunk: ch(ctx, "/scene/chunk".into()),
             tf: ch(ctx, "/tf".into()),
-            cycle: ch(ctx, "/tracker/cycle".into()),
+            cycle: ch(ctx, topics::TRACKER_CYCLE.into()),
             action: ch(ctx, "/policy/action".into()),
-            robot: ch(ctx, "/robot/state".into()),
+            robot: ch(ctx, topics::ROBOT_STATE.into()),
             command: ch(ctx, "/controller/command".into()),
             verdict: ch(ctx, "/watchdog/verdict".into()),
             heartbeat: ch(ctx, "/heartbeat".into()),
@@ -482,6 +483,7 @@ impl WriterState {
         self.check_written(written);
     }
 
+    /// The frame's header, then its two views: a frame is recorded whole or not at all.
     fn write_image(&mut self, frame: &StereoFrame) {
         if !self.recording() {
             self.status.images_dropped.fetch_add(1, Ordering::Relaxed);
@@ -490,26 +492,32 @@ impl WriterState {
         let h = &frame.header;
         let camera_names: Vec<String> = match self.calibration() {
             Some(cal) => cal.cameras.iter().map(|c| c.name.clone()).collect(),
-            None => VIEW_NAMES.iter().map(|v| (*v).to_owned()).collect(),
+            None => topics::VIEW_NAMES.iter().map(|v| (*v).to_owned()).collect(),
         };
+        let mut encoded = Vec::with_capacity(VIEWS);
         for v in 0..VIEWS {
-            let data = match self.encode(&frame.images[v]) {
-                Ok(d) => d,
+            match self.encode(&frame.images[v]) {
+                Ok(d) => encoded.push(d),
                 Err(e) => {
                     tracing::warn!(view = v, error = %e, "a view could not be encoded");
                     self.status.images_dropped.fetch_add(1, Ordering::Relaxed);
                     return;
                 }
-            };
-            let t = h.stamps.t_capture_ns[v];
-            let name = camera_names.get(v).map_or(VIEW_NAMES[v], String::as_str);
-            let msg = messages::image(&self.clock, t, name, data, self.format.as_str());
-            self.channels.images[v].log_with_meta(
-                &msg,
-                foxglove::PartialMetadata::with_log_time(self.clock.wall_ns(t)),
-            );
+            }
         }
-        self.check_written(VIEWS as u64);
+        let meta = |t| foxglove::PartialMetadata::with_log_time(self.clock.wall_ns(t));
+        self.channels
+            .camera_frame
+            .log_with_meta(&CameraFrame::of(h), meta(h.stamps.t_capture_ns[0]));
+        for (v, data) in encoded.into_iter().enumerate() {
+            let t = h.stamps.t_capture_ns[v];
+            let name = camera_names
+                .get(v)
+                .map_or(topics::VIEW_NAMES[v], String::as_str);
+            let msg = messages::image(&self.clock, t, name, data, self.format.as_str());
+            self.channels.images[v].log_with_meta(&msg, meta(t));
+        }
+        self.check_written(1 + VIEWS as u64);
     }
 
     /// One RGB view as JPEG or PNG.

@@ -1,0 +1,115 @@
+//! The `mcap` backend: a recording of `pp-recorder` played back through the pipeline. Each
+//! recorded stereo frame is published again with its header (sequence, cycle mark, flags,
+//! capture stamps, episode), and before it the recorded robot states up to its capture time and
+//! the first one after (the tracker interpolates the arm between the two around a capture), so
+//! the tracker sees what it saw live. What the lockstep waits for is in `main.rs`.
+
+use opencv::core::{Mat, Vector};
+use opencv::imgcodecs;
+use opencv::prelude::*;
+use pp_recorder::replay::{RecordedFrame, RecordedRun};
+use shared_types::method::{IMAGE_HEIGHT, IMAGE_WIDTH, VIEWS};
+use shared_types::{RobotState, StereoFrame};
+
+use crate::config::{McapConfig, ReplayFrames};
+use crate::file::bgr_into_rgb;
+
+pub struct Replay {
+    frames: Vec<RecordedFrame>,
+    robot: Vec<RobotState>,
+    next_frame: usize,
+    next_state: usize,
+    bgr: Mat,
+}
+
+impl Replay {
+    /// Reads the recording; an unreadable one, or one without a frame to play, is an error
+    /// naming the file.
+    pub fn open(cfg: &McapConfig) -> Result<Replay, String> {
+        let run = RecordedRun::read(std::path::Path::new(&cfg.path)).map_err(|e| e.to_string())?;
+        if let Some(why) = &run.truncated {
+            tracing::warn!(path = %cfg.path, %why, "the recording ends early: replayed to its last whole chunk");
+        }
+        let recorded = run.frames.len();
+        let frames: Vec<RecordedFrame> = match cfg.frames {
+            ReplayFrames::All => run.frames,
+            ReplayFrames::Tracked => run.frames.into_iter().filter(|f| f.tracked).collect(),
+        };
+        if frames.is_empty() {
+            return Err(format!(
+                "{}: no stereo frame to replay ({recorded} recorded, frames = {:?}; a recording made before /camera/frame was written has none)",
+                cfg.path, cfg.frames
+            ));
+        }
+        if cfg.robot_state && run.robot.is_empty() {
+            return Err(format!(
+                "{}: no robot state recorded (set robot_state = false where a bridge runs)",
+                cfg.path
+            ));
+        }
+        Ok(Replay {
+            frames,
+            robot: if cfg.robot_state {
+                run.robot
+            } else {
+                Vec::new()
+            },
+            next_frame: 0,
+            next_state: 0,
+            bgr: Mat::default(),
+        })
+    }
+
+    pub fn frames(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn robot_states(&self) -> usize {
+        self.robot.len()
+    }
+
+    pub fn done(&self) -> bool {
+        self.next_frame >= self.frames.len()
+    }
+
+    /// The robot states to publish before the next frame: those captured up to it and the
+    /// first after it; each state once, in time order.
+    pub fn states_before_next(&mut self) -> &[RobotState] {
+        let Some(frame) = self.frames.get(self.next_frame) else {
+            return &[];
+        };
+        let t = frame.header.stamps.t_capture_latest_ns();
+        let after = self.robot.partition_point(|s| s.t_ns <= t);
+        let end = (after + 1).min(self.robot.len()).max(self.next_state);
+        let from = self.next_state;
+        self.next_state = end;
+        &self.robot[from..end]
+    }
+
+    /// Fills `frame` with the next recorded frame (views decoded) and moves on. Returns its
+    /// `(cycle_epoch, frame_seq)`, the name the tracker's points of it carry.
+    pub fn fill_next(&mut self, frame: &mut StereoFrame) -> Result<(u64, u64), String> {
+        let recorded = &self.frames[self.next_frame];
+        self.next_frame += 1;
+        let h = &recorded.header;
+        for v in 0..VIEWS {
+            let data = Vector::<u8>::from_slice(&recorded.views[v]);
+            imgcodecs::imdecode_to(&data, imgcodecs::IMREAD_COLOR, &mut self.bgr)
+                .map_err(|e| format!("frame {} view {v}: {e}", h.frame_seq))?;
+            if (self.bgr.cols() as usize, self.bgr.rows() as usize) != (IMAGE_WIDTH, IMAGE_HEIGHT) {
+                return Err(format!(
+                    "frame {} view {v}: a {} image of {}x{}, the pipeline takes {IMAGE_WIDTH}x{IMAGE_HEIGHT}",
+                    h.frame_seq,
+                    recorded.format,
+                    self.bgr.cols(),
+                    self.bgr.rows()
+                ));
+            }
+            bgr_into_rgb(&self.bgr, &mut frame.images[v])
+                .map_err(|e| format!("frame {} view {v}: {e}", h.frame_seq))?;
+        }
+        frame.header = *h;
+        frame.header.stamps.t_camera_publish_ns = pp_runtime::monotonic_ns();
+        Ok((h.stamps.cycle_epoch, h.frame_seq))
+    }
+}

@@ -1,0 +1,142 @@
+//! Reading a recording back: the stereo frames (header and both views, still compressed) and
+//! the robot states, for the camera's `mcap` backend to publish again, and the tracked frames
+//! for a reader that compares runs.
+//!
+//! The whole file is read at start (a replay is an offline check; a minute of 30 fps JPEG views
+//! is about 200 MB). A file that ends inside a chunk (a recorder killed mid-run) is read up to
+//! its last whole chunk, and says so in [`RecordedRun::truncated`].
+
+use std::collections::HashSet;
+use std::path::Path;
+
+use foxglove::Decode;
+use foxglove::schemas::CompressedImage;
+use shared_types::method::VIEWS;
+use shared_types::{NO_CYCLE, RobotState, StereoHeader};
+
+use crate::messages::{CameraFrame, Cycle, Robot};
+use crate::topics;
+
+/// A recorded stereo frame.
+#[derive(Debug, Clone)]
+pub struct RecordedFrame {
+    pub header: StereoHeader,
+    /// Each view as recorded (`format`: "jpeg" or "png").
+    pub views: [Vec<u8>; VIEWS],
+    pub format: String,
+    /// The live tracker published a KeypointFrame for it (it was not dropped on the way).
+    pub tracked: bool,
+}
+
+#[derive(Debug, Default)]
+pub struct RecordedRun {
+    /// In the order the camera published them.
+    pub frames: Vec<RecordedFrame>,
+    /// In time order.
+    pub robot: Vec<RobotState>,
+    /// Every KeypointFrame the live tracker published, in order.
+    pub tracked: Vec<Cycle>,
+    /// Headers whose views are missing (the recorder stopped between them).
+    pub incomplete: usize,
+    /// Why reading stopped before the file's end, where it did.
+    pub truncated: Option<String>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{path}: {message}")]
+    File { path: String, message: String },
+}
+
+impl RecordedRun {
+    pub fn read(path: &Path) -> Result<RecordedRun, ReadError> {
+        let fail = |message: String| ReadError::File {
+            path: path.display().to_string(),
+            message,
+        };
+        let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+        let options = mcap::read::Options::IgnoreEndMagic.into();
+        let stream = mcap::MessageStream::new_with_options(&bytes, options)
+            .map_err(|e| fail(format!("not an MCAP file one can read: {e}")))?;
+        let image_topics = topics::per_view("image");
+        let mut run = RecordedRun::default();
+        // Views still wanted by the newest header.
+        let mut pending: Option<(RecordedFrame, [bool; VIEWS])> = None;
+        for (read, message) in stream.enumerate() {
+            let m = match message {
+                Ok(m) => m,
+                Err(e) if read > 0 => {
+                    run.truncated = Some(e.to_string());
+                    break;
+                }
+                Err(e) => return Err(fail(format!("not an MCAP file one can read: {e}"))),
+            };
+            let topic = m.channel.topic.as_str();
+            let json_error = |e: serde_json::Error| {
+                fail(format!("a {topic} message at log time {}: {e}", m.log_time))
+            };
+            if topic == topics::CAMERA_FRAME {
+                if pending.take().is_some() {
+                    run.incomplete += 1;
+                }
+                let h: CameraFrame = serde_json::from_slice(&m.data).map_err(json_error)?;
+                let header = StereoHeader {
+                    frame_seq: h.frame_seq,
+                    cycle_id: h.cycle_id,
+                    stamps: (&h.stamps).into(),
+                    view_flags: h.view_flags,
+                    width: shared_types::method::IMAGE_WIDTH as u32,
+                    height: shared_types::method::IMAGE_HEIGHT as u32,
+                };
+                let frame = RecordedFrame {
+                    header,
+                    views: Default::default(),
+                    format: String::new(),
+                    tracked: false,
+                };
+                pending = Some((frame, [false; VIEWS]));
+            } else if let Some(v) = image_topics.iter().position(|t| t == topic) {
+                // Views without a header are from a recording made before headers were written.
+                let Some((frame, got)) = pending.as_mut() else {
+                    continue;
+                };
+                let image = CompressedImage::decode(&m.data[..])
+                    .map_err(|e| fail(format!("a {topic} message: {e}")))?;
+                frame.views[v] = image.data.to_vec();
+                frame.format = image.format;
+                got[v] = true;
+                if got.iter().all(|g| *g) {
+                    run.frames.push(pending.take().expect("pending").0);
+                }
+            } else if topic == topics::ROBOT_STATE {
+                let r: Robot = serde_json::from_slice(&m.data).map_err(json_error)?;
+                run.robot.push(r.to_state(REPLAY_EPOCH));
+            } else if topic == topics::TRACKER_CYCLE {
+                run.tracked
+                    .push(serde_json::from_slice(&m.data).map_err(json_error)?);
+            }
+        }
+        run.incomplete += usize::from(pending.is_some());
+        run.robot.sort_by_key(|s| s.t_ns);
+        let tracked: HashSet<(u64, u64)> = run
+            .tracked
+            .iter()
+            .map(|c| (c.stamps.cycle_epoch, c.frame_seq))
+            .collect();
+        for f in &mut run.frames {
+            f.tracked = tracked.contains(&(f.header.stamps.cycle_epoch, f.header.frame_seq));
+        }
+        Ok(run)
+    }
+
+    /// Frames that start a control cycle.
+    pub fn cycles(&self) -> usize {
+        self.frames
+            .iter()
+            .filter(|f| f.header.cycle_id != NO_CYCLE)
+            .count()
+    }
+}
+
+/// The bridge epoch replayed states carry (the recording does not keep the bridge's).
+pub const REPLAY_EPOCH: u64 = 1;
