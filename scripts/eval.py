@@ -130,11 +130,67 @@ def summarise(task, row, sim, report, wall, seed):
     }
 
 
-def markdown(rows, args, started):
+def goal(task, row):
+    """Issue 14's success goal for a row, in percent (distractors: within 10 points of in-domain)."""
+    return {"in_domain": 95, "held_out": 75 if task == "bottle_upright" else 90, "novel": 80}.get(row)
+
+
+def success_chart(rows, path):
+    """An SVG bar chart of the rows' success rates, grouped by task: each bar with its 95 % Wilson
+    interval and the row's goal as a dashed mark. Hand-written SVG, so that it needs nothing
+    the setup script does not install."""
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    order = [k for k in ROWS if any(r["row"] == k for r in rows)]
+    colours = {"in_domain": "#1f77b4", "held_out": "#ff7f0e", "novel": "#2ca02c", "distractors": "#9467bd"}
+    bar, gap, left, top, height = 34, 28, 60, 40, 300
+    group = len(order) * bar + gap
+    width = left + len(tasks) * group + 20
+    y = lambda pct: top + height * (1 - pct / 100)
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{top + height + 80}" '
+           f'font-family="sans-serif" font-size="12">',
+           f'<rect width="100%" height="100%" fill="white"/>',
+           f'<text x="{left}" y="20" font-size="15">closed-loop success (95 % Wilson interval; dashed: goal)</text>']
+    for pct in range(0, 101, 20):
+        out.append(f'<line x1="{left}" x2="{width - 20}" y1="{y(pct)}" y2="{y(pct)}" stroke="#ddd"/>'
+                   f'<text x="{left - 8}" y="{y(pct) + 4}" text-anchor="end">{pct} %</text>')
+    for i, task in enumerate(tasks):
+        x0 = left + i * group + gap / 2
+        out.append(f'<text x="{x0 + len(order) * bar / 2}" y="{top + height + 40}" text-anchor="middle" '
+                   f'font-size="13">{task}</text>')
+        for j, row in enumerate(order):
+            r = next((r for r in rows if r["task"] == task and r["row"] == row), None)
+            if r is None:
+                continue
+            x, pct = x0 + j * bar, 100 * r["success_rate"]
+            lo, hi = (100 * v for v in r["wilson95"])
+            cx = x + bar / 2 - 2
+            out.append(f'<rect x="{x}" y="{y(pct)}" width="{bar - 4}" height="{y(0) - y(pct)}" '
+                       f'fill="{colours[row]}"><title>{task} {row}: {r["successes"]}/{r["episodes"]}</title></rect>')
+            out.append(f'<line x1="{cx}" x2="{cx}" y1="{y(lo)}" y2="{y(hi)}" stroke="black"/>'
+                       f'<line x1="{cx - 5}" x2="{cx + 5}" y1="{y(lo)}" y2="{y(lo)}" stroke="black"/>'
+                       f'<line x1="{cx - 5}" x2="{cx + 5}" y1="{y(hi)}" y2="{y(hi)}" stroke="black"/>')
+            g = goal(task, row)
+            if g is not None:
+                out.append(f'<line x1="{x - 2}" x2="{x + bar - 2}" y1="{y(g)}" y2="{y(g)}" stroke="red" '
+                           f'stroke-width="2" stroke-dasharray="4,3"/>')
+            out.append(f'<text x="{cx}" y="{top + height + 16}" text-anchor="middle" font-size="10">'
+                       f'n={r["episodes"]}</text>')
+    for j, row in enumerate(order):
+        lx = left + j * 120
+        out.append(f'<rect x="{lx}" y="{top + height + 56}" width="12" height="12" fill="{colours[row]}"/>'
+                   f'<text x="{lx + 16}" y="{top + height + 66}">{row}</text>')
+    out.append("</svg>")
+    with open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+
+
+def markdown(rows, args, started, chart=None):
     lines = [f"# Closed-loop evaluation\n",
              f"`{' '.join(['scripts/eval.py'] + sys.argv[1:])}` on {platform.node()} "
              f"({os.cpu_count()} cores, {platform.machine()}), {started} UTC; lockstep, the whole service set, "
              f"services started once per row. Success rate with its 95 % Wilson interval.\n"]
+    if chart:
+        lines.append(f"\n![success rate per row]({chart})\n")
     for task in dict.fromkeys(r["task"] for r in rows):
         lines.append(f"\n## {task}\n")
         lines.append("| row | success | 95 % interval | episodes | seeds | time to success (median s) | collisions | Holds | deadline misses | references chosen | episodes/min | cycles/s |")
@@ -168,8 +224,20 @@ def main():
     p.add_argument("--seeds", default="", help="row=first seed, ... (overrides the defaults)")
     p.add_argument("--models", default="models", help="<dir>/<task>/<task>.onnx")
     p.add_argument("--out", default="target/eval")
-    p.add_argument("--docs", help="also write each task's report (<task>.md, .json) and up to 3 failure pictures per row here (docs/eval)")
+    p.add_argument("--docs", help="also write each task's report (<task>.md, .json, _success.svg) and up to 3 failure pictures per row here (docs/eval)")
+    p.add_argument("--redraw", metavar="DIR", help="only draw the success charts of the reports (<task>.json) in DIR again")
     args = p.parse_args()
+    if args.redraw:
+        every = []
+        for task in TASKS:
+            report = os.path.join(ROOT, args.redraw, f"{task}.json")
+            if os.path.exists(report):
+                with open(report) as f:
+                    rows = json.load(f)["rows"]
+                success_chart(rows, os.path.join(ROOT, args.redraw, f"{task}_success.svg"))
+                every += rows
+        success_chart(every, os.path.join(ROOT, args.redraw, "success.svg"))
+        return
     service_environment()
     out = os.path.abspath(os.path.join(ROOT, args.out))
     os.makedirs(out, exist_ok=True)
@@ -195,8 +263,9 @@ def main():
     with open(os.path.join(out, "eval.json"), "w") as f:
         json.dump({"command": " ".join(sys.argv), "machine": platform.node(), "started_utc": started,
                    "rows": results}, f, indent=2)
+    success_chart(results, os.path.join(out, "success.svg"))
     with open(os.path.join(out, "eval.md"), "w") as f:
-        f.write(markdown(results, args, started))
+        f.write(markdown(results, args, started, "success.svg"))
     print(os.path.join(out, "eval.md"))
     if args.docs:
         docs = os.path.join(ROOT, args.docs)
@@ -207,8 +276,9 @@ def main():
             with open(os.path.join(docs, f"{task}.json"), "w") as f:
                 json.dump({"command": " ".join(sys.argv), "machine": platform.node(), "started_utc": started,
                            "rows": rows}, f, indent=2)
+            success_chart(rows, os.path.join(docs, f"{task}_success.svg"))
             with open(os.path.join(docs, f"{task}.md"), "w") as f:
-                f.write(markdown(rows, args, started))
+                f.write(markdown(rows, args, started, f"{task}_success.svg"))
         for r in results:  # a row evaluated again keeps no pictures of its last run
             shutil.rmtree(os.path.join(docs, "failures", f"{r['task']}_{r['row']}"), ignore_errors=True)
         failures = os.path.join(out, "failures")

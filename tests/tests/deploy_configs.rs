@@ -42,3 +42,8 @@ fn skeleton_deployment_is_valid_for_every_service() {
 fn installed_configuration_template_is_valid_for_every_service() {
     check("pointpolicy.toml");
 }
+
+#[test]
+fn replay_deployment_is_valid_for_every_service() {
+    check("replay.toml");
+}

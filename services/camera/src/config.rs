@@ -47,7 +47,8 @@ pub enum ReplayPace {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct McapConfig {
-    /// One file of `pp-recorder` (`<deployment>_<time>_<index>.mcap`).
+    /// One file of `pp-recorder` (`<deployment>_<time>_<index>.mcap`), or a recorder's folder:
+    /// its newest file.
     pub path: String,
     #[serde(default = "default_replay_frames")]
     pub frames: ReplayFrames,

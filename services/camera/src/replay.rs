@@ -4,6 +4,8 @@
 //! the first one after (the tracker interpolates the arm between the two around a capture), so
 //! the tracker sees what it saw live. What the lockstep waits for is in `main.rs`.
 
+use std::path::{Path, PathBuf};
+
 use opencv::core::{Mat, Vector};
 use opencv::imgcodecs;
 use opencv::prelude::*;
@@ -26,9 +28,11 @@ impl Replay {
     /// Reads the recording; an unreadable one, or one without a frame to play, is an error
     /// naming the file.
     pub fn open(cfg: &McapConfig) -> Result<Replay, String> {
-        let run = RecordedRun::read(std::path::Path::new(&cfg.path)).map_err(|e| e.to_string())?;
+        let path = recording(Path::new(&cfg.path))?;
+        let run = RecordedRun::read(&path).map_err(|e| e.to_string())?;
+        tracing::info!(path = %path.display(), "recording read");
         if let Some(why) = &run.truncated {
-            tracing::warn!(path = %cfg.path, %why, "the recording ends early: replayed to its last whole chunk");
+            tracing::warn!(path = %path.display(), %why, "the recording ends early: replayed to its last whole chunk");
         }
         let recorded = run.frames.len();
         let frames: Vec<RecordedFrame> = match cfg.frames {
@@ -38,13 +42,14 @@ impl Replay {
         if frames.is_empty() {
             return Err(format!(
                 "{}: no stereo frame to replay ({recorded} recorded, frames = {:?}; a recording made before /camera/frame was written has none)",
-                cfg.path, cfg.frames
+                path.display(),
+                cfg.frames
             ));
         }
         if cfg.robot_state && run.robot.is_empty() {
             return Err(format!(
                 "{}: no robot state recorded (set robot_state = false where a bridge runs)",
-                cfg.path
+                path.display()
             ));
         }
         Ok(Replay {
@@ -112,4 +117,20 @@ impl Replay {
         frame.header.stamps.t_camera_publish_ns = pp_runtime::monotonic_ns();
         Ok((h.stamps.cycle_epoch, h.frame_seq))
     }
+}
+
+/// `path` itself, or where it is a folder (the recorder's), its newest `.mcap` file.
+fn recording(path: &Path) -> Result<PathBuf, String> {
+    if !path.is_dir() {
+        return Ok(path.to_owned());
+    }
+    let newest = std::fs::read_dir(path)
+        .map_err(|e| format!("{}: {e}", path.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().extension().is_some_and(|x| x == "mcap"))
+        .filter_map(|e| Some((e.metadata().ok()?.modified().ok()?, e.path())))
+        .max();
+    newest
+        .map(|(_, p)| p)
+        .ok_or_else(|| format!("{}: a folder without a .mcap recording", path.display()))
 }

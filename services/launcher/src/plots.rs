@@ -1,6 +1,6 @@
 //! The report's pictures (`pointpolicy run --plots DIR`), SVG: the latency of every accepted
 //! cycle over the run, per stage and end to end, with the watchdog's verdict under it; and the
-//! end-to-end latency's histogram with its p50 and p99 marked.
+//! histograms of each stage's latency and of the end-to-end one, p50 and p99 marked.
 
 use std::path::{Path, PathBuf};
 
@@ -112,38 +112,55 @@ fn latency_over_time(path: &Path, o: &Observed, ran_s: f32) -> Result<(), PlotEr
     Ok(())
 }
 
+/// One histogram per stage and the end-to-end one, each with its p50 and p99 marked: a stage
+/// with a long tail shows which one makes the end-to-end tail.
 fn latency_histogram(path: &Path, o: &Observed) -> Result<(), PlotError> {
-    let mut e2e: Vec<f32> = o
-        .timeline
-        .cycles
-        .iter()
-        .map(|(_, s)| s[5])
-        .filter(|v| v.is_finite())
-        .collect();
-    e2e.sort_by(f32::total_cmp);
-    let (p50, p99) = (quantile(&e2e, 0.5), quantile(&e2e, 0.99));
-    let max = e2e.last().copied().unwrap_or(1.0).max(1e-3);
-    let bins = 50usize;
+    let root = SVGBackend::new(path, (1200, 720)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((2, 3));
+    for (k, (panel, name)) in panels.iter().zip(STAGES).enumerate() {
+        let mut values: Vec<f32> = o
+            .timeline
+            .cycles
+            .iter()
+            .map(|(_, s)| s[k])
+            .filter(|v| v.is_finite())
+            .collect();
+        values.sort_by(f32::total_cmp);
+        histogram_panel(panel, name, &values, STAGE_COLOURS[k])?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn histogram_panel(
+    area: &DrawingArea<SVGBackend<'_>, plotters::coord::Shift>,
+    name: &str,
+    sorted: &[f32],
+    colour: RGBColor,
+) -> Result<(), PlotError> {
+    let (p50, p99) = (quantile(sorted, 0.5), quantile(sorted, 0.99));
+    let max = sorted.last().copied().unwrap_or(1.0).max(1e-3);
+    let bins = 40usize;
     let width = max * 1.05 / bins as f32;
     let mut counts = vec![0u32; bins];
-    for v in &e2e {
+    for v in sorted {
         counts[((v / width) as usize).min(bins - 1)] += 1;
     }
     let highest = counts.iter().copied().max().unwrap_or(1).max(1);
-    let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
+    let top = highest + highest / 10 + 1;
+    let mut chart = ChartBuilder::on(area)
         .caption(
             format!(
-                "capture -> command, {} cycles: p50 {p50:.2} ms, p99 {p99:.2} ms",
-                e2e.len()
+                "{name}, {} cycles: p50 {p50:.2} ms, p99 {p99:.2} ms",
+                sorted.len()
             ),
-            ("sans-serif", 18),
+            ("sans-serif", 14),
         )
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0f32..max * 1.05, 0u32..highest + highest / 10 + 1)?;
+        .margin(8)
+        .x_label_area_size(28)
+        .y_label_area_size(40)
+        .build_cartesian_2d(0f32..max * 1.05, 0u32..top)?;
     chart
         .configure_mesh()
         .x_desc("ms")
@@ -151,23 +168,22 @@ fn latency_histogram(path: &Path, o: &Observed) -> Result<(), PlotError> {
         .draw()?;
     chart.draw_series(counts.iter().enumerate().map(|(i, &c)| {
         let x0 = i as f32 * width;
-        Rectangle::new([(x0, 0), (x0 + width, c)], STAGE_COLOURS[0].filled())
+        Rectangle::new([(x0, 0), (x0 + width, c)], colour.mix(0.7).filled())
     }))?;
-    for (q, value, colour) in [("p50", p50, GREEN), ("p99", p99, RED)] {
+    for (q, value, mark) in [("p50", p50, GREEN), ("p99", p99, RED)] {
         chart
             .draw_series(LineSeries::new(
-                [(value, 0), (value, highest + highest / 10)],
-                colour.stroke_width(2),
+                [(value, 0), (value, top)],
+                mark.stroke_width(2),
             ))?
             .label(format!("{q} {value:.2} ms"))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], mark));
     }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
-    root.present()?;
     Ok(())
 }
 
@@ -215,10 +231,16 @@ mod tests {
         assert!(over_time.contains("fill=\"#C8F0C8\""), "a Run band");
         assert!(over_time.contains("fill=\"#FFB4B4\""), "a Stop band");
         let hist = std::fs::read_to_string(&files[1]).unwrap();
-        // 199 of 200 under 6 ms, the one outlier at 40 ms is beyond p99's index.
-        assert!(hist.contains("p50 5.50 ms"), "{}", &hist[..400]);
-        assert!(hist.contains("p99 5.90 ms"));
-        assert!(hist.contains("200 cycles"));
+        // End to end: 199 of 200 under 6 ms, the one outlier at 40 ms is beyond p99's index.
+        assert!(
+            hist.contains("capture-&gt;command, 200 cycles: p50 5.50 ms, p99 5.90 ms"),
+            "{}",
+            &hist[..400]
+        );
+        // A panel per stage with values, none for the bridge's stage (no values here).
+        assert!(hist.contains("tracker, 200 cycles: p50 2.00 ms, p99 2.00 ms"));
+        assert!(hist.contains("controller, 200 cycles: p50 0.10 ms"));
+        assert!(hist.contains("bridge, 0 cycles"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -376,7 +376,10 @@ pub struct Cycle {
     pub tracking: String,
     pub object_count: u32,
     pub object_visible_mask: u32,
+    // Not in recordings made before 2026-12-17.
+    #[serde(default)]
     pub object_points_m: Vec<[f64; 3]>,
+    #[serde(default)]
     pub robot_points_m: Vec<[f64; 3]>,
     pub object_reprojection_px: Vec<f32>,
     pub gripper_closed: bool,
