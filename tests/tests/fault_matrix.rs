@@ -911,10 +911,6 @@ fn a_frozen_simulator_holds_at_once_and_is_a_stop_once_the_robot_link_is_lost() 
 }
 
 #[test]
-#[ignore = "fails: the tracker places bread and plate that are not in the scene from matches on \
-            the table and the cabinet around their reference position, and the watchdog says \
-            Run on phantom points (found by this test; the tracker's correspondence must check \
-            the body's own appearance)"]
 fn an_object_the_tracker_cannot_find_holds_the_arm() {
     // The tracker is told to follow the bread and the plate (their reference, as a user
     // annotates it once) in a cell where they are not: the drawer task's. It never places

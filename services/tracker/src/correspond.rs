@@ -42,6 +42,12 @@ pub struct CorrespondenceParams {
     pub min_inliers: usize,
     #[serde(default = "default_ransac")]
     pub ransac_px: f64,
+    /// On the first frame, inliers from the point's own body (its outline in the reference)
+    /// that confirm its place; with fewer, its reference patch must align there instead. The
+    /// table and the cabinet around a body's reference place match themselves, and would
+    /// place a body that is not there (or has gone) where it was.
+    #[serde(default = "default_min_on_body")]
+    pub min_on_body: usize,
 }
 
 fn default_features() -> Features {
@@ -59,6 +65,9 @@ fn default_min_inliers() -> usize {
 fn default_ransac() -> f64 {
     2.0
 }
+fn default_min_on_body() -> usize {
+    1
+}
 
 impl Default for CorrespondenceParams {
     fn default() -> Self {
@@ -68,6 +77,7 @@ impl Default for CorrespondenceParams {
             radius_px: default_radius(),
             min_inliers: default_min_inliers(),
             ransac_px: default_ransac(),
+            min_on_body: default_min_on_body(),
         }
     }
 }
@@ -322,6 +332,21 @@ impl Correspondence for FeatureCorrespondence {
                 if count < self.params.min_inliers {
                     continue;
                 }
+                // Around, the body's own appearance must confirm the place: inliers from its
+                // outline in the reference, or else its patch aligned there. The background
+                // alone says where the body was, not that it is there.
+                let mut confirmed = true;
+                if let (Support::Around, Some(own)) =
+                    (support, self.bodies.get(i).copied().flatten())
+                {
+                    let mut on_body = 0usize;
+                    for (k, (.., on)) in near.iter().enumerate() {
+                        if *on == Some(own) && *inliers.at_2d::<u8>(k as i32, 0)? != 0 {
+                            on_body += 1;
+                        }
+                    }
+                    confirmed = on_body >= self.params.min_on_body;
+                }
                 let at =
                     |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
                 let (x, y) = (f64::from(p[0]), f64::from(p[1]));
@@ -329,6 +354,9 @@ impl Correspondence for FeatureCorrespondence {
                 let v = at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?;
                 let aligned = align(&r.gray, *p, gray, &m)?
                     .filter(|q| (q[0] - u).hypot(q[1] - v) <= MAX_ALIGN_SHIFT_PX);
+                if !confirmed && aligned.is_none() {
+                    continue;
+                }
                 let [u, v] = aligned.unwrap_or([u, v]);
                 out[i] = Some([u as f32, v as f32]);
                 break;
@@ -430,7 +458,7 @@ mod tests {
     #[test]
     fn a_lost_body_is_placed_by_what_lies_on_it_and_not_by_the_still_table() {
         let (table, body) = (noise(300, 400), noise(90, 90));
-        let reference = scene(&table, Some((&body, 60, 60)));
+        let reference = reference_scene(&table, &body);
         let points = vec![
             [85.0f32, 85.0],
             [125.0, 85.0],
@@ -453,23 +481,41 @@ mod tests {
             let err = (q[0] - p[0] - 180.0).hypot(q[1] - p[1] - 90.0);
             assert!(err < 1.0, "{p:?} placed at {q:?}");
         }
-        // The body gone: around its points only the table matches, and it matches itself, so
-        // the points land where the body was; on the body alone they are not placed.
+        // The body gone: around its points only the table matches, and it matches itself, at
+        // home. Nothing of the body confirms that place (no inlier on its outline, its patch
+        // does not align on bare table), so neither way places a point.
         let gone = scene(&table, None);
         let around = c
             .transfer(0, &gone, Support::Around, &Mat::default())
             .unwrap();
         assert!(
-            around
-                .iter()
-                .zip(&points)
-                .any(|(q, p)| q.is_some_and(|q| (q[0] - p[0]).hypot(q[1] - p[1]) < 2.0)),
-            "the still table placed nothing at home: {around:?}"
+            around.iter().all(Option::is_none),
+            "the still table placed the gone body: {around:?}"
         );
         let on_body = c
             .transfer(0, &gone, Support::OnBody, &Mat::default())
             .unwrap();
         assert!(on_body.iter().all(Option::is_none), "{on_body:?}");
+        // The body where it was: placed at home, by the table and the body together.
+        let home = c
+            .transfer(
+                0,
+                &reference_scene(&table, &body),
+                Support::Around,
+                &Mat::default(),
+            )
+            .unwrap();
+        for (p, q) in points.iter().zip(&home) {
+            let q = q.expect("placed at home");
+            assert!(
+                (q[0] - p[0]).hypot(q[1] - p[1]) < 1.0,
+                "{p:?} placed at {q:?}"
+            );
+        }
+    }
+
+    fn reference_scene(table: &Mat, body: &Mat) -> Mat {
+        scene(table, Some((body, 60, 60)))
     }
 
     #[test]

@@ -472,10 +472,12 @@ impl ObjectTracker {
                 }
             }
         }
-        let both = (0..self.count)
-            .filter(|&i| placed[0][i].visible && placed[1][i].visible)
+        // A point seen in one view counts: its body is posed from that view by its shape (a
+        // small body far from one camera may have too few features there to be placed).
+        let placed_count = (0..self.count)
+            .filter(|&i| placed[0][i].visible || placed[1][i].visible)
             .count();
-        if both < self.thresholds.min_visible {
+        if placed_count < self.thresholds.min_visible {
             self.last.status = TrackingStatus::Initialising;
             self.last.visible_mask = 0;
             return Ok(());
