@@ -47,6 +47,10 @@ pub struct RecorderConfig {
     pub flush_ms: f64,
     #[serde(default = "default_image_format")]
     pub image_format: ImageFormat,
+    /// How often the topics are read, ms. Within the topics' buffers: 16 robot states (1.6 ms
+    /// each at FCI's 1 kHz state rate would be 16 ms), two stereo frames (66 ms at 30 fps).
+    #[serde(default = "default_poll_ms")]
+    pub poll_ms: f64,
     /// JPEG quality, 1-100.
     #[serde(default = "default_jpeg_quality")]
     pub jpeg_quality: u32,
@@ -87,6 +91,10 @@ impl Default for LiveView {
 fn default_folder() -> PathBuf {
     PathBuf::from("recordings")
 }
+fn default_poll_ms() -> f64 {
+    10.0
+}
+
 fn default_rotate_mb() -> f64 {
     1024.0
 }
@@ -118,6 +126,7 @@ impl Validate for RecorderConfig {
             return Err(FieldError::new("folder", "expected a folder, found \"\""));
         }
         check_range("rotate_mb", self.rotate_mb, 1.0, 1.0e6)?;
+        check_range("poll_ms", self.poll_ms, 1.0, 15.0)?;
         check_range("rotate_s", self.rotate_s, 1.0, 1.0e6)?;
         check_range("chunk_kb", self.chunk_kb, 16, 65_536)?;
         check_range("flush_ms", self.flush_ms, 10.0, 60_000.0)?;

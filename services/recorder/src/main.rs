@@ -1,6 +1,7 @@
 //! `pp-recorder`: every topic -> MCAP files (and the live view).
 
 use std::sync::atomic::Ordering;
+use std::time::Duration;
 
 use pp_recorder::RecorderConfig;
 use pp_recorder::writer::{Record, Writer};
@@ -19,25 +20,18 @@ fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<RecorderConfig>(ServiceId::Recorder)?;
     // Before any thread starts: they all inherit it.
     pp_recorder::writer::lowest_priority();
-    let stereo = ctx.ipc.subscriber::<StereoFrame>()?;
-    let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
-    let actions = ctx.ipc.subscriber::<ActionFrame>()?;
-    let robot = ctx.ipc.subscriber::<RobotState>()?;
-    let commands = ctx.ipc.subscriber::<TargetCommand>()?;
-    let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
-    let heartbeats = ctx.ipc.subscriber::<Heartbeat>()?;
+    // Read on a timer, not woken by each frame: the publishers on the control path notify
+    // no one more, and this process wakes at the poll rate rather than at every frame.
+    let stereo = ctx.ipc.polled_subscriber::<StereoFrame>()?;
+    let keypoints = ctx.ipc.polled_subscriber::<KeypointFrame>()?;
+    let actions = ctx.ipc.polled_subscriber::<ActionFrame>()?;
+    let robot = ctx.ipc.polled_subscriber::<RobotState>()?;
+    let commands = ctx.ipc.polled_subscriber::<TargetCommand>()?;
+    let verdicts = ctx.ipc.polled_subscriber::<SafetyVerdict>()?;
+    let heartbeats = ctx.ipc.polled_subscriber::<Heartbeat>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
-    // Attached for their wake-ups; every input is drained at every one.
-    let _guards = [
-        stereo.attach_to(&waitset)?,
-        keypoints.attach_to(&waitset)?,
-        actions.attach_to(&waitset)?,
-        robot.attach_to(&waitset)?,
-        commands.attach_to(&waitset)?,
-        verdicts.attach_to(&waitset)?,
-        heartbeats.attach_to(&waitset)?,
-    ];
+    let _poll_tick = attach_tick(&waitset, Duration::from_secs_f64(cfg.poll_ms / 1e3), "poll")?;
     let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
     let (writer, handoff) =
         Writer::start(&cfg, ctx.deployment.name.as_str()).map_err(|e| RuntimeError::Io {
@@ -46,19 +40,37 @@ fn run() -> Result<()> {
         })?;
     ctx.ready(cfg.realtime(), &beat);
 
-    let mut last_cycle = NO_CYCLE;
+    let last_cycle = std::cell::Cell::new(NO_CYCLE);
     let mut failed_said = false;
-    run_loop(&waitset, |id| {
+    let (mut robot_seq, mut robot_epoch) = (None::<u64>, 0u64);
+    // Every topic, oldest first; at each poll and once more at the end.
+    let mut read_all = || -> Result<()> {
         stereo.drain(|f| handoff.image(f))?;
         keypoints.drain(|k| {
-            last_cycle = k.cycle_id;
+            last_cycle.set(k.cycle_id);
             handoff.record(Record::Keypoints(*k));
         })?;
         actions.drain(|a| handoff.record(Record::Action(*a)))?;
-        robot.drain(|s| handoff.record(Record::Robot(*s)))?;
+        robot.drain(|s| {
+            // The bridge numbers its states: a gap is states the topic's buffer overwrote
+            // before this poll (the recorder starved), counted as records dropped.
+            let lost = robot_seq
+                .filter(|&last| s.epoch == robot_epoch && s.seq > last + 1)
+                .map_or(0, |last| s.seq - last - 1);
+            handoff
+                .status
+                .records_dropped
+                .fetch_add(lost, Ordering::Relaxed);
+            (robot_seq, robot_epoch) = (Some(s.seq), s.epoch);
+            handoff.record(Record::Robot(*s));
+        })?;
         commands.drain(|c| handoff.record(Record::Command(*c)))?;
         verdicts.drain(|v| handoff.record(Record::Verdict(*v)))?;
         heartbeats.drain(|h| handoff.record(Record::Heartbeat(*h)))?;
+        Ok(())
+    };
+    run_loop(&waitset, |id| {
+        read_all()?;
         if id.has_event_from(&beat_tick) {
             let s = &handoff.status;
             let failed = s.failed.load(Ordering::Relaxed);
@@ -72,13 +84,16 @@ fn run() -> Result<()> {
             } else {
                 ServiceState::Running
             };
-            beat.send(state, last_cycle, &counters, 0)?;
+            beat.send(state, last_cycle.get(), &counters, 0)?;
         }
         Ok(())
     })?;
+    // What came since the last poll: the services stopped before the recorder, their last
+    // frames are in the buffers.
+    read_all()?;
     let status = handoff.status.clone();
     drop(handoff);
     writer.finish();
-    beat.stopping(last_cycle, &status.counters());
+    beat.stopping(last_cycle.get(), &status.counters());
     Ok(())
 }

@@ -284,6 +284,20 @@ impl Ipc {
         })
     }
 
+    /// A subscriber of a frame's topic without a listener, read on a timer of its reader's
+    /// own: publishers do not wake it (one notification less per publish, no wake-up of its
+    /// process per frame). For a reader off the control path that may lag, the recorder.
+    pub fn polled_subscriber<T: Frame>(&self) -> Result<PolledSubscriber<T>> {
+        let (name, qos) = (self.topic_name(T::TOPIC), Qos::of(T::TOPIC));
+        let subscriber = self
+            .pub_sub::<T>(&name, &qos)?
+            .subscriber_builder()
+            .buffer_size(qos.buffer)
+            .create()
+            .map_err(|e| RuntimeError::ipc(format!("subscriber of {name}"), e))?;
+        Ok(PolledSubscriber { subscriber })
+    }
+
     /// A WaitSet that returns on SIGINT / SIGTERM, so the loop can finish its cycle and exit.
     pub fn waitset(&self) -> Result<WaitSet<IpcService>> {
         WaitSetBuilder::new()
@@ -344,6 +358,30 @@ impl<T: PlainData> FramePublisher<T> {
             .notify()
             .map_err(|e| RuntimeError::ipc("notify", e))?;
         Ok(())
+    }
+}
+
+/// A subscriber read on its reader's timer ([`Ipc::polled_subscriber`]). Its buffer is the
+/// topic's (`Qos::buffer`): a reader that polls less often than the buffer fills loses the
+/// oldest frames (safe overflow), so it should see gaps in their sequence numbers.
+pub struct PolledSubscriber<T: PlainData> {
+    subscriber: Subscriber<IpcService, T, ()>,
+}
+
+impl<T: PlainData> PolledSubscriber<T> {
+    /// Hands every frame received since the last call to `on_frame`, oldest first, without
+    /// copying it out of shared memory. Returns how many.
+    pub fn drain(&self, mut on_frame: impl FnMut(&T)) -> Result<usize> {
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| RuntimeError::ipc("receive", e))?
+        {
+            on_frame(sample.payload());
+            n += 1;
+        }
+        Ok(n)
     }
 }
 

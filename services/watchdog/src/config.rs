@@ -22,6 +22,11 @@ pub struct WatchdogConfig {
     pub stop_after_misses: u32,
     #[serde(default = "default_recover")]
     pub recover_after_cycles: u32,
+    /// How long past a cycle's deadline the bridge's report of accepting its command may
+    /// come: the bridge reports with its robot state (100 Hz by default), so one state period
+    /// and the delivery.
+    #[serde(default = "default_acceptance_report")]
+    pub acceptance_report_ms: f64,
     /// Verdict rate (DESIGN 3: at least 50 Hz; also sent on every change).
     #[serde(default = "default_verdict_hz")]
     pub verdict_hz: f64,
@@ -46,6 +51,9 @@ fn default_stop_after() -> u32 {
 fn default_recover() -> u32 {
     3
 }
+fn default_acceptance_report() -> f64 {
+    15.0
+}
 fn default_verdict_hz() -> f64 {
     50.0
 }
@@ -62,6 +70,7 @@ impl WatchdogConfig {
                 .collect(),
             heartbeat_timeout_ns: ns(self.heartbeat_timeout_ms),
             deadline_ns: cycle_deadline.as_nanos() as u64,
+            acceptance_report_ns: ns(self.acceptance_report_ms),
             camera_timeout_ns: ns(self.camera_timeout_ms),
             stop_after_misses: self.stop_after_misses,
             recover_after_cycles: self.recover_after_cycles,
@@ -106,6 +115,12 @@ impl Validate for WatchdogConfig {
         check_range("stop_after_misses", self.stop_after_misses, 1, 1000)?;
         check_range("recover_after_cycles", self.recover_after_cycles, 1, 1000)?;
         check_range("verdict_hz", self.verdict_hz, 50.0, 1000.0)?;
+        check_range(
+            "acceptance_report_ms",
+            self.acceptance_report_ms,
+            1.0,
+            100.0,
+        )?;
         self.realtime.validate_nested()
     }
 }

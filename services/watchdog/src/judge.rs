@@ -12,8 +12,12 @@ pub struct JudgeLimits {
     /// Services whose heartbeat must be fresh.
     pub expected: Vec<ServiceId>,
     pub heartbeat_timeout_ns: u64,
-    /// The TargetCommand of cycle k must exist by t_capture(k) + deadline.
+    /// The TargetCommand of cycle k must reach the bridge by t_capture(k) + deadline.
     pub deadline_ns: u64,
+    /// How long after a cycle's deadline the bridge's report of accepting its command may
+    /// come (the bridge reports acceptance with its next robot state): a command the controller
+    /// sent in time and the bridge has not reported accepting by then is missed.
+    pub acceptance_report_ns: u64,
     /// No KeypointFrame captured within this: the camera stream is stale.
     pub camera_timeout_ns: u64,
     pub stop_after_misses: u32,
@@ -48,6 +52,9 @@ struct Pending {
     cycle_epoch: Epoch,
     cycle_id: u64,
     due_ns: u64,
+    /// The controller sent its command (this `seq`), not rejected: the cycle ends when the
+    /// bridge reports accepting it.
+    sent_seq: Option<u64>,
 }
 
 /// What became of a heartbeat.
@@ -64,13 +71,14 @@ pub enum Beating {
 /// Counters for heartbeats and the report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct JudgeCounters {
-    /// Every cycle ends as exactly one of these four: its command came by the deadline and
-    /// was accepted...
+    /// Every cycle ends as exactly one of these four: its command reached the bridge by the
+    /// deadline (judged at the bridge's acceptance stamp)...
     pub cycles_on_time: u64,
-    /// ...came after the deadline (whatever its flags; judged at its send stamp)...
+    /// ...reached it after the deadline, or was sent after it (whatever its flags)...
     pub cycles_late: u64,
-    /// ...has not come (the cycle was judged at its deadline, and the arm held; if its
-    /// command comes after all, of the last 16 such, the cycle moves to late)...
+    /// ...has not come, or the bridge never accepted it (the cycle was judged at its
+    /// deadline, and the arm held; if its command comes or is accepted after all, of the last
+    /// 16 such, the cycle moves to late)...
     pub cycles_missed: u64,
     /// ...came by the deadline, rejected by the controller (non-finite, stale, out of order,
     /// or the arm held).
@@ -103,6 +111,9 @@ pub struct Judge {
     /// The episode of the newest frame (`CycleStamps::episode`).
     episode: u64,
     camera: PeerEpoch,
+    /// The bridge's newest state `(epoch, seq)`: a gap means states were lost (the watchdog
+    /// was held up past the topic's 16-deep buffer), and with them acceptances.
+    robot_seq: Option<(Epoch, u64)>,
     /// The run (or episode) has reached Run: from then on misses in a row stop it. Before, the
     /// arm has not moved and a slow start (a tracker placing its points) only holds.
     ran: bool,
@@ -129,6 +140,7 @@ impl Judge {
             last_cycle: NO_CYCLE,
             episode: 0,
             camera: PeerEpoch::default(),
+            robot_seq: None,
             ran: false,
             faulted_cycle: false,
             verdict: Verdict {
@@ -257,6 +269,7 @@ impl Judge {
                 cycle_epoch: kp.stamps.cycle_epoch,
                 cycle_id: kp.cycle_id,
                 due_ns,
+                sent_seq: None,
             });
         }
     }
@@ -291,12 +304,15 @@ impl Judge {
         }
     }
 
-    /// A command closes its cycle: on time, late, or rejected. A rejection because the arm is
-    /// held (`REJECTED_NOT_RUNNING`) is the pipeline keeping time and counts towards recovery;
-    /// one for a bad action (non-finite, stale, out of order) and a late command hold as a miss.
+    /// The controller's command of a cycle. Rejected by the controller, it closes the cycle
+    /// at once (rejected, or late); sent after the deadline, late. Otherwise the cycle waits
+    /// for the bridge to report accepting it ([`Self::on_robot_state`]). A rejection because
+    /// the arm is held (`REJECTED_NOT_RUNNING`) is the pipeline keeping time and counts towards
+    /// recovery; one for a bad action (non-finite, stale, out of order) and a late command hold
+    /// as a miss.
     ///
-    /// The time judged is the controller's send stamp (`t_command_ns`; `now_ns`, the receipt,
-    /// where it is unset), not when the watchdog got to it: a watchdog that was itself held up
+    /// The send time is the controller's stamp (`t_command_ns`; `now_ns`, the receipt, where
+    /// it is unset), not when the watchdog got to it: a watchdog that was itself held up
     /// (paused, preempted) judges the cycles it missed as they happened.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) {
         let sent_ns = if cmd.stamps.t_command_ns != 0 {
@@ -306,45 +322,108 @@ impl Judge {
         };
         use shared_types::command_flags::{REJECTED, REJECTED_NOT_RUNNING};
         for p in self.pending.iter_mut() {
-            if let Some(pending) = *p
+            if let Some(pending) = p
                 && pending.cycle_id == cmd.cycle_id
                 && pending.cycle_epoch == cmd.stamps.cycle_epoch
             {
-                *p = None;
-                self.last_cycle = cmd.cycle_id;
                 let on_time = sent_ns <= pending.due_ns;
                 let rejected = cmd.flags & REJECTED != 0;
+                if on_time && !rejected {
+                    pending.sent_seq = Some(cmd.seq);
+                    return;
+                }
+                *p = None;
+                self.last_cycle = cmd.cycle_id;
                 let held = cmd.flags & REJECTED_NOT_RUNNING != 0;
                 // Time first: a command after the deadline is late, whatever else it is.
                 if !on_time {
                     self.counters.cycles_late += 1;
-                } else if rejected {
-                    self.counters.cycles_rejected += 1;
-                } else {
-                    self.counters.cycles_on_time += 1;
-                }
-                if on_time && (!rejected || held) {
-                    self.consecutive_misses = 0;
-                    self.healthy_cycles = self.healthy_cycles.saturating_add(1);
-                } else {
                     self.fault_cycle();
                     self.faulted_cycle = true;
+                } else {
+                    self.counters.cycles_rejected += 1;
+                    if held {
+                        self.cycle_kept_time();
+                    } else {
+                        self.fault_cycle();
+                        self.faulted_cycle = true;
+                    }
                 }
                 return;
             }
         }
-        // Not in flight: its cycle was judged missed (it is late, then: its fault was counted
-        // at the deadline), or is of an earlier episode.
+        self.late_after_all(cmd.stamps.cycle_epoch, |m| m.cycle_id == cmd.cycle_id);
+    }
+
+    /// The bridge's state: the last command it accepted (its `seq`, and its stamps with the
+    /// bridge's acceptance time) ends that command's cycle, on time if accepted by the
+    /// deadline. Cycles whose earlier commands it never reported accepting (it accepts in
+    /// order, and refused them) are missed.
+    pub fn on_robot_state(&mut self, state: &shared_types::RobotState) {
+        let lost_states = matches!(self.robot_seq,
+            Some((epoch, seq)) if epoch == state.epoch && state.seq > seq + 1);
+        self.robot_seq = Some((state.epoch, state.seq));
+        let stamps = &state.last_command_stamps;
+        if stamps.t_bridge_ns == 0 {
+            return;
+        }
+        let (seq, epoch) = (state.last_command_seq, stamps.cycle_epoch);
+        // The accepted command's cycle, by its capture: a command's sequence number alone
+        // starts over with a restarted controller.
+        let accepted_due = stamps.t_capture_latest_ns() + self.limits.deadline_ns;
+        for i in 0..CYCLES_IN_FLIGHT {
+            let Some(pending) = self.pending[i] else {
+                continue;
+            };
+            if pending.sent_seq.is_none() || pending.cycle_epoch != epoch {
+                continue;
+            }
+            let this = pending.sent_seq == Some(seq) && pending.due_ns == accepted_due;
+            if !this && accepted_due <= pending.due_ns {
+                continue;
+            }
+            self.pending[i] = None;
+            self.last_cycle = pending.cycle_id;
+            if !this && lost_states {
+                // Its acceptance may be among the states lost: judged by its send stamp,
+                // which was in time.
+                self.counters.cycles_on_time += 1;
+                self.cycle_kept_time();
+            } else if !this {
+                // Passed over for a later cycle's command: the bridge refused this one (stale,
+                // outside its envelope, held).
+                self.miss(pending);
+                self.faulted_cycle = true;
+            } else if stamps.t_bridge_ns <= pending.due_ns {
+                self.counters.cycles_on_time += 1;
+                self.cycle_kept_time();
+            } else {
+                self.counters.cycles_late += 1;
+                self.fault_cycle();
+                self.faulted_cycle = true;
+            }
+        }
+        // Accepted after the cycle was judged missed (the report came past its limit).
+        self.late_after_all(epoch, |m| {
+            m.sent_seq == Some(seq) && m.due_ns == accepted_due
+        });
+    }
+
+    /// A cycle judged missed that `is_it` names after all: it moves to late, counted once.
+    fn late_after_all(&mut self, epoch: Epoch, is_it: impl Fn(&Pending) -> bool) {
         for m in self.missed.iter_mut() {
-            if m.is_some_and(|p| {
-                p.cycle_id == cmd.cycle_id && p.cycle_epoch == cmd.stamps.cycle_epoch
-            }) {
+            if m.is_some_and(|p| p.cycle_epoch == epoch && is_it(&p)) {
                 *m = None;
                 self.counters.cycles_missed -= 1;
                 self.counters.cycles_late += 1;
                 return;
             }
         }
+    }
+
+    fn cycle_kept_time(&mut self) {
+        self.consecutive_misses = 0;
+        self.healthy_cycles = self.healthy_cycles.saturating_add(1);
     }
 
     /// A cycle whose command did not come by its deadline: the arm holds now. It counts as
@@ -380,7 +459,7 @@ impl Judge {
         let mut missed_now = std::mem::take(&mut self.faulted_cycle);
         for i in 0..CYCLES_IN_FLIGHT {
             if let Some(pending) = self.pending[i]
-                && now_ns > pending.due_ns
+                && now_ns > pending.due_ns + self.report_allowance(&pending)
             {
                 self.pending[i] = None;
                 self.last_cycle = pending.cycle_id;
@@ -404,6 +483,16 @@ impl Judge {
         self.ran |= next.state == SafetyState::Run;
         self.verdict = next;
         changed
+    }
+
+    /// Past its deadline a cycle whose command was sent in time waits this much longer for the
+    /// bridge's report of accepting it.
+    fn report_allowance(&self, p: &Pending) -> u64 {
+        if p.sent_seq.is_some() {
+            self.limits.acceptance_report_ns
+        } else {
+            0
+        }
     }
 
     fn decide(&mut self, now_ns: u64, missed_now: bool) -> Verdict {
@@ -496,7 +585,7 @@ impl Judge {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_types::{CycleStamps, Pose, ServiceCounters};
+    use shared_types::{CycleStamps, Pose, RobotState, ServiceCounters};
 
     const MS: u64 = 1_000_000;
 
@@ -513,6 +602,7 @@ mod tests {
             expected: SERVICES.to_vec(),
             heartbeat_timeout_ns: 100 * MS,
             deadline_ns: 167 * MS,
+            acceptance_report_ns: 15 * MS,
             camera_timeout_ns: 500 * MS,
             stop_after_misses: 3,
             recover_after_cycles: 2,
@@ -566,6 +656,41 @@ mod tests {
         }
     }
 
+    /// The controller's command of the cycle `k` opened, sent at `t`.
+    fn command_for(k: &KeypointFrame, t: u64) -> TargetCommand {
+        let mut c = cmd(k.cycle_id);
+        c.stamps = k.stamps;
+        c.stamps.t_command_ns = t;
+        c
+    }
+
+    /// The bridge's state after accepting `c` at `t_bridge`.
+    fn accepted(c: &TargetCommand, t_bridge: u64) -> RobotState {
+        let mut stamps = c.stamps;
+        stamps.t_bridge_ns = t_bridge;
+        RobotState {
+            seq: 1,
+            epoch: 1,
+            t_ns: t_bridge,
+            ee_pose: Pose::IDENTITY,
+            q_rad: [0.0; 7],
+            dq_rad_s: [0.0; 7],
+            gripper_width_m: 0.08,
+            gripper_grasped: 0,
+            mode: 1,
+            error_flags: 0,
+            last_command_seq: c.seq,
+            last_command_stamps: stamps,
+        }
+    }
+
+    /// The command of `k`'s cycle sent at `t` and accepted by the bridge at once.
+    fn sent(j: &mut Judge, k: &KeypointFrame, t: u64) {
+        let c = command_for(k, t);
+        j.on_command(&c, t);
+        j.on_robot_state(&accepted(&c, t));
+    }
+
     /// Runs healthy cycles from `t` until Run; returns the time reached.
     /// `n` cycles whose commands never come, every service heartbeating (the camera with
     /// `camera`'s state); returns the time after them.
@@ -598,8 +723,9 @@ mod tests {
             for s in SERVICES {
                 j.beat(&hb(s, ServiceState::Running), t);
             }
-            j.on_keypoints(&kp(c, t));
-            j.on_command(&cmd(c), t + 20 * MS);
+            let k = kp(c, t);
+            j.on_keypoints(&k);
+            sent(j, &k, t + 20 * MS);
             t += 50 * MS;
             j.evaluate(t);
         }
@@ -627,7 +753,7 @@ mod tests {
         let mut first = kp(3, t);
         first.stamps.episode = 2;
         j.on_keypoints(&first);
-        j.on_command(&cmd(3), t + 20 * MS);
+        sent(&mut j, &first, t + 20 * MS);
         t += 50 * MS;
         j.evaluate(t);
         assert_eq!(
@@ -641,7 +767,7 @@ mod tests {
             let mut f = kp(c, t);
             f.stamps.episode = 2;
             j.on_keypoints(&f);
-            j.on_command(&cmd(c), t + 20 * MS);
+            sent(&mut j, &f, t + 20 * MS);
             t += 50 * MS;
             j.evaluate(t);
         }
@@ -822,7 +948,7 @@ mod tests {
             let mut stale = kp(3, t);
             stale.view_flags[1] = flag;
             j.on_keypoints(&stale);
-            j.on_command(&cmd(3), t + 10 * MS);
+            sent(&mut j, &stale, t + 10 * MS);
             j.evaluate(t + 20 * MS);
             assert_eq!(j.verdict().state, SafetyState::Hold, "flag {flag}");
             assert_eq!(j.verdict().reason, VerdictReason::StaleCamera);
@@ -842,7 +968,7 @@ mod tests {
         let mut late = kp(3, t);
         late.view_flags[0] = view_flags::LATE;
         j.on_keypoints(&late);
-        j.on_command(&cmd(3), t + 10 * MS);
+        sent(&mut j, &late, t + 10 * MS);
         j.evaluate(t + 20 * MS);
         assert_eq!(j.verdict().state, SafetyState::Run);
     }
@@ -968,18 +1094,13 @@ mod tests {
             k.stamps.cycle_epoch = 7;
             k
         };
-        let new_cmd = |c: u64| {
-            let mut k = cmd(c);
-            k.stamps.cycle_epoch = 7;
-            k
-        };
         j.on_keypoints(&new(1, t + 10 * MS));
         assert_eq!(j.counters.restarts, 1);
         // The old camera's command for its own cycle 1 (long judged) closes nothing new.
         let before = j.counters;
         j.on_command(&cmd(1), t + 20 * MS);
         assert_eq!(j.counters, before);
-        j.on_command(&new_cmd(1), t + 30 * MS);
+        sent(&mut j, &new(1, t + 10 * MS), t + 30 * MS);
         assert_eq!(j.counters.cycles_on_time, before.cycles_on_time + 1);
         // The dead camera's cycle in flight is missed at its deadline, not forgotten.
         j.evaluate(t + 200 * MS);
@@ -994,16 +1115,38 @@ mod tests {
         let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
         let resumed = t + 1000 * MS;
         for c in 3..9 {
-            j.on_keypoints(&kp(c, t));
-            let mut sent = cmd(c);
-            sent.stamps.t_command_ns = t + 30 * MS;
-            j.on_command(&sent, resumed);
+            let k = kp(c, t);
+            j.on_keypoints(&k);
+            let c = command_for(&k, t + 30 * MS);
+            j.on_command(&c, resumed);
+            j.on_robot_state(&accepted(&c, t + 31 * MS));
             t += 167 * MS;
         }
         heartbeats(&mut j, resumed);
         j.evaluate(resumed);
         assert_eq!(j.counters.cycles_on_time, 9);
         assert_eq!(j.counters.cycles_late, 0);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        // Held up past the robot state's buffer: of six cycles' acceptances only the last
+        // state is left (its seq jumped). The others are judged by their send stamps, not
+        // taken as refused.
+        let resumed = t + 1000 * MS;
+        let mut last = None;
+        for c in 9..15 {
+            let k = kp(c, t);
+            j.on_keypoints(&k);
+            let sent = command_for(&k, t + 30 * MS);
+            j.on_command(&sent, resumed);
+            last = Some(sent);
+            t += 167 * MS;
+        }
+        let mut state = accepted(&last.unwrap(), t - 137 * MS);
+        state.seq = 100;
+        j.on_robot_state(&state);
+        heartbeats(&mut j, resumed);
+        j.evaluate(resumed);
+        assert_eq!(j.counters.cycles_on_time, 15, "{:?}", j.counters);
+        assert_eq!(j.counters.cycles_missed, 0);
         assert_eq!(j.verdict().state, SafetyState::Run);
     }
 
@@ -1038,7 +1181,7 @@ mod tests {
         let before = j.counters;
         heartbeats(&mut j, t);
         j.on_keypoints(&kp(5, t)); // 3 and 4 never came
-        j.on_command(&cmd(5), t + 20 * MS);
+        sent(&mut j, &kp(5, t), t + 20 * MS);
         j.evaluate(t + 30 * MS);
         assert_eq!(j.counters.cycles_missed, before.cycles_missed + 2);
         assert_eq!(j.counters.cycles_on_time, before.cycles_on_time + 1);
@@ -1060,7 +1203,8 @@ mod tests {
         }
         // The oldest went out as missed to make room; the newest is in flight and on time.
         assert_eq!(j.counters.cycles_missed, 1);
-        j.on_command(&cmd(CYCLES_IN_FLIGHT as u64), t + 40 * MS);
+        let newest = CYCLES_IN_FLIGHT as u64;
+        sent(&mut j, &kp(newest, t + newest * MS), t + 40 * MS);
         assert_eq!(j.counters.cycles_on_time, 1);
     }
 
@@ -1089,10 +1233,86 @@ mod tests {
         let mut lost = kp(3, t);
         lost.tracking = TrackingStatus::Lost as u32;
         j.on_keypoints(&lost);
-        j.on_command(&cmd(3), t + 10 * MS);
+        sent(&mut j, &lost, t + 10 * MS);
         j.evaluate(t + 20 * MS);
         assert_eq!(j.verdict().reason, VerdictReason::TrackingLost);
         run_healthy(&mut j, 4, t + 50 * MS, 3);
         assert_eq!(j.verdict().state, SafetyState::Run);
+    }
+
+    #[test]
+    fn a_command_the_bridge_never_accepts_is_missed_and_holds() {
+        // Before, the watchdog judged at the controller's send stamp: a bridge that refused
+        // or never got the command (stalled, its envelope) was a cycle on time, and Run.
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let before = j.counters;
+        heartbeats(&mut j, t);
+        let k = kp(3, t);
+        j.on_keypoints(&k);
+        j.on_command(&command_for(&k, t + 20 * MS), t + 20 * MS);
+        // Past the deadline, within the report's allowance: still in flight.
+        heartbeats(&mut j, t + 170 * MS);
+        j.evaluate(t + 175 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed);
+        assert_eq!(j.verdict().state, SafetyState::Run);
+        j.evaluate(t + 183 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
+        assert_eq!(j.counters.cycles_on_time, before.cycles_on_time);
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+    }
+
+    #[test]
+    fn the_bridges_acceptance_stamp_judges_the_cycle() {
+        let mut j = judge();
+        let t = run_healthy(&mut j, 0, 1000 * MS, 3);
+        let before = j.counters;
+        heartbeats(&mut j, t);
+        // Sent in time, reported within the allowance, accepted in time: on time.
+        let k = kp(3, t);
+        j.on_keypoints(&k);
+        let c = command_for(&k, t + 160 * MS);
+        j.on_command(&c, t + 160 * MS);
+        j.evaluate(t + 170 * MS);
+        j.on_robot_state(&accepted(&c, t + 166 * MS));
+        assert_eq!(j.counters.cycles_on_time, before.cycles_on_time + 1);
+        // Sent in time, accepted after the deadline: late, and the arm holds.
+        let t = t + 200 * MS;
+        heartbeats(&mut j, t);
+        let k = kp(4, t);
+        j.on_keypoints(&k);
+        let c = command_for(&k, t + 160 * MS);
+        j.on_command(&c, t + 160 * MS);
+        j.on_robot_state(&accepted(&c, t + 170 * MS));
+        j.evaluate(t + 171 * MS);
+        assert_eq!(j.counters.cycles_late, before.cycles_late + 1);
+        assert_eq!(j.verdict().state, SafetyState::Hold);
+        // Passed over: the bridge accepted the next cycle's command, never this one's.
+        let t = t + 200 * MS;
+        heartbeats(&mut j, t);
+        let (k5, k6) = (kp(5, t), kp(6, t + 100 * MS));
+        j.on_keypoints(&k5);
+        j.on_command(&command_for(&k5, t + 20 * MS), t + 20 * MS);
+        j.on_keypoints(&k6);
+        let c6 = command_for(&k6, t + 120 * MS);
+        j.on_command(&c6, t + 120 * MS);
+        j.on_robot_state(&accepted(&c6, t + 121 * MS));
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
+        assert_eq!(j.counters.cycles_on_time, before.cycles_on_time + 2);
+        // A report that came past the allowance: missed at the time, late once it came.
+        let t = t + 300 * MS;
+        heartbeats(&mut j, t);
+        let k = kp(7, t);
+        j.on_keypoints(&k);
+        let c = command_for(&k, t + 20 * MS);
+        j.on_command(&c, t + 20 * MS);
+        j.evaluate(t + 190 * MS);
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 2);
+        j.on_robot_state(&accepted(&c, t + 21 * MS));
+        assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
+        assert_eq!(j.counters.cycles_late, before.cycles_late + 2);
+        let c = j.counters;
+        let ended = c.cycles_on_time + c.cycles_late + c.cycles_missed + c.cycles_rejected;
+        assert_eq!(ended, 8, "every cycle ended once: {c:?}");
     }
 }

@@ -7,8 +7,8 @@ use pp_runtime::latch::{StopLatch, StopRecord, now_unix_s};
 use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
 use pp_watchdog::{Beating, Judge, WatchdogConfig};
 use shared_types::{
-    Heartbeat, KeypointFrame, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, ServiceState,
-    TargetCommand, VerdictReason,
+    Heartbeat, KeypointFrame, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
+    ServiceState, TargetCommand, VerdictReason,
 };
 
 fn main() {
@@ -34,6 +34,9 @@ fn run() -> Result<()> {
     let heartbeats = ctx.ipc.subscriber::<Heartbeat>()?;
     let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
     let commands = ctx.ipc.subscriber::<TargetCommand>()?;
+    // The bridge's acceptance of each command (read at every wake-up, not a wake-up of its
+    // own: the verdict tick comes often enough).
+    let robot = ctx.ipc.subscriber::<RobotState>()?;
     let out = ctx.ipc.publisher::<SafetyVerdict>()?;
     let mut beat = ctx.heartbeat()?;
     let waitset = ctx.ipc.waitset()?;
@@ -85,6 +88,7 @@ fn run() -> Result<()> {
         }
         keypoints.drain(|kp| judge.on_keypoints(kp))?;
         commands.drain(|c| judge.on_command(c, now))?;
+        robot.drain(|r| judge.on_robot_state(r))?;
         let changed = judge.evaluate(monotonic_ns());
         if changed {
             let v = judge.verdict();
