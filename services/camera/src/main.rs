@@ -237,6 +237,17 @@ fn run_replay(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
         {
             match first.as_deref() {
                 Some(frame) if answered == 0 => {
+                    if let Some(p) = &states {
+                        for s in replay
+                            .states_of_first()
+                            .iter()
+                            .rev()
+                            .take(STATES_RESENT)
+                            .rev()
+                        {
+                            p.publish(s)?;
+                        }
+                    }
                     out.publish_in_place(|f| {
                         f.header = frame.header;
                         f.images.copy_from_slice(&frame.images);
@@ -311,6 +322,9 @@ fn run_replay(ctx: ServiceContext, cfg: CameraConfig) -> Result<()> {
     beat.stopping(last_cycle, &counters);
     Ok(())
 }
+
+/// The newest robot states sent again with a resent first frame: more than the tracker keeps.
+const STATES_RESENT: usize = 40;
 
 /// A copy of a published frame on the heap (1.8 MB: never on a stack).
 fn copy_frame(frame: &StereoFrame) -> Box<StereoFrame> {

@@ -77,6 +77,17 @@ impl Replay {
         self.next_frame >= self.frames.len()
     }
 
+    /// The robot states published before the first frame (to send again with it: a tracker
+    /// that subscribed late got only the newest, and only once the topic next published).
+    pub fn states_of_first(&self) -> &[RobotState] {
+        let Some(frame) = self.frames.first() else {
+            return &[];
+        };
+        let t = frame.header.stamps.t_capture_latest_ns();
+        let after = self.robot.partition_point(|s| s.t_ns <= t);
+        &self.robot[..(after + 1).min(self.robot.len())]
+    }
+
     /// The robot states to publish before the next frame: those captured up to it and the
     /// first after it; each state once, in time order.
     pub fn states_before_next(&mut self) -> &[RobotState] {

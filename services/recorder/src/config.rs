@@ -47,8 +47,8 @@ pub struct RecorderConfig {
     pub flush_ms: f64,
     #[serde(default = "default_image_format")]
     pub image_format: ImageFormat,
-    /// How often the topics are read, ms. Within the topics' buffers: 16 robot states (1.6 ms
-    /// each at FCI's 1 kHz state rate would be 16 ms), two stereo frames (66 ms at 30 fps).
+    /// How often the topics are read, ms. Within the topics' buffers: 64 robot states (64 ms at
+    /// FCI's 1 kHz state rate), two stereo frames (66 ms at 30 fps).
     #[serde(default = "default_poll_ms")]
     pub poll_ms: f64,
     /// JPEG quality, 1-100.

@@ -86,18 +86,21 @@ impl Qos {
                 history: 0,
                 max_nodes: 24,
             },
-            // A verdict subscriber that (re)joins must know the current state at once.
+            // A verdict subscriber that (re)joins must know the current state at once. 64 deep
+            // (1.3 s at 50 Hz), like the robot state's (0.64 s at 100 Hz): small frames, and a
+            // reader held up (the recorder at SCHED_IDLE under load, a paused watchdog) loses
+            // none for that long.
             Topic::Verdict => Qos {
                 max_publishers: 1,
                 max_subscribers: 8,
-                buffer: 16,
+                buffer: 64,
                 history: 1,
                 max_nodes: 16,
             },
             Topic::RobotState | Topic::SimRobotState => Qos {
                 max_publishers: 1,
                 max_subscribers: 8,
-                buffer: 16,
+                buffer: 64,
                 history: 1,
                 max_nodes: 16,
             },

@@ -112,7 +112,7 @@ pub struct Judge {
     episode: u64,
     camera: PeerEpoch,
     /// The bridge's newest state `(epoch, seq)`: a gap means states were lost (the watchdog
-    /// was held up past the topic's 16-deep buffer), and with them acceptances.
+    /// was held up past the topic's 64-deep buffer), and with them acceptances.
     robot_seq: Option<(Epoch, u64)>,
     /// The run (or episode) has reached Run: from then on misses in a row stop it. Before, the
     /// arm has not moved and a slow start (a tracker placing its points) only holds.
