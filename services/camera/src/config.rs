@@ -78,7 +78,7 @@ fn default_true() -> bool {
 }
 
 fn default_answer_timeout_ms() -> f64 {
-    5000.0
+    2000.0
 }
 
 /// `[camera.v4l2]`: the devices of the `v4l2` backend.

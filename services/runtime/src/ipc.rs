@@ -30,6 +30,44 @@ pub fn iceoryx2_prefix(deployment: &DeploymentName) -> String {
     format!("pp_{}_", deployment.as_str())
 }
 
+/// A service file older than this that is still not finalised was left by a creator that died
+/// while creating it: creation takes milliseconds.
+const ABANDONED_AFTER: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Removes the deployment's service files whose creation never finished (iceoryx2 writes a
+/// service's static configuration with mode 0600 and makes it read-only once complete): a
+/// process killed in that moment (a SIGTERM during start-up) leaves one, and every later open
+/// of that service fails with `HangsInCreation`, the deployment unable to start again. Dead
+/// nodes' cleanup does not see it: no dynamic part exists.
+fn remove_abandoned_services(config: &Config) {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::path::PathBuf::from(config.global.service_dir().to_string());
+    let prefix = config.global.prefix.to_string();
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Ok(meta) = entry.metadata() else {
+            continue;
+        };
+        let unfinished = meta.is_file() && meta.permissions().mode() & 0o777 == 0o600;
+        let old = meta
+            .modified()
+            .ok()
+            .and_then(|m| m.elapsed().ok())
+            .is_some_and(|age| age > ABANDONED_AFTER);
+        if name.starts_with(&prefix) && unfinished && old {
+            match std::fs::remove_file(entry.path()) {
+                Ok(()) => tracing::warn!(file = %entry.path().display(),
+                    "removed a service file whose creator died while creating it"),
+                Err(e) => tracing::warn!(file = %entry.path().display(), error = %e,
+                    "a service file whose creator died could not be removed"),
+            }
+        }
+    }
+}
+
 /// The iceoryx2 configuration of a deployment: its own file prefix and, if set, its own root.
 pub fn iceoryx2_config(deployment: &Deployment) -> Result<Config> {
     let mut config = Config::default();
@@ -147,6 +185,7 @@ impl Ipc {
         {
             tracing::warn!(error = ?e, "could not remove the domain's node counter segment");
         }
+        remove_abandoned_services(&config);
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
             tracing::info!(

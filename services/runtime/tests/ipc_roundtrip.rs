@@ -65,3 +65,66 @@ fn keypoint_and_stereo_frames_round_trip_and_leave_nothing_behind() {
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }
+
+/// The service files of `t`'s deployment (iceoryx2's static configurations).
+fn service_files(t: &TestDeployment) -> Vec<std::path::PathBuf> {
+    let dir = t.iceoryx2_root().join("services");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .map(|d| d.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+#[test]
+fn a_service_whose_creator_died_while_creating_it_does_not_block_the_deployment() {
+    use std::os::unix::fs::PermissionsExt;
+    let t = TestDeployment::new("abandoned");
+    // A real service file, kept aside once complete, then put back as iceoryx2 leaves it when
+    // its creator is killed before finishing: still writable (0600), and from long ago.
+    let (path, bytes) = {
+        let a = Ipc::open(&t.deployment(), "creator").unwrap();
+        let _out = a.publisher::<KeypointFrame>().unwrap();
+        let files = service_files(&t);
+        let path = files
+            .iter()
+            .find(|p| p.extension().is_some_and(|e| e == "service"))
+            .cloned()
+            .unwrap_or_else(|| panic!("a service file: {files:?}"));
+        let bytes = std::fs::read(&path).unwrap();
+        (path, bytes)
+    };
+    assert!(!path.exists(), "the service is gone with its last port");
+    std::fs::write(&path, &bytes).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let long_ago = libc::timespec {
+        tv_sec: 1_000_000_000,
+        tv_nsec: 0,
+    };
+    let c_path = std::ffi::CString::new(path.to_string_lossy().as_bytes()).unwrap();
+    // SAFETY: utimensat(2) on a path this test wrote, with two valid timespecs.
+    assert_eq!(
+        unsafe {
+            libc::utimensat(
+                libc::AT_FDCWD,
+                c_path.as_ptr(),
+                [long_ago, long_ago].as_ptr(),
+                0,
+            )
+        },
+        0
+    );
+
+    // Before: every service opening the topic failed with HangsInCreation, for good.
+    let b = Ipc::open(&t.deployment(), "restarted").unwrap();
+    let out = b.publisher::<KeypointFrame>();
+    assert!(out.is_ok(), "{:?}", out.err());
+    let sub = b.subscriber::<KeypointFrame>().unwrap();
+    out.unwrap()
+        .publish_in_place(|f| {
+            f.cycle_id = 7;
+            true
+        })
+        .unwrap();
+    assert_eq!(sub.latest().unwrap().map(|f| f.cycle_id), Some(7));
+}
