@@ -7,7 +7,7 @@ mod common;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use common::{run_deployment, sim_deployment};
+use common::{report_service as service, run_deployment, sim_deployment};
 use pp_recorder::replay::RecordedRun;
 use pp_runtime::testing::TestDeployment;
 
@@ -19,15 +19,6 @@ fn only_recording(folder: &Path) -> PathBuf {
         .collect();
     assert_eq!(files.len(), 1, "one file (no rotation): {files:?}");
     files.into_iter().next().unwrap()
-}
-
-fn service<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
-    report["services"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == name)
-        .unwrap_or_else(|| panic!("{name} not in the report: {report}"))
 }
 
 /// Object points per tracked frame, named by (camera epoch, frame sequence).

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{bin, run_deployment, sim_deployment, start_quiet};
+use common::{bin, report_service as service, run_deployment, sim_deployment, start_quiet};
 use pp_runtime::ipc::Ipc;
 use pp_runtime::testing::TestDeployment;
 use shared_types::{Heartbeat, KeypointFrame, SafetyVerdict, ServiceId, StereoFrame};
@@ -39,15 +39,6 @@ fn read_recording(folder: &Path) -> serde_json::Value {
 
 fn count(summary: &serde_json::Value, topic: &str) -> u64 {
     summary["topics"][topic]["count"].as_u64().unwrap_or(0)
-}
-
-fn service<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
-    report["services"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["name"] == name)
-        .unwrap_or_else(|| panic!("{name} not in the report: {report}"))
 }
 
 #[test]

@@ -309,30 +309,25 @@ impl Ipc {
 
     /// A subscriber on any service name; the pipeline uses [`Self::subscriber`].
     pub fn subscriber_on<T: PlainData>(&self, name: &str, qos: &Qos) -> Result<FrameSubscriber<T>> {
-        let subscriber = self
-            .pub_sub::<T>(name, qos)?
-            .subscriber_builder()
-            .buffer_size(qos.buffer)
-            .create()
-            .map_err(|e| RuntimeError::ipc(format!("subscriber of {name}"), e))?;
+        let frames = self.polled_on(name, qos)?;
         let listener = self
             .event(name, qos)?
             .listener_builder()
             .create()
             .map_err(|e| RuntimeError::ipc(format!("listener of {name}"), e))?;
-        Ok(FrameSubscriber {
-            subscriber,
-            listener,
-        })
+        Ok(FrameSubscriber { frames, listener })
     }
 
     /// A subscriber of a frame's topic without a listener, read on a timer of its reader's
     /// own: publishers do not wake it (one notification less per publish, no wake-up of its
     /// process per frame). For a reader off the control path that may lag, the recorder.
     pub fn polled_subscriber<T: Frame>(&self) -> Result<PolledSubscriber<T>> {
-        let (name, qos) = (self.topic_name(T::TOPIC), Qos::of(T::TOPIC));
+        self.polled_on(&self.topic_name(T::TOPIC), &Qos::of(T::TOPIC))
+    }
+
+    fn polled_on<T: PlainData>(&self, name: &str, qos: &Qos) -> Result<PolledSubscriber<T>> {
         let subscriber = self
-            .pub_sub::<T>(&name, &qos)?
+            .pub_sub::<T>(name, qos)?
             .subscriber_builder()
             .buffer_size(qos.buffer)
             .create()
@@ -414,13 +409,22 @@ impl<T: PlainData> PolledSubscriber<T> {
     /// Hands every frame received since the last call to `on_frame`, oldest first, without
     /// copying it out of shared memory. Returns how many.
     pub fn drain(&self, mut on_frame: impl FnMut(&T)) -> Result<usize> {
+        self.try_drain(|f| {
+            on_frame(f);
+            Ok(())
+        })
+    }
+
+    /// Like [`Self::drain`], for handlers that can fail: stops at the first error and returns
+    /// it (the frames after it stay queued).
+    pub fn try_drain(&self, mut on_frame: impl FnMut(&T) -> Result<()>) -> Result<usize> {
         let mut n = 0;
         while let Some(sample) = self
             .subscriber
             .receive()
             .map_err(|e| RuntimeError::ipc("receive", e))?
         {
-            on_frame(sample.payload());
+            on_frame(sample.payload())?;
             n += 1;
         }
         Ok(n)
@@ -429,7 +433,7 @@ impl<T: PlainData> PolledSubscriber<T> {
 
 /// Subscriber and event listener of one topic.
 pub struct FrameSubscriber<T: PlainData> {
-    subscriber: Subscriber<IpcService, T, ()>,
+    frames: PolledSubscriber<T>,
     listener: Listener<IpcService>,
 }
 
@@ -441,38 +445,23 @@ impl<T: PlainData> FrameSubscriber<T> {
 
     /// Consumes the pending wake-ups and hands every received frame to `on_frame`, oldest
     /// first, without copying it out of shared memory. Returns how many frames were handled.
-    pub fn drain(&self, mut on_frame: impl FnMut(&T)) -> Result<usize> {
-        self.listener
-            .try_wait(|_| {})
-            .map_err(|e| RuntimeError::ipc("listener", e))?;
-        let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| RuntimeError::ipc("receive", e))?
-        {
-            on_frame(sample.payload());
-            n += 1;
-        }
-        Ok(n)
+    pub fn drain(&self, on_frame: impl FnMut(&T)) -> Result<usize> {
+        self.consume_wakeups()?;
+        self.frames.drain(on_frame)
     }
 
     /// Like [`Self::drain`], for handlers that can fail: stops at the first error and returns it
     /// (the frames after it stay queued for the next wake-up).
-    pub fn try_drain(&self, mut on_frame: impl FnMut(&T) -> Result<()>) -> Result<usize> {
+    pub fn try_drain(&self, on_frame: impl FnMut(&T) -> Result<()>) -> Result<usize> {
+        self.consume_wakeups()?;
+        self.frames.try_drain(on_frame)
+    }
+
+    fn consume_wakeups(&self) -> Result<()> {
         self.listener
             .try_wait(|_| {})
             .map_err(|e| RuntimeError::ipc("listener", e))?;
-        let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| RuntimeError::ipc("receive", e))?
-        {
-            on_frame(sample.payload())?;
-            n += 1;
-        }
-        Ok(n)
+        Ok(())
     }
 
     /// Wakes `waitset` whenever a frame arrives.

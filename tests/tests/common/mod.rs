@@ -233,3 +233,13 @@ pub fn run_deployment(
     let r = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     (stdout, r)
 }
+
+/// A service's row in the launcher's JSON report (`pointpolicy run --report-json`).
+pub fn report_service<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    report["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == name)
+        .unwrap_or_else(|| panic!("{name} not in the report: {report}"))
+}
