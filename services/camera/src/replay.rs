@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use opencv::core::{Mat, Vector};
+use opencv::core::Mat;
 use opencv::imgcodecs;
 use opencv::prelude::*;
 use pp_recorder::replay::{RecordedFrame, RecordedRun};
@@ -80,26 +80,27 @@ impl Replay {
     /// The robot states published before the first frame (to send again with it: a tracker
     /// that subscribed late got only the newest, and only once the topic next published).
     pub fn states_of_first(&self) -> &[RobotState] {
-        let Some(frame) = self.frames.first() else {
-            return &[];
-        };
-        let t = frame.header.stamps.t_capture_latest_ns();
-        let after = self.robot.partition_point(|s| s.t_ns <= t);
-        &self.robot[..(after + 1).min(self.robot.len())]
+        &self.robot[..self.states_end(0)]
     }
 
     /// The robot states to publish before the next frame: those captured up to it and the
     /// first after it; each state once, in time order.
     pub fn states_before_next(&mut self) -> &[RobotState] {
-        let Some(frame) = self.frames.get(self.next_frame) else {
-            return &[];
-        };
-        let t = frame.header.stamps.t_capture_latest_ns();
-        let after = self.robot.partition_point(|s| s.t_ns <= t);
-        let end = (after + 1).min(self.robot.len()).max(self.next_state);
+        let end = self.states_end(self.next_frame).max(self.next_state);
         let from = self.next_state;
         self.next_state = end;
         &self.robot[from..end]
+    }
+
+    /// One past the last state frame `k` needs: the first captured after it (the tracker
+    /// interpolates between the two around a capture).
+    fn states_end(&self, k: usize) -> usize {
+        let Some(frame) = self.frames.get(k) else {
+            return self.next_state;
+        };
+        let t = frame.header.stamps.t_capture_latest_ns();
+        let after = self.robot.partition_point(|s| s.t_ns <= t);
+        (after + 1).min(self.robot.len())
     }
 
     /// Fills `frame` with the next recorded frame (views decoded) and moves on. Returns its
@@ -109,7 +110,9 @@ impl Replay {
         self.next_frame += 1;
         let h = &recorded.header;
         for v in 0..VIEWS {
-            let data = Vector::<u8>::from_slice(&recorded.views[v]);
+            // A header over the recorded bytes: no copy before decoding.
+            let data = Mat::from_slice(&recorded.views[v])
+                .map_err(|e| format!("frame {} view {v}: {e}", h.frame_seq))?;
             imgcodecs::imdecode_to(&data, imgcodecs::IMREAD_COLOR, &mut self.bgr)
                 .map_err(|e| format!("frame {} view {v}: {e}", h.frame_seq))?;
             if (self.bgr.cols() as usize, self.bgr.rows() as usize) != (IMAGE_WIDTH, IMAGE_HEIGHT) {
