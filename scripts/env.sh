@@ -15,4 +15,6 @@ case ":${LD_LIBRARY_PATH:-}:" in *":$_pp_mj:"*) ;; *) export LD_LIBRARY_PATH="$_
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 # MuJoCo's own Python bindings, same version: the simulator benchmark's peer.
 export MUJOCO_PYTHON="$(ls -d "$_pp_root"/.deps/mujoco-*/venv/bin/python 2>/dev/null | head -1)"
+# The project's Python package (python/) with iceoryx2: the Python policy backend and its tests.
+export POINTPOLICY_PYTHON="$_pp_root/.deps/python-venv/bin/python"
 unset _pp_root _pp_mj

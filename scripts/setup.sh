@@ -84,6 +84,20 @@ if [ ! -x "$ort_venv/bin/python" ] || ! "$ort_venv/bin/python" -c "import onnxru
   "$ort_venv/bin/pip" install --quiet "onnxruntime==$ORT_VERSION"
 fi
 
+# The project's Python package (python/, the `pointpolicy` API and console tool) with PyPI's
+# iceoryx2, the same version as the crate, in a venv over Debian's python3 (its PyTorch and
+# numpy: the example policy runs the exported model through PyTorch). Editable: the venv runs
+# the package of this checkout.
+ICEORYX2_PY_VERSION=0.10.0
+py_venv="$root/.deps/python-venv"
+if [ ! -x "$py_venv/bin/python" ] || ! "$py_venv/bin/python" -c "import iceoryx2, torch, pointpolicy, sys; sys.exit(not pointpolicy.__file__.startswith('$root/'))" 2>/dev/null; then
+  echo "setup: installing the pointpolicy Python package with iceoryx2 $ICEORYX2_PY_VERSION (.deps/python-venv)"
+  rm -rf "$py_venv"
+  /usr/bin/python3 -m venv --system-site-packages "$py_venv"
+  "$py_venv/bin/pip" install --quiet "iceoryx2==$ICEORYX2_PY_VERSION"
+  "$py_venv/bin/pip" install --quiet --editable "$root/python"
+fi
+
 # PyPI's mcap (Foxglove's own reader): the recorder's tests read its files with it, and
 # scripts/mcap_summary.py prints what a recording holds.
 MCAP_PY_VERSION=1.6.0

@@ -88,6 +88,61 @@ macro_rules! layout_of {
     };
 }
 
+/// The layout of a struct nested in frames (no version of its own: a change of it changes
+/// the fingerprint of no frame unless its size changes, so [`all_struct_layouts`] is part of
+/// what clients in other languages check).
+macro_rules! struct_layout_of {
+    ($t:ident { $($f:ident),* $(,)? }) => {
+        FrameLayout {
+            frame: stringify!($t),
+            version: 0,
+            size: size_of::<$t>(),
+            align: align_of::<$t>(),
+            fields: vec![$(FieldLayout {
+                name: stringify!($f),
+                offset: offset_of!($t, $f),
+                size: field_size(|x: &$t| &x.$f),
+                type_name: field_type(|x: &$t| &x.$f),
+            }),*],
+        }
+    };
+}
+
+/// The layouts of the structs the frames are made of, innermost first.
+pub fn all_struct_layouts() -> Vec<FrameLayout> {
+    vec![
+        struct_layout_of!(Pose {
+            position_m,
+            orientation_xyzw
+        }),
+        struct_layout_of!(CycleStamps {
+            t_capture_ns,
+            t_camera_publish_ns,
+            t_tracked_ns,
+            t_action_ns,
+            t_command_ns,
+            t_bridge_ns,
+            episode,
+            cycle_epoch,
+        }),
+        struct_layout_of!(StereoHeader {
+            frame_seq,
+            cycle_id,
+            stamps,
+            view_flags,
+            width,
+            height,
+        }),
+        struct_layout_of!(ServiceCounters {
+            handled,
+            rejected,
+            clamped,
+            late,
+            resyncs
+        }),
+    ]
+}
+
 /// The layouts of every frame of the contract.
 pub fn all_frame_layouts() -> Vec<FrameLayout> {
     vec![
@@ -199,7 +254,7 @@ mod tests {
 
     #[test]
     fn no_frame_has_padding() {
-        for l in all_frame_layouts() {
+        for l in all_frame_layouts().into_iter().chain(all_struct_layouts()) {
             assert_eq!(
                 l.padding_bytes(),
                 0,

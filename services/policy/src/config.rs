@@ -10,6 +10,9 @@
 //! threads = 1
 //! execution_provider = "cpu"          # "cuda", "tensorrt": need an ONNX Runtime with them
 //! reset_position_m = [0.45, 0.0, 0.30]
+//! [policy.python]                     # backend = "python" (crate::python)
+//! interpreter = ".deps/python-venv/bin/python"
+//! policy = "python/examples/circle_policy.py:CirclePolicy"
 //! ```
 
 use pp_runtime::ServiceSection;
@@ -18,6 +21,7 @@ use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
 use crate::onnx::OnnxPolicyConfig;
+use crate::python::PythonPolicyConfig;
 use crate::scripted::ScriptedConfig;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -26,6 +30,8 @@ pub enum Backend {
     Scripted,
     /// A trained Point Policy (`[policy.onnx]`).
     Onnx,
+    /// A policy written in Python (`[policy.python]`): the process becomes the Python host.
+    Python,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -37,6 +43,8 @@ pub struct PolicyConfig {
     pub scripted: ScriptedConfig,
     #[serde(default)]
     pub onnx: Option<OnnxPolicyConfig>,
+    #[serde(default)]
+    pub python: Option<PythonPolicyConfig>,
     /// Test only (the fault matrix): hold each ActionFrame until this long after its cycle's
     /// capture, to put the cycle a set time before or after its deadline.
     #[serde(default)]
@@ -82,6 +90,24 @@ impl Validate for PolicyConfig {
                 for (i, c) in o.reset_position_m.iter().enumerate() {
                     check_range(&format!("onnx.reset_position_m[{i}]"), *c, -1.5, 1.5)?;
                 }
+            }
+            _ => {}
+        }
+        match (&self.backend, &self.python) {
+            (Backend::Python, None) => {
+                return Err(FieldError::new(
+                    "python.policy",
+                    "expected the policy class for backend = \"python\"",
+                ));
+            }
+            (_, Some(p)) if !p.policy_is_well_formed() => {
+                return Err(FieldError::new(
+                    "python.policy",
+                    format!(
+                        "expected \"package.module:Class\" or \"file.py:Class\", found {:?}",
+                        p.policy
+                    ),
+                ));
             }
             _ => {}
         }

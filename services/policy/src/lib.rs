@@ -4,13 +4,15 @@
 //!
 //! Backends sit behind [`PolicyBackend`]: `scripted`, a fixed circular trajectory for
 //! exercising the pipeline and the arm without a model; `onnx` ([`onnx::OnnxPolicy`]), a Point
-//! Policy trained by `training/` and run with ONNX Runtime. A cycle the backend cannot act on
+//! Policy trained by `training/` and run with ONNX Runtime; `python` ([`python`]), a policy
+//! written in Python, to which the process is handed. A cycle the backend cannot act on
 //! ([`PolicyFault`]) publishes no action; the heartbeat says Faulted with the fault's code
 //! until a cycle succeeds, and the watchdog holds.
 
 pub mod card;
 pub mod config;
 pub mod onnx;
+pub mod python;
 pub mod scripted;
 
 use shared_types::{ActionFrame, KeypointFrame};

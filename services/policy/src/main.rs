@@ -27,8 +27,20 @@ fn main() {
 }
 
 fn run() -> Result<()> {
-    let (ctx, cfg) = pp_runtime::start::<PolicyConfig>(ServiceId::Policy)?;
+    let configured = pp_runtime::configure::<PolicyConfig>(ServiceId::Policy)?;
+    if configured.section.backend == Backend::Python {
+        let python = configured.section.python.as_ref().expect("validated");
+        let e = pp_policy::python::exec_host(python, &configured.config);
+        return Err(ConfigError {
+            path: configured.config.clone(),
+            key: Some("policy.python.interpreter".into()),
+            message: format!("cannot run {}: {e}", python.interpreter.display()),
+        }
+        .into());
+    }
+    let (ctx, cfg) = pp_runtime::service::open(configured)?;
     let mut backend: Box<dyn PolicyBackend> = match cfg.backend {
+        Backend::Python => unreachable!("handed to the Python host above"),
         Backend::Scripted => Box::new(ScriptedPolicy::new(cfg.scripted.clone())),
         Backend::Onnx => {
             let onnx = cfg.onnx.as_ref().expect("validated");

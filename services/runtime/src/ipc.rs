@@ -99,7 +99,28 @@ pub struct Qos {
     pub max_nodes: usize,
 }
 
+/// Samples a publisher may hold loaned at once (a frame being written, and one spare).
+pub const MAX_LOANED_SAMPLES: usize = 2;
+
 impl Qos {
+    /// Notifiers of the topic's event service: one per publisher, at least two (a tool).
+    pub const fn event_notifiers(&self) -> usize {
+        if self.max_publishers > 2 {
+            self.max_publishers
+        } else {
+            2
+        }
+    }
+
+    /// Listeners of the topic's event service: one per subscriber, at least two.
+    pub const fn event_listeners(&self) -> usize {
+        if self.max_subscribers > 2 {
+            self.max_subscribers
+        } else {
+            2
+        }
+    }
+
     pub const fn of(topic: Topic) -> Qos {
         // One publisher per topic but the heartbeats: one camera, one tracker, one policy, one
         // controller (the only commander of the arm), one watchdog (the only source of
@@ -259,8 +280,8 @@ impl Ipc {
         self.node
             .service_builder(&service)
             .event()
-            .max_notifiers(qos.max_publishers.max(2))
-            .max_listeners(qos.max_subscribers.max(2))
+            .max_notifiers(qos.event_notifiers())
+            .max_listeners(qos.event_listeners())
             .max_nodes(qos.max_nodes)
             .open_or_create()
             .map_err(|e| RuntimeError::ipc(format!("event service {name}"), e))
@@ -292,7 +313,7 @@ impl Ipc {
         let publisher = self
             .pub_sub::<T>(name, qos)?
             .publisher_builder()
-            .max_loaned_samples(2)
+            .max_loaned_samples(MAX_LOANED_SAMPLES)
             .create()
             .map_err(|e| RuntimeError::ipc(format!("publisher of {name}"), e))?;
         let notifier = self

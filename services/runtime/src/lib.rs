@@ -11,10 +11,11 @@
 //!
 //! Layers, each using only the ones above it: [`clock`], [`error`]; [`config`]; [`logging`],
 //! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`]; [`onnx`] for the services
-//! that run a model.
+//! that run a model; [`contract`], the wire contract as data for clients in other languages.
 
 pub mod clock;
 pub mod config;
+pub mod contract;
 pub mod epoch;
 pub mod error;
 pub mod heartbeat;
@@ -30,6 +31,6 @@ pub mod testing;
 pub use clock::{monotonic_ns, process_epoch};
 pub use error::{Result, RuntimeError};
 pub use service::{
-    ServiceContext, ServiceSection, StopReason, exit_on_error, process_alive, run_loop,
-    run_loop_until, start, termination_requested,
+    Configured, ServiceContext, ServiceSection, StopReason, configure, exit_on_error,
+    process_alive, run_loop, run_loop_until, start, termination_requested,
 };

@@ -62,26 +62,51 @@ pub fn config_path_from_args(args: &[String]) -> Result<PathBuf> {
         })
 }
 
+/// A service's configuration, read and validated, before any port exists.
+pub struct Configured<S> {
+    pub id: ServiceId,
+    /// The deployment file the service was started with.
+    pub config: PathBuf,
+    pub deployment: Deployment,
+    pub section: S,
+}
+
 /// Starts service `id`: reads its section of the deployment file, sets up logging and opens the
 /// iceoryx2 node (cleaning up after dead nodes).
 pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
-    let epoch = crate::clock::process_epoch();
+    open(configure(id)?)
+}
+
+/// The first half of [`start`]: logging, arguments and the configuration; no port, no node
+/// (a service that hands its process to another program, the Python policy, opens none).
+pub fn configure<S: ServiceSection>(id: ServiceId) -> Result<Configured<S>> {
+    crate::clock::process_epoch();
     crate::logging::init(id.as_str());
     let args: Vec<String> = std::env::args().collect();
     let path = config_path_from_args(&args)?;
     let file = ConfigFile::read(&path)?;
     let deployment = file.deployment()?;
     let section: S = file.section(id.as_str())?;
-    let ipc = Ipc::open(&deployment, id.as_str())?;
+    Ok(Configured {
+        id,
+        config: path,
+        deployment,
+        section,
+    })
+}
+
+/// The second half of [`start`]: the iceoryx2 node.
+pub fn open<S: ServiceSection>(c: Configured<S>) -> Result<(ServiceContext, S)> {
+    let ipc = Ipc::open(&c.deployment, c.id.as_str())?;
     Ok((
         ServiceContext {
-            id,
-            epoch,
-            config: path,
-            deployment,
+            id: c.id,
+            epoch: crate::clock::process_epoch(),
+            config: c.config,
+            deployment: c.deployment,
             ipc,
         },
-        section,
+        c.section,
     ))
 }
 

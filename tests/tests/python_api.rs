@@ -1,0 +1,465 @@
+//! The Python API (`python/pointpolicy`): frames cross between Rust and Python processes with
+//! the same values, a contract whose layout changed is refused by the Python side, and a policy
+//! written in Python drives the simulator deployment through `pp-policy`'s `python` backend.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{report_service, run_deployment, sim_deployment};
+use pp_runtime::ipc::Ipc;
+use pp_runtime::testing::TestDeployment;
+use shared_types::{ActionFrame, KeypointFrame, TrackingStatus};
+
+fn python() -> PathBuf {
+    let p = std::env::var_os("POINTPOLICY_PYTHON")
+        .map(PathBuf::from)
+        .expect("POINTPOLICY_PYTHON: source scripts/env.sh (scripts/setup.sh installs the venv)");
+    assert!(p.exists(), "{} missing: run scripts/setup.sh", p.display());
+    p
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn run_python(script: &str, args: &[&str]) -> Output {
+    Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "status {:?}\nstdout: {}\nstderr: {}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn keypoint_frame(cycle: u64) -> KeypointFrame {
+    let mut f: KeypointFrame = unsafe { core::mem::zeroed() };
+    f.cycle_id = cycle;
+    f.epoch = 77;
+    f.frame_seq = cycle * 2;
+    f.stamps.t_capture_ns = [1_000, 1_001];
+    f.stamps.t_tracked_ns = 5_000;
+    f.stamps.episode = 4;
+    for (i, p) in f.robot_points_m.iter_mut().enumerate() {
+        *p = [0.4 + i as f64 * 0.01, -0.1, 0.3 - i as f64 * 1e-3];
+    }
+    f.object_count = 3;
+    f.object_points_m[2] = [0.55, 0.125, 0.0625];
+    f.object_visible_mask = 0b101;
+    f.tracking = TrackingStatus::Degraded as u32;
+    f.gripper_closed = 1;
+    f
+}
+
+#[test]
+fn rust_frames_read_in_python_have_the_rust_values() {
+    let t = TestDeployment::new("pyecho");
+    let config = t.write_config("");
+    let ipc = Ipc::open(&t.deployment(), "rust-side").unwrap();
+    let out = ipc.publisher::<KeypointFrame>().unwrap();
+    let mut echo = Command::new(python())
+        .args([
+            "-m",
+            "pointpolicy",
+            "echo",
+            "keypoints",
+            "--count",
+            "1",
+            "--config",
+        ])
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Keypoints keep no history: publish until the Python subscriber has taken one.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut cycle = 0;
+    while echo.try_wait().unwrap().is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "pointpolicy echo received nothing"
+        );
+        cycle += 1;
+        out.publish(&keypoint_frame(cycle)).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = echo.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let line = String::from_utf8_lossy(&o.stdout);
+    let v: serde_json::Value = serde_json::from_str(line.lines().next().unwrap()).unwrap();
+    let sent = keypoint_frame(v["cycle_id"].as_u64().unwrap());
+    assert!(v["cycle_id"].as_u64().unwrap() >= 1);
+    assert_eq!(v["epoch"], 77);
+    assert_eq!(v["frame_seq"], sent.frame_seq);
+    assert_eq!(v["stamps.t_capture_ns"], serde_json::json!([1000, 1001]));
+    assert_eq!(v["stamps.episode"], 4);
+    // Within serde_json's float parsing (not round-trip exact by default): Python prints
+    // the shortest repr that gives its double back.
+    let robot: Vec<[f64; 3]> = serde_json::from_value(v["robot_points_m"].clone()).unwrap();
+    for (got, want) in robot.iter().zip(&sent.robot_points_m) {
+        for k in 0..3 {
+            assert!((got[k] - want[k]).abs() < 1e-15, "{robot:?}");
+        }
+    }
+    assert_eq!(
+        v["object_points_m"][2],
+        serde_json::json!([0.55, 0.125, 0.0625])
+    );
+    assert_eq!(v["object_visible_mask"], 5);
+    assert_eq!(v["tracking"], TrackingStatus::Degraded as u32);
+    assert_eq!(v["gripper_closed"], 1);
+}
+
+/// A Python publisher's ActionFrame, written in place, arrives in Rust as written.
+#[test]
+fn python_frames_read_in_rust_have_the_python_values() {
+    let t = TestDeployment::new("pypub");
+    let config = t.write_config("");
+    let ipc = Ipc::open(&t.deployment(), "rust-side").unwrap();
+    let actions = ipc.subscriber::<ActionFrame>().unwrap();
+    let script = r#"
+import sys, time
+from pointpolicy import Deployment, Ipc
+d = Deployment.read(sys.argv[1])
+ipc = Ipc(d, "python-side")
+out = ipc.publisher("action")
+def fill(a):
+    a.cycle_id = 42
+    a.epoch = 9
+    a.stamps.t_action_ns = 123456789
+    a.target_pose.np("position_m")[:] = [0.5, -0.25, 0.125]
+    a.target_pose.np("orientation_xyzw")[:] = [1.0, 0.0, 0.0, 0.0]
+    a.gripper_close = 1
+    a._reserved = 0
+    a.np("chunk_robot_points_m")[:] = 0.0
+    a.np("chunk_robot_points_m")[19, 8] = [1.5, 2.5, 3.5]
+    a.np("chunk_gripper")[:] = -1.0
+for _ in range(200):
+    out.publish_in_place(fill)
+    time.sleep(0.05)
+"#;
+    let mut child = Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let mut got = None;
+    while got.is_none() && Instant::now() < deadline {
+        actions.drain(|a| got = Some(*a)).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let o = child.wait_with_output().unwrap();
+    let a = got.unwrap_or_else(|| panic!("no ActionFrame from Python\n{}", text(&o)));
+    assert_eq!(a.cycle_id, 42);
+    assert_eq!(a.epoch, 9);
+    assert_eq!(a.stamps.t_action_ns, 123_456_789);
+    assert_eq!(a.target_pose.position_m, [0.5, -0.25, 0.125]);
+    assert_eq!(a.target_pose.orientation_xyzw, [1.0, 0.0, 0.0, 0.0]);
+    assert_eq!(a.gripper_close, 1);
+    assert_eq!(a.chunk_robot_points_m[19][8], [1.5, 2.5, 3.5]);
+    assert_eq!(a.chunk_robot_points_m[0][0], [0.0; 3]);
+    assert_eq!(a.chunk_gripper, [-1.0; 20]);
+}
+
+/// The committed contract, with KeypointFrame changed in a scratch copy as a Rust change
+/// without a version bump would change it.
+fn scratch_contract(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) -> PathBuf {
+    let mut c: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo().join(pp_runtime::contract::PYTHON_CONTRACT)).unwrap(),
+    )
+    .unwrap();
+    edit(&mut c["frames"]["KeypointFrame"]);
+    let path = dir.join("contract.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&c).unwrap()).unwrap();
+    path
+}
+
+const LOAD_CONTRACT: &str = r#"
+import sys
+from pointpolicy.contract import Contract, ContractError
+try:
+    Contract(sys.argv[1])
+except ContractError as e:
+    print(e, file=sys.stderr)
+    sys.exit(3)
+print("accepted")
+"#;
+
+#[test]
+fn python_refuses_a_contract_whose_layout_changed_without_a_version_bump() {
+    let t = TestDeployment::new("pylayout");
+    // The committed contract is accepted.
+    let stock = scratch_contract(&t.dir, |_| {});
+    let o = run_python(LOAD_CONTRACT, &[stock.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+
+    // Two fields swapped in order (offsets and sizes kept, as a reordered struct of equal
+    // field sizes would be): the offsets no longer follow from the order.
+    let swapped = scratch_contract(&t.dir, |f| {
+        let fields = f["fields"].as_array_mut().unwrap();
+        let a = fields.iter().position(|x| x["name"] == "tracking").unwrap();
+        let b = fields
+            .iter()
+            .position(|x| x["name"] == "gripper_closed")
+            .unwrap();
+        fields.swap(a, b);
+    });
+    let o = run_python(LOAD_CONTRACT, &[swapped.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("KeypointFrame.gripper_closed") && err.contains("offset"),
+        "{err}"
+    );
+
+    // Two fields renamed into each other's places with their offsets (a consistent layout, but
+    // not v4's): the fingerprint of v4 does not match.
+    let renamed = scratch_contract(&t.dir, |f| {
+        for x in f["fields"].as_array_mut().unwrap() {
+            if x["name"] == "tracking" {
+                x["name"] = "tracking_status".into();
+            }
+        }
+    });
+    let o = run_python(LOAD_CONTRACT, &[renamed.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(3), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("KeypointFrame v4") && err.contains("without a version bump"),
+        "{err}"
+    );
+}
+
+/// A Python process with another layout of KeypointFrame (v5, one field more, its version bumped
+/// as it should be) against a deployment that runs v4: the Python side refuses the port with
+/// the service and the type it asked for, and reads nothing.
+#[test]
+fn python_refuses_the_ports_of_a_deployment_with_another_layout() {
+    let t = TestDeployment::new("pyother");
+    let config = t.write_config("");
+    let ipc = Ipc::open(&t.deployment(), "rust-side").unwrap();
+    let _out = ipc.publisher::<KeypointFrame>().unwrap();
+    let mut v5 = shared_types::layout::all_frame_layouts()
+        .into_iter()
+        .find(|l| l.frame == "KeypointFrame")
+        .unwrap();
+    v5.version = 5;
+    v5.fields.push(shared_types::layout::FieldLayout {
+        name: "confidence",
+        offset: v5.size,
+        size: 8,
+        type_name: "f64",
+    });
+    v5.size += 8;
+    let contract = scratch_contract(&t.dir, |f| {
+        f["version"] = 5.into();
+        f["type_name"] = "pointpolicy::KeypointFrame.v5".into();
+        f["size"] = v5.size.into();
+        f["fingerprint"] = format!("{:016x}", v5.fingerprint()).into();
+        f["fields"]
+            .as_array_mut()
+            .unwrap()
+            .push(serde_json::json!({"name": "confidence", "offset": v5.size - 8, "size": 8, "type": "f64"}));
+    });
+    let script = r#"
+import sys
+from pointpolicy import Contract, Deployment, Ipc, IpcError
+c = Contract(sys.argv[2])
+d = Deployment.read(sys.argv[1], contract=c)
+try:
+    Ipc(d, "python-v5").subscriber("keypoints")
+except IpcError as e:
+    print(e, file=sys.stderr)
+    sys.exit(4)
+print("opened")
+"#;
+    let o = run_python(
+        script,
+        &[config.to_str().unwrap(), contract.to_str().unwrap()],
+    );
+    assert_eq!(o.status.code(), Some(4), "{}", text(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("pointpolicy/{}/keypoints", t.name.as_str()))
+            && err.contains("pointpolicy::KeypointFrame.v5"),
+        "{err}"
+    );
+}
+
+/// The simulator deployment with its policy written in Python (the scripted circle,
+/// python/examples/circle_policy.py) behind `pp-policy`'s `python` backend.
+#[test]
+fn a_python_policy_drives_the_simulator_deployment() {
+    let t = TestDeployment::new("pysim");
+    let circle = repo().join("python/examples/circle_policy.py");
+    let config = sim_deployment(&t, |table| {
+        let policy = table["policy"].as_table_mut().unwrap();
+        policy.insert("backend".into(), "python".into());
+        let mut py = toml::Table::new();
+        py.insert(
+            "interpreter".into(),
+            python().to_string_lossy().into_owned().into(),
+        );
+        py.insert(
+            "policy".into(),
+            format!("{}:CirclePolicy", circle.display()).into(),
+        );
+        let mut options = toml::Table::new();
+        options.insert(
+            "center_m".into(),
+            toml::Value::Array(vec![0.45.into(), 0.0.into(), 0.30.into()]),
+        );
+        py.insert("options".into(), options.into());
+        policy.insert("python".into(), py.into());
+    });
+    let summary = t.dir.join("sim.json");
+    let (stdout, r) = run_deployment(&t, &config, 14);
+    let policy = report_service(&r, "policy");
+    assert_eq!(policy["restarts"], 0, "{policy}\n{stdout}");
+    assert_eq!(policy["exit"], "exit 0", "{policy}\n{stdout}");
+    let handled = policy["handled"].as_u64().unwrap();
+    assert!(
+        handled >= 30,
+        "the Python policy acted on {handled} cycles\n{stdout}"
+    );
+    assert_eq!(policy["rejected"], 0, "{policy}\n{stdout}");
+    // Every cycle got an action: the controller took as many as the policy published. It
+    // rejects the first few, whatever the policy, until the watchdog's first Run (about a
+    // second of start-up, `REJECTED_NOT_RUNNING`); after that the envelope accepts them all.
+    let controller = report_service(&r, "controller");
+    assert!(
+        controller["rejected"].as_u64().unwrap() <= 6,
+        "{controller}\n{stdout}"
+    );
+    let commanded = controller["handled"].as_u64().unwrap();
+    assert!(
+        commanded + 2 >= handled && commanded <= handled,
+        "policy {handled} actions, controller {commanded}\n{stdout}"
+    );
+    let camera = report_service(&r, "camera");
+    let last = camera["last_cycle"].as_u64().unwrap_or(0);
+    assert!(
+        policy["last_cycle"].as_u64().unwrap() + 2 >= last,
+        "policy {policy}, camera {camera}"
+    );
+    // The report shows the Python policy's part of each cycle from its stamps.
+    let lat = &r["latency"]["policy"];
+    assert!(lat["samples"].as_u64().unwrap() >= 30, "{lat}\n{stdout}");
+    assert!(lat["p99_ms"].as_f64().unwrap() < 50.0, "{lat}");
+    assert!(
+        r["verdict_time_s"]["run"].as_f64().unwrap() > 5.0,
+        "{stdout}"
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert!(
+        s["hand_travel_m"].as_f64().unwrap() > 0.1,
+        "the circle moves the simulated hand: {s}"
+    );
+    assert_eq!(t.leftovers(), Vec::<PathBuf>::new());
+}
+
+/// The example policy that runs a trained model through PyTorch (python/examples/
+/// torch_policy.py) acts as the Rust `onnx` backend does on the same observations: the first
+/// 25 frames of a demonstration of the shipped bread model's dataset, through both.
+#[test]
+fn the_torch_example_policy_acts_as_the_onnx_backend() {
+    use pp_policy::onnx::{OnnxPolicy, OnnxPolicyConfig};
+    let script = r#"
+import json, sys
+import numpy as np
+sys.path.insert(0, "python/examples")
+from torch_policy import TorchPolicy
+from pointpolicy import CONTRACT, Observation
+d = np.load("datasets/bread_on_plate.npz")
+p = TorchPolicy(model="models/bread_on_plate/bread_on_plate.onnx", object_points=10)
+out = []
+for i in range(25):
+    robot = d["robot_points"][i].astype(np.float64)
+    objects = d["object_points"][i].astype(np.float64)
+    closed = bool(d["gripper"][i] > 0)
+    a = p.act(Observation(cycle_id=i, episode=1, robot_points=robot, object_points=objects,
+                          object_visible=np.ones(10, bool), tracking="Ok", gripper_closed=closed,
+                          frame=CONTRACT.frames["KeypointFrame"]()))
+    out.append(dict(robot=robot.tolist(), objects=objects.tolist(), closed=closed,
+                    position=np.asarray(a.position_m).tolist(),
+                    orientation=np.asarray(a.orientation_xyzw).tolist(), close=a.gripper_close))
+print(json.dumps(out))
+"#;
+    let o = Command::new(python())
+        .arg("-c")
+        .arg(script)
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let steps: Vec<serde_json::Value> = serde_json::from_slice(&o.stdout).unwrap();
+    let mut rust = OnnxPolicy::load(&OnnxPolicyConfig {
+        model: repo().join("models/bread_on_plate/bread_on_plate.onnx"),
+        object_points: 10,
+        task: Some("bread_on_plate".into()),
+        threads: 1,
+        execution_provider: Default::default(),
+        reset_position_m: [0.45, 0.0, 0.30],
+    })
+    .unwrap();
+    let mut worst = 0.0f64;
+    for (i, s) in steps.iter().enumerate() {
+        let mut obs = keypoint_frame(i as u64);
+        obs.robot_points_m = serde_json::from_value(s["robot"].clone()).unwrap();
+        let objects: Vec<[f64; 3]> = serde_json::from_value(s["objects"].clone()).unwrap();
+        obs.object_points_m[..10].copy_from_slice(&objects);
+        obs.object_count = 10;
+        obs.object_visible_mask = 0x3ff;
+        obs.tracking = TrackingStatus::Ok as u32;
+        obs.gripper_closed = u32::from(s["closed"].as_bool().unwrap());
+        // SAFETY: ActionFrame is plain old data; all zeros is a valid value.
+        let mut a: ActionFrame = unsafe { core::mem::zeroed() };
+        pp_policy::act_on(&mut rust, &obs, &mut a).unwrap();
+        let p: [f64; 3] = serde_json::from_value(s["position"].clone()).unwrap();
+        let q: [f64; 4] = serde_json::from_value(s["orientation"].clone()).unwrap();
+        let dp = (0..3)
+            .map(|k| (p[k] - a.target_pose.position_m[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let dot: f64 = (0..4)
+            .map(|k| q[k] * a.target_pose.orientation_xyzw[k])
+            .sum();
+        worst = worst.max(dp);
+        assert!(
+            dp < 1e-4,
+            "step {i}: {p:?} against {:?}",
+            a.target_pose.position_m
+        );
+        assert!(
+            dot.abs() > 1.0 - 1e-6,
+            "step {i}: {q:?} against {:?}",
+            a.target_pose.orientation_xyzw
+        );
+        assert_eq!(
+            s["close"].as_bool().unwrap(),
+            a.gripper_close == 1,
+            "step {i}: gripper"
+        );
+    }
+    eprintln!("torch example against the onnx backend: worst position difference {worst:.2e} m");
+}
