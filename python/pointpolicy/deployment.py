@@ -46,20 +46,20 @@ class Deployment:
             raise ConfigError(f"{path}: {e}") from None
         d = data.get("deployment")
         if not isinstance(d, dict):
-            raise ConfigError(f"{path}: deployment: expected a [deployment] section")
+            raise ConfigError(f"{path}: key `deployment`: expected a [deployment] section")
 
         def number(key: str, default: float, lo: float, hi: float) -> float:
             v = d.get(key, default)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not lo <= v <= hi:
                 raise ConfigError(
-                    f"{path}: deployment.{key}: expected a number in [{lo}, {hi}], found {v!r}"
+                    f"{path}: key `deployment.{key}`: expected a number in [{lo}, {hi}], found {v!r}"
                 )
             return float(v)
 
         name = d.get("name")
         if not isinstance(name, str) or not _NAME.match(name):
             raise ConfigError(
-                f"{path}: deployment.name: expected 1 to 32 characters [a-z0-9_-] starting "
+                f"{path}: key `deployment.name`: expected 1 to 32 characters [a-z0-9_-] starting "
                 f"with a letter, found {name!r}"
             )
         root = d.get("iceoryx2_root")

@@ -34,9 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from .contract import WireStruct
+from .contract import ContractError, WireStruct
 from .deployment import ConfigError, Deployment
-from .ipc import Ipc
+from .ipc import Ipc, IpcError
 
 log = logging.getLogger("pp-policy")
 
@@ -104,11 +104,13 @@ def load_policy(spec: str, options: dict[str, Any]) -> Policy:
     """`"path/to/file.py:Class"` or `"package.module:Class"`, built with `options` as keywords."""
     where, _, cls_name = spec.rpartition(":")
     if not where or not cls_name:
-        raise ConfigError(f"policy.python.policy: expected 'module:Class' or 'file.py:Class', found {spec!r}")
+        raise ConfigError(
+            f"key `policy.python.policy`: expected 'module:Class' or 'file.py:Class', found {spec!r}"
+        )
     if where.endswith(".py"):
         path = Path(where)
         if not path.is_file():
-            raise ConfigError(f"policy.python.policy: no file {where}")
+            raise ConfigError(f"key `policy.python.policy`: no file {where}")
         mod_spec = importlib.util.spec_from_file_location(path.stem, path)
         module = importlib.util.module_from_spec(mod_spec)
         sys.modules[path.stem] = module
@@ -117,11 +119,11 @@ def load_policy(spec: str, options: dict[str, Any]) -> Policy:
         module = importlib.import_module(where)
     cls = getattr(module, cls_name, None)
     if cls is None:
-        raise ConfigError(f"policy.python.policy: {where} has no {cls_name}")
+        raise ConfigError(f"key `policy.python.policy`: {where} has no {cls_name}")
     try:
         return cls(**options)
     except TypeError as e:
-        raise ConfigError(f"policy.python.options: {cls_name}: {e}") from None
+        raise ConfigError(f"key `policy.python.options`: {cls_name}: {e}") from None
 
 
 class _Systemd:
@@ -326,20 +328,31 @@ def serve(config: str, spec: str | None = None) -> int:
         stream=sys.stderr,
     )
     try:
-        deployment = Deployment.read(config)
-        section = deployment.section("policy.python")
-        spec = spec or section.get("policy")
-        if not isinstance(spec, str):
-            raise ConfigError("policy.python.policy: expected 'module:Class' or 'file.py:Class'")
-        options = section.get("options", {})
-        if not isinstance(options, dict):
-            raise ConfigError("policy.python.options: expected a table")
+        deployment = Deployment.read(config)  # its errors name the file
         try:
-            policy = load_policy(spec, options)
+            section = deployment.section("policy.python")
+            spec = spec or section.get("policy")
+            if not isinstance(spec, str):
+                raise ConfigError(
+                    "key `policy.python.policy`: expected 'module:Class' or 'file.py:Class'"
+                )
+            options = section.get("options", {})
+            if not isinstance(options, dict):
+                raise ConfigError("key `policy.python.options`: expected a table")
+            try:
+                policy = load_policy(spec, options)
+            except ConfigError:
+                raise
+            except Exception as e:  # the policy's module or constructor failed
+                raise ConfigError(f"key `policy.python.policy`: {spec}: {e!r}") from None
         except ConfigError as e:
             raise ConfigError(f"{config}: {e}") from None
-        host = Host(deployment, policy)
-    except ConfigError as e:
+    except (ConfigError, ContractError) as e:
         print(f"error: pp-policy: {e}", file=sys.stderr)
         return 2
+    try:
+        host = Host(deployment, policy)
+    except IpcError as e:
+        print(f"error: pp-policy: {e}", file=sys.stderr)
+        return 1
     return host.run()

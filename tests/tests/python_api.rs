@@ -122,6 +122,51 @@ fn rust_frames_read_in_python_have_the_rust_values() {
     assert_eq!(v["object_visible_mask"], 5);
     assert_eq!(v["tracking"], TrackingStatus::Degraded as u32);
     assert_eq!(v["gripper_closed"], 1);
+
+    // `pointpolicy save`: a few frames to numpy, every field a stacked array.
+    let npz = t.dir.join("keypoints.npz");
+    let mut save = Command::new(python())
+        .args([
+            "-m",
+            "pointpolicy",
+            "save",
+            "keypoints",
+            "--count",
+            "3",
+            "--seconds",
+            "20",
+            "--out",
+        ])
+        .arg(&npz)
+        .arg("--config")
+        .arg(&config)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    while save.try_wait().unwrap().is_none() {
+        assert!(
+            Instant::now() < deadline + Duration::from_secs(20),
+            "pointpolicy save hangs"
+        );
+        cycle += 1;
+        out.publish(&keypoint_frame(cycle)).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let o = save.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let o = run_python(
+        "import sys, numpy as np; d = np.load(sys.argv[1]); \
+         print(d['robot_points_m'].shape, d['stamps.episode'].tolist(), \
+         bool(np.all(np.diff(d['cycle_id']) > 0)))",
+        &[npz.to_str().unwrap()],
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&o.stdout).trim(),
+        "(3, 9, 3) [4, 4, 4] True",
+        "{}",
+        text(&o)
+    );
 }
 
 /// A Python publisher's ActionFrame, written in place, arrives in Rust as written.
@@ -462,4 +507,73 @@ print(json.dumps(out))
         );
     }
     eprintln!("torch example against the onnx backend: worst position difference {worst:.2e} m");
+}
+
+/// Mistakes in `[policy.python]` stop the policy with exit status 2 and an error line naming
+/// the file and the key, whether `pp-policy` finds them or the Python host does.
+#[test]
+fn python_backend_mistakes_name_the_file_and_the_key() {
+    let t = TestDeployment::new("pybad");
+    let circle = repo().join("python/examples/circle_policy.py");
+    let py = python();
+    let cases = [
+        (
+            "[policy]\nbackend = \"python\"\n".to_owned(),
+            "policy.python.policy",
+            "expected the policy class",
+        ),
+        (
+            format!(
+                "[policy]\nbackend = \"python\"\n[policy.python]\ninterpreter = \"/nonexistent/python3\"\npolicy = \"{}:CirclePolicy\"\n",
+                circle.display()
+            ),
+            "policy.python.interpreter",
+            "cannot run /nonexistent/python3",
+        ),
+        (
+            format!(
+                "[policy]\nbackend = \"python\"\n[policy.python]\ninterpreter = \"{}\"\npolicy = \"/nonexistent/p.py:P\"\n",
+                py.display()
+            ),
+            "policy.python.policy",
+            "no file /nonexistent/p.py",
+        ),
+        (
+            format!(
+                "[policy]\nbackend = \"python\"\n[policy.python]\ninterpreter = \"{}\"\npolicy = \"{}:SquarePolicy\"\n",
+                py.display(),
+                circle.display()
+            ),
+            "policy.python.policy",
+            "has no SquarePolicy",
+        ),
+        (
+            format!(
+                "[policy]\nbackend = \"python\"\n[policy.python]\ninterpreter = \"{}\"\npolicy = \"{}:CirclePolicy\"\noptions = {{ radius = 0.1 }}\n",
+                py.display(),
+                circle.display()
+            ),
+            "policy.python.options",
+            "unexpected keyword argument 'radius'",
+        ),
+    ];
+    for (body, key, what) in cases {
+        let config = t.write_config(&body);
+        let o = Command::new(common::bin("pp-policy"))
+            .arg("--config")
+            .arg(&config)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{key}: {}", text(&o));
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        let errors: Vec<&str> = stderr
+            .lines()
+            .filter(|l| l.starts_with("error: "))
+            .collect();
+        assert_eq!(errors.len(), 1, "{stderr}");
+        let line = errors[0];
+        assert!(line.contains(&config.display().to_string()), "{line}");
+        assert!(line.contains(&format!("key `{key}`")), "{line}");
+        assert!(line.contains(what), "{what}: {line}");
+    }
 }
