@@ -2,6 +2,7 @@
 //! and the offline tools. Pure Rust on nalgebra; OpenCV appears only as the oracle of the tests.
 
 pub mod backtrack;
+pub mod board;
 pub mod body_pose;
 pub mod calibration;
 pub mod camera;

@@ -127,6 +127,7 @@ pub fn record(out: &Path, opts: &DemoOptions) -> Result<Vec<DemoRecord>, DemoErr
         distractors: opts.distractors,
         embodiment: Embodiment::Human,
         markers: false,
+        board: false,
     };
     let mut world = World::new(spec, rig.clone())?;
     let task_dir = out.join(opts.task.name());

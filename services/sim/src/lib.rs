@@ -2,6 +2,7 @@
 //! tasks, a Franka Hand that follows end-effector targets under the FR3's Cartesian limits, two
 //! calibrated cameras, and scripted human demonstrations.
 
+pub mod board;
 pub mod cameras;
 pub mod config;
 pub mod demo;

@@ -93,6 +93,12 @@ enum Tool {
         #[arg(long, default_value = "target/sim/render")]
         out: PathBuf,
     },
+    /// Render both views of the ArUco calibration board above the table, with its board file
+    /// and the cameras' true calibration (the check of `pp-calibrate`).
+    Board {
+        #[arg(long, default_value = "target/sim/board")]
+        out: PathBuf,
+    },
     /// Write the cameras' calibration in the project's format.
     Calibration {
         #[arg(long, default_value = "target/sim/calibration.json")]
@@ -166,6 +172,29 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
                 imgcodecs::imwrite_def(&path, &bgr)?;
                 println!("{}", path.display());
             }
+        }
+        Tool::Board { out } => {
+            let spec = SceneSpec {
+                board: true,
+                ..SceneSpec::new(Task::BreadOnPlate)
+            };
+            let mut world = World::new(spec, CameraRig::stereo())?;
+            world.reset(0, Split::Train);
+            std::fs::create_dir_all(&out)?;
+            let [w, h] = world.rig().image_size;
+            let mut rgb = vec![0u8; (w * h * 3) as usize];
+            for view in 0..2 {
+                world.render(view, &mut rgb)?;
+                let bgr = rgb_to_bgr_mat(&rgb, w as i32, h as i32)?;
+                let path = out.join(format!("{}.png", world.rig().cameras[view].name));
+                imgcodecs::imwrite_def(&path, &bgr)?;
+                println!("{}", path.display());
+            }
+            pp_sim::board::board().save(&out.join("board.json"))?;
+            CameraRig::stereo()
+                .calibration()
+                .save(&out.join("calibration.json"))?;
+            println!("{}", out.join("board.json").display());
         }
         Tool::Calibration { out } => {
             if let Some(dir) = out.parent() {

@@ -43,6 +43,8 @@ pub struct SceneSpec {
     pub embodiment: Embodiment,
     /// Small bright spheres at known positions, for the calibration test.
     pub markers: bool,
+    /// The ArUco calibration board above the table ([`crate::board`]).
+    pub board: bool,
 }
 
 impl SceneSpec {
@@ -53,6 +55,7 @@ impl SceneSpec {
             distractors: false,
             embodiment: Embodiment::Robot,
             markers: false,
+            board: false,
         }
     }
 }
@@ -91,6 +94,12 @@ pub fn scene_assets(spec: &SceneSpec) -> Vec<(String, Vec<u8>)> {
         crate::textures::noise_png(11, [0.62, 0.48, 0.33], 0.3),
     )];
     files.extend(crate::tasks::texture_files(spec.task, spec.instance));
+    if spec.board {
+        files.push((
+            "board.png".to_owned(),
+            crate::board::texture_png().expect("OpenCV draws the board's markers"),
+        ));
+    }
     files
 }
 
@@ -142,8 +151,16 @@ pub fn scene_xml(spec: &SceneSpec, rig: &CameraRig) -> String {
     <geom name="robot_base" class="visual" type="cylinder" pos="0 0 0.05" size="0.09 0.05" material="white"/>
 "#,
         task = spec.task.name(),
-        assets = crate::tasks::assets_xml(spec.task, spec.instance),
+        assets = crate::tasks::assets_xml(spec.task, spec.instance)
+            + if spec.board {
+                crate::board::ASSETS_XML
+            } else {
+                ""
+            },
     );
+    if spec.board {
+        x.push_str(&crate::board::geom_xml());
+    }
     for cam in &rig.cameras {
         let _ = writeln!(x, "    {}", cam.mjcf());
     }

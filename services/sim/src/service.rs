@@ -59,6 +59,7 @@ pub fn run() -> Result<()> {
         distractors: cfg.distractors,
         embodiment: Embodiment::Robot,
         markers: false,
+        board: false,
     };
     let rig = CameraRig::stereo();
     let calibration = rig.calibration();
