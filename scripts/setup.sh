@@ -14,7 +14,8 @@ root=$(pwd)
 # IPC benchmark (the reference Python stack's transport); libopencv-dev: images and classical vision;
 # EGL + Mesa: the simulator's off-screen rendering (Mesa's software device where there is no GPU);
 # systemd for `systemd-analyze` (the units' test: verify, security --offline); stress-ng for the
-# load benchmark (scripts/bench_load.py).
+# load benchmark (scripts/bench_load.py); chromium and its WebDriver for the annotation page's
+# browser tests (tools/cell/tests/annotate.rs).
 # PyTorch (CPU), numpy and matplotlib for Debian's own python3 (/usr/bin/python3): training,
 # export and the tests that read the datasets as numpy does (OpenBLAS' threaded build: DESIGN 10).
 apt_packages=(
@@ -25,6 +26,7 @@ apt_packages=(
   libegl1 libegl-mesa0 libgl1-mesa-dri
   python3-torch python3-numpy python3-matplotlib libopenblas0-pthread
   systemd stress-ng
+  chromium chromium-driver
 )
 
 missing=()

@@ -8,6 +8,8 @@
 //! The reprojection error is reported per marker (RMS of its corners) and per camera (RMS of
 //! all). A view with too few markers, or an error over the threshold, is refused.
 
+pub mod annotate;
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};

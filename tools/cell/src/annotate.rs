@@ -1,0 +1,403 @@
+//! `pp-annotate`'s model and its HTTP server: a local page where a person clicks a task's object
+//! points on the two reference views (the other view's epipolar line drawn to guide the click),
+//! groups them into rigid bodies, sees each point's triangulated position and reprojection error,
+//! and saves the annotation file the tracker reads (`pp_tracker::annotation`).
+//!
+//! The server is a few lines over `std::net` on loopback: the page (one HTML file with its
+//! script, no build step), the two images, the state, triangulation and save. Saving refuses an
+//! inconsistent annotation (a point in one view only, a body of fewer than 3 points, a name
+//! twice) with the reason, which the page shows; what it writes is read back by the tracker's own
+//! parser before it is kept.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use pp_geometry::calibration::Calibration;
+use pp_geometry::camera::Camera;
+use pp_geometry::triangulate::{TriangulationSettings, triangulate};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+const PAGE: &str = include_str!("annotate.html");
+
+/// Fewest points of a rigid body: the tracker poses a body from three.
+pub const MIN_BODY_POINTS: usize = 3;
+
+/// One reference view: its camera and image.
+pub struct View {
+    pub camera: Camera,
+    pub image: PathBuf,
+    png: Vec<u8>,
+}
+
+/// What the page edits: names, the body of each point, and its pixel in each view.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Points {
+    pub point_names: Vec<String>,
+    /// Body number of each point (0-based).
+    pub bodies: Vec<usize>,
+    /// `pixels[view][point]`, null where not clicked yet.
+    pub pixels: Vec<Vec<Option<[f64; 2]>>>,
+}
+
+pub struct Session {
+    pub task: String,
+    pub views: Vec<View>,
+    pub out: PathBuf,
+    pub points: Points,
+}
+
+/// `F` with `l_to = F x_from` (pixels, homogeneous): the epipolar line in view `to` of a pixel
+/// of view `from` (distortion not modelled: the line guides a click).
+pub fn fundamental(from: &Camera, to: &Camera) -> Matrix3<f64> {
+    let rel = to.base_to_camera * from.base_to_camera.inverse();
+    let t = rel.translation.vector;
+    let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
+    let r = rel.rotation.to_rotation_matrix().into_inner();
+    let kf = from.k.try_inverse().expect("a camera matrix is invertible");
+    let kt = to.k.try_inverse().expect("a camera matrix is invertible");
+    kt.transpose() * tx * r * kf
+}
+
+impl Session {
+    /// The session of `views` (`(camera name, image)`), from an existing annotation if `load`.
+    pub fn new(
+        task: &str,
+        calibration: &Path,
+        views: &[(String, PathBuf)],
+        out: &Path,
+        load: Option<&Path>,
+    ) -> Result<Session, String> {
+        let cal = Calibration::load(calibration).map_err(|e| e.to_string())?;
+        let mut vs = Vec::new();
+        for (name, image) in views {
+            let camera = cal
+                .cameras
+                .iter()
+                .find(|c| &c.name == name)
+                .ok_or_else(|| format!("{}: no camera {name:?}", calibration.display()))?
+                .clone();
+            let png = std::fs::read(image).map_err(|e| format!("{}: {e}", image.display()))?;
+            if !png.starts_with(b"\x89PNG") {
+                return Err(format!("{}: not a PNG image", image.display()));
+            }
+            vs.push(View {
+                camera,
+                image: image.clone(),
+                png,
+            });
+        }
+        let points = match load {
+            None => Points {
+                point_names: Vec::new(),
+                bodies: Vec::new(),
+                pixels: vec![Vec::new(); vs.len()],
+            },
+            Some(path) => {
+                let a =
+                    pp_tracker::annotation::Annotation::load(path).map_err(|e| e.to_string())?;
+                let n = a.point_names.len();
+                let mut bodies = vec![0; n];
+                for (g, members) in a.groups.iter().enumerate() {
+                    for &i in members {
+                        bodies[i] = g;
+                    }
+                }
+                let mut pixels = Vec::new();
+                for v in &vs {
+                    let va = a
+                        .views
+                        .iter()
+                        .find(|x| x.camera == v.camera.name)
+                        .ok_or_else(|| {
+                            format!("{}: no view of {}", path.display(), v.camera.name)
+                        })?;
+                    pixels.push(va.points.iter().map(|p| Some(*p)).collect());
+                }
+                Points {
+                    point_names: a.point_names,
+                    bodies,
+                    pixels,
+                }
+            }
+        };
+        Ok(Session {
+            task: task.into(),
+            views: vs,
+            out: out.into(),
+            points,
+        })
+    }
+
+    fn state(&self) -> Value {
+        let mut f = serde_json::Map::new();
+        for (i, a) in self.views.iter().enumerate() {
+            for (j, b) in self.views.iter().enumerate() {
+                if i != j {
+                    let m = fundamental(&a.camera, &b.camera);
+                    let rows: Vec<Vec<f64>> = (0..3)
+                        .map(|r| (0..3).map(|c| m[(r, c)]).collect())
+                        .collect();
+                    f.insert(format!("{i}->{j}"), json!(rows));
+                }
+            }
+        }
+        json!({
+            "task": self.task,
+            "out": self.out,
+            "views": self.views.iter().map(|v| json!({
+                "camera": v.camera.name,
+                "width": v.camera.image_size[0],
+                "height": v.camera.image_size[1],
+            })).collect::<Vec<_>>(),
+            "fundamental": f,
+            "points": self.points,
+        })
+    }
+
+    /// Each point's base-frame position and reprojection error per view, where both views have it.
+    pub fn triangulated(&self, points: &Points) -> Vec<Value> {
+        let cams: Vec<&Camera> = self.views.iter().map(|v| &v.camera).collect();
+        (0..points.point_names.len())
+            .map(|i| {
+                let px: Option<Vec<Vector2<f64>>> = points
+                    .pixels
+                    .iter()
+                    .map(|v| {
+                        v.get(i)
+                            .copied()
+                            .flatten()
+                            .map(|p| Vector2::new(p[0], p[1]))
+                    })
+                    .collect();
+                match px.map(|px| triangulate(&cams, &px, &TriangulationSettings::default())) {
+                    Some(Ok(t)) => json!({
+                        "position_m": [t.point.x, t.point.y, t.point.z],
+                        "error_px": t.reprojection_px[..t.views].to_vec(),
+                    }),
+                    Some(Err(e)) => json!({ "problem": e.to_string() }),
+                    None => json!({ "problem": "not in both views" }),
+                }
+            })
+            .collect()
+    }
+
+    /// Why `points` cannot be saved, if it cannot.
+    pub fn check(&self, p: &Points) -> Result<(), String> {
+        let n = p.point_names.len();
+        if n == 0 {
+            return Err("no points: add the task's object points first".into());
+        }
+        if n > shared_types::method::MAX_OBJECT_POINTS {
+            return Err(format!(
+                "{n} points: at most {}",
+                shared_types::method::MAX_OBJECT_POINTS
+            ));
+        }
+        if p.bodies.len() != n || p.pixels.len() != self.views.len() {
+            return Err("malformed request".into());
+        }
+        for (i, name) in p.point_names.iter().enumerate() {
+            if name.trim().is_empty() {
+                return Err(format!("point {} has no name", i + 1));
+            }
+            if p.point_names[..i].contains(name) {
+                return Err(format!("the name {name:?} is given twice"));
+            }
+            for (v, view) in p.pixels.iter().enumerate() {
+                if view.get(i).copied().flatten().is_none() {
+                    return Err(format!(
+                        "{name} is not marked in {} (every point needs both views)",
+                        self.views[v].camera.name
+                    ));
+                }
+            }
+        }
+        let bodies = p.bodies.iter().max().map_or(0, |m| m + 1);
+        for b in 0..bodies {
+            let count = p.bodies.iter().filter(|&&x| x == b).count();
+            if count < MIN_BODY_POINTS {
+                return Err(format!(
+                    "body {} has {count} point{}: a rigid body needs at least {MIN_BODY_POINTS}",
+                    b + 1,
+                    if count == 1 { "" } else { "s" }
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks `p`, writes the annotation file and reads it back with the tracker's parser.
+    pub fn save(&mut self, p: Points) -> Result<PathBuf, String> {
+        self.check(&p)?;
+        let bodies = p.bodies.iter().max().map_or(0, |m| m + 1);
+        let groups: Vec<Vec<usize>> = (0..bodies)
+            .map(|b| (0..p.bodies.len()).filter(|&i| p.bodies[i] == b).collect())
+            .collect();
+        let dir = self.out.parent().unwrap_or(Path::new("."));
+        let views: Vec<Value> = self
+            .views
+            .iter()
+            .zip(&p.pixels)
+            .map(|(v, px)| {
+                let image = v.image.canonicalize().unwrap_or_else(|_| v.image.clone());
+                // Beside the file: a relative name, so the folder can move; else absolute.
+                let dir = dir.canonicalize().unwrap_or_else(|_| dir.to_owned());
+                let name = image
+                    .strip_prefix(&dir)
+                    .map(Path::to_path_buf)
+                    .unwrap_or(image);
+                json!({
+                    "camera": v.camera.name,
+                    "image": name,
+                    "points": px.iter().map(|q| q.expect("checked")).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let file = json!({
+            "format": pp_tracker::annotation::FORMAT,
+            "version": pp_tracker::annotation::VERSION,
+            "task": self.task,
+            "point_names": p.point_names,
+            "groups": groups,
+            "views": views,
+        });
+        let text = serde_json::to_string_pretty(&file).expect("JSON");
+        pp_tracker::annotation::Annotation::parse(&self.out, text.as_bytes())
+            .map_err(|e| format!("the tracker would refuse it: {e}"))?;
+        std::fs::write(&self.out, text).map_err(|e| format!("{}: {e}", self.out.display()))?;
+        self.points = p;
+        Ok(self.out.clone())
+    }
+
+    fn handle(&mut self, method: &str, path: &str, body: &[u8]) -> (u16, &'static str, Vec<u8>) {
+        let json_reply =
+            |code: u16, v: Value| (code, "application/json", v.to_string().into_bytes());
+        match (method, path) {
+            ("GET", "/") => (200, "text/html; charset=utf-8", PAGE.as_bytes().to_vec()),
+            ("GET", "/api/state") => json_reply(200, self.state()),
+            ("GET", p) if p.starts_with("/image/") => {
+                match p["/image/".len()..]
+                    .parse::<usize>()
+                    .ok()
+                    .and_then(|i| self.views.get(i))
+                {
+                    Some(v) => (200, "image/png", v.png.clone()),
+                    None => json_reply(404, json!({"error": "no such view"})),
+                }
+            }
+            ("POST", "/api/triangulate") => match serde_json::from_slice::<Points>(body) {
+                Ok(p) => json_reply(200, json!(self.triangulated(&p))),
+                Err(e) => json_reply(400, json!({"error": e.to_string()})),
+            },
+            ("POST", "/api/save") => match serde_json::from_slice::<Points>(body) {
+                Ok(p) => match self.save(p) {
+                    Ok(path) => json_reply(200, json!({"saved": path})),
+                    Err(e) => json_reply(400, json!({"error": e})),
+                },
+                Err(e) => json_reply(400, json!({"error": e.to_string()})),
+            },
+            _ => json_reply(404, json!({"error": "not found"})),
+        }
+    }
+
+    /// Serves the page until the process ends: one request per connection, each with a 5 s
+    /// deadline to read it.
+    pub fn serve(&mut self, listener: TcpListener) {
+        for stream in listener.incoming().flatten() {
+            if let Err(e) = self.one(stream) {
+                eprintln!("pp-annotate: a request failed: {e}");
+            }
+        }
+    }
+
+    fn one(&mut self, mut stream: TcpStream) -> std::io::Result<()> {
+        stream.set_read_timeout(Some(Duration::from_secs(5)))?;
+        let mut reader = BufReader::new(stream.try_clone()?);
+        let mut line = String::new();
+        reader.read_line(&mut line)?;
+        let mut words = line.split_whitespace();
+        let (method, path) = (words.next().unwrap_or(""), words.next().unwrap_or("/"));
+        let (method, path) = (
+            method.to_owned(),
+            path.split('?').next().unwrap_or("/").to_owned(),
+        );
+        let mut length = 0usize;
+        loop {
+            let mut h = String::new();
+            if reader.read_line(&mut h)? == 0 || h == "\r\n" || h == "\n" {
+                break;
+            }
+            if let Some((k, v)) = h.split_once(':') {
+                if k.eq_ignore_ascii_case("content-length") {
+                    length = v.trim().parse().unwrap_or(0);
+                }
+            }
+        }
+        if length > 16 << 20 {
+            return Err(std::io::Error::other("request body over 16 MB"));
+        }
+        let mut body = vec![0u8; length];
+        reader.read_exact(&mut body)?;
+        let (code, kind, reply) = self.handle(&method, &path, &body);
+        let reason = match code {
+            200 => "OK",
+            400 => "Bad Request",
+            _ => "Not Found",
+        };
+        write!(
+            stream,
+            "HTTP/1.1 {code} {reason}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
+            reply.len()
+        )?;
+        stream.write_all(&reply)?;
+        stream.flush()
+    }
+}
+
+/// Point `p` of view `from` as a line `[a, b, c]` (`a x + b y + c = 0`) in view `to`.
+pub fn epipolar_line(f: &Matrix3<f64>, p: [f64; 2]) -> Vector3<f64> {
+    f * Vector3::new(p[0], p[1], 1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_points_epipolar_line_passes_through_its_match() {
+        let cal = pp_geometry::calibration::Calibration {
+            cameras: vec![
+                Camera::looking_at(
+                    "a",
+                    [640, 480],
+                    Matrix3::new(600.0, 0.0, 319.5, 0.0, 600.0, 239.5, 0.0, 0.0, 1.0),
+                    [0.0; 5],
+                    Vector3::new(0.1, 0.7, 0.7),
+                    Vector3::new(0.6, 0.0, 0.05),
+                    Vector3::z(),
+                ),
+                Camera::looking_at(
+                    "b",
+                    [640, 480],
+                    Matrix3::new(610.0, 0.0, 320.0, 0.0, 610.0, 240.0, 0.0, 0.0, 1.0),
+                    [0.0; 5],
+                    Vector3::new(0.1, -0.7, 0.7),
+                    Vector3::new(0.6, 0.0, 0.05),
+                    Vector3::z(),
+                ),
+            ],
+        };
+        let f = fundamental(&cal.cameras[0], &cal.cameras[1]);
+        for x in [Vector3::new(0.5, 0.1, 0.02), Vector3::new(0.7, -0.2, 0.1)] {
+            let a = cal.cameras[0].project(&x).unwrap();
+            let b = cal.cameras[1].project(&x).unwrap();
+            let l = epipolar_line(&f, [a.x, a.y]);
+            let d = (l.x * b.x + l.y * b.y + l.z).abs() / (l.x * l.x + l.y * l.y).sqrt();
+            assert!(d < 1e-6, "{d} px off the line");
+        }
+    }
+}
