@@ -80,6 +80,10 @@ pub struct SimConfig {
     pub split: SplitName,
     #[serde(default)]
     pub distractors: bool,
+    /// The ArUco calibration board above the table (`pp_sim::board`): `pp-calibrate
+    /// --deployment` calibrates the cameras from the live frames.
+    #[serde(default)]
+    pub board: bool,
     #[serde(default)]
     pub seed: u64,
     #[serde(default = "default_mode")]

@@ -59,7 +59,7 @@ pub fn run() -> Result<()> {
         distractors: cfg.distractors,
         embodiment: Embodiment::Robot,
         markers: false,
-        board: false,
+        board: cfg.board,
     };
     let rig = CameraRig::stereo();
     let calibration = rig.calibration();

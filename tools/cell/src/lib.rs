@@ -226,3 +226,51 @@ pub fn calibrate_view(
         unknown_ids,
     })
 }
+
+/// The views of the next stereo frame of a running deployment's camera service (the deployment
+/// file `config`), written as PNG files `<dir>/<camera>.png` in the order of `cameras` (the
+/// calibration's, which is the camera service's view order). Waits at most `wait`.
+pub fn grab_views(
+    config: &Path,
+    dir: &Path,
+    cameras: &[String],
+    wait: std::time::Duration,
+) -> Result<Vec<PathBuf>, String> {
+    use shared_types::StereoFrame;
+    use shared_types::method::{IMAGE_HEIGHT, VIEWS};
+    let file = pp_runtime::config::ConfigFile::read(config).map_err(|e| e.to_string())?;
+    let deployment = file.deployment().map_err(|e| e.to_string())?;
+    let ipc = pp_runtime::ipc::Ipc::open(&deployment, "pp-calibrate").map_err(|e| e.to_string())?;
+    let frames = ipc.subscriber::<StereoFrame>().map_err(|e| e.to_string())?;
+    let deadline = std::time::Instant::now() + wait;
+    let mut views: Option<Vec<Vec<u8>>> = None;
+    while views.is_none() {
+        if std::time::Instant::now() > deadline {
+            return Err(format!(
+                "{}: no stereo frame from the deployment's camera in {:.0} s (is it running?)",
+                config.display(),
+                wait.as_secs_f64()
+            ));
+        }
+        frames
+            .drain(|f| views = Some(f.images.iter().map(|v| v.to_vec()).collect()))
+            .map_err(|e| e.to_string())?;
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let views = views.expect("received");
+    std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let mut paths = Vec::new();
+    for (name, rgb) in cameras.iter().zip(&views).take(VIEWS) {
+        let write = || -> opencv::Result<PathBuf> {
+            let flat = Mat::from_slice(rgb)?;
+            let img = flat.reshape(3, IMAGE_HEIGHT as i32)?;
+            let mut bgr = Mat::default();
+            imgproc::cvt_color_def(&img, &mut bgr, imgproc::COLOR_RGB2BGR)?;
+            let path = dir.join(format!("{name}.png"));
+            imgcodecs::imwrite_def(&path, &bgr)?;
+            Ok(path)
+        };
+        paths.push(write().map_err(|e| format!("{}: {e}", dir.display()))?);
+    }
+    Ok(paths)
+}

@@ -78,15 +78,22 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// A WebDriver session of headless chromium.
+/// A WebDriver session of headless chromium; dropped, it quits the browser, then the driver.
 struct Browser {
     port: u16,
     session: String,
     _driver: Killed,
 }
 
+impl Drop for Browser {
+    fn drop(&mut self) {
+        self.quit();
+    }
+}
+
 impl Browser {
-    fn start() -> Browser {
+    /// `profile`: the browser's own profile folder (also how the test finds its processes).
+    fn start(profile: &Path) -> Browser {
         let port = free_port();
         let driver = Command::new("chromedriver")
             .arg(format!("--port={port}"))
@@ -107,7 +114,8 @@ impl Browser {
                 "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
                          "--no-first-run", "--disable-background-networking",
                          "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
-                         "--window-size=2700,1500", "--force-device-scale-factor=1"]
+                         "--window-size=2700,1500", "--force-device-scale-factor=1",
+                         format!("--user-data-dir={}", profile.display())]
             }
         }}});
         let (status, v) = http(port, "POST", "/session", Some(&caps));
@@ -118,6 +126,17 @@ impl Browser {
             session,
             _driver: driver,
         }
+    }
+
+    /// Ends the session: chromedriver quits the browser (killing the driver alone would leave
+    /// chromium running).
+    fn quit(&self) {
+        let _ = http(
+            self.port,
+            "DELETE",
+            &format!("/session/{}", self.session),
+            None,
+        );
     }
 
     fn call(&self, method: &str, path: &str, body: Option<Value>) -> Value {
@@ -280,7 +299,7 @@ fn points_clicked_in_the_browser_save_the_simulators_annotation() {
     let (calibration, refdir, truth) = reference(&dir);
     let out = dir.join("annotation.json");
     let (_page, port) = start_page(&calibration, &refdir, &out);
-    let b = Browser::start();
+    let b = Browser::start(&dir.join("chrome"));
     b.call(
         "POST",
         "/url",
@@ -331,6 +350,8 @@ fn points_clicked_in_the_browser_save_the_simulators_annotation() {
         }
     }
     eprintln!("worst click {worst:.3} px; screenshot {}", shot.display());
+    drop(b);
+    assert_browser_gone(&dir.join("chrome"));
 
     // `--load`: the saved file opens for editing with the same points, bodies and names.
     let views = [
@@ -357,7 +378,7 @@ fn an_inconsistent_annotation_is_refused_on_the_page() {
     let (calibration, refdir, truth) = reference(&dir);
     let out = dir.join("annotation.json");
     let (_page, port) = start_page(&calibration, &refdir, &out);
-    let b = Browser::start();
+    let b = Browser::start(&dir.join("chrome"));
     b.call(
         "POST",
         "/url",
@@ -402,6 +423,28 @@ fn an_inconsistent_annotation_is_refused_on_the_page() {
         "{message}"
     );
     assert!(!out.exists());
+    drop(b);
+    assert_browser_gone(&dir.join("chrome"));
+}
+
+/// No process of the browser of `profile` is left.
+fn assert_browser_gone(profile: &Path) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let left = Command::new("pgrep")
+            .args(["-f", &profile.to_string_lossy()])
+            .output()
+            .unwrap();
+        if left.stdout.is_empty() {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "chromium left running: {}",
+            String::from_utf8_lossy(&left.stdout)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 fn decode_base64(s: &str) -> Vec<u8> {

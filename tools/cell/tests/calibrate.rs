@@ -210,3 +210,69 @@ fn bad_inputs_are_refused_with_one_line() {
     assert_eq!(report["views"][1]["markers"].as_array().unwrap().len(), 15);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A workspace binary beside this test's (built by `cargo build --workspace`).
+fn workspace_bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let path = exe.parent().and_then(|d| d.parent()).unwrap().join(name);
+    assert!(
+        path.exists(),
+        "{} not built: build the workspace",
+        path.display()
+    );
+    path
+}
+
+/// From the live frames of a running simulator deployment (its board in view): `pp-sim` and the
+/// camera service's `sim` backend publish, `pp-calibrate --deployment` takes the next frame.
+#[test]
+fn the_live_frames_of_a_deployment_calibrate_its_cameras() {
+    let t = pp_runtime::testing::TestDeployment::new("livecal");
+    let config = t.write_config(
+        "[sim]\ntask = \"bread_on_plate\"\nmode = \"realtime\"\nboard = true\nrender_hz = 6.0\n\
+         [camera]\nbackend = \"sim\"\nfps = 6.0\n",
+    );
+    let start = |name: &str| {
+        Command::new(workspace_bin(name))
+            .arg("--config")
+            .arg(&config)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    let mut services = [start("pp-sim"), start("pp-camera")];
+    let intrinsics = t.dir.join("intrinsics.json");
+    CameraRig::stereo().calibration().save(&intrinsics).unwrap();
+    let board = t.dir.join("board.json");
+    pp_sim::board::board().save(&board).unwrap();
+    let out = t.dir.join("calibration.json");
+    let s = |p: &Path| p.to_string_lossy().into_owned();
+    let (code, lines) = calibrate(&[
+        "--board",
+        &s(&board),
+        "--intrinsics",
+        &s(&intrinsics),
+        "--deployment",
+        &s(&config),
+        "--wait-s",
+        "30",
+        "--out",
+        &s(&out),
+    ]);
+    for c in &mut services {
+        // SAFETY: a valid pid and signal.
+        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        let _ = c.wait();
+    }
+    assert_eq!(code, Some(0), "{lines:?}");
+    let got = Calibration::load(&out).unwrap();
+    let truth = CameraRig::stereo().calibration();
+    for (g, c) in got.cameras.iter().zip(&truth.cameras) {
+        let centre = |t: &nalgebra::Isometry3<f64>| t.inverse().translation.vector;
+        let dp = (centre(&g.base_to_camera) - centre(&c.base_to_camera)).norm();
+        assert!(dp < 4e-3, "{}: {:.2} mm", c.name, dp * 1e3);
+    }
+    assert!(out.with_extension("views").join("cam_left.png").exists());
+    assert_eq!(t.leftovers(), Vec::<PathBuf>::new());
+}

@@ -4,6 +4,10 @@
 //!   pp-calibrate --board board.json --intrinsics cameras.json \
 //!       --view cam_left=left.png --view cam_right=right.png --out calibration.json
 //!
+//!   pp-calibrate --board board.json --intrinsics cameras.json --deployment lab.toml --out calibration.json
+//!
+//! With `--deployment`, the views are the next stereo frame of that deployment's running camera
+//! service (saved as `<out>.views/<camera>.png`), one per camera of the intrinsics, in order.
 //! `--intrinsics` is a calibration file of the project's format whose K, distortion and image
 //! size are the cameras' own (a RealSense reports them; `pp-sim calibration` writes the
 //! simulator's); its extrinsics are replaced. Writes the calibration and, beside it,
@@ -31,8 +35,14 @@ struct Args {
     #[arg(long)]
     intrinsics: PathBuf,
     /// `<camera>=<image>`, once per camera to calibrate.
-    #[arg(long = "view", required = true)]
+    #[arg(long = "view", required_unless_present = "deployment")]
     views: Vec<String>,
+    /// A deployment file: calibrate from its camera service's live frames instead.
+    #[arg(long, conflicts_with = "views")]
+    deployment: Option<PathBuf>,
+    /// How long to wait for a live frame, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    wait_s: f64,
     #[arg(long)]
     out: PathBuf,
     #[arg(long, default_value_t = Limits::default().min_markers)]
@@ -48,8 +58,20 @@ fn run(args: Args) -> Result<(), String> {
         min_markers: args.min_markers,
         max_error_px: args.max_error_px,
     };
+    let mut views = args.views.clone();
+    if let Some(config) = &args.deployment {
+        let names: Vec<String> = cal.cameras.iter().map(|c| c.name.clone()).collect();
+        let dir = args.out.with_extension("views");
+        let wait = std::time::Duration::from_secs_f64(args.wait_s);
+        let paths = pp_cell::grab_views(config, &dir, &names, wait)?;
+        views = names
+            .iter()
+            .zip(&paths)
+            .map(|(n, p)| format!("{n}={}", p.display()))
+            .collect();
+    }
     let mut report = Vec::new();
-    for v in &args.views {
+    for v in &views {
         let Some((name, image)) = v.split_once('=') else {
             return Err(format!("--view {v:?}: expected <camera>=<image>"));
         };
