@@ -10,6 +10,10 @@ for s in camera tracker policy controller franka-bridge watchdog recorder; do
   install -m 0755 "target/release/pp-$s" /usr/local/bin/
 done
 install -m 0755 target/release/pointpolicy /usr/local/bin/
+# The cell's set-up tools (calibration, annotation), run by a person, not by the target.
+for t in calibrate annotate; do
+  install -m 0755 "target/release/pp-$t" /usr/local/bin/
+done
 # ONNX Runtime for the units' ORT_DYLIB_PATH (scripts/setup.sh fetched it into .deps/).
 ort_lib="$(ls -d .deps/onnxruntime-*/lib/libonnxruntime.so 2>/dev/null | head -1)"
 [ -n "$ort_lib" ] || { echo "install.sh: no ONNX Runtime in .deps/: run scripts/setup.sh first" >&2; exit 1; }

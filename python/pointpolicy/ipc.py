@@ -9,6 +9,8 @@ listener wakes a `WaitSet`. The quality of service of every topic is the contrac
 from __future__ import annotations
 
 import ctypes
+import glob
+import os
 from typing import Callable, Iterator
 
 import iceoryx2 as iox2
@@ -31,6 +33,19 @@ def _config(deployment: Deployment) -> "iox2.Config":
     return config
 
 
+def _remove_node_counter(prefix: str) -> None:
+    """Removes the domain's node counter, as the Rust runtime does once its node exists
+    (`pp_runtime::ipc::Ipc::open`): iceoryx2 creates `<prefix>..._node..global_mgmt` in
+    /dev/shm at a domain's first node and keeps it forever, world-writable. It is read only
+    while a node is created; node ids stay unique without it (pid and creation time are in
+    every id). The binding has no call for it, so the file goes by name."""
+    for path in glob.glob(os.path.join("/dev/shm", glob.escape(prefix) + "*_node.*.global_mgmt")):
+        try:
+            os.unlink(path)
+        except OSError:
+            pass  # another process of the deployment removed it first
+
+
 class Ipc:
     """A deployment's iceoryx2 node. SIGTERM and SIGINT end its waits (`WaitSet.wait`)."""
 
@@ -47,6 +62,7 @@ class Ipc:
             )
         except Exception as e:  # iceoryx2's errors are exceptions of its own, one per cause
             raise IpcError(f"node {node_name} of deployment {deployment.name}: {e!r}") from None
+        _remove_node_counter(deployment.file_prefix)
 
     def _services(self, topic: str):
         frame = self.contract.frame_of(topic)

@@ -15,14 +15,29 @@ use pp_runtime::testing::TestDeployment;
 use shared_types::names::Topic;
 use shared_types::{CycleStamps, RobotState, StereoFrame, TargetCommand};
 
-fn start(config: &std::path::Path) -> Child {
-    Command::new(bin("pp-sim"))
-        .arg("--config")
-        .arg(config)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start pp-sim")
+/// The simulator under test; killed if the test fails before it stops it (a `pp-sim` left
+/// rendering slows every test after it).
+struct Sim(Option<Child>);
+
+impl Drop for Sim {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn start(config: &std::path::Path) -> Sim {
+    Sim(Some(
+        Command::new(bin("pp-sim"))
+            .arg("--config")
+            .arg(config)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start pp-sim"),
+    ))
 }
 
 fn home() -> Isometry3<f64> {
@@ -94,7 +109,8 @@ impl Probe {
     }
 }
 
-fn stop(mut child: Child) {
+fn stop(mut sim: Sim) {
+    let mut child = sim.0.take().expect("running");
     signal(&child, libc::SIGTERM);
     let status = wait_with_deadline(&mut child, Duration::from_secs(10));
     assert_eq!(status.code(), Some(0), "pp-sim stops cleanly on SIGTERM");
