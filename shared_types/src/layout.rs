@@ -71,11 +71,12 @@ fn field_type<T, F>(_: fn(&T) -> &F) -> &'static str {
     core::any::type_name::<F>()
 }
 
-macro_rules! layout_of {
-    ($t:ident { $($f:ident),* $(,)? }) => {
+/// The layout of `$t` with its fields, under `version`.
+macro_rules! layout_with_version {
+    ($t:ident, $version:expr, { $($f:ident),* $(,)? }) => {
         FrameLayout {
             frame: stringify!($t),
-            version: <$t as Frame>::LAYOUT_VERSION,
+            version: $version,
             size: size_of::<$t>(),
             align: align_of::<$t>(),
             fields: vec![$(FieldLayout {
@@ -88,23 +89,19 @@ macro_rules! layout_of {
     };
 }
 
+/// A frame's layout, under its `LAYOUT_VERSION`.
+macro_rules! layout_of {
+    ($t:ident { $($f:ident),* $(,)? }) => {
+        layout_with_version!($t, <$t as Frame>::LAYOUT_VERSION, { $($f),* })
+    };
+}
+
 /// The layout of a struct nested in frames (no version of its own: a change of it changes
 /// the fingerprint of no frame unless its size changes, so [`all_struct_layouts`] is part of
 /// what clients in other languages check).
 macro_rules! struct_layout_of {
     ($t:ident { $($f:ident),* $(,)? }) => {
-        FrameLayout {
-            frame: stringify!($t),
-            version: 0,
-            size: size_of::<$t>(),
-            align: align_of::<$t>(),
-            fields: vec![$(FieldLayout {
-                name: stringify!($f),
-                offset: offset_of!($t, $f),
-                size: field_size(|x: &$t| &x.$f),
-                type_name: field_type(|x: &$t| &x.$f),
-            }),*],
-        }
+        layout_with_version!($t, 0, { $($f),* })
     };
 }
 

@@ -104,6 +104,25 @@ impl Codec {
 }
 
 /// A BGR Mat (OpenCV's order, for writing images and videos) of a row-major RGB8 image.
+/// Renders every view of `world` as it is now to `<dir>/<camera>.png`; returns the paths.
+pub fn write_views(world: &mut World, dir: &Path) -> Result<Vec<PathBuf>, DemoError> {
+    std::fs::create_dir_all(dir).map_err(|e| DemoError::Io {
+        path: dir.to_owned(),
+        message: e.to_string(),
+    })?;
+    let [w, h] = world.rig().image_size;
+    let mut rgb = vec![0u8; (w * h * 3) as usize];
+    let mut paths = Vec::new();
+    for view in 0..world.rig().cameras.len() {
+        world.render(view, &mut rgb)?;
+        let bgr = rgb_to_bgr_mat(&rgb, w as i32, h as i32)?;
+        let path = dir.join(format!("{}.png", world.rig().cameras[view].name));
+        imgcodecs::imwrite_def(&path, &bgr)?;
+        paths.push(path);
+    }
+    Ok(paths)
+}
+
 pub fn rgb_to_bgr_mat(rgb: &[u8], w: i32, h: i32) -> Result<Mat, DemoError> {
     let src = Mat::new_rows_cols_with_data(h, 3 * w, rgb)?
         .reshape(3, h)?

@@ -6,9 +6,8 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use opencv::imgcodecs;
 use pp_sim::cameras::CameraRig;
-use pp_sim::demo::{Codec, DEFAULT_DEMOS, DemoOptions, rgb_to_bgr_mat};
+use pp_sim::demo::{Codec, DEFAULT_DEMOS, DemoOptions, write_views};
 use pp_sim::episode::{CYCLE_HZ, run_plan};
 use pp_sim::scene::{Instance, SceneSpec};
 use pp_sim::script::{Outcome, PlanPlayer, Variation, Waypoint, plan};
@@ -162,14 +161,7 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
         Tool::Render { scene, out } => {
             let mut world = World::new(scene.spec(), CameraRig::stereo())?;
             world.reset(scene.seed, scene.split());
-            std::fs::create_dir_all(&out)?;
-            let [w, h] = world.rig().image_size;
-            let mut rgb = vec![0u8; (w * h * 3) as usize];
-            for view in 0..2 {
-                world.render(view, &mut rgb)?;
-                let bgr = rgb_to_bgr_mat(&rgb, w as i32, h as i32)?;
-                let path = out.join(format!("{}.png", world.rig().cameras[view].name));
-                imgcodecs::imwrite_def(&path, &bgr)?;
+            for path in write_views(&mut world, &out)? {
                 println!("{}", path.display());
             }
         }
@@ -180,14 +172,7 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
             };
             let mut world = World::new(spec, CameraRig::stereo())?;
             world.reset(0, Split::Train);
-            std::fs::create_dir_all(&out)?;
-            let [w, h] = world.rig().image_size;
-            let mut rgb = vec![0u8; (w * h * 3) as usize];
-            for view in 0..2 {
-                world.render(view, &mut rgb)?;
-                let bgr = rgb_to_bgr_mat(&rgb, w as i32, h as i32)?;
-                let path = out.join(format!("{}.png", world.rig().cameras[view].name));
-                imgcodecs::imwrite_def(&path, &bgr)?;
+            for path in write_views(&mut world, &out)? {
                 println!("{}", path.display());
             }
             pp_sim::board::board().save(&out.join("board.json"))?;

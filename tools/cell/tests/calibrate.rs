@@ -10,31 +10,19 @@ use opencv::{imgcodecs, imgproc};
 use pp_cell::{Limits, calibrate_view};
 use pp_geometry::calibration::Calibration;
 use pp_sim::cameras::CameraRig;
-use pp_sim::demo::rgb_to_bgr_mat;
 use pp_sim::scene::SceneSpec;
 use pp_sim::tasks::{Split, Task};
 use pp_sim::world::World;
 
 /// Renders both views of the bread-on-plate scene, with or without the board, into `dir`.
 fn render(dir: &Path, board: bool) -> Vec<PathBuf> {
-    std::fs::create_dir_all(dir).unwrap();
     let spec = SceneSpec {
         board,
         ..SceneSpec::new(Task::BreadOnPlate)
     };
     let mut world = World::new(spec, CameraRig::stereo()).unwrap();
     world.reset(0, Split::Train);
-    let [w, h] = world.rig().image_size;
-    let mut rgb = vec![0u8; (w * h * 3) as usize];
-    (0..2)
-        .map(|view| {
-            world.render(view, &mut rgb).unwrap();
-            let bgr = rgb_to_bgr_mat(&rgb, w as i32, h as i32).unwrap();
-            let path = dir.join(format!("{}.png", world.rig().cameras[view].name));
-            imgcodecs::imwrite_def(&path, &bgr).unwrap();
-            path
-        })
-        .collect()
+    pp_sim::demo::write_views(&mut world, dir).unwrap()
 }
 
 fn scratch(tag: &str) -> PathBuf {
