@@ -14,7 +14,7 @@ use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use nalgebra::{Matrix3, Vector2, Vector3};
+use nalgebra::{Matrix3, Vector2};
 use pp_geometry::calibration::Calibration;
 use pp_geometry::camera::Camera;
 use pp_geometry::triangulate::{TriangulationSettings, triangulate};
@@ -358,14 +358,16 @@ impl Session {
     }
 }
 
-/// Point `p` of view `from` as a line `[a, b, c]` (`a x + b y + c = 0`) in view `to`.
-pub fn epipolar_line(f: &Matrix3<f64>, p: [f64; 2]) -> Vector3<f64> {
-    f * Vector3::new(p[0], p[1], 1.0)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
+
+    /// Point `p` of view `from` as a line `[a, b, c]` (`a x + b y + c = 0`) in view `to`, as
+    /// the page computes it.
+    fn epipolar_line(f: &Matrix3<f64>, p: [f64; 2]) -> Vector3<f64> {
+        f * Vector3::new(p[0], p[1], 1.0)
+    }
 
     #[test]
     fn a_points_epipolar_line_passes_through_its_match() {

@@ -291,21 +291,55 @@ fn scratch(tag: &str) -> PathBuf {
     d
 }
 
+/// The simulator's reference, the page serving it, and a browser on the page.
+struct Session {
+    dir: PathBuf,
+    calibration: PathBuf,
+    refdir: PathBuf,
+    truth: Value,
+    out: PathBuf,
+    _page: Killed,
+    b: Browser,
+}
+
+impl Session {
+    fn open(tag: &str) -> Session {
+        let dir = scratch(tag);
+        let (calibration, refdir, truth) = reference(&dir);
+        let out = dir.join("annotation.json");
+        let (page, port) = start_page(&calibration, &refdir, &out);
+        let b = Browser::start(&dir.join("chrome"));
+        b.call(
+            "POST",
+            "/url",
+            Some(json!({"url": format!("http://127.0.0.1:{port}/")})),
+        );
+        b.settle();
+        Session {
+            dir,
+            calibration,
+            refdir,
+            truth,
+            out,
+            _page: page,
+            b,
+        }
+    }
+}
+
 const SCALE: f64 = 2.0; // the page's
 
 #[test]
 fn points_clicked_in_the_browser_save_the_simulators_annotation() {
-    let dir = scratch("ok");
-    let (calibration, refdir, truth) = reference(&dir);
-    let out = dir.join("annotation.json");
-    let (_page, port) = start_page(&calibration, &refdir, &out);
-    let b = Browser::start(&dir.join("chrome"));
-    b.call(
-        "POST",
-        "/url",
-        Some(json!({"url": format!("http://127.0.0.1:{port}/")})),
-    );
-    b.settle();
+    let Session {
+        dir,
+        calibration,
+        refdir,
+        truth,
+        out,
+        _page,
+        b,
+    } = Session::open("ok");
     let names: Vec<String> = serde_json::from_value(truth["point_names"].clone()).unwrap();
     let groups: Vec<Vec<usize>> = serde_json::from_value(truth["groups"].clone()).unwrap();
     let body_of = |i: usize| groups.iter().position(|g| g.contains(&i)).unwrap();
@@ -374,17 +408,14 @@ fn points_clicked_in_the_browser_save_the_simulators_annotation() {
 
 #[test]
 fn an_inconsistent_annotation_is_refused_on_the_page() {
-    let dir = scratch("bad");
-    let (calibration, refdir, truth) = reference(&dir);
-    let out = dir.join("annotation.json");
-    let (_page, port) = start_page(&calibration, &refdir, &out);
-    let b = Browser::start(&dir.join("chrome"));
-    b.call(
-        "POST",
-        "/url",
-        Some(json!({"url": format!("http://127.0.0.1:{port}/")})),
-    );
-    b.settle();
+    let Session {
+        dir,
+        truth,
+        out,
+        _page,
+        b,
+        ..
+    } = Session::open("bad");
     let px = |v: usize, i: usize| {
         let p = &truth["views"][v]["points"][i];
         (
