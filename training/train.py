@@ -24,8 +24,8 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from pointpolicy import export  # noqa: E402
-from pointpolicy.data import Dataset, parity_frames, split_demos, windows  # noqa: E402
+from pointpolicy import augment, export  # noqa: E402
+from pointpolicy.data import Dataset, demo_points, parity_frames, split_demos, windows  # noqa: E402
 from pointpolicy.model import HISTORY, MAX_TOKENS, ROBOT_POINTS, PointPolicy, horizon_weights, masked_nll  # noqa: E402
 
 
@@ -57,6 +57,16 @@ def parse_args(argv=None):
                         "factor drawn from U(0, MAX): the robot's own speed stops predicting its "
                         "next motion (0: off; below constant velocity offline for bread, fails in "
                         "closed loop: docs/learning.md)")
+    p.add_argument("--place-augment", type=int, default=0, metavar="COPIES",
+                   help="for a pick-and-place dataset (two bodies: the grasped, the target), COPIES "
+                        "copies of each training demo carried to other places in the workspace "
+                        "(pointpolicy/augment.py; 0: off)")
+    p.add_argument("--augment-grasped-box", metavar="X0,X1,Y0,Y1",
+                   help="where the copies put the grasped body's centre (m)")
+    p.add_argument("--augment-target-box", metavar="X0,X1,Y0,Y1",
+                   help="where the copies put the target body's centre (m)")
+    p.add_argument("--augment-yaw", type=float, default=0.0, metavar="RAD",
+                   help="the largest yaw change of the grasped body in a copy")
     p.add_argument("--seed", type=int, default=2)
     p.add_argument("--held-out", type=int, default=3, help="last demos kept for judging, never trained on")
     p.add_argument("--demos", type=int, help="use only the first N demos (a smoke run)")
@@ -91,6 +101,30 @@ def warp_robot_history(tokens, max_scale):
     return torch.cat([warped, tokens[:, ROBOT_POINTS:]], dim=1)
 
 
+def placed_copies(args, data, demos):
+    """The training demos carried to other places (`--place-augment`), or none."""
+    if args.place_augment <= 0:
+        return []
+    groups = data.meta.get("groups", [])
+    if len(groups) != 2:
+        sys.exit(f"error: train: {args.dataset}: --place-augment needs two bodies (grasped, target), "
+                 f"the dataset has {len(groups)}")
+    if args.augment_grasped_box is None or args.augment_target_box is None:
+        sys.exit("error: train: --place-augment needs --augment-grasped-box and --augment-target-box")
+    try:
+        workspace = augment.Workspace.parse(args.augment_grasped_box, args.augment_target_box, args.augment_yaw)
+    except ValueError as e:
+        sys.exit(f"error: train: {e}")
+    rng = np.random.default_rng(args.seed + 1)
+    out = []
+    for e in demos:
+        robot, objects, gripper = demo_points(data, e)
+        moved = augment.copies(robot, objects, gripper, groups[0], groups[1], workspace, args.place_augment, rng)
+        out += [(r, o, gripper) for r, o in moved]
+    print(f"train: {len(out)} placed copies of {len(demos)} demos", flush=True)
+    return out
+
+
 def main(argv=None):
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -102,7 +136,7 @@ def main(argv=None):
     if data.tokens > args.block_size:
         sys.exit(f"error: train: {args.dataset}: {data.tokens} tokens, --block-size {args.block_size}")
     train_demos, test_demos = split_demos(data, args.held_out, args.demos)
-    tok, tgt, mask = windows(data, train_demos)
+    tok, tgt, mask = windows(data, train_demos, placed_copies(args, data, train_demos))
     test_tok, test_tgt, _ = windows(data, test_demos)
     tok, tgt, mask, test_tok, test_tgt = (a.to(device) for a in (tok, tgt, mask, test_tok, test_tgt))
 
@@ -193,6 +227,7 @@ def main(argv=None):
         "train_demos": len(train_demos),
         "seed": args.seed, "batch": args.batch, "lr": args.lr, "schedule": args.schedule,
         "warmup": args.warmup, "horizon_weights": args.horizon_weights, "device": str(device),
+        "place_augment": args.place_augment,
     }, parity=parity_frames(data, test_demos[0], 12))
     for p in paths:
         print(p)

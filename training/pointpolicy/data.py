@@ -94,18 +94,26 @@ def split_demos(dataset, held_out, first=None):
     return list(range(n - held_out)), list(range(n - held_out, n))
 
 
-def windows(dataset, demo_indices):
+def demo_points(dataset, e):
+    """One demo's robot points (L, 9, 3) and object points (L, P, 3) in metres, and its
+    gripper (L,)."""
+    s, end = dataset.demos[e]
+    return (dataset.robot[s:end], dataset.objects[s:end].reshape(end - s, dataset.object_count, 3),
+            dataset.gripper[s:end])
+
+
+def windows(dataset, demo_indices, extra=()):
     """(tokens, targets, mask) tensors, float32: (S, T, 30), (S, T, 60), (T,), one sample per
-    frame of the given demos."""
+    frame of the given demos and of the `extra` ones ((robot, objects, gripper) in metres, as
+    `demo_points` gives them: augmented copies)."""
     n = dataset.object_count
     tokens, targets = [], []
-    for e in demo_indices:
-        s, end = dataset.demos[e]
-        robot = dataset.normalise_points(dataset.robot[s:end])  # (L, 9, 3)
-        objects = dataset.normalise_points(dataset.objects[s:end].reshape(end - s, n, 3))
+    for robot_m, objects_m, gripper in [demo_points(dataset, e) for e in demo_indices] + list(extra):
+        robot = dataset.normalise_points(robot_m)  # (L, 9, 3)
+        objects = dataset.normalise_points(objects_m)
         points = np.concatenate([robot, objects], axis=1)  # (L, P, 3)
-        grip = dataset.normalise_gripper(dataset.gripper[s:end])  # (L,)
-        length = end - s
+        grip = dataset.normalise_gripper(gripper)  # (L,)
+        length = robot.shape[0]
         for t in range(length):
             past = np.clip(np.arange(t - HISTORY + 1, t + 1), 0, None)
             future = np.clip(np.arange(t + 1, t + 1 + CHUNK), None, length - 1)

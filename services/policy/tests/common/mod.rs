@@ -38,6 +38,7 @@ pub fn tiny_model(dataset: &str) -> PathBuf {
         "training/pointpolicy/model.py",
         "training/pointpolicy/data.py",
         "training/pointpolicy/export.py",
+        "training/pointpolicy/augment.py",
     ] {
         key.extend(std::fs::read(repo().join(f)).unwrap());
     }

@@ -1,0 +1,131 @@
+"""Pick-and-place demos carried to other places (docs/learning.md, "Placement augmentation").
+
+A policy trained on demos whose objects start in one square does not carry the grasp outside
+it (bread on plate: 7 % from held-out positions). Points make the remedy cheap: a demo is
+moved in space by moving its points, no image is rendered. One copy of a demo draws a new
+place and yaw for the grasped body and a new place for the target body, and its trajectory is
+warped so that it is still a demo of the task there:
+
+- before the grasp (the gripper's first close) the grasped body stands moved rigidly (a yaw
+  about its centre, then a shift), and the hand's points follow a blend from the demo's own
+  (at the start: the robot starts where it always starts) to that motion (at the grasp);
+- between the grasp and the release (the gripper's next open) the hand and the held body
+  move together: their motion blends from the grasped body's to the target's shift, the yaw
+  turned back about the hand's centre as it goes;
+- from the release on, the hand and both bodies are shifted with the target.
+
+Heights are untouched (the table is flat). Blends are smoothsteps over each segment, so the
+warped hand keeps the demo's smoothness. A demo without a close and a later open is left as
+it is.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Workspace:
+    """Where copies may put the bodies: boxes for the centres (x0, x1, y0, y1, metres) and
+    the largest yaw change of the grasped body (radians, either way)."""
+
+    grasped_box: tuple
+    target_box: tuple
+    yaw: float
+
+    @staticmethod
+    def parse(grasped, target, yaw):
+        def box(text, name):
+            try:
+                values = tuple(float(v) for v in text.split(","))
+            except ValueError:
+                values = ()
+            if len(values) != 4 or values[0] >= values[1] or values[2] >= values[3]:
+                raise ValueError(f"{name}: expected x0,x1,y0,y1 with x0 < x1 and y0 < y1, got {text!r}")
+            return values
+
+        if not 0.0 <= yaw <= np.pi:
+            raise ValueError(f"--augment-yaw: expected 0 to pi, got {yaw}")
+        return Workspace(box(grasped, "--augment-grasped-box"), box(target, "--augment-target-box"), yaw)
+
+
+def smoothstep(u):
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def yaw_matrix(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def grasp_and_release(gripper):
+    """Frame indices of the gripper's first close and its next open, or None."""
+    closed = gripper > 0.0
+    closes = np.nonzero(~closed[:-1] & closed[1:])[0]
+    if len(closes) == 0:
+        return None
+    grasp = closes[0] + 1
+    opens = np.nonzero(closed[grasp:-1] & ~closed[grasp + 1:])[0]
+    if len(opens) == 0:
+        return None
+    return grasp, grasp + opens[0] + 1
+
+
+def warp(robot, objects, gripper, grasped, target, shift_grasped, yaw, shift_target):
+    """One demo moved: `robot` (L, 9, 3) and `objects` (L, P, 3) in metres, `gripper` (L,),
+    `grasped` and `target` the object-point indices of the two bodies, the grasped body's
+    shift (xy) and yaw, the target's shift (xy). Returns new (robot, objects), or None when
+    the demo has no grasp and release."""
+    events = grasp_and_release(gripper)
+    if events is None:
+        return None
+    grasp, release = events
+    length = robot.shape[0]
+    d_g = np.array([shift_grasped[0], shift_grasped[1], 0.0])
+    d_t = np.array([shift_target[0], shift_target[1], 0.0])
+    pivot = objects[0, grasped].mean(axis=0)  # the grasped body's centre as it stands
+    pivot[2] = 0.0
+    hand_at_grasp = robot[grasp].mean(axis=0)
+    # The shift that keeps the hand's motion continuous at the grasp when the yaw's pivot
+    # moves from the body's centre to the hand's.
+    rot = yaw_matrix(yaw)
+    k = rot @ (hand_at_grasp - pivot) + pivot - hand_at_grasp
+    k[2] = 0.0
+
+    out_robot = robot.copy()
+    out_objects = objects.copy()
+    out_objects[:, target] += d_t
+    still = rot @ (objects[:, grasped] - pivot)[..., None]
+    for t in range(length):
+        if t < grasp:
+            w = smoothstep(t / grasp)
+            r = yaw_matrix(w * yaw)
+            out_robot[t] = (r @ (robot[t] - pivot).T).T + pivot + w * d_g
+            out_objects[t, grasped] = still[t, :, :, 0] + pivot + d_g
+        else:
+            w = smoothstep((t - grasp) / max(release - grasp, 1))
+            r = yaw_matrix((1.0 - w) * yaw)
+            centre = robot[t].mean(axis=0)
+            shift = (1.0 - w) * (d_g + k) + w * d_t
+            out_robot[t] = (r @ (robot[t] - centre).T).T + centre + shift
+            out_objects[t, grasped] = (r @ (objects[t, grasped] - centre).T).T + centre + shift
+    return out_robot, out_objects
+
+
+def copies(robot, objects, gripper, grasped, target, workspace, count, rng):
+    """`count` warped copies of one demo, each to a place drawn uniformly in the workspace."""
+    centre_g = objects[0, grasped, :2].mean(axis=0)
+    centre_t = objects[0, target, :2].mean(axis=0)
+    out = []
+    for _ in range(count):
+        gx0, gx1, gy0, gy1 = workspace.grasped_box
+        tx0, tx1, ty0, ty1 = workspace.target_box
+        to_g = np.array([rng.uniform(gx0, gx1), rng.uniform(gy0, gy1)])
+        to_t = np.array([rng.uniform(tx0, tx1), rng.uniform(ty0, ty1)])
+        yaw = rng.uniform(-workspace.yaw, workspace.yaw)
+        moved = warp(robot, objects, gripper, grasped, target, to_g - centre_g, yaw, to_t - centre_t)
+        if moved is None:
+            break
+        out.append(moved)
+    return out

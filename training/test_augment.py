@@ -1,0 +1,101 @@
+#!/usr/bin/python3
+"""The placement augmentation (pointpolicy/augment.py) on the shipped bread-on-plate dataset:
+a copy is still a demo of the task at its new places. Run by
+services/policy/tests/training_augment.rs; alone: `/usr/bin/python3 training/test_augment.py`.
+"""
+
+import os
+import sys
+import unittest
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+from pointpolicy import augment  # noqa: E402
+from pointpolicy.data import Dataset, demo_points  # noqa: E402
+
+DATASET = os.path.join(HERE, "..", "datasets", "bread_on_plate.npz")
+WORKSPACE = augment.Workspace.parse("0.38,0.66,-0.28,-0.06", "0.40,0.68,0.06,0.24", 0.3)
+
+
+def distances(points):
+    """(L, N, N) pairwise distances of each frame's points."""
+    return np.linalg.norm(points[:, :, None] - points[:, None], axis=-1)
+
+
+class PlacedCopies(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.data = Dataset(DATASET)
+        cls.grasped, cls.target = cls.data.meta["groups"]
+        cls.demo = demo_points(cls.data, 0)
+        cls.copies = augment.copies(*cls.demo, cls.grasped, cls.target, WORKSPACE, 8, np.random.default_rng(7))
+
+    def test_every_copy_is_made(self):
+        self.assertEqual(len(self.copies), 8)
+
+    def test_the_hand_and_the_bodies_stay_rigid(self):
+        robot, objects, _ = self.demo
+        for r, o in self.copies:
+            self.assertLess(np.abs(distances(r) - distances(robot)).max(), 1e-9)
+            for body in (self.grasped, self.target):
+                self.assertLess(np.abs(distances(o[:, body]) - distances(objects[:, body])).max(), 1e-9)
+
+    def test_the_robot_starts_where_it_always_starts(self):
+        robot = self.demo[0]
+        for r, _ in self.copies:
+            self.assertLess(np.abs(r[0] - robot[0]).max(), 1e-12)
+
+    def test_the_bodies_start_inside_the_workspace(self):
+        for _, o in self.copies:
+            g = o[0, self.grasped, :2].mean(axis=0)
+            t = o[0, self.target, :2].mean(axis=0)
+            x0, x1, y0, y1 = WORKSPACE.grasped_box
+            self.assertTrue(x0 - 1e-9 <= g[0] <= x1 + 1e-9 and y0 - 1e-9 <= g[1] <= y1 + 1e-9, g)
+            x0, x1, y0, y1 = WORKSPACE.target_box
+            self.assertTrue(x0 - 1e-9 <= t[0] <= x1 + 1e-9 and y0 - 1e-9 <= t[1] <= y1 + 1e-9, t)
+
+    def test_the_hand_grasps_the_moved_body_where_the_demo_grasped_it(self):
+        robot, objects, gripper = self.demo
+        grasp, release = augment.grasp_and_release(gripper)
+        before = robot[grasp] - objects[grasp, self.grasped].mean(axis=0)
+        for r, o in self.copies:
+            after = r[grasp] - o[grasp, self.grasped].mean(axis=0)
+            # The same grasp in the body's frame: the hand's offsets from the body's centre
+            # are the demo's turned with the body, so their lengths are the demo's.
+            np.testing.assert_allclose(np.linalg.norm(after, axis=1), np.linalg.norm(before, axis=1), atol=1e-9)
+            # The body leaves the table with the hand and lands where the demo put it on the
+            # moved target.
+            held = o[grasp:release, self.grasped].mean(axis=1) - r[grasp:release].mean(axis=1)
+            np.testing.assert_allclose(np.linalg.norm(held, axis=1),
+                                       np.linalg.norm(objects[grasp:release, self.grasped].mean(axis=1)
+                                                      - robot[grasp:release].mean(axis=1), axis=1), atol=1e-9)
+            on_target = o[-1, self.grasped].mean(axis=0) - o[-1, self.target].mean(axis=0)
+            demo_on_target = objects[-1, self.grasped].mean(axis=0) - objects[-1, self.target].mean(axis=0)
+            np.testing.assert_allclose(on_target, demo_on_target, atol=1e-9)
+
+    def test_the_hand_moves_no_faster_than_the_workspace_allows(self):
+        # A warped step is the demo's plus the blend's: within 3 cm of the demo's per frame,
+        # so a copy never teaches a jump.
+        robot = self.demo[0]
+        demo_steps = np.linalg.norm(np.diff(robot.mean(axis=1), axis=0), axis=1)
+        for r, _ in self.copies:
+            steps = np.linalg.norm(np.diff(r.mean(axis=1), axis=0), axis=1)
+            self.assertLess((steps - demo_steps).max(), 0.03)
+
+    def test_a_demo_without_a_grasp_is_left_out(self):
+        robot, objects, gripper = self.demo
+        self.assertEqual(augment.copies(robot, objects, -np.ones_like(gripper), self.grasped, self.target,
+                                        WORKSPACE, 3, np.random.default_rng(0)), [])
+
+    def test_a_malformed_workspace_names_its_argument(self):
+        with self.assertRaisesRegex(ValueError, "--augment-target-box"):
+            augment.Workspace.parse("0.38,0.66,-0.28,-0.06", "0.40,0.30,0.06,0.24", 0.3)
+        with self.assertRaisesRegex(ValueError, "--augment-grasped-box"):
+            augment.Workspace.parse("0.38,0.66", "0.40,0.68,0.06,0.24", 0.3)
+
+
+if __name__ == "__main__":
+    unittest.main()
