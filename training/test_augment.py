@@ -76,14 +76,26 @@ class PlacedCopies(unittest.TestCase):
             demo_on_target = objects[-1, self.grasped].mean(axis=0) - objects[-1, self.target].mean(axis=0)
             np.testing.assert_allclose(on_target, demo_on_target, atol=1e-9)
 
-    def test_the_hand_moves_no_faster_than_the_workspace_allows(self):
-        # A warped step is the demo's plus the blend's: within 3 cm of the demo's per frame,
-        # so a copy never teaches a jump.
+    def test_the_hand_is_over_the_moved_body_when_the_demos_was_over_its_own(self):
+        # The hand goes there first, then down: the copy's descent is over the moved loaf,
+        # not beside it (a blend over time had it arrive only as the gripper closed).
+        robot, objects, gripper = self.demo
+        grasp, _ = augment.grasp_and_release(gripper)
+        over = lambda r, o, t: np.linalg.norm(r[t].mean(axis=0)[:2] - o[t, self.grasped, :2].mean(axis=0))
+        descent = [t for t in range(grasp) if over(robot, objects, t) < 0.02]
+        self.assertGreater(len(descent), 5)
+        for r, o in self.copies:
+            for t in descent:
+                self.assertLess(over(r, o, t), 0.025, f"frame {t}")
+
+    def test_the_hand_moves_no_faster_than_its_share_of_the_move(self):
+        # A copy's step is the demo's plus its share of the shift: at most 5 cm a frame more
+        # than the demo's, so a copy never teaches a jump.
         robot = self.demo[0]
         demo_steps = np.linalg.norm(np.diff(robot.mean(axis=1), axis=0), axis=1)
         for r, _ in self.copies:
             steps = np.linalg.norm(np.diff(r.mean(axis=1), axis=0), axis=1)
-            self.assertLess((steps - demo_steps).max(), 0.03)
+            self.assertLess((steps - demo_steps).max(), 0.05)
 
     def test_a_demo_without_a_grasp_is_left_out(self):
         robot, objects, gripper = self.demo

@@ -14,9 +14,13 @@ warped so that it is still a demo of the task there:
   turned back about the hand's centre as it goes;
 - from the release on, the hand and both bodies are shifted with the target.
 
-Heights are untouched (the table is flat). Blends are smoothsteps over each segment, so the
-warped hand keeps the demo's smoothness. A demo without a close and a later open is left as
-it is.
+Heights are untouched (the table is flat). Each blend follows the demo's own horizontal
+progress towards where it is going (the hand to the grasped body, the held body to the
+target), not the clock: a human hand is over the loaf long before it closes (it goes there,
+then down), and a blend over time would leave the copy's hand beside the loaf for the whole
+descent and arrive only as it closes; the closed-loop arm, over the loaf and still high,
+then closed there (docs/learning.md). A demo without a close and a later open is left as it
+is.
 """
 
 from dataclasses import dataclass
@@ -49,9 +53,21 @@ class Workspace:
         return Workspace(box(grasped, "--augment-grasped-box"), box(target, "--augment-target-box"), yaw)
 
 
-def smoothstep(u):
-    u = np.clip(u, 0.0, 1.0)
-    return u * u * (3.0 - 2.0 * u)
+# Within this of its goal (horizontally) a way is covered: a hand over the loaf is there.
+ARRIVED_M = 0.02
+
+
+def progress(moving, goal):
+    """How far along its way to `goal` (xy) each frame of `moving` (L, 2) is: 0 at its first
+    frame, 1 from the first frame within ARRIVED_M of the goal (or at its last frame, if it
+    never comes that close), never going back (a running maximum)."""
+    left = np.linalg.norm(moving - goal, axis=1)
+    if left[0] <= ARRIVED_M:
+        return np.ones(len(left))
+    covered = np.maximum.accumulate(np.clip((left[0] - left) / (left[0] - ARRIVED_M), 0.0, 1.0))
+    if covered[-1] <= 0.0:
+        return np.linspace(0.0, 1.0, len(left))
+    return covered / covered[-1]
 
 
 def yaw_matrix(angle):
@@ -97,14 +113,18 @@ def warp(robot, objects, gripper, grasped, target, shift_grasped, yaw, shift_tar
     out_objects = objects.copy()
     out_objects[:, target] += d_t
     still = rot @ (objects[:, grasped] - pivot)[..., None]
+    # The hand's way to the grasped body, then the held body's way to the target.
+    to_grasp = progress(robot[:grasp + 1].mean(axis=1)[:, :2], pivot[:2])
+    to_target = progress(objects[grasp:release + 1, grasped].mean(axis=1)[:, :2],
+                         objects[0, target, :2].mean(axis=0))
     for t in range(length):
         if t < grasp:
-            w = smoothstep(t / grasp)
+            w = to_grasp[t]
             r = yaw_matrix(w * yaw)
             out_robot[t] = (r @ (robot[t] - pivot).T).T + pivot + w * d_g
             out_objects[t, grasped] = still[t, :, :, 0] + pivot + d_g
         else:
-            w = smoothstep((t - grasp) / max(release - grasp, 1))
+            w = to_target[min(t, release) - grasp]
             r = yaw_matrix((1.0 - w) * yaw)
             centre = robot[t].mean(axis=0)
             shift = (1.0 - w) * (d_g + k) + w * d_t
