@@ -57,7 +57,6 @@ fn the_trained_policy_closes_the_drawer_from_held_out_positions() {
 }
 
 #[test]
-#[ignore = "issue 14: not met: bread from held-out positions succeeds in 2 of 30 evaluation episodes (the first frame places too few of the loaf's points; docs/learning.md); 2 of 3 on these seeds on a quiet machine, which load changes"]
 fn the_trained_policy_puts_the_bread_on_the_plate_from_held_out_positions() {
     check("bread_on_plate");
 }
