@@ -12,6 +12,7 @@
 
 mod common;
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -22,8 +23,8 @@ use pp_runtime::monotonic_ns;
 use pp_runtime::testing::TestDeployment;
 use shared_types::names::Topic;
 use shared_types::{
-    ActionFrame, Heartbeat, KeypointFrame, NO_CYCLE, Pose, SafetyState, SafetyVerdict, ServiceId,
-    TargetCommand, VerdictReason, command_flags,
+    ActionFrame, Heartbeat, KeypointFrame, NO_CYCLE, Pose, RobotState, SafetyState, SafetyVerdict,
+    ServiceId, TargetCommand, VerdictReason, command_flags,
 };
 
 const CONTROL_PERIOD: Duration = Duration::from_micros(166_667);
@@ -179,6 +180,10 @@ struct Probe {
     policy: Option<(FrameSubscriber<KeypointFrame>, FramePublisher<ActionFrame>)>,
     /// The tracker's cycle frames, as the watchdog sees them.
     keypoints: FrameSubscriber<KeypointFrame>,
+    /// The controller's commands and the bridge's states, as the watchdog sees them: what
+    /// the delay tests judge each cycle by themselves.
+    commands: FrameSubscriber<TargetCommand>,
+    robot_states: FrameSubscriber<RobotState>,
     _ipc: Ipc,
 }
 
@@ -197,6 +202,10 @@ struct Cell {
     action: Pose,
     /// The cycles the tracker published.
     cycles_seen: Vec<u64>,
+    /// The controller's command of each cycle (the last, should it send two).
+    commands: HashMap<u64, TargetCommand>,
+    /// When the bridge accepted each command (by its `seq`).
+    accepted_ns: HashMap<u64, u64>,
     last_target: Option<[f64; 3]>,
     /// Targets that broke a rule of the envelope or came stale: must stay empty.
     unsafe_targets: Vec<String>,
@@ -231,6 +240,8 @@ impl Cell {
                     .test_is_the_policy
                     .then(|| (ipc.subscriber().unwrap(), ipc.publisher().unwrap())),
                 keypoints: ipc.subscriber().unwrap(),
+                commands: ipc.subscriber().unwrap(),
+                robot_states: ipc.subscriber().unwrap(),
                 _ipc: ipc,
             }),
             t,
@@ -246,6 +257,8 @@ impl Cell {
             last_target: None,
             unsafe_targets: Vec::new(),
             cycles_seen: Vec::new(),
+            commands: HashMap::new(),
+            accepted_ns: HashMap::new(),
         }
     }
 
@@ -294,6 +307,22 @@ impl Cell {
             .drain(|k| {
                 if k.cycle_id != NO_CYCLE {
                     seen.push(k.cycle_id);
+                }
+            })
+            .unwrap();
+        let commands = &mut self.commands;
+        probe
+            .commands
+            .drain(|c| {
+                commands.insert(c.cycle_id, *c);
+            })
+            .unwrap();
+        let accepted = &mut self.accepted_ns;
+        probe
+            .robot_states
+            .drain(|r| {
+                if r.last_command_stamps.t_bridge_ns != 0 {
+                    accepted.insert(r.last_command_seq, r.last_command_stamps.t_bridge_ns);
                 }
             })
             .unwrap();
@@ -737,10 +766,60 @@ impl Cell {
     }
 }
 
+/// How the cycles of one stretch ended, judged by the test from what it saw: on time, late
+/// or missed, rejected.
+#[derive(Debug, PartialEq, Eq)]
+struct Ends {
+    on_time: u64,
+    late: u64,
+    rejected: u64,
+}
+
+impl Cell {
+    /// The cycles after `from` up to `to`, each judged from its own stamps as the design says
+    /// (DESIGN 5): a cycle the tracker never published, or whose command never came, is missed;
+    /// a command sent after the deadline is late; one the controller rejected in time is
+    /// rejected; one sent in time is on time if the bridge accepted it by the deadline, and
+    /// late (or missed) otherwise.
+    fn ends_seen(&self, from: u64, to: u64) -> Ends {
+        let deadline_ns = DELAY_DEADLINE_MS * 1_000_000;
+        let mut ends = Ends {
+            on_time: 0,
+            late: 0,
+            rejected: 0,
+        };
+        for cycle in from + 1..=to {
+            let command = self
+                .commands
+                .get(&cycle)
+                .filter(|_| self.cycles_seen.contains(&cycle));
+            let Some(c) = command else {
+                ends.late += 1;
+                continue;
+            };
+            let due_ns = c.stamps.t_capture_latest_ns() + deadline_ns;
+            if c.stamps.t_command_ns > due_ns {
+                ends.late += 1;
+            } else if c.flags & command_flags::REJECTED != 0 {
+                ends.rejected += 1;
+            } else if self.accepted_ns.get(&c.seq).is_some_and(|&t| t <= due_ns) {
+                ends.on_time += 1;
+            } else {
+                ends.late += 1;
+            }
+        }
+        ends
+    }
+}
+
 #[test]
 fn delays_2_ms_under_and_over_the_deadline_are_counted_exactly() {
     // Before, a late command judged before the watchdog's next evaluation counted as neither
-    // on time nor missed, and one after it not at all.
+    // on time nor missed, and one after it not at all. Exact: the watchdog's counts are those
+    // the test finds from every cycle's stamps. Whether a cycle held 2 ms under the deadline
+    // at the tracker or the policy still makes it through the rest of the pipeline in 2 ms is
+    // the machine's timing (a loaded 2-core runner misses some): each one that does not is
+    // late, and must be counted so.
     for (service, delay_ms) in [
         ("tracker", DELAY_DEADLINE_MS - 2),
         ("tracker", DELAY_DEADLINE_MS + 2),
@@ -759,51 +838,38 @@ fn delays_2_ms_under_and_over_the_deadline_are_counted_exactly() {
             },
         };
         let mut cell = Cell::start_with("fmdelay", knobs);
-        let on_time = delay_ms < DELAY_DEADLINE_MS;
-        if on_time {
+        let under = delay_ms < DELAY_DEADLINE_MS;
+        if under {
             cell.wait_running(Duration::from_secs(60), &what);
         }
         let a = cell.settled_accounting(10);
         let b = cell.settled_accounting(a.last_cycle_id + 18);
         let cycles = b.last_cycle_id - a.last_cycle_id;
-        // A cycle the tracker never published (its two-frame input queue overflows now and
-        // then while the knob holds it) is missed at the watchdog, and counted so.
-        let published = cell
-            .cycles_seen
-            .iter()
-            .filter(|&&c| c > a.last_cycle_id && c <= b.last_cycle_id)
-            .count() as u64;
-        let dropped = cycles - published;
         let d = |f: fn(&Heartbeat) -> u64| f(&b) - f(&a);
-        let (on_time_n, late_n, rejected_n) = (
-            d(|h| h.counters.handled),
-            d(|h| h.counters.late),
-            d(|h| h.counters.rejected),
-        );
+        let counted = Ends {
+            on_time: d(|h| h.counters.handled),
+            late: d(|h| h.counters.late),
+            rejected: d(|h| h.counters.rejected),
+        };
+        let seen = cell.ends_seen(a.last_cycle_id, b.last_cycle_id);
         eprintln!(
-            "{what}: {cycles} cycles ({dropped} never published): {on_time_n} on time, \
-             {late_n} late or missed, {rejected_n} rejected"
+            "{what}: {cycles} cycles; the watchdog counted {counted:?}, the test saw {seen:?}"
         );
-        if on_time {
-            // Not one published cycle late; those after a dropped one's Hold are on time but
-            // held (rejected: the arm is held).
-            assert_eq!(
-                (late_n, on_time_n + rejected_n),
-                (dropped, published),
-                "{what}\n{}",
-                cell.log_tail(60)
-            );
-            if dropped == 0 {
-                assert_eq!((on_time_n, rejected_n), (cycles, 0), "{what}");
+        assert_eq!(counted, seen, "{what}\n{}", cell.log_tail(60));
+        if under {
+            // The pipeline ran: cycles got through on time and moved the arm.
+            assert!(seen.on_time > 0, "{what}: not one cycle on time: {seen:?}");
+            // Rejected cycles are those of a Hold a late one began (in the stretch or before).
+            if seen.late == 0 && seen.rejected == 0 {
                 assert_eq!(cell.verdict, Some(SafetyState::Run), "{what}");
             }
         } else {
-            assert_eq!(
-                (on_time_n, late_n, rejected_n),
-                (0, cycles, 0),
-                "{what}\n{}",
-                cell.log_tail(60)
-            );
+            let all_late = Ends {
+                on_time: 0,
+                late: cycles,
+                rejected: 0,
+            };
+            assert_eq!(seen, all_late, "{what}");
             assert_ne!(cell.verdict, Some(SafetyState::Run), "{what}");
             let moved = cell
                 .seen
