@@ -270,6 +270,8 @@ pub mod command_flags {
     pub const CLAMPED_TRANSLATION_STEP: u32 = 1 << 1;
     pub const CLAMPED_ROTATION_STEP: u32 = 1 << 2;
     pub const GRIPPER_DEBOUNCED: u32 = 1 << 3;
+    /// The arm holds its target while the gripper closes or opens.
+    pub const GRIPPER_WAIT: u32 = 1 << 4;
     /// The action was rejected; the pose repeats the last safe target.
     pub const REJECTED: u32 = 1 << 8;
     pub const REJECTED_NON_FINITE: u32 = 1 << 9;

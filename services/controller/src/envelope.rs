@@ -2,7 +2,7 @@
 //! order, outside the workspace box or beyond the per-cycle step limits (DESIGN 5).
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use pp_geometry::{isometry_from_pose, pose_from_isometry};
+use pp_geometry::{GripperState, isometry_from_pose, pose_from_isometry};
 use pp_runtime::epoch::PeerEpoch;
 use shared_types::command_flags::*;
 use shared_types::{ActionFrame, Pose, SafetyState};
@@ -18,6 +18,11 @@ pub struct EnvelopeLimits {
     /// A gripper change goes out only once this many consecutive actions ask for it, so one
     /// noisy prediction does not open a grasp.
     pub gripper_debounce_cycles: u32,
+    /// After a gripper change the arm holds its target until the gripper is there (closed on
+    /// something or shut; open this wide), or this long at most (0: no wait).
+    pub gripper_wait_max_ns: u64,
+    /// An opening gripper is open from this width, metres.
+    pub gripper_open_m: f64,
 }
 
 /// What the envelope made of one action.
@@ -37,13 +42,15 @@ impl Decision {
         self.flags & REJECTED != 0
     }
 
-    /// Altered on its way: clamped into the envelope or a gripper change held back.
+    /// Altered on its way: clamped into the envelope, a gripper change held back, or the arm
+    /// held while the gripper moves.
     pub fn clamped(&self) -> bool {
         self.flags
             & (CLAMPED_WORKSPACE
                 | CLAMPED_TRANSLATION_STEP
                 | CLAMPED_ROTATION_STEP
-                | GRIPPER_DEBOUNCED)
+                | GRIPPER_DEBOUNCED
+                | GRIPPER_WAIT)
             != 0
     }
 }
@@ -54,6 +61,10 @@ pub struct SafetyEnvelope {
     last_gripper: u32,
     /// Consecutive accepted actions asking for the other gripper state.
     gripper_requests: u32,
+    /// When the last gripper change went out, while the arm waits for the gripper.
+    gripper_change_ns: Option<u64>,
+    /// The gripper as the bridge last reported it: width (m) and grasp.
+    gripper_reading: Option<(f64, bool)>,
     last_cycle: Option<u64>,
     /// A restarted camera numbers its cycles from 1 again: cycles are ordered within an epoch.
     camera_epoch: PeerEpoch,
@@ -67,6 +78,8 @@ impl SafetyEnvelope {
             last_target: None,
             last_gripper: 0,
             gripper_requests: 0,
+            gripper_change_ns: None,
+            gripper_reading: None,
             last_cycle: None,
             camera_epoch: PeerEpoch::default(),
             stopped: false,
@@ -79,6 +92,7 @@ impl SafetyEnvelope {
         self.last_target = None;
         self.last_gripper = 0;
         self.gripper_requests = 0;
+        self.gripper_change_ns = None;
         self.last_cycle = None;
     }
 
@@ -93,6 +107,27 @@ impl SafetyEnvelope {
         self.stopped = false;
         self.last_target = None;
         self.gripper_requests = 0;
+        self.gripper_change_ns = None;
+    }
+
+    /// The gripper as the bridge reports it (its newest `RobotState`): what a gripper change
+    /// waits for.
+    pub fn observe_gripper(&mut self, width_m: f64, grasped: bool) {
+        self.gripper_reading = Some((width_m, grasped));
+    }
+
+    /// Whether the gripper has done what it was last told: closed on something or shut, or
+    /// open [`EnvelopeLimits::gripper_open_m`] wide.
+    fn gripper_there(&self) -> bool {
+        let Some((width_m, grasped)) = self.gripper_reading else {
+            return false;
+        };
+        let closed = GripperState::of_robot(width_m, grasped) == GripperState::Closed;
+        if self.last_gripper == 1 {
+            closed
+        } else {
+            !grasped && width_m >= self.limits.gripper_open_m
+        }
     }
 
     /// True once a Stop verdict was seen: nothing is accepted until the operator resets it.
@@ -188,8 +223,6 @@ impl SafetyEnvelope {
             Translation3::from(Vector3::from(p)),
             UnitQuaternion::from(q),
         );
-        self.last_target = Some(target);
-        self.last_cycle = Some(action.cycle_id);
         let wanted = action.gripper_close.min(1);
         if wanted == self.last_gripper {
             self.gripper_requests = 0;
@@ -198,10 +231,28 @@ impl SafetyEnvelope {
             if self.gripper_requests >= self.limits.gripper_debounce_cycles.max(1) {
                 self.last_gripper = wanted;
                 self.gripper_requests = 0;
+                self.gripper_change_ns = Some(now_ns);
             } else {
                 flags |= GRIPPER_DEBOUNCED;
             }
         }
+        // A gripper at work is a blocking action, as the demonstrator's hand is: it stands
+        // still while it closes and lets go, and only then moves on. Followed at once, the
+        // predicted motion dragged a bottle still between the opening fingers off the table.
+        let waiting = self.gripper_change_ns.is_some_and(|since| {
+            now_ns.saturating_sub(since) < self.limits.gripper_wait_max_ns && !self.gripper_there()
+        });
+        if !waiting {
+            self.gripper_change_ns = None;
+        }
+        let target = if waiting {
+            flags |= GRIPPER_WAIT;
+            reference
+        } else {
+            target
+        };
+        self.last_target = Some(target);
+        self.last_cycle = Some(action.cycle_id);
         Decision {
             pose: pose_from_isometry(&target),
             gripper_close: self.last_gripper,
@@ -224,6 +275,8 @@ mod tests {
             max_rotation_step_rad: 0.3,
             stale_after_ns: 200_000_000,
             gripper_debounce_cycles: 2,
+            gripper_wait_max_ns: 0,
+            gripper_open_m: 0.07,
         }
     }
 
@@ -409,6 +462,117 @@ mod tests {
         e.decide(&c, SafetyState::Run, Some(&home()), NOW);
         c.cycle_id = 4;
         let d = e.decide(&c, SafetyState::Run, Some(&home()), NOW);
+        assert_eq!((d.gripper_close, d.flags), (1, 0));
+    }
+
+    /// An envelope that waits for the gripper (1 s at most), gripper change after one action.
+    fn waiting() -> SafetyEnvelope {
+        SafetyEnvelope::new(EnvelopeLimits {
+            gripper_debounce_cycles: 1,
+            gripper_wait_max_ns: 1_000_000_000,
+            ..limits()
+        })
+    }
+
+    fn asking(cycle: u64, x: f64, close: u32, t: u64) -> ActionFrame {
+        let mut a = action(cycle, [x, 0.0, 0.35], t);
+        a.gripper_close = close;
+        a
+    }
+
+    #[test]
+    fn the_arm_holds_while_the_gripper_closes_and_moves_once_it_holds() {
+        let mut e = waiting();
+        e.observe_gripper(0.08, false);
+        let d = e.decide(
+            &asking(1, 0.46, 0, NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        assert_eq!((d.flags, d.pose.position_m[0]), (0, 0.46));
+        // Close: the arm stays at 0.46 while the fingers travel, whatever the policy asks.
+        let ms = 1_000_000;
+        for (c, x, width) in [(2, 0.47, 0.08), (3, 0.48, 0.065), (4, 0.49, 0.053)] {
+            e.observe_gripper(width, false);
+            let t = NOW + c * 100 * ms;
+            let d = e.decide(&asking(c, x, 1, t), SafetyState::Run, Some(&home()), t);
+            assert_eq!(d.gripper_close, 1);
+            assert_eq!(d.flags, GRIPPER_WAIT, "cycle {c}");
+            assert!(d.clamped());
+            assert!(
+                (d.pose.position_m[0] - 0.46).abs() < 1e-12,
+                "cycle {c}: held"
+            );
+        }
+        // Closed on the 5 cm bottle: the arm goes on.
+        e.observe_gripper(0.052, true);
+        let t = NOW + 500 * ms;
+        let d = e.decide(&asking(5, 0.47, 1, t), SafetyState::Run, Some(&home()), t);
+        assert_eq!(d.flags, 0);
+        assert!((d.pose.position_m[0] - 0.47).abs() < 1e-12);
+        // Open: held until the fingers are 7 cm apart (not while they still hold the bottle).
+        for (c, width, grasped, held) in [
+            (6, 0.052, true, true),
+            (7, 0.060, false, true),
+            (8, 0.075, false, false),
+        ] {
+            e.observe_gripper(width, grasped);
+            let t = NOW + c * 100 * ms;
+            let d = e.decide(&asking(c, 0.40, 0, t), SafetyState::Run, Some(&home()), t);
+            assert_eq!(d.gripper_close, 0);
+            assert_eq!(d.flags & GRIPPER_WAIT != 0, held, "cycle {c}");
+            if held {
+                assert!(
+                    (d.pose.position_m[0] - 0.47).abs() < 1e-12,
+                    "cycle {c}: held"
+                );
+            } else {
+                assert!(
+                    (d.pose.position_m[0] - 0.42).abs() < 1e-9,
+                    "one 5 cm step on"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_gripper_that_never_gets_there_holds_the_arm_only_until_the_wait_runs_out() {
+        let mut e = waiting();
+        e.observe_gripper(0.08, false);
+        e.decide(
+            &asking(1, 0.46, 0, NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        let ms = 1_000_000;
+        // The fingers are blocked at 6 cm, grasping nothing.
+        e.observe_gripper(0.06, false);
+        let d = e.decide(
+            &asking(2, 0.47, 1, NOW + 100 * ms),
+            SafetyState::Run,
+            None,
+            NOW + 100 * ms,
+        );
+        assert_eq!(d.flags, GRIPPER_WAIT);
+        let t = NOW + 1_200 * ms;
+        let d = e.decide(&asking(3, 0.47, 1, t), SafetyState::Run, None, t);
+        assert_eq!(d.flags, 0, "the wait ran out");
+        assert!((d.pose.position_m[0] - 0.47).abs() < 1e-12);
+        // Without a wait configured, nothing waits.
+        let mut e = SafetyEnvelope::new(EnvelopeLimits {
+            gripper_debounce_cycles: 1,
+            ..limits()
+        });
+        e.observe_gripper(0.08, false);
+        e.decide(
+            &asking(1, 0.46, 0, NOW),
+            SafetyState::Run,
+            Some(&home()),
+            NOW,
+        );
+        let d = e.decide(&asking(2, 0.47, 1, NOW), SafetyState::Run, None, NOW);
         assert_eq!((d.gripper_close, d.flags), (1, 0));
     }
 

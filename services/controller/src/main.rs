@@ -54,7 +54,11 @@ fn run() -> Result<()> {
             verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
         }
         if id.has_event_from(&on_action) {
-            let measured = robot.latest()?.map(|r| isometry_from_pose(&r.ee_pose));
+            let state = robot.latest()?;
+            if let Some(r) = &state {
+                envelope.observe_gripper(r.gripper_width_m, r.gripper_grasped != 0);
+            }
+            let measured = state.map(|r| isometry_from_pose(&r.ee_pose));
             actions.try_drain(|action| {
                 if action.stamps.episode != episode {
                     // The robot was put back at its start: the step reference is its pose now.

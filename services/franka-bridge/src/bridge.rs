@@ -315,6 +315,8 @@ mod tests {
                 max_rotation_step_rad: 0.3,
                 stale_after_ns: 0,
                 gripper_debounce_cycles: 1,
+                gripper_wait_max_ns: 0,
+                gripper_open_m: 0.07,
             },
         }
     }

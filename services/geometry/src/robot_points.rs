@@ -22,6 +22,24 @@ pub enum GripperState {
     Closed,
 }
 
+/// Gripper width under which an empty Franka Hand counts as closed: half its 0.08 m stroke.
+pub const GRIPPER_CLOSED_BELOW_M: f64 = 0.04;
+
+impl GripperState {
+    /// The robot's gripper as the observation shows it: closed on an object (the bridge's
+    /// grasp state, libfranka's `is_grasped`), whatever its width, or narrower than
+    /// [`GRIPPER_CLOSED_BELOW_M`]. The demonstrations' gripper is a person's pinch, closed or
+    /// open; by width alone a hand closed on a bottle (5 cm across) read open, and the policy,
+    /// shown an open hand on the lifted bottle, let go of it.
+    pub fn of_robot(width_m: f64, grasped: bool) -> GripperState {
+        if grasped || width_m < GRIPPER_CLOSED_BELOW_M {
+            GripperState::Closed
+        } else {
+            GripperState::Open
+        }
+    }
+}
+
 /// The robot-point frame `T = T_base_ee * Tshift`.
 pub fn robot_point_frame(t_base_ee: &Isometry3<f64>) -> Isometry3<f64> {
     t_base_ee * Isometry3::from_parts(Translation3::new(0.0, 0.0, TSHIFT_Z_M), Default::default())

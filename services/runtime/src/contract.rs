@@ -220,6 +220,7 @@ pub fn contract() -> Value {
                 "CLAMPED_TRANSLATION_STEP": c::CLAMPED_TRANSLATION_STEP,
                 "CLAMPED_ROTATION_STEP": c::CLAMPED_ROTATION_STEP,
                 "GRIPPER_DEBOUNCED": c::GRIPPER_DEBOUNCED,
+                "GRIPPER_WAIT": c::GRIPPER_WAIT,
                 "REJECTED": c::REJECTED,
                 "REJECTED_NON_FINITE": c::REJECTED_NON_FINITE,
                 "REJECTED_STALE": c::REJECTED_STALE,

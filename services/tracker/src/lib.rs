@@ -31,27 +31,9 @@ use shared_types::{KeypointFrame, RobotState, StereoFrame, TrackingStatus};
 
 pub use config::TrackerConfig;
 
-/// Gripper width under which the observation counts an empty gripper as closed: half the
-/// Franka Hand's 0.08 m stroke.
-pub const GRIPPER_CLOSED_BELOW_M: f64 = 0.04;
-
-/// Whether the observation shows the gripper closed: closed on an object (the bridge's grasp
-/// state, libfranka's `is_grasped`), whatever its width, or narrower than
-/// [`GRIPPER_CLOSED_BELOW_M`]. The demonstrations' gripper is a person's pinch, closed or open;
-/// by width alone a hand closed on a bottle (5 cm across) read open, and the policy, shown an
-/// open hand on the lifted bottle, let go of it.
-pub fn gripper_closed(robot: &RobotState) -> bool {
-    robot.gripper_grasped != 0 || robot.gripper_width_m < GRIPPER_CLOSED_BELOW_M
-}
-
 /// Fills `out` for `frame` given the newest robot state. Allocation-free.
 pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut KeypointFrame) {
-    let closed = gripper_closed(robot);
-    let gripper = if closed {
-        GripperState::Closed
-    } else {
-        GripperState::Open
-    };
+    let gripper = GripperState::of_robot(robot.gripper_width_m, robot.gripper_grasped != 0);
     out.cycle_id = frame.header.cycle_id;
     out.epoch = pp_runtime::process_epoch();
     out.frame_seq = frame.header.frame_seq;
@@ -63,7 +45,7 @@ pub fn build_keypoints(frame: &StereoFrame, robot: &RobotState, out: &mut Keypoi
     out.object_count = 0;
     out.object_visible_mask = 0;
     out.tracking = TrackingStatus::Ok as u32;
-    out.gripper_closed = closed as u32;
+    out.gripper_closed = (gripper == GripperState::Closed) as u32;
     out.view_flags = frame.header.view_flags;
     out.stamps.t_tracked_ns = pp_runtime::monotonic_ns();
 }
@@ -103,26 +85,22 @@ mod tests {
 
     #[test]
     fn a_gripper_closed_on_a_wide_object_is_closed() {
-        // SAFETY: RobotState is plain data: all zeros is a valid value.
+        // SAFETY: plain data (integers, floats and bytes): all zeros is a valid value.
         let mut robot: RobotState = unsafe { std::mem::zeroed() };
         robot.ee_pose = shared_types::Pose::IDENTITY;
-        robot.gripper_width_m = 0.052;
-        assert!(!gripper_closed(&robot), "open, 5 cm apart, holding nothing");
-        robot.gripper_grasped = 1;
-        assert!(gripper_closed(&robot), "closed on a bottle 5 cm across");
-        robot.gripper_grasped = 0;
-        robot.gripper_width_m = 0.01;
-        assert!(gripper_closed(&robot), "closed on nothing");
-        // The robot points show the fingers closed too.
-        // SAFETY: as above, for StereoFrame and KeypointFrame.
         let frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
         let mut out: KeypointFrame = unsafe { std::mem::zeroed() };
         robot.gripper_width_m = 0.052;
         build_keypoints(&frame, &robot, &mut out);
+        assert_eq!(out.gripper_closed, 0, "open, 5 cm apart, holding nothing");
         let open = out.robot_points_m;
         robot.gripper_grasped = 1;
         build_keypoints(&frame, &robot, &mut out);
-        assert_eq!(out.gripper_closed, 1);
+        assert_eq!(out.gripper_closed, 1, "closed on a bottle 5 cm across");
         assert_ne!(out.robot_points_m, open, "the finger points move in");
+        robot.gripper_grasped = 0;
+        robot.gripper_width_m = 0.01;
+        build_keypoints(&frame, &robot, &mut out);
+        assert_eq!(out.gripper_closed, 1, "closed on nothing");
     }
 }
