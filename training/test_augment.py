@@ -1,6 +1,6 @@
 #!/usr/bin/python3
-"""The placement augmentation (pointpolicy/augment.py) on the shipped bread-on-plate dataset:
-a copy is still a demo of the task at its new places. Run by
+"""The placement augmentation (pointpolicy/augment.py) on the shipped bread-on-plate and
+bottle-upright datasets: a copy is still a demo of the task at its new places. Run by
 services/policy/tests/training_augment.rs; alone: `/usr/bin/python3 training/test_augment.py`.
 """
 
@@ -18,6 +18,8 @@ from pointpolicy.data import Dataset, demo_points  # noqa: E402
 
 DATASET = os.path.join(HERE, "..", "datasets", "bread_on_plate.npz")
 WORKSPACE = augment.Workspace.parse("0.38,0.66,-0.28,-0.06", "0.40,0.68,0.06,0.24", 0.3)
+BOTTLE = os.path.join(HERE, "..", "datasets", "bottle_upright.npz")
+BOTTLE_WORKSPACE = augment.Workspace.parse("0.38,0.68,-0.22,0.17", None, 0.4)
 
 
 def distances(points):
@@ -107,6 +109,52 @@ class PlacedCopies(unittest.TestCase):
             augment.Workspace.parse("0.38,0.66,-0.28,-0.06", "0.40,0.30,0.06,0.24", 0.3)
         with self.assertRaisesRegex(ValueError, "--augment-grasped-box"):
             augment.Workspace.parse("0.38,0.66", "0.40,0.68,0.06,0.24", 0.3)
+
+
+class CopiesInPlace(unittest.TestCase):
+    """One body taken up and put down where it was (the bottle stood up)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.data = Dataset(BOTTLE)
+        (cls.body,) = cls.data.meta["groups"]
+        cls.demo = demo_points(cls.data, 0)
+        cls.copies = augment.copies(*cls.demo, cls.body, None, BOTTLE_WORKSPACE, 8, np.random.default_rng(3))
+
+    def test_a_copy_starts_at_the_start_is_rigid_and_inside_the_workspace(self):
+        robot, objects, _ = self.demo
+        self.assertEqual(len(self.copies), 8)
+        x0, x1, y0, y1 = BOTTLE_WORKSPACE.grasped_box
+        for r, o in self.copies:
+            self.assertLess(np.abs(r[0] - robot[0]).max(), 1e-12)
+            self.assertLess(np.abs(distances(r) - distances(robot)).max(), 1e-9)
+            self.assertLess(np.abs(distances(o[:, self.body]) - distances(objects[:, self.body])).max(), 1e-9)
+            c = o[0, self.body, :2].mean(axis=0)
+            self.assertTrue(x0 - 1e-9 <= c[0] <= x1 + 1e-9 and y0 - 1e-9 <= c[1] <= y1 + 1e-9, c)
+
+    def test_from_the_grasp_on_the_hand_holds_the_body_as_the_demo_did_and_stands_it_up_moved(self):
+        robot, objects, gripper = self.demo
+        grasp, _ = augment.grasp_and_release(gripper)
+        demo = objects[:, self.body][grasp:, :, None] - robot[grasp:, None]
+        for r, o in self.copies:
+            copy = o[:, self.body][grasp:, :, None] - r[grasp:, None]
+            # Every object point's distance to every hand point, every frame: the demo's.
+            np.testing.assert_allclose(np.linalg.norm(copy, axis=-1), np.linalg.norm(demo, axis=-1), atol=1e-9)
+            # Stood up as in the demo: the heights are the demo's, the place is moved.
+            np.testing.assert_allclose(o[-1, self.body, 2], objects[-1, self.body, 2], atol=1e-12)
+            moved = o[0, self.body, :2].mean(axis=0) - objects[0, self.body, :2].mean(axis=0)
+            end = o[-1, self.body, :2].mean(axis=0) - objects[-1, self.body, :2].mean(axis=0)
+            self.assertLess(abs(np.linalg.norm(end) - np.linalg.norm(moved)), 0.1, (moved, end))
+
+    def test_the_hand_is_over_the_moved_body_when_the_demos_was_over_its_own(self):
+        robot, objects, gripper = self.demo
+        grasp, _ = augment.grasp_and_release(gripper)
+        over = lambda r, o, t: np.linalg.norm(r[t].mean(axis=0)[:2] - o[t, self.body, :2].mean(axis=0))
+        descent = [t for t in range(grasp) if over(robot, objects, t) < 0.02]
+        self.assertGreater(len(descent), 3)
+        for r, o in self.copies:
+            for t in descent:
+                self.assertLess(over(r, o, t), 0.025, f"frame {t}")
 
 
 if __name__ == "__main__":

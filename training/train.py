@@ -106,21 +106,27 @@ def placed_copies(args, data, demos):
     if args.place_augment <= 0:
         return []
     groups = data.meta.get("groups", [])
-    if len(groups) != 2:
-        sys.exit(f"error: train: {args.dataset}: --place-augment needs two bodies (grasped, target), "
-                 f"the dataset has {len(groups)}")
-    if args.augment_grasped_box is None or args.augment_target_box is None:
-        sys.exit("error: train: --place-augment needs --augment-grasped-box and --augment-target-box")
+    if len(groups) not in (1, 2):
+        sys.exit(f"error: train: {args.dataset}: --place-augment needs one body (taken up and put down) "
+                 f"or two (grasped, target), the dataset has {len(groups)}")
+    if args.augment_grasped_box is None:
+        sys.exit("error: train: --place-augment needs --augment-grasped-box")
+    if (len(groups) == 2) != (args.augment_target_box is not None):
+        sys.exit(f"error: train: {args.dataset}: --augment-target-box goes with a dataset of two bodies "
+                 f"(grasped, target), this one has {len(groups)}")
     try:
         workspace = augment.Workspace.parse(args.augment_grasped_box, args.augment_target_box, args.augment_yaw)
     except ValueError as e:
         sys.exit(f"error: train: {e}")
+    target = groups[1] if len(groups) == 2 else None
     rng = np.random.default_rng(args.seed + 1)
     out = []
     for e in demos:
         robot, objects, gripper = demo_points(data, e)
-        moved = augment.copies(robot, objects, gripper, groups[0], groups[1], workspace, args.place_augment, rng)
+        moved = augment.copies(robot, objects, gripper, groups[0], target, workspace, args.place_augment, rng)
         out += [(r, o, gripper) for r, o in moved]
+    if not out:
+        sys.exit(f"error: train: {args.dataset}: --place-augment needs demos that grasp and let go; none does")
     print(f"train: {len(out)} placed copies of {len(demos)} demos", flush=True)
     return out
 

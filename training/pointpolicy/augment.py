@@ -14,6 +14,10 @@ warped so that it is still a demo of the task there:
   turned back about the hand's centre as it goes;
 - from the release on, the hand and both bodies are shifted with the target.
 
+A task of one body that is taken up and put down again where it was (a bottle stood up) has
+no target: a copy moves the whole demo with the body from the grasp on ([`warp_in_place`]),
+the hand's approach blended as above.
+
 Heights are untouched (the table is flat). Each blend follows the demo's own horizontal
 progress towards where it is going (the hand to the grasped body, the held body to the
 target), not the clock: a human hand is over the loaf long before it closes (it goes there,
@@ -34,11 +38,12 @@ class Workspace:
     the largest yaw change of the grasped body (radians, either way)."""
 
     grasped_box: tuple
-    target_box: tuple
+    target_box: tuple  # None for a task of one body
     yaw: float
 
     @staticmethod
     def parse(grasped, target, yaw):
+        """`target` None: a task of one body."""
         def box(text, name):
             try:
                 values = tuple(float(v) for v in text.split(","))
@@ -50,7 +55,8 @@ class Workspace:
 
         if not 0.0 <= yaw <= np.pi:
             raise ValueError(f"--augment-yaw: expected 0 to pi, got {yaw}")
-        return Workspace(box(grasped, "--augment-grasped-box"), box(target, "--augment-target-box"), yaw)
+        target_box = None if target is None else box(target, "--augment-target-box")
+        return Workspace(box(grasped, "--augment-grasped-box"), target_box, yaw)
 
 
 # Within this of its goal (horizontally) a way is covered: a hand over the loaf is there.
@@ -133,8 +139,45 @@ def warp(robot, objects, gripper, grasped, target, shift_grasped, yaw, shift_tar
     return out_robot, out_objects
 
 
+def warp_in_place(robot, objects, gripper, body, shift, yaw):
+    """One demo of a single body moved: before the grasp the body stands turned by `yaw` about
+    its centre and shifted by `shift` (xy), and the hand blends from its own way (the start)
+    to that motion by its progress towards the body; from the grasp on the hand and the body
+    both undergo it, so the body is put down where the demo put it, moved. Returns new
+    (robot, objects), or None when the demo has no grasp and release."""
+    events = grasp_and_release(gripper)
+    if events is None:
+        return None
+    grasp, _ = events
+    d = np.array([shift[0], shift[1], 0.0])
+    pivot = objects[0, body].mean(axis=0)
+    pivot[2] = 0.0
+    out_robot = robot.copy()
+    out_objects = objects.copy()
+    rot = yaw_matrix(yaw)
+    out_objects[:, body] = np.einsum("ij,lpj->lpi", rot, objects[:, body] - pivot) + pivot + d
+    to_grasp = progress(robot[:grasp + 1].mean(axis=1)[:, :2], pivot[:2])
+    for t in range(robot.shape[0]):
+        w = to_grasp[t] if t < grasp else 1.0
+        out_robot[t] = (yaw_matrix(w * yaw) @ (robot[t] - pivot).T).T + pivot + w * d
+    return out_robot, out_objects
+
+
 def copies(robot, objects, gripper, grasped, target, workspace, count, rng):
-    """`count` warped copies of one demo, each to a place drawn uniformly in the workspace."""
+    """`count` warped copies of one demo, each to a place drawn uniformly in the workspace
+    (`target` None: a task of one body, put down where it was taken up)."""
+    if target is None:
+        centre = objects[0, grasped, :2].mean(axis=0)
+        x0, x1, y0, y1 = workspace.grasped_box
+        out = []
+        for _ in range(count):
+            to = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+            moved = warp_in_place(robot, objects, gripper, grasped, to - centre,
+                                  rng.uniform(-workspace.yaw, workspace.yaw))
+            if moved is None:
+                break
+            out.append(moved)
+        return out
     centre_g = objects[0, grasped, :2].mean(axis=0)
     centre_t = objects[0, target, :2].mean(axis=0)
     out = []
