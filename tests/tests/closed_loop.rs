@@ -62,7 +62,7 @@ fn the_trained_policy_puts_the_bread_on_the_plate_from_held_out_positions() {
 }
 
 #[test]
-#[ignore = "issue 14: not met: the shipped bottle model fails every episode (the tracker loses the bottle's points, the policy holds); docs/learning.md"]
+#[ignore = "issue 14: not met: the shipped bottle model succeeds in 9 of 30 held-out episodes (docs/eval/bottle_upright.md), below the 2 of 3 asked; docs/learning.md"]
 fn the_trained_policy_stands_the_bottle_up_from_held_out_positions() {
     check("bottle_upright");
 }
