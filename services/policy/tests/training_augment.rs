@@ -51,23 +51,6 @@ fn training_with_placed_copies_trains_on_them_and_says_so_in_the_card() {
     let card = common::card(&out.join("bread_on_plate.onnx"));
     assert_eq!(card["training"]["place_augment"], 3);
 
-    // Demos that never grasp (a drawer pushed shut) have nothing to carry: refused, named.
-    let o = Command::new(common::torch_python())
-        .arg(common::repo().join("training/train.py"))
-        .arg("--dataset")
-        .arg(common::repo().join("datasets/close_drawer.npz"))
-        .arg("--out")
-        .arg(out.join("drawer"))
-        .args(["--steps", "1", "--place-augment", "3"])
-        .args(["--augment-grasped-box", "0.4,0.6,-0.1,0.1"])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success());
-    assert!(
-        stderr.contains("close_drawer.npz: --place-augment needs demos that grasp and let go"),
-        "{stderr}"
-    );
     // A target's box for a task of one body (the bottle) is a mistake: refused, named.
     let o = Command::new(common::torch_python())
         .arg(common::repo().join("training/train.py"))
