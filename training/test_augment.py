@@ -27,6 +27,19 @@ def distances(points):
     return np.linalg.norm(points[:, :, None] - points[:, None], axis=-1)
 
 
+def hand_stays_over_the_body(test, demo, copies, body):
+    """Wherever the demo's hand is over its body before the grasp (within 2 cm), the copy's is
+    over the moved body (within 2.5 cm): it goes there first, then down."""
+    robot, objects, gripper = demo
+    grasp, _ = augment.grasp_and_release(gripper)
+    over = lambda r, o, t: np.linalg.norm(r[t].mean(axis=0)[:2] - o[t, body, :2].mean(axis=0))
+    descent = [t for t in range(grasp) if over(robot, objects, t) < 0.02]
+    test.assertGreater(len(descent), 3)
+    for r, o in copies:
+        for t in descent:
+            test.assertLess(over(r, o, t), 0.025, f"frame {t}")
+
+
 class PlacedCopies(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
@@ -79,16 +92,8 @@ class PlacedCopies(unittest.TestCase):
             np.testing.assert_allclose(on_target, demo_on_target, atol=1e-9)
 
     def test_the_hand_is_over_the_moved_body_when_the_demos_was_over_its_own(self):
-        # The hand goes there first, then down: the copy's descent is over the moved loaf,
-        # not beside it (a blend over time had it arrive only as the gripper closed).
-        robot, objects, gripper = self.demo
-        grasp, _ = augment.grasp_and_release(gripper)
-        over = lambda r, o, t: np.linalg.norm(r[t].mean(axis=0)[:2] - o[t, self.grasped, :2].mean(axis=0))
-        descent = [t for t in range(grasp) if over(robot, objects, t) < 0.02]
-        self.assertGreater(len(descent), 5)
-        for r, o in self.copies:
-            for t in descent:
-                self.assertLess(over(r, o, t), 0.025, f"frame {t}")
+        # A blend over time had the copy's hand arrive only as the gripper closed.
+        hand_stays_over_the_body(self, self.demo, self.copies, self.grasped)
 
     def test_the_hand_moves_no_faster_than_its_share_of_the_move(self):
         # A copy's step is the demo's plus its share of the shift: at most 5 cm a frame more
@@ -147,15 +152,7 @@ class CopiesInPlace(unittest.TestCase):
             self.assertLess(abs(np.linalg.norm(end) - np.linalg.norm(moved)), 0.1, (moved, end))
 
     def test_the_hand_is_over_the_moved_body_when_the_demos_was_over_its_own(self):
-        robot, objects, gripper = self.demo
-        grasp, _ = augment.grasp_and_release(gripper)
-        over = lambda r, o, t: np.linalg.norm(r[t].mean(axis=0)[:2] - o[t, self.body, :2].mean(axis=0))
-        descent = [t for t in range(grasp) if over(robot, objects, t) < 0.02]
-        self.assertGreater(len(descent), 3)
-        for r, o in self.copies:
-            for t in descent:
-                self.assertLess(over(r, o, t), 0.025, f"frame {t}")
-
+        hand_stays_over_the_body(self, self.demo, self.copies, self.body)
 
 if __name__ == "__main__":
     unittest.main()

@@ -536,9 +536,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_gripper_that_never_gets_there_holds_the_arm_only_until_the_wait_runs_out() {
-        let mut e = waiting();
+    /// A first target beside home with the gripper open, as the bridge reports it.
+    fn started_open(e: &mut SafetyEnvelope) {
         e.observe_gripper(0.08, false);
         e.decide(
             &asking(1, 0.46, 0, NOW),
@@ -546,6 +545,12 @@ mod tests {
             Some(&home()),
             NOW,
         );
+    }
+
+    #[test]
+    fn a_gripper_that_never_gets_there_holds_the_arm_only_until_the_wait_runs_out() {
+        let mut e = waiting();
+        started_open(&mut e);
         let ms = 1_000_000;
         // The fingers are blocked at 6 cm, grasping nothing.
         e.observe_gripper(0.06, false);
@@ -565,13 +570,7 @@ mod tests {
             gripper_debounce_cycles: 1,
             ..limits()
         });
-        e.observe_gripper(0.08, false);
-        e.decide(
-            &asking(1, 0.46, 0, NOW),
-            SafetyState::Run,
-            Some(&home()),
-            NOW,
-        );
+        started_open(&mut e);
         let d = e.decide(&asking(2, 0.47, 1, NOW), SafetyState::Run, None, NOW);
         assert_eq!((d.gripper_close, d.flags), (1, 0));
     }
