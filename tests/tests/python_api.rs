@@ -377,7 +377,9 @@ fn a_python_policy_drives_the_simulator_deployment() {
         policy.insert("python".into(), py.into());
     });
     let summary = t.dir.join("sim.json");
+    let commands = CommandWatch::start(&t);
     let (stdout, r) = run_deployment(&t, &config, 14);
+    let commands = commands.stop();
     let policy = report_service(&r, "policy");
     assert_eq!(policy["restarts"], 0, "{policy}\n{stdout}");
     assert_eq!(policy["exit"], "exit 0", "{policy}\n{stdout}");
@@ -388,12 +390,17 @@ fn a_python_policy_drives_the_simulator_deployment() {
     );
     assert_eq!(policy["rejected"], 0, "{policy}\n{stdout}");
     // Every cycle got an action: the controller took as many as the policy published. It
-    // rejects the first few, whatever the policy, until the watchdog's first Run (about a
-    // second of start-up, `REJECTED_NOT_RUNNING`); after that the envelope accepts them all.
+    // refuses those that come while the arm is held (`REJECTED_NOT_RUNNING`: start-up until
+    // the watchdog's first Run, and any Hold a loaded machine's late heartbeat brings) or
+    // too late (`REJECTED_STALE`: the first cycle, while the tracker warms up), but no action
+    // of the circle for what it asks.
     let controller = report_service(&r, "controller");
-    assert!(
-        controller["rejected"].as_u64().unwrap() <= 6,
-        "{controller}\n{stdout}"
+    assert!(commands.seen >= 30, "{commands:?}\n{stdout}");
+    assert_eq!(commands.action_rejected, 0, "{commands:?}\n{stdout}");
+    assert_eq!(
+        controller["rejected"].as_u64().unwrap(),
+        commands.late_or_held,
+        "{controller} {commands:?}\n{stdout}"
     );
     let commanded = controller["handled"].as_u64().unwrap();
     assert!(
@@ -421,6 +428,63 @@ fn a_python_policy_drives_the_simulator_deployment() {
         "the circle moves the simulated hand: {s}"
     );
     assert_eq!(t.leftovers(), Vec::<PathBuf>::new());
+}
+
+/// The controller's commands as the test saw them, by why they were refused.
+#[derive(Debug, Default)]
+struct Commands {
+    seen: u64,
+    /// Refused for the pipeline's timing, whatever the policy: the arm was held (the
+    /// watchdog's verdict was not Run), or the cycle was stale by the time its action came.
+    late_or_held: u64,
+    /// Refused for the action itself (not finite, out of order).
+    action_rejected: u64,
+}
+
+/// Counts the controller's commands on a thread of its own while the deployment runs.
+struct CommandWatch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Commands>,
+}
+
+impl CommandWatch {
+    fn start(t: &TestDeployment) -> CommandWatch {
+        use shared_types::TargetCommand;
+        use shared_types::command_flags::{REJECTED, REJECTED_NOT_RUNNING, REJECTED_STALE};
+        use std::sync::atomic::Ordering;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let deployment = t.deployment();
+        let flag = stop.clone();
+        let (ready, opened) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let ipc = Ipc::open(&deployment, "command-watch").unwrap();
+            let sub = ipc.subscriber::<TargetCommand>().unwrap();
+            ready.send(()).unwrap();
+            let mut c = Commands::default();
+            let mut count = |cmd: &TargetCommand| {
+                c.seen += 1;
+                if cmd.flags & (REJECTED_NOT_RUNNING | REJECTED_STALE) != 0 {
+                    c.late_or_held += 1;
+                } else if cmd.flags & REJECTED != 0 {
+                    c.action_rejected += 1;
+                }
+            };
+            while !flag.load(Ordering::Relaxed) {
+                sub.drain(&mut count).unwrap();
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            sub.drain(&mut count).unwrap();
+            c
+        });
+        // Subscribed before the controller starts: it sees every command.
+        opened.recv_timeout(Duration::from_secs(10)).unwrap();
+        CommandWatch { stop, thread }
+    }
+
+    fn stop(self) -> Commands {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap()
+    }
 }
 
 /// The example policy that runs a trained model through PyTorch (python/examples/
