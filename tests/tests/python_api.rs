@@ -417,10 +417,10 @@ fn a_python_policy_drives_the_simulator_deployment() {
     let lat = &r["latency"]["policy"];
     assert!(lat["samples"].as_u64().unwrap() >= 30, "{lat}\n{stdout}");
     assert!(lat["p99_ms"].as_f64().unwrap() < 50.0, "{lat}");
-    assert!(
-        r["verdict_time_s"]["run"].as_f64().unwrap() > 5.0,
-        "{stdout}"
-    );
+    // The circle, not the start-up, drove the arm: more than 2 s of its actions went through
+    // (a loaded machine's Holds take time from the run, not this).
+    let accepted = commands.seen - commands.late_or_held - commands.action_rejected;
+    assert!(accepted >= 12, "{commands:?}\n{stdout}");
     let s: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
     assert!(

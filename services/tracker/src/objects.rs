@@ -1036,7 +1036,24 @@ impl ObjectTracker {
             if model.len() < 4 {
                 continue;
             }
-            let candidates = [table_move(cam, &model, &pixels), pnp(cam, &model, &pixels)];
+            // Correspondence may misplace a point by tens of pixels (a curved side seen at
+            // another turn), and one such point pulls a fit of all of them off: with five or
+            // more, each point is also left out once.
+            let mut candidates = vec![table_move(cam, &model, &pixels), pnp(cam, &model, &pixels)];
+            if model.len() >= 5 {
+                for out in 0..model.len() {
+                    let mut m = opencv::core::Vector::<opencv::core::Point3d>::new();
+                    let mut u = opencv::core::Vector::<opencv::core::Point2d>::new();
+                    for (k, (p, q)) in model.iter().zip(pixels.iter()).enumerate() {
+                        if k != out {
+                            m.push(p);
+                            u.push(q);
+                        }
+                    }
+                    candidates.push(table_move(cam, &m, &u));
+                    candidates.push(pnp(cam, &m, &u));
+                }
+            }
             for pose in candidates.into_iter().flatten() {
                 let explained = self
                     .obs

@@ -4,7 +4,7 @@
 //! positions and novel instances.
 //!
 //! The accuracy goal is met on the episodes of seeds 7, 3 and 11 of every task, and
-//! initialisation on held-out positions; the ignored test is the part not met (initialisation
+//! initialisation on held-out positions, where the bottle is also tracked through episodes; the ignored test is the part not met (initialisation
 //! on novel instances, which needs learned features): run it with `--run-ignored only` to see
 //! how far off it is.
 
@@ -100,11 +100,11 @@ struct Episode {
     frames: usize,
 }
 
-/// The world of `task` at training placement `seed` and the arm's scripted, successful plan.
-fn scripted(task: Task, seed: u64, rig: CameraRig) -> (World, PlanPlayer) {
+/// The world of `task` at placement `seed` of `split` and the arm's scripted, successful plan.
+fn scripted(task: Task, seed: u64, split: Split, rig: CameraRig) -> (World, PlanPlayer) {
     let spec = SceneSpec::new(task);
     let mut world = World::new(spec, rig).unwrap();
-    let placement = world.reset(seed, Split::Train);
+    let placement = world.reset(seed, split);
     let plan = plan(
         &placement,
         spec.instance,
@@ -116,12 +116,12 @@ fn scripted(task: Task, seed: u64, rig: CameraRig) -> (World, PlanPlayer) {
 }
 
 /// Runs the scripted episode of `task` at `fps`, tracking with the arm's hand state.
-fn run_episode(task: Task, seed: u64, fps: f64) -> Episode {
+fn run_episode(task: Task, seed: u64, split: Split, fps: f64) -> Episode {
     let rig = CameraRig::stereo();
     let cams = rig.calibration().cameras;
     let reference = reference(task, 1000);
     let mut t = tracker(task, &cams, &reference);
-    let (mut world, player) = scripted(task, seed, rig);
+    let (mut world, player) = scripted(task, seed, split, rig);
     let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
     let steps = (1000.0 / fps) as u32;
     let frames = (player.duration_s() * fps) as usize;
@@ -181,7 +181,7 @@ fn check_accuracy(task: Task, seed: u64) {
 
 /// The goal's checks on one episode: what fails, empty when it is met.
 fn accuracy(task: Task, seed: u64) -> Vec<String> {
-    let mut e = run_episode(task, seed, 15.0);
+    let mut e = run_episode(task, seed, Split::Train, 15.0);
     let known_share = e.known.len() as f64 / e.point_frames as f64;
     let seen_share = e.seen.len() as f64 / e.point_frames as f64;
     let (median, p95) = (
@@ -255,6 +255,33 @@ fn every_task_within_5_mm_median_15_mm_p95_on_seeds_3_and_11() {
     for seed in [3, 11] {
         for task in Task::ALL {
             failures.extend(accuracy(task, seed));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("; "));
+}
+
+/// Held-out positions at the control rate (6 Hz, as the closed loop sees them): the bottle is
+/// tracked through each episode, never lost for a tenth of it, its points within 10 mm at the
+/// median (the 5 mm goal is the training positions'). Seed 3101 lies turned so that
+/// correspondence misplaces one of its points in one view by 55 px and misses four in the
+/// other; the first frame's pose from one view must not follow the stray point.
+#[test]
+fn the_bottle_is_tracked_from_held_out_positions() {
+    let mut failures = Vec::new();
+    for seed in 3100..3105 {
+        let mut e = run_episode(Task::BottleUpright, seed, Split::HeldOut, 6.0);
+        let known = e.known.len() as f64 / e.point_frames as f64;
+        let median = percentile(&mut e.known, 0.5);
+        let what = format!(
+            "seed {seed}: {} of {} frames Lost, {:.0} % of point-frames known, median {:.1} mm",
+            e.lost_frames,
+            e.frames,
+            100.0 * known,
+            median * 1e3
+        );
+        eprintln!("{what}");
+        if e.lost_frames as f64 >= 0.1 * e.frames as f64 || known < 0.9 || !(median <= 0.010) {
+            failures.push(what);
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("; "));
@@ -407,7 +434,7 @@ fn a_lost_object_is_found_again_when_it_comes_back_into_view() {
 
 /// The frames of a scripted episode at 15 Hz (both views, the hand as the arm's state says it).
 fn episode_frames(task: Task, seed: u64, frames: usize) -> Vec<(Vec<u8>, Vec<u8>, Hand)> {
-    let (mut world, player) = scripted(task, seed, CameraRig::stereo());
+    let (mut world, player) = scripted(task, seed, Split::Train, CameraRig::stereo());
     (0..frames)
         .map(|k| {
             let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
