@@ -2,7 +2,7 @@
 //! (the shipped model of the task) -> controller -> bridge `sim` -> pp-sim, three episodes per
 //! task from held-out positions (evaluation seeds 11000-11002, never a demo's nor tuned on),
 //! the services started once for the three; at least two must succeed per task. The 30-episode
-//! tables: `scripts/eval.py`, docs/eval.md.
+//! tables: `scripts/eval.py`, docs/eval/.
 
 use std::path::Path;
 use std::process::Command;
@@ -62,7 +62,6 @@ fn the_trained_policy_puts_the_bread_on_the_plate_from_held_out_positions() {
 }
 
 #[test]
-#[ignore = "issue 14: not met: the shipped bottle model succeeds in 9 of 30 held-out episodes (docs/eval/bottle_upright.md), below the 2 of 3 asked; docs/learning.md"]
 fn the_trained_policy_stands_the_bottle_up_from_held_out_positions() {
     check("bottle_upright");
 }
