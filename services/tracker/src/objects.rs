@@ -1039,8 +1039,8 @@ impl ObjectTracker {
             // Correspondence may misplace a point by tens of pixels (a curved side seen at
             // another turn), and one such point pulls a fit of all of them off: on an
             // episode's first frame, with five or more, each point is also left out once. Only
-            // then: a body lost later comes here every frame, and the search costs ten times
-            // the plain fit, on the core the simulator or the cameras need.
+            // then: a body lost later comes here every frame, and the search costs the plain
+            // fit once per point, on the core the simulator or the cameras need.
             let mut candidates = vec![table_move(cam, &model, &pixels), pnp(cam, &model, &pixels)];
             if self.frames == 0 && model.len() >= 5 {
                 for out in 0..model.len() {

@@ -4,9 +4,9 @@
 //! positions and novel instances.
 //!
 //! The accuracy goal is met on the episodes of seeds 7, 3 and 11 of every task, and
-//! initialisation on held-out positions, where the bottle is also tracked through episodes; the ignored test is the part not met (initialisation
-//! on novel instances, which needs learned features): run it with `--run-ignored only` to see
-//! how far off it is.
+//! initialisation on held-out positions, where the bottle is also tracked through episodes;
+//! the ignored test is the part not met (initialisation on novel instances, which needs learned
+//! features): run it with `--run-ignored only` to see how far off it is.
 
 use nalgebra::Vector3;
 use opencv::core::Mat;
