@@ -27,14 +27,15 @@ def distances(points):
     return np.linalg.norm(points[:, :, None] - points[:, None], axis=-1)
 
 
-def hand_stays_over_the_body(test, demo, copies, body):
-    """Wherever the demo's hand is over its body before the grasp (within 2 cm), the copy's is
-    over the moved body (within 2.5 cm): it goes there first, then down."""
+def hand_stays_over_the_body(test, demo, copies, body, min_descent):
+    """Wherever the demo's hand is over its body before the grasp (within 2 cm; more than
+    `min_descent` frames), the copy's is over the moved body (within 2.5 cm): it goes there
+    first, then down."""
     robot, objects, gripper = demo
     grasp, _ = augment.grasp_and_release(gripper)
     over = lambda r, o, t: np.linalg.norm(r[t].mean(axis=0)[:2] - o[t, body, :2].mean(axis=0))
     descent = [t for t in range(grasp) if over(robot, objects, t) < 0.02]
-    test.assertGreater(len(descent), 3)
+    test.assertGreater(len(descent), min_descent)
     for r, o in copies:
         for t in descent:
             test.assertLess(over(r, o, t), 0.025, f"frame {t}")
@@ -93,7 +94,7 @@ class PlacedCopies(unittest.TestCase):
 
     def test_the_hand_is_over_the_moved_body_when_the_demos_was_over_its_own(self):
         # A blend over time had the copy's hand arrive only as the gripper closed.
-        hand_stays_over_the_body(self, self.demo, self.copies, self.grasped)
+        hand_stays_over_the_body(self, self.demo, self.copies, self.grasped, min_descent=5)
 
     def test_the_hand_moves_no_faster_than_its_share_of_the_move(self):
         # A copy's step is the demo's plus its share of the shift: at most 5 cm a frame more
@@ -152,7 +153,8 @@ class CopiesInPlace(unittest.TestCase):
             self.assertLess(abs(np.linalg.norm(end) - np.linalg.norm(moved)), 0.1, (moved, end))
 
     def test_the_hand_is_over_the_moved_body_when_the_demos_was_over_its_own(self):
-        hand_stays_over_the_body(self, self.demo, self.copies, self.body)
+        hand_stays_over_the_body(self, self.demo, self.copies, self.body, min_descent=3)
+
 
 if __name__ == "__main__":
     unittest.main()

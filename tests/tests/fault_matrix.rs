@@ -857,7 +857,8 @@ fn delays_2_ms_under_and_over_the_deadline_are_counted_exactly() {
         );
         assert_eq!(counted, seen, "{what}\n{}", cell.log_tail(60));
         if under {
-            // The pipeline ran (`wait_running` saw targets reach the arm): cycles got through on time.
+            // The pipeline ran (`wait_running` saw targets reach the arm): cycles got through
+            // on time.
             assert!(seen.on_time > 0, "{what}: not one cycle on time: {seen:?}");
             // Rejected cycles are those of a Hold a late one began (in the stretch or before).
             if seen.late == 0 && seen.rejected == 0 {
