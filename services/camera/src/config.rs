@@ -1,7 +1,7 @@
 //! The `[camera]` section.
 
 use pp_runtime::ServiceSection;
-use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::config::{FieldError, Validate, check_range, required};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
@@ -129,61 +129,77 @@ fn default_fps() -> f64 {
     30.0
 }
 
+/// The backend `backend` names, with the section it needs: no frame source can be built
+/// without its settings.
+#[derive(Debug, Clone, Copy)]
+pub enum Source<'a> {
+    Pattern,
+    Sim,
+    File(&'a FileConfig),
+    V4l2(&'a V4l2Config),
+    Mcap(&'a McapConfig),
+}
+
+impl CameraConfig {
+    /// The configured backend and its section; the error names the missing section.
+    pub fn source(&self) -> Result<Source<'_>, FieldError> {
+        Ok(match self.backend {
+            Backend::Pattern => Source::Pattern,
+            Backend::Sim => Source::Sim,
+            Backend::File => Source::File(required(
+                &self.file,
+                "file",
+                "expected a [camera.file] section with `paths` for backend \"file\"",
+            )?),
+            Backend::V4l2 => Source::V4l2(required(
+                &self.v4l2,
+                "v4l2",
+                "expected a [camera.v4l2] section with `devices` for backend \"v4l2\"",
+            )?),
+            Backend::Mcap => Source::Mcap(required(
+                &self.mcap,
+                "mcap",
+                "expected a [camera.mcap] section with `path` for backend \"mcap\"",
+            )?),
+        })
+    }
+}
+
 impl Validate for CameraConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("fps", self.fps, 1.0, 120.0)?;
-        match (&self.backend, &self.file) {
-            (Backend::File, None) => {
-                return Err(FieldError::new(
-                    "file",
-                    "expected a [camera.file] section with `paths` for backend \"file\"",
-                ));
-            }
-            (_, Some(f)) if f.paths.len() != shared_types::method::VIEWS => {
-                return Err(FieldError::new(
-                    "file.paths",
-                    format!(
-                        "expected {} paths, one per view, found {}",
-                        shared_types::method::VIEWS,
-                        f.paths.len()
-                    ),
-                ));
-            }
-            _ => {}
+        self.source()?;
+        if let Some(f) = &self.file
+            && f.paths.len() != shared_types::method::VIEWS
+        {
+            return Err(FieldError::new(
+                "file.paths",
+                format!(
+                    "expected {} paths, one per view, found {}",
+                    shared_types::method::VIEWS,
+                    f.paths.len()
+                ),
+            ));
         }
-        match (&self.backend, &self.v4l2) {
-            (Backend::V4l2, None) => {
-                return Err(FieldError::new(
-                    "v4l2",
-                    "expected a [camera.v4l2] section with `devices` for backend \"v4l2\"",
-                ));
-            }
-            (_, Some(v)) if v.devices.len() != shared_types::method::VIEWS => {
-                return Err(FieldError::new(
-                    "v4l2.devices",
-                    format!(
-                        "expected {} devices, one per view, found {}",
-                        shared_types::method::VIEWS,
-                        v.devices.len()
-                    ),
-                ));
-            }
-            _ => {}
+        if let Some(v) = &self.v4l2
+            && v.devices.len() != shared_types::method::VIEWS
+        {
+            return Err(FieldError::new(
+                "v4l2.devices",
+                format!(
+                    "expected {} devices, one per view, found {}",
+                    shared_types::method::VIEWS,
+                    v.devices.len()
+                ),
+            ));
         }
-        match (&self.backend, &self.mcap) {
-            (Backend::Mcap, None) => {
-                return Err(FieldError::new(
-                    "mcap",
-                    "expected a [camera.mcap] section with `path` for backend \"mcap\"",
-                ));
-            }
-            (_, Some(m)) => check_range(
+        if let Some(m) = &self.mcap {
+            check_range(
                 "mcap.answer_timeout_ms",
                 m.answer_timeout_ms,
                 10.0,
                 600_000.0,
-            )?,
-            _ => {}
+            )?;
         }
         self.realtime.validate_nested()
     }
@@ -192,5 +208,42 @@ impl Validate for CameraConfig {
 impl ServiceSection for CameraConfig {
     fn realtime(&self) -> &RealtimeConfig {
         &self.realtime
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pp_runtime::config::ConfigFile;
+
+    fn camera(section: &str) -> Result<CameraConfig, pp_runtime::config::ConfigError> {
+        let text = format!("[deployment]\nname = \"t\"\n[camera]\n{section}");
+        ConfigFile::parse(std::path::Path::new("cell.toml"), &text)?.section("camera")
+    }
+
+    #[test]
+    fn each_backend_comes_with_its_section_or_the_missing_one_is_named() {
+        let c = camera(
+            "backend = \"v4l2\"\n[camera.v4l2]\ndevices = [\"/dev/video0\", \"/dev/video2\"]\n",
+        )
+        .unwrap();
+        match c.source().unwrap() {
+            Source::V4l2(v) => assert_eq!(v.devices[1], "/dev/video2"),
+            other => panic!("expected the v4l2 devices, found {other:?}"),
+        }
+        let c = camera("backend = \"mcap\"\n[camera.mcap]\npath = \"runs/\"\n").unwrap();
+        assert!(matches!(c.source().unwrap(), Source::Mcap(m) if m.path == "runs/"));
+        assert!(matches!(
+            camera("").unwrap().source().unwrap(),
+            Source::Pattern
+        ));
+        for (backend, key) in [
+            ("v4l2", "camera.v4l2"),
+            ("file", "camera.file"),
+            ("mcap", "camera.mcap"),
+        ] {
+            let e = camera(&format!("backend = \"{backend}\"\n")).unwrap_err();
+            assert_eq!(e.key.as_deref(), Some(key), "{e}");
+        }
     }
 }

@@ -1,14 +1,18 @@
 //! `pp-controller`: ActionFrame + SafetyVerdict + RobotState -> TargetCommand.
 
+use nalgebra::Isometry3;
 use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_geometry::isometry_from_pose;
 use pp_runtime::epoch::PeerEpoch;
-use pp_runtime::ipc::attach_tick;
+use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::latch::StopLatch;
-use pp_runtime::{Result, ServiceSection, exit_on_error, monotonic_ns, run_loop};
+use pp_runtime::{
+    Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, monotonic_ns,
+    serve,
+};
 use shared_types::{
-    ActionFrame, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
-    ServiceState, TargetCommand,
+    ActionFrame, Epoch, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters,
+    ServiceId, ServiceState, TargetCommand,
 };
 
 fn main() {
@@ -18,17 +22,6 @@ fn main() {
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<ControllerConfig>(ServiceId::Controller)?;
     let mut envelope = SafetyEnvelope::new(cfg.limits(ctx.deployment.cycle_deadline));
-    let actions = ctx.ipc.subscriber::<ActionFrame>()?;
-    let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
-    let robot = ctx.ipc.subscriber::<RobotState>()?;
-    let out = ctx.ipc.publisher::<TargetCommand>()?;
-    let mut beat = ctx.heartbeat()?;
-    let waitset = ctx.ipc.waitset()?;
-    let on_action = actions.attach_to(&waitset)?;
-    let on_verdict = verdicts.attach_to(&waitset)?;
-    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
-    ctx.ready(cfg.realtime(), &beat);
-
     // A Stop outlives this process: one latched before it started stands until the operator
     // resets it, whatever the verdicts say meanwhile.
     let latch = StopLatch::of(&ctx.deployment);
@@ -37,71 +30,139 @@ fn run() -> Result<()> {
         tracing::warn!(latch = %latch.path().display(),
             "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
     }
-    // Until the watchdog speaks, the system holds.
-    let mut verdict = SafetyState::Hold;
-    let mut counters = ServiceCounters::default();
-    let mut seq = 0u64;
-    let mut last_cycle = NO_CYCLE;
-    let mut episode = 0u64;
-    // A restarted policy only counts (its cycles are the camera's; a restarted camera is the
-    // envelope's to follow).
-    let mut policy_epoch = PeerEpoch::default();
-    run_loop(&waitset, |id| {
-        if id.has_event_from(&on_verdict)
-            && let Some(v) = verdicts.latest()?
-        {
-            // An unknown state on the wire is treated as the safest one.
-            verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
-        }
-        if id.has_event_from(&on_action) {
-            let state = robot.latest()?;
-            if let Some(r) = &state {
-                envelope.observe_gripper(r.gripper_width_m, r.gripper_grasped != 0);
-            }
-            let measured = state.map(|r| isometry_from_pose(&r.ee_pose));
-            actions.try_drain(|action| {
-                if action.stamps.episode != episode {
-                    // The robot was put back at its start: the step reference is its pose now.
-                    episode = action.stamps.episode;
-                    envelope.new_episode();
-                }
-                counters.resyncs += policy_epoch.restarted(action.epoch) as u64;
-                let d = envelope.decide(action, verdict, measured.as_ref(), monotonic_ns());
-                seq += 1;
-                let mut stamps = action.stamps;
-                stamps.t_command_ns = monotonic_ns();
-                let cmd = TargetCommand {
-                    seq,
-                    epoch: ctx.epoch,
-                    cycle_id: action.cycle_id,
-                    stamps,
-                    pose: d.pose,
-                    gripper_close: d.gripper_close,
-                    flags: d.flags,
-                };
-                counters.handled += 1;
-                counters.resyncs += d.camera_restarted as u64;
-                counters.rejected += d.rejected() as u64;
-                counters.clamped += d.clamped() as u64;
-                last_cycle = action.cycle_id;
-                out.publish(&cmd)
-            })?;
-        }
-        if id.has_event_from(&beat_tick) {
-            // One `stat` at the heartbeat rate while stopped: the operator's reset ends it.
-            if envelope.stopped() && verdict != SafetyState::Stop && !latch.is_latched() {
-                envelope.reset_stop();
-                tracing::warn!("the Stop latch was reset: commands again once the verdict is Run");
-            }
-            let state = if envelope.stopped() {
-                ServiceState::Degraded
-            } else {
-                ServiceState::Running
-            };
-            beat.send(state, last_cycle, &counters, 0)?;
-        }
-        Ok(())
-    })?;
-    beat.stopping(last_cycle, &counters);
+    let inputs = Inputs {
+        actions: ctx.ipc.subscriber()?,
+        verdicts: ctx.ipc.subscriber()?,
+        robot: ctx.ipc.subscriber()?,
+    };
+    let mut controller = Controller {
+        envelope,
+        latch,
+        out: ctx.ipc.publisher()?,
+        epoch: ctx.epoch,
+        // Until the watchdog speaks, the system holds.
+        verdict: SafetyState::Hold,
+        counters: ServiceCounters::default(),
+        seq: 0,
+        last_cycle: NO_CYCLE,
+        episode: 0,
+        policy_epoch: PeerEpoch::default(),
+    };
+    serve(&ctx, cfg.realtime(), &inputs, &mut controller)?;
     Ok(())
+}
+
+struct Inputs {
+    actions: FrameSubscriber<ActionFrame>,
+    verdicts: FrameSubscriber<SafetyVerdict>,
+    /// Read with each action, not a wake-up of its own.
+    robot: FrameSubscriber<RobotState>,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Wake {
+    Action,
+    Verdict,
+}
+
+struct Controller {
+    envelope: SafetyEnvelope,
+    latch: StopLatch,
+    out: FramePublisher<TargetCommand>,
+    epoch: Epoch,
+    verdict: SafetyState,
+    counters: ServiceCounters,
+    seq: u64,
+    last_cycle: u64,
+    episode: u64,
+    /// A restarted policy only counts (its cycles are the camera's; a restarted camera is the
+    /// envelope's to follow).
+    policy_epoch: PeerEpoch,
+}
+
+impl Controller {
+    /// Every queued action becomes one command (a hold, a clamp or the target itself).
+    fn on_actions(&mut self, inputs: &Inputs) -> Result<()> {
+        let state = inputs.robot.latest()?;
+        if let Some(r) = &state {
+            self.envelope
+                .observe_gripper(r.gripper_width_m, r.gripper_grasped != 0);
+        }
+        let measured: Option<Isometry3<f64>> = state.map(|r| isometry_from_pose(&r.ee_pose));
+        inputs.actions.try_drain(|action| {
+            if action.stamps.episode != self.episode {
+                // The robot was put back at its start: the step reference is its pose now.
+                self.episode = action.stamps.episode;
+                self.envelope.new_episode();
+            }
+            self.counters.resyncs += self.policy_epoch.restarted(action.epoch) as u64;
+            let d = self
+                .envelope
+                .decide(action, self.verdict, measured.as_ref(), monotonic_ns());
+            self.seq += 1;
+            let mut stamps = action.stamps;
+            stamps.t_command_ns = monotonic_ns();
+            let cmd = TargetCommand {
+                seq: self.seq,
+                epoch: self.epoch,
+                cycle_id: action.cycle_id,
+                stamps,
+                pose: d.pose,
+                gripper_close: d.gripper_close,
+                flags: d.flags,
+            };
+            let c = &mut self.counters;
+            c.handled += 1;
+            c.resyncs += d.camera_restarted as u64;
+            c.rejected += d.rejected() as u64;
+            c.clamped += d.clamped() as u64;
+            self.last_cycle = action.cycle_id;
+            self.out.publish(&cmd)
+        })?;
+        Ok(())
+    }
+}
+
+impl Task for Controller {
+    type Inputs = Inputs;
+    type Wake = Wake;
+
+    fn wakes<'i>(&self, inputs: &'i Inputs, wakes: &mut Wakes<'i, Wake>) {
+        wakes.frames(&inputs.actions, Wake::Action);
+        wakes.frames(&inputs.verdicts, Wake::Verdict);
+    }
+
+    fn on_wake(&mut self, inputs: &Inputs, woke: Woke<Wake>, _: &mut Beats) -> Result<Next> {
+        match woke {
+            Woke::Task(Wake::Verdict) => {
+                if let Some(v) = inputs.verdicts.latest()? {
+                    // An unknown state on the wire is treated as the safest one.
+                    self.verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
+                }
+            }
+            Woke::Task(Wake::Action) => self.on_actions(inputs)?,
+            Woke::Heartbeat => {
+                // One `stat` at the heartbeat rate while stopped: the operator's reset ends it.
+                if self.envelope.stopped()
+                    && self.verdict != SafetyState::Stop
+                    && !self.latch.is_latched()
+                {
+                    self.envelope.reset_stop();
+                    tracing::warn!(
+                        "the Stop latch was reset: commands again once the verdict is Run"
+                    );
+                }
+            }
+        }
+        Ok(Next::Wait)
+    }
+
+    fn health(&self) -> Health {
+        let state = if self.envelope.stopped() {
+            ServiceState::Degraded
+        } else {
+            ServiceState::Running
+        };
+        Health::of(state, self.last_cycle, self.counters)
+    }
 }

@@ -1,7 +1,7 @@
 //! The `[franka-bridge]` section.
 
 use pp_runtime::ServiceSection;
-use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::config::{FieldError, Validate, check_range, required};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
@@ -72,6 +72,29 @@ fn default_rate() -> f64 {
     1.0
 }
 
+/// The arm `backend` names, with the section it needs.
+#[derive(Debug, Clone, Copy)]
+pub enum Arm<'a> {
+    Loopback,
+    Sim,
+    Fci(&'a crate::fci::FciConfig),
+}
+
+impl BridgeConfig {
+    /// The configured arm and its section; the error names the missing section.
+    pub fn arm(&self) -> Result<Arm<'_>, FieldError> {
+        Ok(match self.backend {
+            Backend::Loopback => Arm::Loopback,
+            Backend::Sim => Arm::Sim,
+            Backend::Fci => Arm::Fci(required(
+                &self.fci,
+                "fci",
+                "expected an [franka-bridge.fci] section with `host` for backend \"fci\"",
+            )?),
+        })
+    }
+}
+
 impl Validate for BridgeConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("state_rate_hz", self.state_rate_hz, 100.0, 1000.0)?;
@@ -80,43 +103,35 @@ impl Validate for BridgeConfig {
         check_range("max_verdict_age_ms", self.max_verdict_age_ms, 5.0, 1000.0)?;
         check_range("max_speed_m_s", self.max_speed_m_s, 0.0, 2.0)?;
         check_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, 2.5)?;
-        match (&self.backend, &self.fci) {
-            (Backend::Fci, None) => {
-                return Err(FieldError::new(
-                    "fci",
-                    "expected an [franka-bridge.fci] section with `host` for backend \"fci\"",
-                ));
+        self.arm()?;
+        if let Some(f) = &self.fci {
+            if f.host.is_empty() {
+                return Err(FieldError::new("fci.host", "expected the robot's address"));
             }
-            (_, Some(f)) => {
-                if f.host.is_empty() {
-                    return Err(FieldError::new("fci.host", "expected the robot's address"));
+            for (name, l) in [
+                ("fci.limits", f.limits),
+                ("fci.rotation_limits", f.rotation_limits),
+            ] {
+                if l.iter().any(|v| !v.is_finite() || *v <= 0.0) {
+                    return Err(FieldError::new(
+                        name,
+                        format!(
+                            "expected three positive numbers (velocity, acceleration, jerk), found {l:?}"
+                        ),
+                    ));
                 }
-                for (name, l) in [
-                    ("fci.limits", f.limits),
-                    ("fci.rotation_limits", f.rotation_limits),
-                ] {
-                    if l.iter().any(|v| !v.is_finite() || *v <= 0.0) {
-                        return Err(FieldError::new(
-                            name,
-                            format!(
-                                "expected three positive numbers (velocity, acceleration, jerk), found {l:?}"
-                            ),
-                        ));
-                    }
-                }
-                check_range("fci.state_timeout_ms", f.state_timeout_ms, 5.0, 1000.0)?;
-                check_range(
-                    "fci.loop_priority",
-                    f.loop_priority,
-                    1,
-                    pp_runtime::realtime::MAX_FIFO_PRIORITY,
-                )?;
-                // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3.
-                check_range("fci.limits[0]", f.limits[0], 0.0, 3.0)?;
-                check_range("fci.limits[1]", f.limits[1], 0.0, 9.0)?;
-                check_range("fci.limits[2]", f.limits[2], 0.0, 4500.0)?;
             }
-            _ => {}
+            check_range("fci.state_timeout_ms", f.state_timeout_ms, 5.0, 1000.0)?;
+            check_range(
+                "fci.loop_priority",
+                f.loop_priority,
+                1,
+                pp_runtime::realtime::MAX_FIFO_PRIORITY,
+            )?;
+            // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3.
+            check_range("fci.limits[0]", f.limits[0], 0.0, 3.0)?;
+            check_range("fci.limits[1]", f.limits[1], 0.0, 9.0)?;
+            check_range("fci.limits[2]", f.limits[2], 0.0, 4500.0)?;
         }
         for (i, c) in self.home_position_m.iter().enumerate() {
             check_range(&format!("home_position_m[{i}]"), *c, -1.5, 1.5)?;
@@ -168,5 +183,17 @@ mod tests {
             assert!(e.starts_with("cell.toml: ") && e.contains(key), "{e}");
             assert!(!e.contains('\n'), "one line: {e}");
         }
+    }
+
+    #[test]
+    fn the_fci_arm_carries_its_section_and_without_it_the_section_is_named() {
+        let c = bridge("").unwrap();
+        assert!(matches!(c.arm().unwrap(), Arm::Fci(f) if f.host == "172.16.0.2"));
+        let text = "[deployment]\nname = \"t\"\n[franka-bridge]\nbackend = \"fci\"\n";
+        let e = ConfigFile::parse(std::path::Path::new("cell.toml"), text)
+            .unwrap()
+            .section::<BridgeConfig>("franka-bridge")
+            .unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("franka-bridge.fci"), "{e}");
     }
 }

@@ -16,7 +16,7 @@ pub mod hand;
 pub mod loopback;
 pub mod sim;
 
-pub use bridge::{Bridge, BridgeLimits, Refusal};
+pub use bridge::{Bridge, BridgeLimits, HoldCause, Refusal};
 pub use config::BridgeConfig;
 
 use nalgebra::Isometry3;

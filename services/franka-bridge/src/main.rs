@@ -4,17 +4,23 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 use pp_controller::ControllerConfig;
-use pp_franka_bridge::config::Backend;
+use pp_franka_bridge::config::Arm;
 use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::sim::SimArm;
-use pp_franka_bridge::{Bridge, BridgeConfig, BridgeLimits, Refusal, RobotBackend, robot_state};
+use pp_franka_bridge::{
+    Bridge, BridgeConfig, BridgeLimits, HoldCause, Refusal, RobotBackend, robot_state,
+};
 use pp_runtime::config::ConfigFile;
-use pp_runtime::ipc::attach_tick;
+use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::latch::StopLatch;
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, monotonic_ns, run_loop};
+use pp_runtime::{
+    Beats, Health, Next, Result, RuntimeError, ServiceSection, StopReason, Task, Wakes, Woke,
+    exit_on_error, monotonic_ns, serve,
+};
 use shared_types::{
-    NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId, TargetCommand,
+    Epoch, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
+    TargetCommand,
 };
 
 fn main() {
@@ -27,40 +33,27 @@ fn run() -> Result<()> {
         Translation3::from(Vector3::from(cfg.home_position_m)),
         pp_geometry::backtrack::reference_reset_orientation(),
     );
-    let mut arm: Box<dyn RobotBackend> = match cfg.backend {
-        Backend::Loopback => Box::new(LoopbackArm::new(
+    let arm: Box<dyn RobotBackend> = match cfg
+        .arm()
+        .map_err(|e| ctx.field_error("franka-bridge", e))?
+    {
+        Arm::Loopback => Box::new(LoopbackArm::new(
             home,
             cfg.max_speed_m_s,
             cfg.max_rate_rad_s,
         )),
-        Backend::Sim => Box::new(SimArm::new(&ctx.ipc, home)?),
-        Backend::Fci => {
-            let fci = cfg.fci.as_ref().expect("validated: fci section present");
+        Arm::Sim => Box::new(SimArm::new(&ctx.ipc, home)?),
+        Arm::Fci(fci) => {
             tracing::warn!(host = %fci.host, "connecting to the arm: it holds its pose, then follows accepted targets");
             let arm = FciArm::connect(fci).map_err(|e| RuntimeError::failed("fci", e))?;
             Box::new(arm)
         }
     };
-    let commands = ctx.ipc.subscriber::<TargetCommand>()?;
-    let verdicts = ctx.ipc.subscriber::<SafetyVerdict>()?;
-    let out = ctx.ipc.publisher::<RobotState>()?;
-    let mut beat = ctx.heartbeat()?;
-    let waitset = ctx.ipc.waitset()?;
-    let on_command = commands.attach_to(&waitset)?;
-    let on_verdict = verdicts.attach_to(&waitset)?;
-    let state_tick = attach_tick(
-        &waitset,
-        Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
-        "state",
-    )?;
-    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
-    ctx.ready(cfg.realtime(), &beat);
     tracing::info!(
         backend = arm.name(),
         deadman_ms = cfg.deadman_ms,
         "bridge up"
     );
-
     // The controller's envelope, from the same file: the bridge repeats its checks.
     let controller: ControllerConfig = ConfigFile::read(&ctx.config)?.section("controller")?;
     let mut bridge = Bridge::new(BridgeLimits {
@@ -75,92 +68,158 @@ fn run() -> Result<()> {
         tracing::warn!(reason = %r.reason, by = %r.by, latch = %latch.path().display(),
             "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
     }
-    let mut counters = ServiceCounters::default();
-    let mut state_seq = 0u64;
-    let mut last_cycle = NO_CYCLE;
-    let mut last_hold = None;
-    let mut last_refusal = None;
-    run_loop(&waitset, |id| {
-        let now = monotonic_ns();
-        if id.has_event_from(&on_verdict) {
-            verdicts.drain(|v| {
-                let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
-                bridge.on_verdict(state, v.t_ns, v.epoch, now);
-            })?;
-        }
-        if id.has_event_from(&on_command) {
-            commands.drain(|c| match bridge.on_command(c, now) {
-                Ok(()) => {
-                    counters.handled += 1;
-                    last_cycle = c.cycle_id;
-                }
-                Err(r) => {
-                    counters.rejected += 1;
-                    // The controller's own rejections and the Holds are the normal course;
-                    // the others mean something upstream is wrong (logged when it changes).
-                    let unexpected = !matches!(r, Refusal::RejectedUpstream | Refusal::NotRunning);
-                    if unexpected && last_refusal != Some(r) {
-                        tracing::warn!(refusal = ?r, seq = c.seq, "command refused");
-                    }
-                    last_refusal = Some(r);
-                }
-            })?;
-        }
-        if id.has_event_from(&state_tick) {
-            let motion = bridge.motion(now);
-            let hold = bridge.hold_cause(now);
-            if hold != last_hold {
-                tracing::info!(cause = ?hold, "hold state changed");
-                last_hold = hold;
-            }
-            let m = arm.step(now, &motion);
-            bridge.on_measured(m.ee);
-            if bridge.on_robot_errors(m.error_flags, now) {
-                tracing::error!(
-                    error_flags = m.error_flags,
-                    reason = arm.fault_reason().unwrap_or("-"),
-                    "robot fault: motion stopped; restart the bridge and reset the Stop (pointpolicy reset)"
-                );
-                if let Some(summary) = arm.loop_summary() {
-                    tracing::info!("at the fault: {summary}");
-                }
-                // Tell the watchdog now, not at the next heartbeat tick.
-                send_beat(&mut beat, &bridge, last_cycle, &counters)?;
-            }
-            state_seq += 1;
-            out.publish(&robot_state(
-                state_seq, ctx.epoch, now, &m, &motion, &bridge,
-            ))?;
-        }
-        if id.has_event_from(&beat_tick) {
-            // One `stat` at the heartbeat rate while stopped: the operator's reset ends the
-            // Stop (a robot fault needs the bridge restarted: the arm's error recovery).
-            if bridge.stopped() && !latch.is_latched() && bridge.reset_stop() {
-                tracing::warn!("the Stop latch was reset: holding until the verdict is Run");
-            }
-            counters.resyncs = bridge.resyncs;
-            send_beat(&mut beat, &bridge, last_cycle, &counters)?;
-        }
-        Ok(())
-    })?;
-    beat.stopping(last_cycle, &counters);
-    if let Some(summary) = arm.shutdown() {
-        tracing::info!("{summary}");
-    }
+    let inputs = Inputs {
+        commands: ctx.ipc.subscriber()?,
+        verdicts: ctx.ipc.subscriber()?,
+    };
+    let mut task = BridgeTask {
+        arm,
+        bridge,
+        latch,
+        out: ctx.ipc.publisher()?,
+        epoch: ctx.epoch,
+        state_period: Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
+        counters: ServiceCounters::default(),
+        state_seq: 0,
+        last_cycle: NO_CYCLE,
+        last_hold: None,
+        last_refusal: None,
+    };
+    serve(&ctx, cfg.realtime(), &inputs, &mut task)?;
     Ok(())
 }
 
-/// The bridge's heartbeat: its state and its robot fault, if any.
-fn send_beat(
-    beat: &mut pp_runtime::heartbeat::HeartbeatSender,
-    bridge: &Bridge,
+struct Inputs {
+    commands: FrameSubscriber<TargetCommand>,
+    verdicts: FrameSubscriber<SafetyVerdict>,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Wake {
+    Command,
+    Verdict,
+    /// The arm's state rate: a motion step and a RobotState.
+    State,
+}
+
+struct BridgeTask {
+    arm: Box<dyn RobotBackend>,
+    bridge: Bridge,
+    latch: StopLatch,
+    out: FramePublisher<RobotState>,
+    epoch: Epoch,
+    state_period: Duration,
+    counters: ServiceCounters,
+    state_seq: u64,
     last_cycle: u64,
-    counters: &ServiceCounters,
-) -> Result<()> {
-    beat.send(
-        bridge.service_state(),
-        last_cycle,
-        counters,
-        bridge.robot_fault(),
-    )
+    /// The last hold cause and refusal, to log their changes only.
+    last_hold: Option<HoldCause>,
+    last_refusal: Option<Refusal>,
+}
+
+impl BridgeTask {
+    fn on_command(&mut self, c: &TargetCommand, now: u64) {
+        match self.bridge.on_command(c, now) {
+            Ok(()) => {
+                self.counters.handled += 1;
+                self.last_cycle = c.cycle_id;
+            }
+            Err(r) => {
+                self.counters.rejected += 1;
+                // The controller's own rejections and the Holds are the normal course; the
+                // others mean something upstream is wrong (logged when it changes).
+                let unexpected = !matches!(r, Refusal::RejectedUpstream | Refusal::NotRunning);
+                if unexpected && self.last_refusal != Some(r) {
+                    tracing::warn!(refusal = ?r, seq = c.seq, "command refused");
+                }
+                self.last_refusal = Some(r);
+            }
+        }
+    }
+
+    /// One motion step of the arm and its RobotState; a robot fault asks for a heartbeat now.
+    fn step(&mut self, now: u64) -> Result<Next> {
+        let motion = self.bridge.motion(now);
+        let hold = self.bridge.hold_cause(now);
+        if hold != self.last_hold {
+            tracing::info!(cause = ?hold, "hold state changed");
+            self.last_hold = hold;
+        }
+        let m = self.arm.step(now, &motion);
+        self.bridge.on_measured(m.ee);
+        let mut next = Next::Wait;
+        if self.bridge.on_robot_errors(m.error_flags, now) {
+            tracing::error!(
+                error_flags = m.error_flags,
+                reason = self.arm.fault_reason().unwrap_or("-"),
+                "robot fault: motion stopped; restart the bridge and reset the Stop (pointpolicy reset)"
+            );
+            if let Some(summary) = self.arm.loop_summary() {
+                tracing::info!("at the fault: {summary}");
+            }
+            // Tell the watchdog now, not at the next heartbeat tick.
+            next = Next::BeatNow;
+        }
+        self.state_seq += 1;
+        self.out.publish(&robot_state(
+            self.state_seq,
+            self.epoch,
+            now,
+            &m,
+            &motion,
+            &self.bridge,
+        ))?;
+        Ok(next)
+    }
+}
+
+impl Task for BridgeTask {
+    type Inputs = Inputs;
+    type Wake = Wake;
+
+    fn wakes<'i>(&self, inputs: &'i Inputs, wakes: &mut Wakes<'i, Wake>) {
+        wakes.frames(&inputs.commands, Wake::Command);
+        wakes.frames(&inputs.verdicts, Wake::Verdict);
+        wakes.every(self.state_period, "state", Wake::State);
+    }
+
+    fn on_wake(&mut self, inputs: &Inputs, woke: Woke<Wake>, _: &mut Beats) -> Result<Next> {
+        let now = monotonic_ns();
+        match woke {
+            Woke::Task(Wake::Verdict) => {
+                inputs.verdicts.drain(|v| {
+                    let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
+                    self.bridge.on_verdict(state, v.t_ns, v.epoch, now);
+                })?;
+            }
+            Woke::Task(Wake::Command) => {
+                inputs.commands.drain(|c| self.on_command(c, now))?;
+            }
+            Woke::Task(Wake::State) => return self.step(now),
+            Woke::Heartbeat => {
+                // One `stat` at the heartbeat rate while stopped: the operator's reset ends
+                // the Stop (a robot fault needs the bridge restarted: the arm's error recovery).
+                if self.bridge.stopped() && !self.latch.is_latched() && self.bridge.reset_stop() {
+                    tracing::warn!("the Stop latch was reset: holding until the verdict is Run");
+                }
+                self.counters.resyncs = self.bridge.resyncs;
+            }
+        }
+        Ok(Next::Wait)
+    }
+
+    /// The bridge's state and its robot fault, if any.
+    fn health(&self) -> Health {
+        Health {
+            fault: self.bridge.robot_fault(),
+            ..Health::of(self.bridge.service_state(), self.last_cycle, self.counters)
+        }
+    }
+
+    fn finish(&mut self, _inputs: &Inputs, _reason: StopReason) -> Result<()> {
+        if let Some(summary) = self.arm.shutdown() {
+            tracing::info!("{summary}");
+        }
+        Ok(())
+    }
 }

@@ -16,7 +16,7 @@
 //! ```
 
 use pp_runtime::ServiceSection;
-use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::config::{FieldError, Validate, check_range, required};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
@@ -57,6 +57,33 @@ fn default_backend() -> Backend {
     Backend::Scripted
 }
 
+/// The policy `backend` names, with its settings.
+#[derive(Debug, Clone, Copy)]
+pub enum Model<'a> {
+    Scripted(&'a ScriptedConfig),
+    Onnx(&'a OnnxPolicyConfig),
+    Python(&'a PythonPolicyConfig),
+}
+
+impl PolicyConfig {
+    /// The configured policy and its section; the error names the missing setting.
+    pub fn model(&self) -> Result<Model<'_>, FieldError> {
+        Ok(match self.backend {
+            Backend::Scripted => Model::Scripted(&self.scripted),
+            Backend::Onnx => Model::Onnx(required(
+                &self.onnx,
+                "onnx.model",
+                "expected the model file for backend = \"onnx\"",
+            )?),
+            Backend::Python => Model::Python(required(
+                &self.python,
+                "python.policy",
+                "expected the policy class for backend = \"python\"",
+            )?),
+        })
+    }
+}
+
 impl Validate for PolicyConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range("scripted.radius_m", self.scripted.radius_m, 0.0, 0.3)?;
@@ -72,35 +99,21 @@ impl Validate for PolicyConfig {
         for (i, c) in self.scripted.center_m.iter().enumerate() {
             check_range(&format!("scripted.center_m[{i}]"), *c, -1.5, 1.5)?;
         }
-        match (&self.backend, &self.onnx) {
-            (Backend::Onnx, None) => {
-                return Err(FieldError::new(
-                    "onnx.model",
-                    "expected the model file for backend = \"onnx\"",
-                ));
+        self.model()?;
+        if let Some(o) = &self.onnx {
+            check_range(
+                "onnx.object_points",
+                o.object_points,
+                1,
+                shared_types::method::MAX_OBJECT_POINTS as u32,
+            )?;
+            check_range("onnx.threads", o.threads, 1, 64)?;
+            for (i, c) in o.reset_position_m.iter().enumerate() {
+                check_range(&format!("onnx.reset_position_m[{i}]"), *c, -1.5, 1.5)?;
             }
-            (_, Some(o)) => {
-                check_range(
-                    "onnx.object_points",
-                    o.object_points,
-                    1,
-                    shared_types::method::MAX_OBJECT_POINTS as u32,
-                )?;
-                check_range("onnx.threads", o.threads, 1, 64)?;
-                for (i, c) in o.reset_position_m.iter().enumerate() {
-                    check_range(&format!("onnx.reset_position_m[{i}]"), *c, -1.5, 1.5)?;
-                }
-            }
-            _ => {}
         }
-        match (&self.backend, &self.python) {
-            (Backend::Python, None) => {
-                return Err(FieldError::new(
-                    "python.policy",
-                    "expected the policy class for backend = \"python\"",
-                ));
-            }
-            (_, Some(p)) if !p.policy_is_well_formed() => {
+        match &self.python {
+            Some(p) if !p.policy_is_well_formed() => {
                 return Err(FieldError::new(
                     "python.policy",
                     format!(

@@ -1,14 +1,15 @@
 //! `pp-policy`: KeypointFrame (cycle frames) -> ActionFrame.
 
-use pp_policy::config::Backend;
+use pp_policy::config::Model;
 use pp_policy::onnx::OnnxPolicy;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
 use pp_runtime::clock::sleep_until_ns;
-use pp_runtime::config::ConfigError;
 use pp_runtime::epoch::PeerEpoch;
-use pp_runtime::ipc::attach_tick;
-use pp_runtime::{Result, ServiceSection, exit_on_error, run_loop};
+use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
+use pp_runtime::{
+    Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, serve,
+};
 use shared_types::{
     ActionFrame, KeypointFrame, NO_CYCLE, ServiceCounters, ServiceId, ServiceState,
 };
@@ -28,39 +29,25 @@ fn main() {
 
 fn run() -> Result<()> {
     let configured = pp_runtime::configure::<PolicyConfig>(ServiceId::Policy)?;
-    if configured.section.backend == Backend::Python {
-        let python = configured.section.python.as_ref().expect("validated");
-        let e = pp_policy::python::exec_host(python, &configured.config);
-        return Err(ConfigError {
-            path: configured.config.clone(),
-            key: Some("policy.python.interpreter".into()),
-            message: format!("cannot run {}: {e}", python.interpreter.display()),
-        }
-        .into());
-    }
+    let model = configured.section.model();
+    let backend: Box<dyn PolicyBackend> =
+        match model.map_err(|e| configured.field_error("policy", e))? {
+            Model::Python(python) => {
+                // Returns only when the Python host could not be started in this process's place.
+                let e = pp_policy::python::exec_host(python, &configured.config);
+                return Err(configured.config_error(
+                    "policy.python.interpreter",
+                    format!("cannot run {}: {e}", python.interpreter.display()),
+                ));
+            }
+            Model::Scripted(scripted) => Box::new(ScriptedPolicy::new(scripted.clone())),
+            Model::Onnx(onnx) => Box::new(
+                OnnxPolicy::load(onnx)
+                    .map_err(|e| configured.config_error("policy.onnx.model", e.to_string()))?,
+            ),
+        };
     let (ctx, cfg) = pp_runtime::service::open(configured)?;
-    let mut backend: Box<dyn PolicyBackend> = match cfg.backend {
-        Backend::Python => unreachable!("handed to the Python host above"),
-        Backend::Scripted => Box::new(ScriptedPolicy::new(cfg.scripted.clone())),
-        Backend::Onnx => {
-            let onnx = cfg.onnx.as_ref().expect("validated");
-            Box::new(OnnxPolicy::load(onnx).map_err(|e| ConfigError {
-                path: ctx.config.clone(),
-                key: Some("policy.onnx.model".into()),
-                message: e.to_string(),
-            })?)
-        }
-    };
-    let keypoints = ctx.ipc.subscriber::<KeypointFrame>()?;
-    let out = ctx.ipc.publisher::<ActionFrame>()?;
-    let mut beat = ctx.heartbeat()?;
-    let waitset = ctx.ipc.waitset()?;
-    let on_keypoints = keypoints.attach_to(&waitset)?;
-    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
-    ctx.ready(cfg.realtime(), &beat);
     tracing::info!(backend = backend.name(), "acting on cycle frames");
-
-    let mut counters = ServiceCounters::default();
     let delay_ns = cfg.test_delay_until_ms.map(|ms| (ms * 1e6) as u64);
     if let Some(ms) = cfg.test_delay_until_ms {
         tracing::warn!(
@@ -68,63 +55,118 @@ fn run() -> Result<()> {
             "test knob: each action held until this long after its capture"
         );
     }
-    let mut last_cycle = NO_CYCLE;
-    // The fault of the last cycle (0: it published its action).
-    let mut fault = 0;
-    // A new episode (the simulator's evaluation) starts the history and the ensembler afresh.
-    let mut episode = 0u64;
-    // A restarted camera or tracker leaves a gap in the history (and the tracker places the
-    // objects again): the history starts afresh, as at an episode.
-    let (mut camera_epoch, mut tracker_epoch) = (PeerEpoch::default(), PeerEpoch::default());
-    run_loop(&waitset, |id| {
-        if id.has_event_from(&on_keypoints) {
-            keypoints.try_drain(|obs| {
+    let inputs = Inputs {
+        keypoints: ctx.ipc.subscriber()?,
+    };
+    let mut policy = Policy {
+        backend,
+        out: ctx.ipc.publisher()?,
+        delay_ns,
+        counters: ServiceCounters::default(),
+        last_cycle: NO_CYCLE,
+        fault: 0,
+        episode: 0,
+        camera_epoch: PeerEpoch::default(),
+        tracker_epoch: PeerEpoch::default(),
+    };
+    serve(&ctx, cfg.realtime(), &inputs, &mut policy)?;
+    Ok(())
+}
+
+struct Inputs {
+    keypoints: FrameSubscriber<KeypointFrame>,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Wake {
+    Keypoints,
+}
+
+struct Policy {
+    backend: Box<dyn PolicyBackend>,
+    out: FramePublisher<ActionFrame>,
+    /// The test knob `test_delay_until_ms`.
+    delay_ns: Option<u64>,
+    counters: ServiceCounters,
+    last_cycle: u64,
+    /// The fault of the last cycle (0: it published its action).
+    fault: u32,
+    /// A new episode (the simulator's evaluation) starts the history and the ensembler afresh.
+    episode: u64,
+    /// A restarted camera or tracker leaves a gap in the history (and the tracker places the
+    /// objects again): the history starts afresh, as at an episode.
+    camera_epoch: PeerEpoch,
+    tracker_epoch: PeerEpoch,
+}
+
+impl Policy {
+    /// One cycle frame: its action, or a counted fault.
+    fn on_cycle(&mut self, obs: &KeypointFrame) -> Result<()> {
+        if obs.stamps.episode != self.episode {
+            self.episode = obs.stamps.episode;
+            self.backend.reset();
+            tracing::info!(episode = self.episode, "new episode: history cleared");
+        }
+        // Both are recorded (no short-circuit): each input's epoch is followed.
+        let restarted = self.camera_epoch.restarted(obs.stamps.cycle_epoch)
+            | self.tracker_epoch.restarted(obs.epoch);
+        if restarted {
+            self.counters.resyncs += 1;
+            self.backend.reset();
+            tracing::info!("a restarted camera or tracker: history cleared");
+        }
+        let (backend, delay_ns) = (self.backend.as_mut(), self.delay_ns);
+        let mut fault = 0;
+        self.out
+            .publish_in_place(|action| match act_on(backend, obs, action) {
+                Ok(()) => {
+                    if let Some(d) = delay_ns {
+                        sleep_until_ns(obs.stamps.t_capture_latest_ns() + d);
+                    }
+                    true
+                }
+                Err(f) => {
+                    fault = f.code();
+                    false
+                }
+            })?;
+        self.fault = fault;
+        if fault == 0 {
+            self.counters.handled += 1;
+        } else {
+            self.counters.rejected += 1;
+        }
+        self.last_cycle = obs.cycle_id;
+        Ok(())
+    }
+}
+
+impl Task for Policy {
+    type Inputs = Inputs;
+    type Wake = Wake;
+
+    fn wakes<'i>(&self, inputs: &'i Inputs, wakes: &mut Wakes<'i, Wake>) {
+        wakes.frames(&inputs.keypoints, Wake::Keypoints);
+    }
+
+    fn on_wake(&mut self, inputs: &Inputs, woke: Woke<Wake>, beats: &mut Beats) -> Result<Next> {
+        if woke.is(Wake::Keypoints) {
+            inputs.keypoints.try_drain(|obs| {
+                // Tracked frames between cycles feed the tracker, not the policy.
                 if obs.cycle_id == NO_CYCLE {
-                    return Ok(()); // tracked frames between cycles feed the tracker, not the policy
+                    return Ok(());
                 }
-                if obs.stamps.episode != episode {
-                    episode = obs.stamps.episode;
-                    backend.reset();
-                    tracing::info!(episode, "new episode: history cleared");
-                }
-                // Both are recorded (no short-circuit): each input's epoch is followed.
-                let restarted = camera_epoch.restarted(obs.stamps.cycle_epoch)
-                    | tracker_epoch.restarted(obs.epoch);
-                if restarted {
-                    counters.resyncs += 1;
-                    backend.reset();
-                    tracing::info!("a restarted camera or tracker: history cleared");
-                }
-                out.publish_in_place(|action| match act_on(backend.as_mut(), obs, action) {
-                    Ok(()) => {
-                        fault = 0;
-                        if let Some(d) = delay_ns {
-                            sleep_until_ns(obs.stamps.t_capture_latest_ns() + d);
-                        }
-                        true
-                    }
-                    Err(f) => {
-                        fault = f.code();
-                        false
-                    }
-                })?;
-                if fault == 0 {
-                    counters.handled += 1;
-                } else {
-                    counters.rejected += 1;
-                }
-                last_cycle = obs.cycle_id;
-                if beat.due() {
-                    beat.send(health(fault), last_cycle, &counters, fault)?;
-                }
-                Ok(())
+                self.on_cycle(obs)?;
+                beats.between_inputs(self.health())
             })?;
         }
-        if id.has_event_from(&beat_tick) {
-            beat.send(health(fault), last_cycle, &counters, fault)?;
+        Ok(Next::Wait)
+    }
+
+    fn health(&self) -> Health {
+        Health {
+            fault: self.fault,
+            ..Health::of(health(self.fault), self.last_cycle, self.counters)
         }
-        Ok(())
-    })?;
-    beat.stopping(last_cycle, &counters);
-    Ok(())
+    }
 }

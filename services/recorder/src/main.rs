@@ -1,12 +1,16 @@
 //! `pp-recorder`: every topic -> MCAP files (and the live view).
 
+use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use pp_recorder::RecorderConfig;
-use pp_recorder::writer::{Record, Writer};
-use pp_runtime::ipc::attach_tick;
-use pp_runtime::{Result, RuntimeError, ServiceSection, exit_on_error, run_loop};
+use pp_recorder::writer::{Handoff, Record, Writer, WriterStatus};
+use pp_runtime::ipc::PolledSubscriber;
+use pp_runtime::{
+    Beats, Health, Next, Result, RuntimeError, ServiceSection, StopReason, Task, Wakes, Woke,
+    exit_on_error, serve,
+};
 use shared_types::{
     ActionFrame, Heartbeat, KeypointFrame, NO_CYCLE, RobotState, SafetyVerdict, ServiceId,
     ServiceState, StereoFrame, TargetCommand,
@@ -22,78 +26,138 @@ fn run() -> Result<()> {
     pp_recorder::writer::lowest_priority();
     // Read on a timer, not woken by each frame: the publishers on the control path notify
     // no one more, and this process wakes at the poll rate rather than at every frame.
-    let stereo = ctx.ipc.polled_subscriber::<StereoFrame>()?;
-    let keypoints = ctx.ipc.polled_subscriber::<KeypointFrame>()?;
-    let actions = ctx.ipc.polled_subscriber::<ActionFrame>()?;
-    let robot = ctx.ipc.polled_subscriber::<RobotState>()?;
-    let commands = ctx.ipc.polled_subscriber::<TargetCommand>()?;
-    let verdicts = ctx.ipc.polled_subscriber::<SafetyVerdict>()?;
-    let heartbeats = ctx.ipc.polled_subscriber::<Heartbeat>()?;
-    let mut beat = ctx.heartbeat()?;
-    let waitset = ctx.ipc.waitset()?;
-    let _poll_tick = attach_tick(&waitset, Duration::from_secs_f64(cfg.poll_ms / 1e3), "poll")?;
-    let beat_tick = attach_tick(&waitset, ctx.deployment.heartbeat_period(), "heartbeat")?;
+    let inputs = Inputs {
+        stereo: ctx.ipc.polled_subscriber()?,
+        keypoints: ctx.ipc.polled_subscriber()?,
+        actions: ctx.ipc.polled_subscriber()?,
+        robot: ctx.ipc.polled_subscriber()?,
+        commands: ctx.ipc.polled_subscriber()?,
+        verdicts: ctx.ipc.polled_subscriber()?,
+        heartbeats: ctx.ipc.polled_subscriber()?,
+    };
     let (writer, handoff) =
         Writer::start(&cfg, ctx.deployment.name.as_str()).map_err(|e| RuntimeError::Io {
             path: cfg.folder.clone(),
             source: e,
         })?;
-    ctx.ready(cfg.realtime(), &beat);
+    let mut recorder = Recorder {
+        status: handoff.status.clone(),
+        handoff: Some(handoff),
+        writer: Some(writer),
+        poll: Duration::from_secs_f64(cfg.poll_ms / 1e3),
+        last_cycle: NO_CYCLE,
+        failed_said: false,
+        robot_seq: None,
+        robot_epoch: 0,
+    };
+    serve(&ctx, cfg.realtime(), &inputs, &mut recorder)?;
+    Ok(())
+}
 
-    let last_cycle = std::cell::Cell::new(NO_CYCLE);
-    let mut failed_said = false;
-    let (mut robot_seq, mut robot_epoch) = (None::<u64>, 0u64);
-    // Every topic, oldest first; at each poll and once more at the end.
-    let mut read_all = || -> Result<()> {
-        stereo.drain(|f| handoff.image(f))?;
-        keypoints.drain(|k| {
-            last_cycle.set(k.cycle_id);
+struct Inputs {
+    stereo: PolledSubscriber<StereoFrame>,
+    keypoints: PolledSubscriber<KeypointFrame>,
+    actions: PolledSubscriber<ActionFrame>,
+    robot: PolledSubscriber<RobotState>,
+    commands: PolledSubscriber<TargetCommand>,
+    verdicts: PolledSubscriber<SafetyVerdict>,
+    heartbeats: PolledSubscriber<Heartbeat>,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Wake {
+    Poll,
+}
+
+struct Recorder {
+    /// The writer thread's side; none once finished.
+    handoff: Option<Handoff>,
+    writer: Option<Writer>,
+    status: Arc<WriterStatus>,
+    poll: Duration,
+    last_cycle: u64,
+    failed_said: bool,
+    /// The bridge's last state number and epoch: a gap is states lost before a poll.
+    robot_seq: Option<u64>,
+    robot_epoch: u64,
+}
+
+impl Recorder {
+    /// Every topic, oldest first; at each wake-up and once more at the end.
+    fn read_all(&mut self, inputs: &Inputs) -> Result<()> {
+        let Some(handoff) = &self.handoff else {
+            return Ok(());
+        };
+        inputs.stereo.drain(|f| handoff.image(f))?;
+        inputs.keypoints.drain(|k| {
+            self.last_cycle = k.cycle_id;
             handoff.record(Record::Keypoints(*k));
         })?;
-        actions.drain(|a| handoff.record(Record::Action(*a)))?;
-        robot.drain(|s| {
+        inputs
+            .actions
+            .drain(|a| handoff.record(Record::Action(*a)))?;
+        inputs.robot.drain(|s| {
             // The bridge numbers its states: a gap is states the topic's buffer overwrote
             // before this poll (the recorder starved), counted as records dropped.
-            let lost = robot_seq
-                .filter(|&last| s.epoch == robot_epoch && s.seq > last + 1)
+            let lost = self
+                .robot_seq
+                .filter(|&last| s.epoch == self.robot_epoch && s.seq > last + 1)
                 .map_or(0, |last| s.seq - last - 1);
             handoff
                 .status
                 .records_dropped
                 .fetch_add(lost, Ordering::Relaxed);
-            (robot_seq, robot_epoch) = (Some(s.seq), s.epoch);
+            (self.robot_seq, self.robot_epoch) = (Some(s.seq), s.epoch);
             handoff.record(Record::Robot(*s));
         })?;
-        commands.drain(|c| handoff.record(Record::Command(*c)))?;
-        verdicts.drain(|v| handoff.record(Record::Verdict(*v)))?;
-        heartbeats.drain(|h| handoff.record(Record::Heartbeat(*h)))?;
+        inputs
+            .commands
+            .drain(|c| handoff.record(Record::Command(*c)))?;
+        inputs
+            .verdicts
+            .drain(|v| handoff.record(Record::Verdict(*v)))?;
+        inputs
+            .heartbeats
+            .drain(|h| handoff.record(Record::Heartbeat(*h)))?;
         Ok(())
-    };
-    run_loop(&waitset, |id| {
-        read_all()?;
-        if id.has_event_from(&beat_tick) {
-            let s = &handoff.status;
-            let failed = s.failed.load(Ordering::Relaxed);
-            if failed && !failed_said {
-                tracing::warn!("Degraded: recording stopped (see the writer's error above)");
-                failed_said = true;
-            }
-            let counters = s.counters();
-            let state = if failed {
-                ServiceState::Degraded
-            } else {
-                ServiceState::Running
-            };
-            beat.send(state, last_cycle.get(), &counters, 0)?;
+    }
+}
+
+impl Task for Recorder {
+    type Inputs = Inputs;
+    type Wake = Wake;
+
+    fn wakes<'i>(&self, _inputs: &'i Inputs, wakes: &mut Wakes<'i, Wake>) {
+        wakes.every(self.poll, "poll", Wake::Poll);
+    }
+
+    fn on_wake(&mut self, inputs: &Inputs, woke: Woke<Wake>, _: &mut Beats) -> Result<Next> {
+        self.read_all(inputs)?;
+        let failed = self.status.failed.load(Ordering::Relaxed);
+        if woke == Woke::Heartbeat && failed && !self.failed_said {
+            tracing::warn!("Degraded: recording stopped (see the writer's error above)");
+            self.failed_said = true;
+        }
+        Ok(Next::Wait)
+    }
+
+    fn health(&self) -> Health {
+        let state = if self.status.failed.load(Ordering::Relaxed) {
+            ServiceState::Degraded
+        } else {
+            ServiceState::Running
+        };
+        Health::of(state, self.last_cycle, self.status.counters())
+    }
+
+    fn finish(&mut self, inputs: &Inputs, _reason: StopReason) -> Result<()> {
+        // What came since the last poll: the services stopped before the recorder, their last
+        // frames are in the buffers.
+        self.read_all(inputs)?;
+        self.handoff = None;
+        if let Some(writer) = self.writer.take() {
+            writer.finish();
         }
         Ok(())
-    })?;
-    // What came since the last poll: the services stopped before the recorder, their last
-    // frames are in the buffers.
-    read_all()?;
-    let status = handoff.status.clone();
-    drop(handoff);
-    writer.finish();
-    beat.stopping(last_cycle.get(), &status.counters());
-    Ok(())
+    }
 }

@@ -79,6 +79,19 @@ pub trait Validate {
     fn validate(&self) -> Result<(), FieldError>;
 }
 
+/// The section a backend needs: `section`'s settings, or an error at `key` (`message`: what
+/// the section must hold). A backend enum built from it carries its settings, so no code after
+/// the check can reach a backend without them.
+pub fn required<'a, T>(
+    section: &'a Option<T>,
+    key: &str,
+    message: &str,
+) -> Result<&'a T, FieldError> {
+    section
+        .as_ref()
+        .ok_or_else(|| FieldError::new(key, message))
+}
+
 /// `Ok` when `min <= value <= max`, else an error that says the range and the value found.
 pub fn check_range<T: PartialOrd + fmt::Display + Copy>(
     key: &str,

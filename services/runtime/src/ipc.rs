@@ -485,25 +485,6 @@ impl<T: PlainData> FrameSubscriber<T> {
         Ok(())
     }
 
-    /// Wakes `waitset` whenever a frame arrives.
-    pub fn attach_to<'w>(
-        &self,
-        waitset: &'w WaitSet<IpcService>,
-    ) -> Result<WaitSetGuard<'w, '_, IpcService>> {
-        waitset.attach_notification(&self.listener).map_err(|e| {
-            RuntimeError::ipc(
-                format!(
-                    "attach {}",
-                    core::any::type_name::<T>()
-                        .rsplit("::")
-                        .next()
-                        .unwrap_or("frame")
-                ),
-                e,
-            )
-        })
-    }
-
     /// Like [`Self::drain`] but keeps only the newest frame (for inputs where only the latest
     /// matters, such as the robot state), copied out.
     pub fn latest(&self) -> Result<Option<T>>

@@ -3,15 +3,16 @@
 //! A service's `main` only wires things together:
 //!
 //! ```text
-//! let (ctx, cfg) = pp_runtime::start::<CameraConfig>(ServiceId::Camera)?;   // args, config, logs, RT
-//! let out = ctx.ipc.publisher::<StereoFrame>()?;                              // ports
-//! let mut beat = ctx.heartbeat()?;
-//! let waitset = ctx.ipc.waitset()?;  ...  waitset.wait_and_process(..)        // the loop
+//! let (ctx, cfg) = pp_runtime::start::<ControllerConfig>(ServiceId::Controller)?; // args, config, logs
+//! let inputs = Inputs { actions: ctx.ipc.subscriber()?, .. };                      // ports
+//! let mut task = Controller { out: ctx.ipc.publisher()?, .. };
+//! pp_runtime::serve(&ctx, cfg.realtime(), &inputs, &mut task)?;                    // RT, READY, the loop
 //! ```
 //!
 //! Layers, each using only the ones above it: [`clock`], [`error`]; [`config`]; [`logging`],
-//! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`]; [`onnx`] for the services
-//! that run a model; [`contract`], the wire contract as data for clients in other languages.
+//! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`]; [`task`]; [`onnx`] for the
+//! services that run a model; [`contract`], the wire contract as data for clients in other
+//! languages.
 
 pub mod clock;
 pub mod config;
@@ -26,11 +27,13 @@ pub mod onnx;
 pub mod realtime;
 pub mod service;
 pub mod systemd;
+pub mod task;
 pub mod testing;
 
 pub use clock::{monotonic_ns, process_epoch};
 pub use error::{Result, RuntimeError};
 pub use service::{
     Configured, ServiceContext, ServiceSection, StopReason, configure, exit_on_error,
-    process_alive, run_loop, run_loop_until, start, termination_requested,
+    process_alive, run_loop_until, start, termination_requested,
 };
+pub use task::{Beats, Health, Next, Task, Wakes, Woke, serve};

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use serde::de::DeserializeOwned;
 use shared_types::ServiceId;
 
-use crate::config::{ConfigFile, Deployment, Validate};
+use crate::config::{ConfigError, ConfigFile, Deployment, FieldError, Validate};
 use crate::error::{Result, RuntimeError};
 use crate::heartbeat::HeartbeatSender;
 use crate::ipc::Ipc;
@@ -71,6 +71,26 @@ pub struct Configured<S> {
     pub section: S,
 }
 
+impl<S> Configured<S> {
+    /// As [`ServiceContext::config_error`], before the service has ports.
+    pub fn config_error(&self, key: impl Into<String>, message: impl Into<String>) -> RuntimeError {
+        config_error(&self.config, key.into(), message.into())
+    }
+
+    /// As [`ServiceContext::field_error`], before the service has ports.
+    pub fn field_error(&self, section: &str, e: FieldError) -> RuntimeError {
+        config_error(&self.config, format!("{section}.{}", e.key), e.message)
+    }
+}
+
+fn config_error(path: &std::path::Path, key: String, message: String) -> RuntimeError {
+    RuntimeError::Config(ConfigError {
+        path: path.to_owned(),
+        key: Some(key),
+        message,
+    })
+}
+
 /// Starts service `id`: reads its section of the deployment file, sets up logging and opens the
 /// iceoryx2 node (cleaning up after dead nodes).
 pub fn start<S: ServiceSection>(id: ServiceId) -> Result<(ServiceContext, S)> {
@@ -111,6 +131,17 @@ pub fn open<S: ServiceSection>(c: Configured<S>) -> Result<(ServiceContext, S)> 
 }
 
 impl ServiceContext {
+    /// A mistake in this service's settings found once it runs (a model that does not load, a
+    /// recording that cannot be played): exit 2, naming the file and `key`.
+    pub fn config_error(&self, key: impl Into<String>, message: impl Into<String>) -> RuntimeError {
+        config_error(&self.config, key.into(), message.into())
+    }
+
+    /// A check of section `section` (its [`FieldError`]) as such an error.
+    pub fn field_error(&self, section: &str, e: FieldError) -> RuntimeError {
+        config_error(&self.config, format!("{section}.{}", e.key), e.message)
+    }
+
     pub fn heartbeat(&self) -> Result<HeartbeatSender> {
         HeartbeatSender::new(&self.ipc, self.id, self.deployment.heartbeat_period())
     }
@@ -171,20 +202,10 @@ pub fn termination_requested() -> bool {
     iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
-/// Runs a service's loop on `waitset` until SIGTERM / SIGINT or an error. `on_wake` is called for
-/// every attachment that woke the WaitSet; the cycle in progress always finishes, since the
-/// signal is looked at only between wake-ups.
-pub fn run_loop(
-    waitset: &iceoryx2::prelude::WaitSet<crate::ipc::IpcService>,
-    mut on_wake: impl FnMut(
-        iceoryx2::prelude::WaitSetAttachmentId<crate::ipc::IpcService>,
-    ) -> Result<()>,
-) -> Result<StopReason> {
-    run_loop_until(waitset, |id| on_wake(id).map(|()| true))
-}
-
-/// As [`run_loop`], and `on_wake` may end the loop itself by returning false (a service whose
-/// work is done: the simulator after its last evaluation episode).
+/// Runs a loop on `waitset` until SIGTERM / SIGINT, an error, or `on_wake` returning false (work
+/// done: the simulator after its last evaluation episode). `on_wake` is called for every
+/// attachment that woke the WaitSet; the cycle in progress always finishes, since the signal is
+/// looked at only between wake-ups. A service runs it through [`crate::task::serve`].
 pub fn run_loop_until(
     waitset: &iceoryx2::prelude::WaitSet<crate::ipc::IpcService>,
     mut on_wake: impl FnMut(

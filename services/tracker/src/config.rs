@@ -17,10 +17,10 @@
 //! [tracker.body]                              # corners (0: none), renew_below, max_miss_px
 //! ```
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use pp_runtime::ServiceSection;
-use pp_runtime::config::{FieldError, Validate, check_range};
+use pp_runtime::config::{FieldError, Validate, check_range, required};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
@@ -120,6 +120,73 @@ fn default_opencv_threads() -> u32 {
     1
 }
 
+/// The point tracker `point_tracker` names, with its settings.
+#[derive(Debug, Clone, Copy)]
+pub enum PointTracking<'a> {
+    Lk(&'a LkParams),
+    Onnx(&'a OnnxTrackerParams),
+}
+
+/// How the annotated points are found in a live view (`correspondence.features`), with the
+/// settings of the kind chosen.
+#[derive(Debug, Clone, Copy)]
+pub enum Matching<'a> {
+    /// OpenCV's features (ORB, SIFT, AKAZE).
+    Classical(&'a CorrespondenceParams),
+    /// A feature network's descriptors (`[tracker.onnx_features]`).
+    Onnx(&'a OnnxFeatureParams),
+}
+
+/// The files object points are tracked from.
+#[derive(Debug, Clone, Copy)]
+pub struct ObjectFiles<'a> {
+    pub calibration: &'a Path,
+    pub annotation: &'a Path,
+}
+
+impl TrackerConfig {
+    /// The calibration and the annotation; none when the deployment tracks robot points only.
+    pub fn object_files(&self) -> Result<Option<ObjectFiles<'_>>, FieldError> {
+        if self.object_points == 0 {
+            return Ok(None);
+        }
+        Ok(Some(ObjectFiles {
+            calibration: required(
+                &self.calibration,
+                "calibration",
+                "expected the calibration file for object points",
+            )?,
+            annotation: required(
+                &self.annotation,
+                "annotation",
+                "expected the annotation file for object points",
+            )?,
+        }))
+    }
+
+    pub fn point_tracking(&self) -> Result<PointTracking<'_>, FieldError> {
+        Ok(match self.point_tracker {
+            PointTrackerKind::Lk => PointTracking::Lk(&self.lk),
+            PointTrackerKind::Onnx => PointTracking::Onnx(required(
+                &self.onnx,
+                "onnx.model",
+                "expected the model file for point_tracker = \"onnx\"",
+            )?),
+        })
+    }
+
+    pub fn matching(&self) -> Result<Matching<'_>, FieldError> {
+        Ok(match self.correspondence.features {
+            Features::Onnx => Matching::Onnx(required(
+                &self.onnx_features,
+                "onnx_features.model",
+                "expected the model file for correspondence.features = \"onnx\"",
+            )?),
+            _ => Matching::Classical(&self.correspondence),
+        })
+    }
+}
+
 impl Validate for TrackerConfig {
     fn validate(&self) -> Result<(), FieldError> {
         check_range(
@@ -137,32 +204,9 @@ impl Validate for TrackerConfig {
             0,
             shared_types::method::MAX_OBJECT_POINTS as u32,
         )?;
-        if self.object_points > 0 {
-            if self.calibration.is_none() {
-                return Err(FieldError::new(
-                    "calibration",
-                    "expected the calibration file for object points",
-                ));
-            }
-            if self.annotation.is_none() {
-                return Err(FieldError::new(
-                    "annotation",
-                    "expected the annotation file for object points",
-                ));
-            }
-        }
-        if self.point_tracker == PointTrackerKind::Onnx && self.onnx.is_none() {
-            return Err(FieldError::new(
-                "onnx.model",
-                "expected the model file for point_tracker = \"onnx\"",
-            ));
-        }
-        if self.correspondence.features == Features::Onnx && self.onnx_features.is_none() {
-            return Err(FieldError::new(
-                "onnx_features.model",
-                "expected the model file for correspondence.features = \"onnx\"",
-            ));
-        }
+        self.object_files()?;
+        self.point_tracking()?;
+        self.matching()?;
         if let Some(m) = self.min_visible {
             check_range("min_visible", m, 1, self.object_points.max(1))?;
         }

@@ -10,12 +10,11 @@ use std::path::Path;
 use opencv::imgcodecs;
 use opencv::prelude::*;
 use pp_geometry::calibration::Calibration;
-use pp_runtime::config::ConfigError;
+use pp_runtime::config::{ConfigError, FieldError};
 
 use crate::annotation::Annotation;
-use crate::config::PointTrackerKind;
-use crate::config::TrackerConfig;
-use crate::correspond::{FeatureCorrespondence, Features};
+use crate::config::{Matching, ObjectFiles, PointTracking, TrackerConfig};
+use crate::correspond::FeatureCorrespondence;
 use crate::lk::LkTracker;
 use crate::objects::{ObjectTracker, Thresholds};
 use crate::onnx_features::OnnxCorrespondence;
@@ -26,14 +25,22 @@ use crate::tracking::{Correspondence, PointTracker};
 /// the section) and what is wrong.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SetupError {
-    pub key: &'static str,
+    pub key: String,
     pub message: String,
 }
 
-fn setup_error(key: &'static str, message: impl Into<String>) -> SetupError {
+fn setup_error(key: &str, message: impl Into<String>) -> SetupError {
     SetupError {
-        key,
+        key: key.to_owned(),
         message: message.into(),
+    }
+}
+
+/// A check of the section (a backend without its settings) as a set-up mistake.
+fn field(e: FieldError) -> SetupError {
+    SetupError {
+        key: e.key,
+        message: e.message,
     }
 }
 
@@ -50,24 +57,25 @@ fn error(config: &Path, key: &str, message: impl Into<String>) -> ConfigError {
 pub fn instance_trackers(
     config: &Path,
     cfg: &TrackerConfig,
+    files: ObjectFiles<'_>,
 ) -> Result<Vec<(std::path::PathBuf, ObjectTracker)>, ConfigError> {
-    let cal_path = cfg.calibration.as_ref().expect("validated");
+    let cal_path = files.calibration;
     let calibration =
         Calibration::load(cal_path).map_err(|e| error(config, "calibration", e.to_string()))?;
-    let primary = cfg.annotation.iter().map(|p| (p, "annotation".to_owned()));
+    let primary = std::iter::once((files.annotation, "annotation".to_owned()));
     let others = cfg
         .other_instances
         .iter()
         .enumerate()
-        .map(|(i, p)| (p, format!("other_instances[{i}]")));
+        .map(|(i, p)| (p.as_path(), format!("other_instances[{i}]")));
     primary
         .chain(others)
         .map(|(path, key)| {
             let annotation =
                 Annotation::load(path).map_err(|e| error(config, &key, e.to_string()))?;
             let tracker = build_object_tracker(cfg, &calibration, cal_path, &annotation, path)
-                .map_err(|e| error(config, e.key, e.message))?;
-            Ok((path.clone(), tracker))
+                .map_err(|e| error(config, &e.key, e.message))?;
+            Ok((path.to_owned(), tracker))
         })
         .collect()
 }
@@ -123,28 +131,25 @@ pub fn build_object_tracker(
                 .collect::<Vec<_>>(),
         ));
     }
-    let correspondence: Box<dyn Correspondence> = match cfg.correspondence.features {
-        Features::Onnx => Box::new(
-            OnnxCorrespondence::new(cfg.onnx_features.as_ref().expect("validated"), &references)
+    let correspondence: Box<dyn Correspondence> = match cfg.matching().map_err(field)? {
+        Matching::Onnx(params) => Box::new(
+            OnnxCorrespondence::new(params, &references)
                 .map_err(|e| setup_error("onnx_features.model", e.to_string()))?,
         ),
-        _ => Box::new(
-            FeatureCorrespondence::new(cfg.correspondence, &references)
+        Matching::Classical(params) => Box::new(
+            FeatureCorrespondence::new(*params, &references)
                 .map_err(|e| setup_error("correspondence", e.to_string()))?,
         ),
     };
+    let tracking = cfg.point_tracking().map_err(field)?;
     let point_tracker = || -> Result<Box<dyn PointTracker>, SetupError> {
-        Ok(match cfg.point_tracker {
-            PointTrackerKind::Lk => {
-                Box::new(LkTracker::new(cfg.lk).map_err(|e| setup_error("lk", e.to_string()))?)
+        Ok(match tracking {
+            PointTracking::Lk(params) => {
+                Box::new(LkTracker::new(*params).map_err(|e| setup_error("lk", e.to_string()))?)
             }
-            PointTrackerKind::Onnx => {
-                let params = cfg.onnx.as_ref().expect("validated");
-                Box::new(
-                    OnnxTracker::new(params)
-                        .map_err(|e| setup_error("onnx.model", e.to_string()))?,
-                )
-            }
+            PointTracking::Onnx(params) => Box::new(
+                OnnxTracker::new(params).map_err(|e| setup_error("onnx.model", e.to_string()))?,
+            ),
         })
     };
     let thresholds = Thresholds {
