@@ -71,7 +71,7 @@ impl<W: PartialEq> Woke<W> {
 /// What a task asks for after a wake-up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Next {
-    /// Wait for the next wake-up (a heartbeat goes out between them when one is due).
+    /// Wait for the next wake-up.
     Wait,
     /// A heartbeat now, not at the next tick: the watchdog must hear of a fault at once.
     BeatNow,
@@ -155,8 +155,8 @@ pub trait Task {
 
 /// Runs `task` until SIGTERM / SIGINT, an error or [`Next::Done`]: attaches its sources and the
 /// heartbeat tick, applies `realtime` and says READY, then calls [`Task::on_wake`] per wake-up
-/// and sends a heartbeat at each tick, when one is due after a wake-up, between the inputs of
-/// one ([`Beats::between_inputs`]) and when the task asks. Ends with [`Task::finish`] and the
+/// and sends a heartbeat at each tick, between the inputs of a wake-up when one is due
+/// ([`Beats::between_inputs`]) and when the task asks ([`Next::BeatNow`]). Ends with [`Task::finish`] and the
 /// `Stopping` heartbeat.
 pub fn serve<T: Task>(
     ctx: &ServiceContext,
@@ -201,7 +201,9 @@ pub fn serve<T: Task>(
             }
         };
         let next = task.on_wake(inputs, woke, &mut Beats { sender: &mut beat })?;
-        if woke == Woke::Heartbeat || next == Next::BeatNow || beat.due() {
+        // Not after every wake-up when one is due: the tick's own would follow within a period,
+        // two where one does (a task with a backlog says so, `Beats::between_inputs`).
+        if woke == Woke::Heartbeat || next == Next::BeatNow {
             send(&mut beat, &task.health())?;
         }
         Ok(next != Next::Done)

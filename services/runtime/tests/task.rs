@@ -164,11 +164,6 @@ fn a_served_task_is_woken_beats_at_once_when_asked_and_ends_with_its_final_count
         wait_for(&up, Duration::from_secs(10), |_| true).is_some(),
         "the task's tick never woke it"
     );
-    // The first wake-up found a heartbeat due (none sent yet): Running, nothing handled.
-    let first = wait_for(&heartbeats, Duration::from_secs(1), |_| true).expect("a heartbeat");
-    assert_eq!(first.state, ServiceState::Running as u32);
-    assert_eq!((first.counters.handled, first.fault), (0, 0));
-
     let publish = |cycle_id| {
         keypoints
             .publish_in_place(|kp| {
