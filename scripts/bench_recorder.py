@@ -3,7 +3,7 @@
 alternating, and the capture-to-command latency of each run from the launcher's report.
 
     scripts/bench_recorder.py [--deployment sim|skeleton] [--rounds 3] [--seconds 14]
-                              [--json target/bench/recorder-<deployment>.json]
+                              [--control-rate-hz HZ] [--json target/bench/recorder-<deployment>.json]
 
 `sim`: deploy/config/sim.toml (software rendering, the tracker, the trained policy, lockstep
 at 6 Hz; the recorder encodes 12 views a second). `skeleton`: deploy/config/skeleton.toml (the
@@ -12,8 +12,12 @@ scripted policy, the loopback arm), where the pipeline's own latency is a few mi
 a cost of the recorder would show.
 
 Run after scripts/run.sh (the release build and the task's reference). Prints the median over
-the rounds of each run's p50 and p99 and the ratio with/without; the goal is p99 worse by at
-most 5 %.
+the rounds of each run's p50 and p99, and the p50 and p99 of all the rounds' cycles pooled (from
+the launcher's latency histograms), each with the ratio with/without; the goal is p99 worse by at
+most 5 %. With a run's 100-200 cycles its p99 is its second or third largest, which two runs of
+the same build put 40 % apart on a small VM: the pooled figure is the one to judge.
+`--control-rate-hz` runs the deployment at another rate (the skeleton's camera gives 30 frames a
+second: at 30 every frame is a cycle, five times the samples, the recorder's work the same).
 """
 
 import argparse
@@ -67,12 +71,14 @@ def write_toml(table, path):
         f.write("\n".join(lines))
 
 
-def run(deployment, with_recorder, seconds, out):
+def run(deployment, with_recorder, seconds, out, control_rate_hz=None):
     with open(os.path.join(ROOT, f"deploy/config/{deployment}.toml"), "rb") as f:
         cfg = tomllib.load(f)
     if "recorder" not in cfg:
         cfg["recorder"] = {}
         cfg["launcher"]["services"].insert(0, "recorder")
+    if control_rate_hz:
+        cfg["deployment"]["control_rate_hz"] = control_rate_hz
     tag = "with" if with_recorder else "without"
     cfg["deployment"]["name"] = f"benchrec-{deployment}-{tag}"
     cfg["deployment"]["state_dir"] = os.path.join(out, f"state-{tag}")
@@ -91,7 +97,23 @@ def run(deployment, with_recorder, seconds, out):
     lat = r["latency"]["capture->command"]
     rec = next((s for s in r["services"] if s["name"] == "recorder"), None)
     return {"p50_ms": lat["p50_ms"], "p99_ms": lat["p99_ms"], "samples": lat["samples"],
-            "views_dropped": rec["rejected"] if rec else None}
+            "histogram_us": lat["histogram_us"], "views_dropped": rec["rejected"] if rec else None}
+
+
+def pooled_quantile(runs, q):
+    """The q-quantile (ms) of every cycle of `runs`, from their histograms merged."""
+    counts = {}
+    for r in runs:
+        for value, n in r["histogram_us"]:
+            counts[value] = counts.get(value, 0) + n
+    total = sum(counts.values())
+    rank = max(1, round(q * total))
+    seen = 0
+    for value in sorted(counts):
+        seen += counts[value]
+        if seen >= rank:
+            return value / 1e3
+    return 0.0
 
 
 def main():
@@ -99,6 +121,7 @@ def main():
     ap.add_argument("--deployment", choices=["sim", "skeleton"], default="sim")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seconds", type=int, default=14)
+    ap.add_argument("--control-rate-hz", type=float)
     ap.add_argument("--json")
     a = ap.parse_args()
     a.json = a.json or os.path.join(ROOT, f"target/bench/recorder-{a.deployment}.json")
@@ -109,23 +132,29 @@ def main():
     runs = {"without": [], "with": []}
     for i in range(a.rounds):
         for tag in ("without", "with"):
-            r = run(a.deployment, tag == "with", a.seconds, out)
+            r = run(a.deployment, tag == "with", a.seconds, out, a.control_rate_hz)
             runs[tag].append(r)
             print(f"round {i + 1} {tag:7} recorder: capture->command p50 {r['p50_ms']:.2f} ms "
                   f"p99 {r['p99_ms']:.2f} ms ({r['samples']} cycles, views dropped "
                   f"{r['views_dropped']})", flush=True)
     med = {t: {k: statistics.median(x[k] for x in rs) for k in ("p50_ms", "p99_ms")}
            for t, rs in runs.items()}
-    print()
-    print("| capture -> command (ms, median of runs) | p50 | p99 |")
-    print("|---|---|---|")
-    for t in ("without", "with"):
-        print(f"| {t} the recorder | {med[t]['p50_ms']:.2f} | {med[t]['p99_ms']:.2f} |")
+    pooled = {t: {"p50_ms": pooled_quantile(rs, 0.5), "p99_ms": pooled_quantile(rs, 0.99),
+                  "samples": sum(x["samples"] for x in rs)} for t, rs in runs.items()}
     ratio = {k: med["with"][k] / med["without"][k] for k in ("p50_ms", "p99_ms")}
-    print(f"| ratio with / without | {ratio['p50_ms']:.3f} | {ratio['p99_ms']:.3f} |")
+    pooled_ratio = {k: pooled["with"][k] / pooled["without"][k] for k in ("p50_ms", "p99_ms")}
+    print()
+    print("| capture -> command (ms) | median of runs p50 | p99 | all cycles pooled p50 | p99 | cycles |")
+    print("|---|---|---|---|---|---|")
+    for t in ("without", "with"):
+        print(f"| {t} the recorder | {med[t]['p50_ms']:.3f} | {med[t]['p99_ms']:.3f} | "
+              f"{pooled[t]['p50_ms']:.3f} | {pooled[t]['p99_ms']:.3f} | {pooled[t]['samples']} |")
+    print(f"| ratio with / without | {ratio['p50_ms']:.3f} | {ratio['p99_ms']:.3f} | "
+          f"{pooled_ratio['p50_ms']:.3f} | {pooled_ratio['p99_ms']:.3f} | |")
     os.makedirs(os.path.dirname(a.json), exist_ok=True)
     with open(a.json, "w") as f:
-        json.dump({"runs": runs, "median": med, "ratio": ratio}, f, indent=1)
+        json.dump({"runs": runs, "median": med, "ratio": ratio, "pooled": pooled,
+                   "pooled_ratio": pooled_ratio}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -59,5 +59,15 @@ fn skeleton_pipeline_runs_end_to_end() {
     // The whole cycle must fit its 166.7 ms deadline by far on any machine.
     assert!(e2e["p99_ms"].as_f64().unwrap() < 100.0, "{e2e}");
     assert!(r["latency"]["bridge"]["samples"].as_u64().unwrap() >= 20);
+    // The histogram behind the figures, for pooling runs: every cycle in it, the largest last.
+    let histogram = e2e["histogram_us"].as_array().unwrap();
+    let counted: u64 = histogram.iter().map(|b| b[1].as_u64().unwrap()).sum();
+    assert_eq!(counted, e2e["samples"].as_u64().unwrap(), "{e2e}");
+    let largest_ms = histogram.last().unwrap()[0].as_f64().unwrap() / 1e3;
+    let max_ms = e2e["max_ms"].as_f64().unwrap();
+    assert!(
+        (largest_ms - max_ms).abs() <= max_ms * 0.002,
+        "{largest_ms} vs {max_ms}"
+    );
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }

@@ -152,9 +152,16 @@ pub fn final_report(
             ms(p99),
             ms(max)
         ));
+        // The histogram itself, as (us, count) pairs: runs pooled for a figure no single run
+        // resolves (scripts/bench_recorder.py).
+        let histogram: Vec<[u64; 2]> = h
+            .iter_recorded()
+            .map(|v| [v.value_iterated_to(), v.count_at_value()])
+            .collect();
         stages.insert(
             name.to_string(),
-            json!({"samples": h.len(), "p50_ms": ms(p50), "p99_ms": ms(p99), "max_ms": ms(max)}),
+            json!({"samples": h.len(), "p50_ms": ms(p50), "p99_ms": ms(p99), "max_ms": ms(max),
+                   "histogram_us": histogram}),
         );
     }
     if !killed.is_empty() {
