@@ -14,8 +14,9 @@ a cost of the recorder would show.
 Run after scripts/run.sh (the release build and the task's reference). Prints the median over
 the rounds of each run's p50 and p99, and the p50 and p99 of all the rounds' cycles pooled (from
 the launcher's latency histograms), each with the ratio with/without; the goal is p99 worse by at
-most 5 %. With a run's 100-200 cycles its p99 is its second or third largest, which two runs of
-the same build put 40 % apart on a small VM: the pooled figure is the one to judge.
+most 5 %. With a run's 100-200 cycles its p99 is its second or third largest (runs of the same build
+gave 0.45 to 1.95 ms on the 2-core VM, docs/benchmarks.md): the pooled figure is the one to
+judge.
 `--control-rate-hz` runs the deployment at another rate (the skeleton's camera gives 30 frames a
 second: at 30 every frame is a cycle, five times the samples, the recorder's work the same).
 """

@@ -1,4 +1,4 @@
-//! What every camera loop reports of its frames, whichever backend fills them: the counters,
+//! What the camera reports of its frames, whichever backend fills them: the counters,
 //! the heartbeat's state and the last control cycle marked. A frame with a flawed view
 //! (dropped, frozen, a pair not of one instant) is counted and makes the camera Degraded until
 //! a clean frame comes; a failed capture makes it Faulted for good (the device is gone; the

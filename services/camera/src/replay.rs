@@ -2,7 +2,7 @@
 //! recorded stereo frame is published again with its header (sequence, cycle mark, flags,
 //! capture stamps, episode), and before it the recorded robot states up to its capture time and
 //! the first one after (the tracker interpolates the arm between the two around a capture), so
-//! the tracker sees what it saw live. What the lockstep waits for is in `main.rs`.
+//! the tracker sees what it saw live. What the lockstep waits for is in `main.rs` (`Playback`).
 
 use std::path::{Path, PathBuf};
 

@@ -194,8 +194,14 @@ pub fn serve<T: Task>(
             Woke::Heartbeat
         } else {
             let frames = on_frames.iter().find(|(g, _)| id.has_event_from(g));
-            let ticks = on_ticks.iter().find(|(g, _)| id.has_event_from(g));
-            match frames.map(|(_, w)| w).or(ticks.map(|(_, w)| w)) {
+            let woken = match frames {
+                Some((_, wake)) => Some(wake),
+                None => on_ticks
+                    .iter()
+                    .find(|(g, _)| id.has_event_from(g))
+                    .map(|(_, wake)| wake),
+            };
+            match woken {
                 Some(wake) => Woke::Task(*wake),
                 None => return Ok(true),
             }

@@ -102,6 +102,17 @@ impl Task for Counting {
     }
 }
 
+/// The served side's context: its own node of the test deployment.
+fn context(deployment: pp_runtime::config::Deployment, id: ServiceId) -> ServiceContext {
+    ServiceContext {
+        id,
+        epoch: process_epoch(),
+        config: deployment.config_path.clone(),
+        ipc: Ipc::open(&deployment, "served").unwrap(),
+        deployment,
+    }
+}
+
 fn wait_for<T: shared_types::PlainData + Copy>(
     sub: &FrameSubscriber<T>,
     within: Duration,
@@ -138,13 +149,7 @@ fn a_served_task_is_woken_beats_at_once_when_asked_and_ends_with_its_final_count
     let served = {
         let deployment = deployment.clone();
         std::thread::spawn(move || {
-            let ctx = ServiceContext {
-                id: ServiceId::Policy,
-                epoch: process_epoch(),
-                config: deployment.config_path.clone(),
-                ipc: Ipc::open(&deployment, "served").unwrap(),
-                deployment,
-            };
+            let ctx = context(deployment, ServiceId::Policy);
             let inputs = Inputs {
                 keypoints: ctx.ipc.subscriber().unwrap(),
             };
@@ -242,13 +247,7 @@ fn a_task_working_through_a_backlog_beats_between_its_inputs() {
     let heartbeats = test.subscriber::<Heartbeat>().unwrap();
     let keypoints = test.publisher::<KeypointFrame>().unwrap();
     let served = std::thread::spawn(move || {
-        let ctx = ServiceContext {
-            id: ServiceId::Tracker,
-            epoch: process_epoch(),
-            config: deployment.config_path.clone(),
-            ipc: Ipc::open(&deployment, "served").unwrap(),
-            deployment,
-        };
+        let ctx = context(deployment, ServiceId::Tracker);
         let inputs = Inputs {
             keypoints: ctx.ipc.subscriber().unwrap(),
         };
