@@ -3,7 +3,8 @@
 alternating, and the capture-to-command latency of each run from the launcher's report.
 
     scripts/bench_recorder.py [--deployment sim|skeleton] [--rounds 3] [--seconds 14]
-                              [--control-rate-hz HZ] [--json target/bench/recorder-<deployment>.json]
+                              [--control-rate-hz HZ] [--recorder-cpu N]
+                              [--json target/bench/recorder-<deployment>.json]
 
 `sim`: deploy/config/sim.toml (software rendering, the tracker, the trained policy, lockstep
 at 6 Hz; the recorder encodes 12 views a second). `skeleton`: deploy/config/skeleton.toml (the
@@ -19,6 +20,11 @@ gave 0.45 to 1.95 ms on the 2-core VM, docs/benchmarks.md): the pooled figure is
 judge.
 `--control-rate-hz` runs the deployment at another rate (the skeleton's camera gives 30 frames a
 second: at 30 every frame is a cycle, five times the samples, the recorder's work the same).
+`--recorder-cpu N` gives the recorder CPU N alone and every other service the rest.
+
+The pooled ratios come with a 95 % interval, the rounds of each arm resampled: runs of one build
+differ more than their cycles do, so it is the number of rounds that narrows it (30 rounds of
+10 s at 30 Hz gave about +-10 % at p99 on the 2-core VM, docs/benchmarks.md).
 """
 
 import argparse
@@ -72,7 +78,18 @@ def write_toml(table, path):
         f.write("\n".join(lines))
 
 
-def run(deployment, with_recorder, seconds, out, control_rate_hz=None):
+def pin(cfg, recorder_cpu):
+    """The recorder on a core of its own, every other service on the rest (the launcher, a
+    supervisor, is left where the kernel puts it)."""
+    n = os.cpu_count()
+    others = [c for c in range(n) if c != recorder_cpu]
+    for service in cfg["launcher"]["services"]:
+        section = cfg.setdefault(service, {})
+        realtime = section.setdefault("realtime", {})
+        realtime["cpus"] = [recorder_cpu] if service == "recorder" else others
+
+
+def run(deployment, with_recorder, seconds, out, control_rate_hz=None, recorder_cpu=None):
     with open(os.path.join(ROOT, f"deploy/config/{deployment}.toml"), "rb") as f:
         cfg = tomllib.load(f)
     if "recorder" not in cfg:
@@ -87,6 +104,8 @@ def run(deployment, with_recorder, seconds, out, control_rate_hz=None):
     cfg["recorder"]["folder"] = os.path.join(out, "recordings")
     if not with_recorder:
         cfg["launcher"]["services"] = [s for s in cfg["launcher"]["services"] if s != "recorder"]
+    if recorder_cpu is not None:
+        pin(cfg, recorder_cpu)
     path = os.path.join(out, f"{tag}.toml")
     write_toml(cfg, path)
     report = os.path.join(out, f"{tag}.json")
@@ -117,12 +136,27 @@ def pooled_quantile(runs, q):
     return 0.0
 
 
+def bootstrap_ratio(without, with_, q, resamples=2000, seed=1):
+    """A 95 % interval of the pooled q-quantile's ratio with / without: the rounds of each arm
+    drawn again with replacement. Runs of the same build differ by more than their cycles do
+    (each start places the services anew), so the round is the unit that is resampled."""
+    import random
+    rng = random.Random(seed)
+    ratios = sorted(
+        pooled_quantile(rng.choices(with_, k=len(with_)), q)
+        / pooled_quantile(rng.choices(without, k=len(without)), q)
+        for _ in range(resamples))
+    return ratios[int(0.025 * resamples)], ratios[int(0.975 * resamples) - 1]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--deployment", choices=["sim", "skeleton"], default="sim")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seconds", type=int, default=14)
     ap.add_argument("--control-rate-hz", type=float)
+    ap.add_argument("--recorder-cpu", type=int,
+                    help="give the recorder this CPU alone and the other services the rest")
     ap.add_argument("--json")
     a = ap.parse_args()
     a.json = a.json or os.path.join(ROOT, f"target/bench/recorder-{a.deployment}.json")
@@ -132,8 +166,11 @@ def main():
     os.makedirs(out)
     runs = {"without": [], "with": []}
     for i in range(a.rounds):
-        for tag in ("without", "with"):
-            r = run(a.deployment, tag == "with", a.seconds, out, a.control_rate_hz)
+        # Each arm first in every other round: a drift of the machine (its other tenants, the
+        # page cache) falls on both arms alike.
+        for tag in ("without", "with") if i % 2 == 0 else ("with", "without"):
+            r = run(a.deployment, tag == "with", a.seconds, out, a.control_rate_hz,
+                    a.recorder_cpu)
             runs[tag].append(r)
             print(f"round {i + 1} {tag:7} recorder: capture->command p50 {r['p50_ms']:.2f} ms "
                   f"p99 {r['p99_ms']:.2f} ms ({r['samples']} cycles, views dropped "
@@ -152,10 +189,15 @@ def main():
               f"{pooled[t]['p50_ms']:.3f} | {pooled[t]['p99_ms']:.3f} | {pooled[t]['samples']} |")
     print(f"| ratio with / without | {ratio['p50_ms']:.3f} | {ratio['p99_ms']:.3f} | "
           f"{pooled_ratio['p50_ms']:.3f} | {pooled_ratio['p99_ms']:.3f} | |")
+    interval = {k: bootstrap_ratio(runs["without"], runs["with"], q)
+                for k, q in (("p50_ms", 0.5), ("p99_ms", 0.99))}
+    print(f"| 95 % interval of the pooled ratio (rounds resampled) | | | "
+          f"{interval['p50_ms'][0]:.3f}-{interval['p50_ms'][1]:.3f} | "
+          f"{interval['p99_ms'][0]:.3f}-{interval['p99_ms'][1]:.3f} | |")
     os.makedirs(os.path.dirname(a.json), exist_ok=True)
     with open(a.json, "w") as f:
         json.dump({"runs": runs, "median": med, "ratio": ratio, "pooled": pooled,
-                   "pooled_ratio": pooled_ratio}, f, indent=1)
+                   "pooled_ratio": pooled_ratio, "pooled_ratio_interval": interval}, f, indent=1)
 
 
 if __name__ == "__main__":

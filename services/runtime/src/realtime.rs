@@ -18,11 +18,13 @@ pub struct RealtimeConfig {
     /// `mlockall(MCL_CURRENT | MCL_FUTURE)` after start-up, so no page fault stalls the loop.
     #[serde(default = "yes")]
     pub lock_memory: bool,
-    /// `SCHED_FIFO` priority 1..=[`MAX_FIFO_PRIORITY`] for the whole process; unset keeps
-    /// `SCHED_OTHER`.
+    /// `SCHED_FIFO` priority 1..=[`MAX_FIFO_PRIORITY`] for the service's loop (the thread that
+    /// is ready, and the threads it starts after); unset keeps `SCHED_OTHER`. The workers it
+    /// started while setting up (the tracker's reacquisition, the gripper's, the recorder's
+    /// writer) keep theirs: a background worker must never preempt its own loop.
     #[serde(default)]
     pub fifo_priority: Option<i32>,
-    /// CPUs the process may run on; empty keeps the inherited set.
+    /// CPUs the process may run on, every thread of it; empty keeps the inherited set.
     #[serde(default)]
     pub cpus: Vec<usize>,
     /// Ask the kernel's cpuidle for at most this wake-up latency while the process runs
@@ -99,6 +101,38 @@ fn request_cpu_dma_latency(us: u32) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Pins every thread of the process to `cpus`. Affinity is a thread's own, and a service
+/// starts its workers before it is ready (the recorder's writer, the tracker's reacquisition,
+/// ONNX Runtime's pool): pinning the calling thread alone would leave the recorder's encoding
+/// free to run on the cores given to the control path.
+fn pin_every_thread(cpus: &[usize]) -> std::io::Result<()> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET stays inside it (validated).
+    let set = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &cpu in cpus {
+            libc::CPU_SET(cpu, &mut set);
+        }
+        set
+    };
+    for task in std::fs::read_dir("/proc/self/task")? {
+        let Some(tid) = task?
+            .file_name()
+            .to_str()
+            .and_then(|t| t.parse::<libc::pid_t>().ok())
+        else {
+            continue;
+        };
+        // SAFETY: plain system call on a thread of this process with a valid set.
+        let r = unsafe { libc::sched_setaffinity(tid, std::mem::size_of_val(&set), &set) };
+        let e = std::io::Error::last_os_error();
+        // ESRCH: the thread ended since the listing.
+        if r != 0 && e.raw_os_error() != Some(libc::ESRCH) {
+            return Err(e);
+        }
+    }
+    Ok(())
+}
+
 /// Applies `cfg` to the calling process. Never fails: what is not permitted becomes a warning.
 pub fn apply(cfg: &RealtimeConfig) -> RealtimeReport {
     let mut report = RealtimeReport::default();
@@ -114,22 +148,11 @@ pub fn apply(cfg: &RealtimeConfig) -> RealtimeReport {
         }
     }
     if !cfg.cpus.is_empty() {
-        // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET stays inside it (validated).
-        let ok = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            for &cpu in &cfg.cpus {
-                libc::CPU_SET(cpu, &mut set);
-            }
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
-        };
-        if ok {
-            report.cpus = cfg.cpus.clone();
-        } else {
-            report.warnings.push(format!(
-                "CPU affinity {:?} not set ({})",
-                cfg.cpus,
-                std::io::Error::last_os_error()
-            ));
+        match pin_every_thread(&cfg.cpus) {
+            Ok(()) => report.cpus = cfg.cpus.clone(),
+            Err(e) => report
+                .warnings
+                .push(format!("CPU affinity {:?} not set ({e})", cfg.cpus)),
         }
     }
     if let Some(us) = cfg.cpu_dma_latency_us {
@@ -191,5 +214,51 @@ mod tests {
         let mut status = 0;
         unsafe { libc::waitpid(pid, &mut status, 0) };
         assert!(libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0);
+    }
+
+    /// The CPUs the calling thread may run on.
+    fn own_cpus() -> Vec<usize> {
+        // SAFETY: a zeroed cpu_set_t is a valid buffer for the kernel to fill.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::sched_getaffinity(0, std::mem::size_of_val(&set), &mut set);
+            (0..libc::CPU_SETSIZE as usize)
+                .filter(|&c| libc::CPU_ISSET(c, &set))
+                .collect()
+        }
+    }
+
+    #[test]
+    fn cpus_reach_the_workers_started_before() {
+        // In a forked child, as above. A worker started at set-up (the recorder's writer) is
+        // pinned with the loop: it is the worker that would take the control path's cores.
+        // SAFETY: the child starts one thread, makes system calls and exits.
+        let pid = unsafe { libc::fork() };
+        if pid == 0 {
+            let (go, wait) = std::sync::mpsc::channel::<()>();
+            let worker = std::thread::spawn(move || {
+                let _ = wait.recv();
+                own_cpus()
+            });
+            let r = apply(&RealtimeConfig {
+                lock_memory: false,
+                cpus: vec![0],
+                ..Default::default()
+            });
+            let _ = go.send(());
+            let worker_cpus = worker.join().unwrap_or_default();
+            let code = if r.cpus == vec![0] && worker_cpus == vec![0] && own_cpus() == vec![0] {
+                0
+            } else {
+                1
+            };
+            unsafe { libc::_exit(code) };
+        }
+        let mut status = 0;
+        unsafe { libc::waitpid(pid, &mut status, 0) };
+        assert!(
+            libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0,
+            "a thread started before apply is not pinned to CPU 0"
+        );
     }
 }
