@@ -10,7 +10,7 @@ use opencv::{imgproc, videoio};
 use shared_types::method::{IMAGE_BYTES, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::view_flags;
 
-use crate::backend::{CameraBackend, CaptureError, Shot};
+use crate::backend::{CameraBackend, CaptureError, Shot, view_of};
 
 struct Recording {
     path: String,
@@ -89,19 +89,7 @@ impl FileCamera {
 impl CameraBackend for FileCamera {
     fn capture(&mut self, view: usize, out: &mut [u8]) -> Result<Shot, CaptureError> {
         let loop_playback = self.loop_playback;
-        let r = self
-            .views
-            .get_mut(view)
-            .ok_or_else(|| CaptureError::Device {
-                view,
-                message: "no such view".into(),
-            })?;
-        if out.len() != IMAGE_BYTES {
-            return Err(CaptureError::Device {
-                view,
-                message: format!("expected {IMAGE_BYTES} bytes"),
-            });
-        }
+        let r = view_of(&mut self.views, view, out)?;
         let t_capture_ns = pp_runtime::monotonic_ns();
         let e = |e| opencv_error(view, &r.path, e);
         let mut got = r.capture.read(&mut r.bgr).map_err(e)? && !r.bgr.empty();

@@ -4,7 +4,7 @@
 
 use shared_types::method::{IMAGE_BYTES, IMAGE_CHANNELS, IMAGE_HEIGHT, IMAGE_WIDTH};
 
-use crate::backend::{CameraBackend, CaptureError, Shot};
+use crate::backend::{CameraBackend, CaptureError, Shot, view_of};
 
 const BAR_WIDTH_PX: usize = 16;
 
@@ -47,20 +47,15 @@ impl Default for TestPattern {
 
 impl CameraBackend for TestPattern {
     fn capture(&mut self, view: usize, out: &mut [u8]) -> Result<Shot, CaptureError> {
-        if view > 1 || out.len() != IMAGE_BYTES {
-            return Err(CaptureError::Device {
-                view,
-                message: format!("expected 2 views of {IMAGE_BYTES} bytes"),
-            });
-        }
+        let frame = view_of(&mut self.frame, view, out)?;
         let t_capture_ns = pp_runtime::monotonic_ns();
         out.copy_from_slice(&self.base[view]);
-        let x0 = Self::bar_x(self.frame[view]);
+        let x0 = Self::bar_x(*frame);
         for y in 0..IMAGE_HEIGHT {
             let row = y * IMAGE_WIDTH * IMAGE_CHANNELS;
             out[row + x0 * IMAGE_CHANNELS..row + (x0 + BAR_WIDTH_PX) * IMAGE_CHANNELS].fill(255);
         }
-        self.frame[view] += 1;
+        *frame += 1;
         Ok(Shot {
             t_capture_ns,
             flags: 0,

@@ -14,7 +14,7 @@ use opencv::videoio;
 use shared_types::method::{IMAGE_BYTES, IMAGE_HEIGHT, IMAGE_WIDTH};
 use shared_types::view_flags;
 
-use crate::backend::{CameraBackend, CaptureError, Shot};
+use crate::backend::{CameraBackend, CaptureError, Shot, view_of};
 
 /// Reopen delays: 100 ms, doubling, at most 5 s.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -150,19 +150,7 @@ impl<O: Opener> V4l2Camera<O> {
         out: &mut [u8],
         now_ns: u64,
     ) -> Result<Shot, CaptureError> {
-        let d = self
-            .devices
-            .get_mut(view)
-            .ok_or_else(|| CaptureError::Device {
-                view,
-                message: "no such view".into(),
-            })?;
-        if out.len() != IMAGE_BYTES {
-            return Err(CaptureError::Device {
-                view,
-                message: format!("expected {IMAGE_BYTES} bytes"),
-            });
-        }
+        let d = view_of(&mut self.devices, view, out)?;
         if d.capture.is_none() && d.backoff.due(now_ns) {
             match self.opener.open(&d.path) {
                 Ok(c) => {

@@ -535,19 +535,11 @@ impl Judge {
                 Some(_) => {}
             }
         }
-        if self.last_capture_ns == 0
-            || now_ns.saturating_sub(self.last_capture_ns) > self.limits.camera_timeout_ns
-        {
-            self.healthy_cycles = 0;
-            return v(
-                SafetyState::Hold,
-                VerdictReason::StaleCamera,
-                Some(ServiceId::Camera),
-            );
-        }
-        if self.stale_view {
-            // A camera that repeats an image or delivers none: the stream is alive but what the
-            // policy would act on is old.
+        let no_frame = self.last_capture_ns == 0
+            || now_ns.saturating_sub(self.last_capture_ns) > self.limits.camera_timeout_ns;
+        // A stale view: a camera that repeats an image or delivers none. The stream is alive
+        // but what the policy would act on is old.
+        if no_frame || self.stale_view {
             self.healthy_cycles = 0;
             return v(
                 SafetyState::Hold,
