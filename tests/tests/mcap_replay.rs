@@ -21,8 +21,11 @@ fn only_recording(folder: &Path) -> PathBuf {
     files.into_iter().next().unwrap()
 }
 
+/// Object points and visibility mask per tracked frame, by (camera epoch, frame sequence).
+type PointsByFrame = HashMap<(u64, u64), (Vec<[f64; 3]>, u32)>;
+
 /// Object points per tracked frame, named by (camera epoch, frame sequence).
-fn tracked_points(run: &RecordedRun) -> HashMap<(u64, u64), (Vec<[f64; 3]>, u32)> {
+fn tracked_points(run: &RecordedRun) -> PointsByFrame {
     run.tracked
         .iter()
         .map(|c| {

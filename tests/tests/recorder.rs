@@ -199,7 +199,7 @@ fn a_recorder_killed_mid_run_leaves_its_file_readable_to_the_last_chunk() {
     while start.elapsed() < Duration::from_secs(3) {
         sent += 1;
         verdicts.publish(&verdict(sent)).unwrap();
-        if sent % 8 == 0 {
+        if sent.is_multiple_of(8) {
             publish_noise(&stereo, sent);
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -348,7 +348,7 @@ fn a_websocket_client_of_the_live_view_receives_the_views_and_the_points() {
     let mut received = [0u32; 2];
     let deadline = Instant::now() + Duration::from_secs(15);
     let mut seq = 0;
-    while received.iter().any(|&n| n == 0) && Instant::now() < deadline {
+    while received.contains(&0) && Instant::now() < deadline {
         seq += 1;
         publish_noise(&stereo, seq);
         keypoints

@@ -289,7 +289,8 @@ mod tests {
     #[test]
     fn bad_boards_name_the_field() {
         let path = std::env::temp_dir().join(format!("bad-board-{}.json", std::process::id()));
-        let cases: [(fn(&mut ArucoBoard), &str); 4] = [
+        type Case = (fn(&mut ArucoBoard), &'static str);
+        let cases: [Case; 4] = [
             (|b| b.dictionary = "DICT_9X9_50".into(), "dictionary"),
             (|b| b.markers[2].id = 0, "markers[2].id"),
             (|b| b.markers[1].id = 50, "markers[1].id"),

@@ -153,7 +153,8 @@ mod tests {
     #[test]
     fn bad_boards_name_the_field() {
         let path = std::env::temp_dir().join(format!("bad-charuco-{}.json", std::process::id()));
-        let cases: [(fn(&mut CharucoBoard), &str); 5] = [
+        type Case = (fn(&mut CharucoBoard), &'static str);
+        let cases: [Case; 5] = [
             (|b| b.dictionary = "DICT_9X9_50".into(), "dictionary"),
             // 31 markers do not fit a dictionary of 30.
             (|b| b.dictionary = "DICT_APRILTAG_16h5".into(), "dictionary"),

@@ -82,7 +82,7 @@ impl Annotation {
             field: field.to_owned(),
             message,
         };
-        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        let mut de = serde_json::Deserializer::from_slice(bytes);
         let f: FileRepr = serde_path_to_error::deserialize(&mut de).map_err(|e| {
             let field = e.path().to_string();
             err(

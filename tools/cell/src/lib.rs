@@ -81,11 +81,14 @@ pub struct ViewResult {
     pub edge_refined: usize,
 }
 
-/// The markers of `board` in a grey image: (id, 4 corner pixels), and the ids not on the board.
+/// A marker found in an image: its id and its 4 corner pixels.
+pub type MarkerCorners = (u32, [Point2f; 4]);
+
+/// The markers of `board` in a grey image, and the ids not on the board.
 pub fn detect(
     grey: &Mat,
     board: &ArucoBoard,
-) -> Result<(Vec<(u32, [Point2f; 4])>, Vec<i32>), CalibrateError> {
+) -> Result<(Vec<MarkerCorners>, Vec<i32>), CalibrateError> {
     let code = dictionary_code(&board.dictionary).expect("validated by the board file");
     let dict = aruco::get_predefined_dictionary_i32(code)?;
     let mut params: Ptr<aruco::DetectorParameters> = aruco::DetectorParameters::create()?;

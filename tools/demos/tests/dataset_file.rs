@@ -64,7 +64,7 @@ print(meta["task"], f, n, float(d["robot_points"][5, 0, 2]), str(d["source_demo"
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("task close_drawer, 1 demos"), "{text}");
     assert!(text.contains("demo_000"), "{text}");
-    let png = opencv::imgcodecs::imread_def(&plots.join("demo_000.png")).unwrap();
+    let png = opencv::imgcodecs::imread_def(plots.join("demo_000.png")).unwrap();
     assert_eq!((png.cols(), png.rows()), (960, 690));
     std::fs::remove_dir_all(&root).ok();
 }

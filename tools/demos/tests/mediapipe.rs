@@ -67,7 +67,7 @@ fn on_two_hand_photos_the_landmarks_are_mediapipes_own_to_2_px() {
         serde_json::from_slice(&std::fs::read(dir.join("mediapipe_python.json")).unwrap()).unwrap();
     let mut h = hands();
     for photo in ["handSrc.jpg", "handDst.jpg"] {
-        let bgr = imgcodecs::imread_def(&dir.join(photo)).unwrap();
+        let bgr = imgcodecs::imread_def(dir.join(photo)).unwrap();
         let mut rgb = opencv::core::Mat::default();
         imgproc::cvt_color_def(&bgr, &mut rgb, imgproc::COLOR_BGR2RGB).unwrap();
         let (w, ht) = (rgb.cols() as usize, rgb.rows() as usize);

@@ -75,10 +75,10 @@ pub fn synthetic_demo(
     std::fs::create_dir_all(&dir).unwrap();
     for (view, cam) in calibration.cameras.iter().enumerate() {
         let image =
-            imgcodecs::imread_def(&task_dir.join("reference").join(format!("{}.png", cam.name)))
+            imgcodecs::imread_def(task_dir.join("reference").join(format!("{}.png", cam.name)))
                 .unwrap();
         let mut w = videoio::VideoWriter::new(
-            &dir.join(format!("{}.avi", cam.name)),
+            dir.join(format!("{}.avi", cam.name)),
             videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap(),
             20.0,
             Size::new(640, 480),
