@@ -30,6 +30,7 @@ differ more than their cycles do, so it is the number of rounds that narrows it 
 import argparse
 import json
 import os
+import random
 import shutil
 import statistics
 import subprocess
@@ -140,7 +141,6 @@ def bootstrap_ratio(without, with_, q, resamples=2000, seed=1):
     """A 95 % interval of the pooled q-quantile's ratio with / without: the rounds of each arm
     drawn again with replacement. Runs of the same build differ by more than their cycles do
     (each start places the services anew), so the round is the unit that is resampled."""
-    import random
     rng = random.Random(seed)
     ratios = sorted(
         pooled_quantile(rng.choices(with_, k=len(with_)), q)
