@@ -123,11 +123,12 @@ fn pin_every_thread(cpus: &[usize]) -> std::io::Result<()> {
             continue;
         };
         // SAFETY: plain system call on a thread of this process with a valid set.
-        let r = unsafe { libc::sched_setaffinity(tid, std::mem::size_of_val(&set), &set) };
-        let e = std::io::Error::last_os_error();
-        // ESRCH: the thread ended since the listing.
-        if r != 0 && e.raw_os_error() != Some(libc::ESRCH) {
-            return Err(e);
+        if unsafe { libc::sched_setaffinity(tid, std::mem::size_of_val(&set), &set) } != 0 {
+            let e = std::io::Error::last_os_error();
+            // ESRCH: the thread ended since the listing.
+            if e.raw_os_error() != Some(libc::ESRCH) {
+                return Err(e);
+            }
         }
     }
     Ok(())
