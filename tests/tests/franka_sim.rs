@@ -377,163 +377,242 @@ fn boot(tag: &str, watchdog_services: &str) -> (TestDeployment, Logged, u16, Rig
     (t, sim, port, rig, home)
 }
 
+/// How many times a scenario is tried when the host, not the code under test, spoils it.
+const ATTEMPTS: usize = 3;
+const PAUSE_BETWEEN_ATTEMPTS: Duration = Duration::from_secs(5);
+
+/// Runs `attempt` until one says what the test is about. An attempt is spoiled (`Err`) only
+/// when the arm aborted before the event under test because the robot had lost commands (see
+/// [`commands_lost`]): libfranka requires a host that keeps the 1 kHz loop in time and a CI
+/// VM does not always (a pause of the whole VM for 15 ms every 100 ms aborts these motions
+/// here by reflex; pausing only franka-sim's CPU does not). Every assertion of an attempt
+/// still fails the test at once, and an arm that faults with its commands received fails it.
+fn keeping_time(mut attempt: impl FnMut() -> Result<(), String>) {
+    let mut spoiled = Vec::new();
+    for n in 1..=ATTEMPTS {
+        match attempt() {
+            Ok(()) => return,
+            Err(why) => {
+                println!("attempt {n} spoiled by the host: {why}");
+                spoiled.push(why);
+                // A VM's noisy spell passes: do not start the next attempt inside it.
+                std::thread::sleep(PAUSE_BETWEEN_ATTEMPTS);
+            }
+        }
+    }
+    panic!(
+        "all {ATTEMPTS} attempts were spoiled by the host losing real time:\n{}",
+        spoiled.join("\n")
+    );
+}
+
+/// The share of the last 100 commands received, where the bridge's fault says the robot
+/// aborted the motion with under 95 % of them: the robot's own report (libfranka's
+/// `control_command_success_rate` line), not the bridge's reading of it.
+fn commands_lost(bridge: &Logged) -> Option<f64> {
+    let text = bridge.text();
+    let fault = text.lines().find(|l| l.contains("robot fault"))?;
+    let (_, rest) = fault.split_once("control_command_success_rate: ")?;
+    let rate: f64 = rest
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .next()?
+        .parse()
+        .ok()?;
+    (rate < 0.95).then_some(rate)
+}
+
+/// An arm that faulted `when`: a spoiled attempt if the robot had lost commands, else a
+/// failure of the test.
+fn spoiled(bridge: &Logged, when: &str) -> String {
+    match commands_lost(bridge) {
+        Some(rate) => format!(
+            "the arm aborted {when} with {:.0} % of the last 100 commands received",
+            rate * 100.0
+        ),
+        None => panic!(
+            "the arm faulted {when} with its commands received:\n{}",
+            bridge.text()
+        ),
+    }
+}
+
+/// Whether the bridge has said it faulted (its heartbeat or its RobotState).
+fn bridge_faulted(rig: &Rig) -> bool {
+    rig.beats.iter().any(|b| {
+        b.service == ServiceId::FrankaBridge as u32 && b.state == ServiceState::Faulted as u32
+    }) || rig
+        .last_robot
+        .is_some_and(|r| r.mode == RobotMode::Faulted as u32)
+}
+
 #[test]
 fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
-    let (t, sim, port, mut rig, home) = boot("fsimstream", r#""controller", "franka-bridge""#);
-    let cfg = config(
-        &t,
-        port,
-        home.position_m,
-        r#""controller", "franka-bridge""#,
-    );
-    let mut bridge = start_service("franka-bridge", &cfg);
-    let mut controller = start_service("controller", &cfg);
-    let mut watchdog = start_service("watchdog", &cfg);
-    rig.wait_robot(Duration::from_secs(20));
+    keeping_time(|| {
+        let (t, sim, port, mut rig, home) = boot("fsimstream", r#""controller", "franka-bridge""#);
+        let cfg = config(
+            &t,
+            port,
+            home.position_m,
+            r#""controller", "franka-bridge""#,
+        );
+        let mut bridge = start_service("franka-bridge", &cfg);
+        let mut controller = start_service("controller", &cfg);
+        let mut watchdog = start_service("watchdog", &cfg);
+        rig.wait_robot(Duration::from_secs(20));
 
-    // Policy-like targets: a walk with steps of up to 4.7 cm a cycle (near the envelope's 5 cm),
-    // kept in a box below the start (franka-sim's start pose has the arm high, near
-    // full extension, where upward moves approach the singularity), for 60 s at 6 Hz.
-    let mut d = [0.0f64; 3];
-    let mut rng = 12345u64;
-    let mut next = || {
-        rng = rng
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((rng >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
-    };
-    let start = Instant::now();
-    let mut k = 0u32;
-    let seconds = std::env::var("PP_STREAM_SECONDS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(60);
-    while start.elapsed() < Duration::from_secs(seconds) {
-        let due = start + CYCLE * k;
-        if let Some(w) = due.checked_duration_since(Instant::now()) {
-            std::thread::sleep(w);
+        // Policy-like targets: a walk with steps of up to 4.7 cm a cycle (near the envelope's 5 cm),
+        // kept in a box below the start (franka-sim's start pose has the arm high, near
+        // full extension, where upward moves approach the singularity), for 60 s at 6 Hz.
+        let mut d = [0.0f64; 3];
+        let mut rng = 12345u64;
+        let mut next = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((rng >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
+        };
+        let start = Instant::now();
+        let mut k = 0u32;
+        let seconds = std::env::var("PP_STREAM_SECONDS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(60);
+        while start.elapsed() < Duration::from_secs(seconds) {
+            let due = start + CYCLE * k;
+            if let Some(w) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(w);
+            }
+            k += 1;
+            let step = [next() * 0.03, next() * 0.03, next() * 0.02];
+            d[0] = (d[0] + step[0]).clamp(-0.08, 0.08);
+            d[1] = (d[1] + step[1]).clamp(-0.08, 0.08);
+            d[2] = (d[2] + step[2]).clamp(-0.10, 0.0);
+            rig.send_cycle(offset(&home, d), monotonic_ns());
+            rig.poll();
         }
-        k += 1;
-        let step = [next() * 0.03, next() * 0.03, next() * 0.02];
-        d[0] = (d[0] + step[0]).clamp(-0.08, 0.08);
-        d[1] = (d[1] + step[1]).clamp(-0.08, 0.08);
-        d[2] = (d[2] + step[2]).clamp(-0.10, 0.0);
-        rig.send_cycle(offset(&home, d), monotonic_ns());
+        // Let the arm settle on the last target.
+        std::thread::sleep(Duration::from_secs(4));
         rig.poll();
-    }
-    // Let the arm settle on the last target.
-    std::thread::sleep(Duration::from_secs(4));
-    rig.poll();
-    let robot = rig.last_robot.expect("robot state");
-    let accepted: Vec<&TargetCommand> = rig
-        .commands_seen
-        .iter()
-        .filter(|c| c.flags & command_flags::REJECTED == 0)
-        .collect();
-    assert!(
-        accepted.len() as u64 > seconds * 5,
-        "only {} of {} commands accepted (the watchdog must run the cycle)\nwatchdog:\n{}\nbridge:\n{}\nfranka-sim:\n{}",
-        accepted.len(),
-        rig.commands_seen.len(),
-        watchdog.text(),
-        bridge.text(),
-        sim.text()
-    );
-    let last_target = accepted.last().unwrap().pose;
-    let off = distance(position(&robot.ee_pose), position(&last_target));
-    assert!(
-        off < 0.002,
-        "final pose {:.1} mm from the last target: robot {:?} mode {} errors {:#x}, target {:?}\nbridge:\n{}",
-        off * 1000.0,
-        robot.ee_pose.position_m,
-        robot.mode,
-        robot.error_flags,
-        last_target.position_m,
-        bridge.text()
-    );
-    assert_eq!(robot.error_flags, 0);
-    assert_ne!(robot.mode, RobotMode::Faulted as u32);
-    assert!(
-        rig.beats
+        if bridge_faulted(&rig) {
+            return Err(spoiled(&bridge, "mid-stream"));
+        }
+        let robot = rig.last_robot.expect("robot state");
+        let accepted: Vec<&TargetCommand> = rig
+            .commands_seen
             .iter()
-            .all(|b| b.state != ServiceState::Faulted as u32),
-        "a service faulted"
-    );
-    assert!(
-        rig.verdicts_seen
-            .iter()
-            .all(|(_, v)| v.state != SafetyState::Stop as u32),
-        "the watchdog stopped"
-    );
+            .filter(|c| c.flags & command_flags::REJECTED == 0)
+            .collect();
+        assert!(
+            accepted.len() as u64 > seconds * 5,
+            "only {} of {} commands accepted (the watchdog must run the cycle)\nwatchdog:\n{}\nbridge:\n{}\nfranka-sim:\n{}",
+            accepted.len(),
+            rig.commands_seen.len(),
+            watchdog.text(),
+            bridge.text(),
+            sim.text()
+        );
+        let last_target = accepted.last().unwrap().pose;
+        let off = distance(position(&robot.ee_pose), position(&last_target));
+        assert!(
+            off < 0.002,
+            "final pose {:.1} mm from the last target: robot {:?} mode {} errors {:#x}, target {:?}\nbridge:\n{}",
+            off * 1000.0,
+            robot.ee_pose.position_m,
+            robot.mode,
+            robot.error_flags,
+            last_target.position_m,
+            bridge.text()
+        );
+        assert_eq!(robot.error_flags, 0);
+        assert_ne!(robot.mode, RobotMode::Faulted as u32);
+        assert!(
+            rig.beats
+                .iter()
+                .all(|b| b.state != ServiceState::Faulted as u32),
+            "a service faulted"
+        );
+        assert!(
+            rig.verdicts_seen
+                .iter()
+                .all(|(_, v)| v.state != SafetyState::Stop as u32),
+            "the watchdog stopped"
+        );
 
-    assert_eq!(watchdog.stop().code(), Some(0));
-    assert_eq!(controller.stop().code(), Some(0));
-    assert_eq!(bridge.stop().code(), Some(0), "{}", bridge.text());
-    let out = bridge.text();
-    let stats = out
-        .lines()
-        .find(|l| l.contains("loop cycles"))
-        .unwrap_or_else(|| panic!("no loop statistics:\n{out}"));
-    println!("bridge: {stats}");
-    franka_sim_refused_nothing(&sim);
+        assert_eq!(watchdog.stop().code(), Some(0));
+        assert_eq!(controller.stop().code(), Some(0));
+        assert_eq!(bridge.stop().code(), Some(0), "{}", bridge.text());
+        let out = bridge.text();
+        let stats = out
+            .lines()
+            .find(|l| l.contains("loop cycles"))
+            .unwrap_or_else(|| panic!("no loop statistics:\n{out}"));
+        println!("bridge: {stats}");
+        franka_sim_refused_nothing(&sim);
+        Ok(())
+    })
 }
 
 #[test]
 fn killing_franka_sim_mid_motion_is_a_bridge_fault_and_stop_within_100_ms() {
-    let (t, mut sim, port, mut rig, home) = boot("fsimkill", r#""controller", "franka-bridge""#);
-    let cfg = config(
-        &t,
-        port,
-        home.position_m,
-        r#""controller", "franka-bridge""#,
-    );
-    let bridge = start_service("franka-bridge", &cfg);
-    let _controller = start_service("controller", &cfg);
-    let watchdog = start_service("watchdog", &cfg);
-    rig.wait_robot(Duration::from_secs(20));
-    // Move for 3 s so the kill lands mid-motion, and on until the watchdog says Run (it needs
-    // healthy cycles from every service first, which on a loaded machine takes longer).
-    let start = Instant::now();
-    let mut k = 0u32;
-    let running = |rig: &Rig| {
-        rig.verdicts_seen
-            .iter()
-            .any(|(_, v)| v.state == SafetyState::Run as u32)
-    };
-    while start.elapsed() < Duration::from_secs(3)
-        || (!running(&rig) && start.elapsed() < Duration::from_secs(20))
-    {
-        let due = start + CYCLE * k;
-        if let Some(w) = due.checked_duration_since(Instant::now()) {
-            std::thread::sleep(w);
-        }
-        let x = 0.08 * ((k as f64) * 0.4).sin();
-        rig.send_cycle(offset(&home, [x, 0.0, 0.0]), monotonic_ns());
-        rig.poll();
-        k += 1;
-    }
-    assert!(running(&rig), "never ran in 20 s");
-    let killed_at = monotonic_ns();
-    signal(&sim.child, libc::SIGKILL);
-    let _ = sim.child.wait();
-    let mut stop_at = None;
-    let end = Instant::now() + Duration::from_secs(3);
-    while stop_at.is_none() && Instant::now() < end {
-        rig.send_cycle(offset(&home, [0.0; 3]), monotonic_ns());
-        for _ in 0..20 {
-            rig.poll();
-            if let Some((t, _)) = rig
-                .verdicts_seen
+    keeping_time(|| {
+        let (t, mut sim, port, mut rig, home) =
+            boot("fsimkill", r#""controller", "franka-bridge""#);
+        let cfg = config(
+            &t,
+            port,
+            home.position_m,
+            r#""controller", "franka-bridge""#,
+        );
+        let bridge = start_service("franka-bridge", &cfg);
+        let _controller = start_service("controller", &cfg);
+        let watchdog = start_service("watchdog", &cfg);
+        rig.wait_robot(Duration::from_secs(20));
+        // Move for 3 s so the kill lands mid-motion, and on until the watchdog says Run (it needs
+        // healthy cycles from every service first, which on a loaded machine takes longer).
+        let start = Instant::now();
+        let mut k = 0u32;
+        let running = |rig: &Rig| {
+            rig.verdicts_seen
                 .iter()
-                .find(|(t, v)| *t >= killed_at && v.state == SafetyState::Stop as u32)
-            {
-                stop_at = Some(*t);
-                break;
+                .any(|(_, v)| v.state == SafetyState::Run as u32)
+        };
+        while start.elapsed() < Duration::from_secs(3)
+            || (!running(&rig) && start.elapsed() < Duration::from_secs(20))
+        {
+            let due = start + CYCLE * k;
+            if let Some(w) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(w);
             }
-            std::thread::sleep(Duration::from_millis(2));
+            let x = 0.08 * ((k as f64) * 0.4).sin();
+            rig.send_cycle(offset(&home, [x, 0.0, 0.0]), monotonic_ns());
+            rig.poll();
+            k += 1;
         }
-    }
-    let stop_at = stop_at.unwrap_or_else(|| {
+        if bridge_faulted(&rig) {
+            return Err(spoiled(&bridge, "before the kill"));
+        }
+        assert!(running(&rig), "never ran in 20 s");
+        let killed_at = monotonic_ns();
+        signal(&sim.child, libc::SIGKILL);
+        let _ = sim.child.wait();
+        let mut stop_at = None;
+        let end = Instant::now() + Duration::from_secs(3);
+        while stop_at.is_none() && Instant::now() < end {
+            rig.send_cycle(offset(&home, [0.0; 3]), monotonic_ns());
+            for _ in 0..20 {
+                rig.poll();
+                if let Some((t, _)) = rig
+                    .verdicts_seen
+                    .iter()
+                    .find(|(t, v)| *t >= killed_at && v.state == SafetyState::Stop as u32)
+                {
+                    stop_at = Some(*t);
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+        let stop_at = stop_at.unwrap_or_else(|| {
         let beats: Vec<_> = rig.beats.iter().filter(|b| b.service == ServiceId::FrankaBridge as u32).rev().take(3).collect();
         let verdicts: Vec<_> = rig.verdicts_seen.iter().rev().take(3).collect();
         panic!(
@@ -542,27 +621,32 @@ fn killing_franka_sim_mid_motion_is_a_bridge_fault_and_stop_within_100_ms() {
             watchdog.text()
         )
     });
-    let latency_ms = (stop_at - killed_at) as f64 / 1e6;
-    println!("franka-sim killed -> Stop verdict: {latency_ms:.1} ms");
-    if let Some(l) = bridge.text().lines().find(|l| l.contains("robot fault")) {
-        println!("bridge: {l}");
-    }
-    let fault = rig.beats.iter().find(|b| {
-        b.service == ServiceId::FrankaBridge as u32 && b.state == ServiceState::Faulted as u32
-    });
-    assert!(fault.is_some(), "the bridge did not report a fault");
-    assert!(rig.last_robot.unwrap().error_flags & robot_errors::CONNECTION_LOST != 0);
-    assert!(
-        latency_ms <= 100.0,
-        "Stop came {latency_ms:.1} ms after the kill"
-    );
-    // Stop latches: later healthy cycles change nothing.
-    std::thread::sleep(Duration::from_millis(300));
-    rig.poll();
-    assert_eq!(
-        rig.verdicts_seen.last().unwrap().1.state,
-        SafetyState::Stop as u32
-    );
+        let latency_ms = (stop_at - killed_at) as f64 / 1e6;
+        println!("franka-sim killed -> Stop verdict: {latency_ms:.1} ms");
+        if let Some(l) = bridge.text().lines().find(|l| l.contains("robot fault")) {
+            println!("bridge: {l}");
+        }
+        let fault = rig.beats.iter().find(|b| {
+            b.service == ServiceId::FrankaBridge as u32 && b.state == ServiceState::Faulted as u32
+        });
+        assert!(fault.is_some(), "the bridge did not report a fault");
+        if rig.last_robot.unwrap().error_flags & robot_errors::CONNECTION_LOST == 0 {
+            // The fault it reported was another one: the motion ended just before the kill.
+            return Err(spoiled(&bridge, "as franka-sim was killed"));
+        }
+        assert!(
+            latency_ms <= 100.0,
+            "Stop came {latency_ms:.1} ms after the kill"
+        );
+        // Stop latches: later healthy cycles change nothing.
+        std::thread::sleep(Duration::from_millis(300));
+        rig.poll();
+        assert_eq!(
+            rig.verdicts_seen.last().unwrap().1.state,
+            SafetyState::Stop as u32
+        );
+        Ok(())
+    })
 }
 
 #[test]
@@ -709,59 +793,68 @@ fn the_envelope_rejects_or_clamps_bad_actions_before_they_reach_franka_sim() {
 
 #[test]
 fn the_dead_man_timer_holds_the_arm_when_the_controller_is_sigstopped() {
-    // No watchdog here: the test sends Run verdicts itself, so only the bridge's own timer
-    // can hold the arm.
-    let (t, sim, port, mut rig, home) = boot("fsimdead", r#""franka-bridge""#);
-    let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
-    let _bridge = start_service("franka-bridge", &cfg);
-    let mut controller = start_service("controller", &cfg);
-    rig.wait_robot(Duration::from_secs(20));
-    let mut moving_seen = false;
-    for k in 0..30 {
-        for _ in 0..8 {
-            rig.send_verdict(SafetyState::Run);
-            std::thread::sleep(CYCLE / 8);
-        }
-        rig.send_cycle(
-            offset(&home, [0.03 * ((k as f64) * 0.3).sin(), 0.0, 0.0]),
-            monotonic_ns(),
-        );
-        rig.poll();
-        moving_seen |= rig
-            .last_robot
-            .is_some_and(|r| r.mode == RobotMode::Moving as u32);
-    }
-    assert!(moving_seen, "the arm never followed targets");
-    signal(&controller.child, libc::SIGSTOP);
-    let stopped_at = Instant::now();
-    let mut held_after = None;
-    while stopped_at.elapsed() < Duration::from_secs(2) {
-        rig.send_verdict(SafetyState::Run);
-        rig.send_cycle(offset(&home, [0.05, 0.0, 0.0]), monotonic_ns());
-        std::thread::sleep(Duration::from_millis(20));
-        rig.poll();
-        if held_after.is_none()
-            && rig
+    keeping_time(|| {
+        // No watchdog here: the test sends Run verdicts itself, so only the bridge's own timer
+        // can hold the arm.
+        let (t, sim, port, mut rig, home) = boot("fsimdead", r#""franka-bridge""#);
+        let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
+        let bridge = start_service("franka-bridge", &cfg);
+        let mut controller = start_service("controller", &cfg);
+        rig.wait_robot(Duration::from_secs(20));
+        let mut moving_seen = false;
+        for k in 0..30 {
+            for _ in 0..8 {
+                rig.send_verdict(SafetyState::Run);
+                std::thread::sleep(CYCLE / 8);
+            }
+            rig.send_cycle(
+                offset(&home, [0.03 * ((k as f64) * 0.3).sin(), 0.0, 0.0]),
+                monotonic_ns(),
+            );
+            rig.poll();
+            moving_seen |= rig
                 .last_robot
-                .is_some_and(|r| r.mode == RobotMode::Holding as u32)
-        {
-            held_after = Some(stopped_at.elapsed());
+                .is_some_and(|r| r.mode == RobotMode::Moving as u32);
         }
-    }
-    signal(&controller.child, libc::SIGCONT);
-    let held_after = held_after.unwrap_or_else(|| {
-        panic!(
-            "the bridge never held after the controller stopped: {:?}",
-            rig.last_robot.map(|r| (r.mode, r.error_flags))
-        )
-    });
-    // deadman_ms = 300 in the config, plus a state tick.
-    assert!(
-        held_after < Duration::from_millis(450),
-        "held only after {held_after:?}"
-    );
-    assert_eq!(controller.stop().code(), Some(0));
-    franka_sim_refused_nothing(&sim);
+        if bridge_faulted(&rig) {
+            return Err(spoiled(&bridge, "before the controller stopped"));
+        }
+        assert!(moving_seen, "the arm never followed targets");
+        signal(&controller.child, libc::SIGSTOP);
+        let stopped_at = Instant::now();
+        let mut held_after = None;
+        while stopped_at.elapsed() < Duration::from_secs(2) {
+            rig.send_verdict(SafetyState::Run);
+            rig.send_cycle(offset(&home, [0.05, 0.0, 0.0]), monotonic_ns());
+            std::thread::sleep(Duration::from_millis(20));
+            rig.poll();
+            if held_after.is_none()
+                && rig
+                    .last_robot
+                    .is_some_and(|r| r.mode == RobotMode::Holding as u32)
+            {
+                held_after = Some(stopped_at.elapsed());
+            }
+        }
+        signal(&controller.child, libc::SIGCONT);
+        if held_after.is_none() && bridge_faulted(&rig) {
+            return Err(spoiled(&bridge, "while the controller was stopped"));
+        }
+        let held_after = held_after.unwrap_or_else(|| {
+            panic!(
+                "the bridge never held after the controller stopped: {:?}",
+                rig.last_robot.map(|r| (r.mode, r.error_flags))
+            )
+        });
+        // deadman_ms = 300 in the config, plus a state tick.
+        assert!(
+            held_after < Duration::from_millis(450),
+            "held only after {held_after:?}"
+        );
+        assert_eq!(controller.stop().code(), Some(0));
+        franka_sim_refused_nothing(&sim);
+        Ok(())
+    })
 }
 
 #[test]

@@ -265,6 +265,33 @@ fn error_flags_of(e: &FrankaError) -> u64 {
     }
 }
 
+/// Below this share of the last 100 commands received, an aborted motion is first the host's
+/// doing: a reflex or discontinuity then comes from the gaps (the robot extrapolates each missed
+/// command), not from the trajectory asked for. Franka's own communication test asks for more.
+const HOST_REAL_TIME_SUCCESS_RATE: f64 = 0.95;
+
+/// The share of the last 100 commands the robot received when it aborted, as libfranka
+/// reckons it: the last full state's `control_command_success_rate`, every packet missing
+/// since then counted as lost (the final state's own rate is always zero).
+fn commands_received(c: &franka::ControlException) -> Option<f64> {
+    let [.., before, last] = c.log.as_slice() else {
+        return None;
+    };
+    let lost = (last.state.time.as_millis())
+        .saturating_sub(before.state.time.as_millis())
+        .saturating_sub(1);
+    Some(before.state.control_command_success_rate * (1.0 - lost as f64 / 100.0))
+}
+
+/// What an operator reads after an abort with commands lost: where to look first.
+fn host_hint(rate: f64) -> String {
+    format!(
+        "; the robot received only {:.0} % of the last 100 commands: this PC did not keep the \
+         1 kHz loop in time (a PREEMPT_RT kernel, a CPU of its own: README, On the robot)",
+        rate * 100.0
+    )
+}
+
 impl FciArm {
     /// Connects and starts Cartesian target control anchored on the current pose.
     pub fn connect(cfg: &FciConfig) -> Result<Self, ConnectError> {
@@ -347,7 +374,13 @@ impl FciArm {
             match control.stop() {
                 Ok(()) => self.last = Self::measure(&state, self.last.error_flags),
                 Err(e) => {
-                    let text = e.to_string();
+                    let mut text = e.to_string();
+                    if let FrankaError::Control(c) = &e
+                        && let Some(rate) = commands_received(c)
+                        && rate < HOST_REAL_TIME_SUCCESS_RATE
+                    {
+                        text.push_str(&host_hint(rate));
+                    }
                     let flags = error_flags_of(&e);
                     self.last = Self::measure(&state, flags);
                     self.ended = Some(text);
@@ -493,6 +526,42 @@ mod tests {
         );
         c.last_motion_errors = errors;
         FrankaError::Control(c)
+    }
+
+    /// An abort whose log ends with states at these robot times (ms), each reporting `rate`.
+    fn aborted_after(times_ms: &[u64], rate: f64) -> ControlException {
+        let mut c =
+            ControlException::new("libfranka: Move command aborted: motion aborted by reflex!");
+        c.log = times_ms
+            .iter()
+            .map(|&t| franka::Record {
+                state: franka::RobotState {
+                    time: franka::Duration::from_millis(t),
+                    control_command_success_rate: rate,
+                    ..Default::default()
+                },
+                command: None,
+            })
+            .collect();
+        c
+    }
+
+    #[test]
+    fn an_abort_after_lost_commands_names_the_host_as_the_place_to_look() {
+        // 4 packets missing between the last two states: 0.97 of the window, less 4 %.
+        let rate = commands_received(&aborted_after(&[10, 11, 16], 0.97)).unwrap();
+        assert!((rate - 0.97 * 0.96).abs() < 1e-12, "{rate}");
+        assert!(rate < HOST_REAL_TIME_SUCCESS_RATE);
+        assert!(
+            host_hint(rate).contains("received only 93 %"),
+            "{}",
+            host_hint(rate)
+        );
+        // Every command in: the trajectory, not the host, is the suspect.
+        let rate = commands_received(&aborted_after(&[10, 11, 12], 1.0)).unwrap();
+        assert!(rate >= HOST_REAL_TIME_SUCCESS_RATE);
+        // No log to reckon from: nothing is claimed.
+        assert_eq!(commands_received(&aborted_after(&[12], 1.0)), None);
     }
 
     #[test]
