@@ -105,11 +105,11 @@ fn default_rotation_limits() -> [f64; 3] {
     [0.5, 1.0, 20.0]
 }
 
-/// Loop cycle statistics, written by the observer on franka-rs' real-time thread (atomics only:
-/// no lock, no allocation there) and read by the bridge.
 /// Cycles after start before `control_command_success_rate` counts (its window is 100 cycles).
 const SUCCESS_RATE_WARMUP_CYCLES: u64 = 1000;
 
+/// Loop cycle statistics, written by the observer on franka-rs' real-time thread (atomics only:
+/// no lock, no allocation there) and read by the bridge.
 pub struct LoopStats {
     pub cycles: AtomicU64,
     last_ns: AtomicU64,
@@ -173,13 +173,22 @@ impl LoopStats {
     }
 
     pub fn summary(&self) -> String {
+        let cycles = self.cycles.load(Ordering::Relaxed);
+        // Before the window has filled there is no minimum to tell: 1.0 would read as "no
+        // command lost" in the summary of a loop that ended early, as a fault's often does.
+        let success = if cycles > SUCCESS_RATE_WARMUP_CYCLES {
+            format!(
+                "{:.4}",
+                self.min_success_ppm.load(Ordering::Relaxed) as f64 / 1e6
+            )
+        } else {
+            format!("not judged in the first {SUCCESS_RATE_WARMUP_CYCLES} cycles")
+        };
         format!(
-            "loop cycles {}, period p50 <= {:.1} ms, p99 <= {:.1} ms, max {:.2} ms, min command success rate {:.4}",
-            self.cycles.load(Ordering::Relaxed),
+            "loop cycles {cycles}, period p50 <= {:.1} ms, p99 <= {:.1} ms, max {:.2} ms, min command success rate {success}",
             self.period_quantile_ns(0.5) as f64 / 1e6,
             self.period_quantile_ns(0.99) as f64 / 1e6,
             self.max_period_ns.load(Ordering::Relaxed) as f64 / 1e6,
-            self.min_success_ppm.load(Ordering::Relaxed) as f64 / 1e6
         )
     }
 }
@@ -544,6 +553,21 @@ mod tests {
             })
             .collect();
         c
+    }
+
+    #[test]
+    fn the_summary_claims_no_success_rate_before_its_window_filled() {
+        let stats = LoopStats::new();
+        for _ in 0..400 {
+            stats.observe(0.0);
+        }
+        let early = stats.summary();
+        assert!(early.contains("not judged"), "{early}");
+        for _ in 0..SUCCESS_RATE_WARMUP_CYCLES {
+            stats.observe(0.9);
+        }
+        let later = stats.summary();
+        assert!(later.ends_with("min command success rate 0.9000"), "{later}");
     }
 
     #[test]
