@@ -425,10 +425,18 @@ fn commands_lost(bridge: &Logged) -> Option<f64> {
 /// failure of the test.
 fn spoiled(bridge: &Logged, when: &str) -> String {
     match commands_lost(bridge) {
-        Some(rate) => format!(
-            "the arm aborted {when} with {:.0} % of the last 100 commands received",
-            rate * 100.0
-        ),
+        Some(rate) => {
+            let text = bridge.text();
+            let said: Vec<&str> = text
+                .lines()
+                .filter(|l| l.contains("robot fault") || l.contains("at the fault"))
+                .collect();
+            format!(
+                "the arm aborted {when} with {:.0} % of the last 100 commands received; the bridge:\n{}",
+                rate * 100.0,
+                said.join("\n")
+            )
+        }
         None => panic!(
             "the arm faulted {when} with its commands received:\n{}",
             bridge.text()

@@ -567,7 +567,10 @@ mod tests {
             stats.observe(0.9);
         }
         let later = stats.summary();
-        assert!(later.ends_with("min command success rate 0.9000"), "{later}");
+        assert!(
+            later.ends_with("min command success rate 0.9000"),
+            "{later}"
+        );
     }
 
     #[test]
