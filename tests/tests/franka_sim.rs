@@ -396,7 +396,9 @@ fn keeping_time(mut attempt: impl FnMut() -> Result<(), String>) {
                 println!("attempt {n} spoiled by the host: {why}");
                 spoiled.push(why);
                 // A VM's noisy spell passes: do not start the next attempt inside it.
-                std::thread::sleep(PAUSE_BETWEEN_ATTEMPTS);
+                if n < ATTEMPTS {
+                    std::thread::sleep(PAUSE_BETWEEN_ATTEMPTS);
+                }
             }
         }
     }

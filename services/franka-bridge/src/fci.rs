@@ -276,7 +276,7 @@ fn error_flags_of(e: &FrankaError) -> u64 {
 
 /// Below this share of the last 100 commands received, an aborted motion is first the host's
 /// doing: a reflex or discontinuity then comes from the gaps (the robot extrapolates each missed
-/// command), not from the trajectory asked for. Franka's own communication test asks for more.
+/// command), not from the trajectory asked for.
 const HOST_REAL_TIME_SUCCESS_RATE: f64 = 0.95;
 
 /// The share of the last 100 commands the robot received when it aborted, as libfranka
@@ -286,7 +286,10 @@ fn commands_received(c: &franka::ControlException) -> Option<f64> {
     let [.., before, last] = c.log.as_slice() else {
         return None;
     };
-    let lost = (last.state.time.as_millis())
+    let lost = last
+        .state
+        .time
+        .as_millis()
         .saturating_sub(before.state.time.as_millis())
         .saturating_sub(1);
     Some(before.state.control_command_success_rate * (1.0 - lost as f64 / 100.0))
