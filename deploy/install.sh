@@ -22,6 +22,12 @@ install -m 0644 "$(readlink -f "$ort_lib")" /usr/local/lib/pointpolicy/libonnxru
 id pointpolicy >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin pointpolicy
 install -d -m 0755 /etc/pointpolicy
 [ -f /etc/pointpolicy/pointpolicy.toml ] || install -m 0644 deploy/config/pointpolicy.toml /etc/pointpolicy/
+# The Stop latch's first record ("never latched"), in the folder systemd's StateDirectory= gives
+# the services, written as their user: without it every service starts in Stop. A record that
+# exists is kept (a latched Stop survives a reinstall).
+install -d -o pointpolicy -g pointpolicy -m 0700 /var/lib/pointpolicy
+runuser -u pointpolicy -- env STATE_DIRECTORY=/var/lib/pointpolicy \
+  /usr/local/bin/pointpolicy init --config /etc/pointpolicy/pointpolicy.toml
 install -m 0644 deploy/systemd/pointpolicy@.service deploy/systemd/pointpolicy.target /etc/systemd/system/
 # Each service's drop-ins (what the hardened template takes away that it needs).
 for d in deploy/systemd/pointpolicy@*.service.d; do

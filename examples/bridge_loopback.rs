@@ -1,17 +1,17 @@
 //! The bridge's safety logic (`pp_franka_bridge::bridge::Bridge`) driving the loopback arm, on
-//! a simulated clock: the bridge state tick at 1 kHz, the controller's commands and the
-//! watchdog's verdicts at the 6 Hz control rate. A target is held until the verdict is Run,
+//! a simulated clock: the bridge state tick at 1 kHz, the watchdog's verdicts at 50 Hz, the
+//! controller's commands at the 6 Hz control rate. A target is held until the verdict is Run,
 //! followed under Run, and a Stop ends motion for good: later Run verdicts do not move the arm
 //! until the operator resets the latch.
 //!
 //!   cargo run -p pp_examples --example bridge_loopback
 
 use nalgebra::{Isometry3, Translation3};
-use pp_controller::envelope::EnvelopeLimits;
 use pp_franka_bridge::bridge::{Bridge, BridgeLimits};
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::{Motion, RobotBackend};
 use pp_geometry::pose::pose_from_isometry;
+use pp_safety::EnvelopeLimits;
 use shared_types::{CycleStamps, SafetyState, TargetCommand};
 
 const MS: u64 = 1_000_000;
@@ -31,7 +31,7 @@ impl Cell {
     /// the bridge's state ticks until the next cycle. Returns the arm's motion at the end.
     fn cycle(&mut self, verdict: SafetyState, target: &Isometry3<f64>) -> Motion {
         let now = self.now_ns;
-        self.bridge.on_verdict(verdict, now, 1, now);
+        self.bridge.on_verdict(verdict, now, 1, false, now);
         self.seq += 1;
         let command = TargetCommand {
             seq: self.seq,
@@ -39,6 +39,7 @@ impl Cell {
             cycle_id: self.seq,
             stamps: CycleStamps {
                 t_command_ns: now,
+                t_capture_ns: [now - 50 * MS; 2],
                 ..CycleStamps::default()
             },
             pose: pose_from_isometry(target),
@@ -47,8 +48,13 @@ impl Cell {
         };
         let _ = self.bridge.on_command(&command, now); // refused while not Run: the arm holds
         let mut motion = Motion::Hold;
-        for _ in 0..CYCLE_NS / MS {
+        for ms in 1..=CYCLE_NS / MS {
             self.now_ns += MS;
+            if ms % 20 == 0 {
+                // A Run lets targets through for a few verdict periods only.
+                self.bridge
+                    .on_verdict(verdict, self.now_ns, 1, false, self.now_ns);
+            }
             motion = self.bridge.motion(self.now_ns);
             let measured = self.arm.step(self.now_ns, &motion);
             self.bridge.on_measured(measured.ee);
@@ -69,16 +75,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let limits = BridgeLimits {
         deadman_ns: 300 * MS,
         max_command_age_ns: 50 * MS,
+        cycle_deadline_ns: CYCLE_NS,
         max_verdict_age_ns: 100 * MS,
+        run_valid_ns: 100 * MS,
         envelope: EnvelopeLimits {
             workspace_min_m: [0.2, -0.4, 0.05],
             workspace_max_m: [0.8, 0.4, 0.6],
             max_translation_step_m: 0.05,
             max_rotation_step_rad: 0.2,
-            stale_after_ns: 0,
-            gripper_debounce_cycles: 1,
-            gripper_wait_max_ns: 0,
-            gripper_open_m: 0.07,
+            max_from_arm_m: 0.15,
+            max_turn_from_arm_rad: 0.6,
         },
     };
     let mut cell = Cell {

@@ -48,6 +48,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         error_flags: 0,
         last_command_seq: 0,
         last_command_stamps: CycleStamps::default(),
+        target_pose: Pose::IDENTITY,
+        has_target: 0,
+        in_control: 1,
     };
     publisher.publish(&sent)?;
 

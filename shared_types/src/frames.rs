@@ -157,7 +157,7 @@ pub mod robot_errors {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::RobotState.v3")]
+#[type_name("pointpolicy::RobotState.v4")]
 pub struct RobotState {
     pub seq: u64,
     /// The bridge's [`Epoch`].
@@ -178,6 +178,16 @@ pub struct RobotState {
     pub last_command_seq: u64,
     /// Stamps of the last accepted command, completed with `t_bridge_ns`.
     pub last_command_stamps: CycleStamps,
+    /// The target the arm follows or holds: the bridge's last accepted target, the step
+    /// reference of the safety envelope for the controller as for the bridge. The arm's pose
+    /// where `has_target` is 0.
+    pub target_pose: Pose,
+    /// 1 when `target_pose` is a target the bridge accepted (in the episode of
+    /// `last_command_stamps`, since its last reset); 0: none, the arm's pose is the reference.
+    pub has_target: u32,
+    /// 1 while the bridge commands the arm (it can hold it); 0 once control has ended (the
+    /// `fci` backend after a Stop, until the bridge is restarted). A reset needs 1.
+    pub in_control: u32,
 }
 
 // SAFETY: repr(C), integers and floats only, no padding (layout.rs).
@@ -185,7 +195,7 @@ unsafe impl PlainData for RobotState {}
 
 impl Frame for RobotState {
     const TOPIC: Topic = Topic::RobotState;
-    const LAYOUT_VERSION: u32 = 3;
+    const LAYOUT_VERSION: u32 = 4;
 }
 
 /// Tracker condition of a [`KeypointFrame`].
@@ -272,12 +282,17 @@ pub mod command_flags {
     pub const GRIPPER_DEBOUNCED: u32 = 1 << 3;
     /// The arm holds its target while the gripper closes or opens.
     pub const GRIPPER_WAIT: u32 = 1 << 4;
+    /// Brought nearer to where the arm is (the envelope's `max_from_arm_m`, `_rad`).
+    pub const CLAMPED_NEAR_ARM: u32 = 1 << 5;
     /// The action was rejected; the pose repeats the last safe target.
     pub const REJECTED: u32 = 1 << 8;
     pub const REJECTED_NON_FINITE: u32 = 1 << 9;
     pub const REJECTED_STALE: u32 = 1 << 10;
     pub const REJECTED_OUT_OF_ORDER: u32 = 1 << 11;
     pub const REJECTED_NOT_RUNNING: u32 = 1 << 12;
+    /// No pose on the way to the action is inside the envelope (the arm is outside the box,
+    /// or far from its last target).
+    pub const REJECTED_OUTSIDE: u32 = 1 << 13;
     /// On the simulator's command topic only: stop where the hand is (the bridge holds or stops).
     pub const SIM_HOLD_HERE: u32 = 1 << 16;
 }
@@ -333,6 +348,11 @@ pub enum VerdictReason {
     BridgeFault = 7,
     ConsecutiveMisses = 8,
     OperatorStop = 9,
+    /// A control-side service (controller, bridge) came back as a new process without having
+    /// said it was stopping: a Stop, however fast it came back.
+    ServiceRestarted = 10,
+    /// The watchdog's last verdict at a clean shutdown: Hold; its successor is no restart.
+    WatchdogStopping = 11,
 }
 
 #[repr(C)]
@@ -401,6 +421,13 @@ pub mod policy_faults {
     pub const OBJECT_POINTS: u32 = 3;
     /// The model could not be run.
     pub const INFERENCE: u32 = 4;
+}
+
+/// The control-side services' [`Heartbeat::fault`] codes, beside the bridge's
+/// [`robot_errors`] bits (which fit in the low 8 bits).
+pub mod safety_faults {
+    /// A Stop could not be written to the latch: the service stays in Stop until it ends.
+    pub const LATCH_UNWRITABLE: u32 = 1 << 31;
 }
 
 #[repr(C)]
@@ -482,6 +509,8 @@ wire_enum!(VerdictReason {
     BridgeFault,
     ConsecutiveMisses,
     OperatorStop,
+    ServiceRestarted,
+    WatchdogStopping,
 });
 wire_enum!(ServiceState {
     Starting,

@@ -157,6 +157,9 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
             error_flags,
             last_command_seq,
             last_command_stamps,
+            target_pose,
+            has_target,
+            in_control,
         }),
         layout_of!(KeypointFrame {
             cycle_id,
@@ -226,7 +229,7 @@ const _: () = {
     assert!(size_of::<ServiceCounters>() == 5 * 8);
     assert!(size_of::<StereoFrame>() == size_of::<StereoHeader>() + 2 * 640 * 480 * 3);
     assert!(align_of::<StereoFrame>() == 8);
-    assert!(size_of::<RobotState>() == 296 && align_of::<RobotState>() == 8);
+    assert!(size_of::<RobotState>() == 360 && align_of::<RobotState>() == 8);
     assert!(size_of::<KeypointFrame>() == 792 && align_of::<KeypointFrame>() == 8);
     assert!(size_of::<ActionFrame>() == 2392 && align_of::<ActionFrame>() == 8);
     assert!(size_of::<TargetCommand>() == 160 && align_of::<TargetCommand>() == 8);

@@ -18,6 +18,7 @@ fn check(file: &str) {
     ok(f.section::<pp_camera::CameraConfig>("camera"));
     ok(f.section::<pp_tracker::TrackerConfig>("tracker"));
     ok(f.section::<pp_policy::PolicyConfig>("policy"));
+    ok(f.section::<pp_safety::EnvelopeConfig>("envelope"));
     ok(f.section::<pp_controller::ControllerConfig>("controller"));
     ok(f.section::<pp_franka_bridge::BridgeConfig>("franka-bridge"));
     ok(f.section::<pp_watchdog::WatchdogConfig>("watchdog"));

@@ -31,6 +31,8 @@ const CONTROL_PERIOD: Duration = Duration::from_micros(166_667);
 const HEARTBEAT_TIMEOUT_MS: u64 = 100;
 const DEADLINE_MS: u64 = 400;
 const DEADMAN_MS: u64 = 500;
+/// A Run verdict's validity at the bridge (`[envelope] run_valid_ms`, its default).
+const RUN_VALID_MS: u64 = 100;
 /// The deadline of the delay tests (below two control periods: see `config`).
 const DELAY_DEADLINE_MS: u64 = 300;
 const WORKSPACE_MIN: [f64; 3] = [0.25, -0.35, 0.02];
@@ -119,7 +121,7 @@ center_m = [0.45, 0.0, 0.33]
 radius_m = 0.04
 period_cycles = 60
 
-[controller]
+[envelope]
 workspace_min_m = {wmin:?}
 workspace_max_m = {wmax:?}
 max_translation_step_m = {MAX_STEP_M}
@@ -463,6 +465,14 @@ impl Cell {
         })
     }
 
+    /// The first Stop verdict at or after `since`, and its reason.
+    fn stopped_at(&self, since: Instant) -> Option<(Instant, u32)> {
+        self.seen.iter().find_map(|(t, s)| match s {
+            Seen::Verdict(SafetyState::Stop, reason) if *t >= since => Some((*t, *reason)),
+            _ => None,
+        })
+    }
+
     fn first_hold_at_arm(&self, since: Instant) -> Option<Instant> {
         self.seen
             .iter()
@@ -566,7 +576,7 @@ fn hold_bound() -> Duration {
 fn a_killed_pipeline_service_holds_the_arm_is_restarted_and_the_run_resumes() {
     let mut cell = Cell::start("fmkill");
     for round in 0..2 {
-        for service in ["camera", "tracker", "policy", "controller"] {
+        for service in ["camera", "tracker", "policy"] {
             let what = format!("round {round}, SIGKILL {service}");
             cell.wait_running(Duration::from_secs(30), &what);
             let files = cell.shm_files();
@@ -594,7 +604,7 @@ fn a_killed_pipeline_service_holds_the_arm_is_restarted_and_the_run_resumes() {
         }
     }
     let report = cell.finish();
-    for service in ["camera", "tracker", "policy", "controller"] {
+    for service in ["camera", "tracker", "policy"] {
         assert_eq!(restarts(&report, service), 2, "{service}: {report}");
     }
 }
@@ -638,7 +648,7 @@ fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
     });
     let held = cell.first_hold_at_arm(paused).unwrap() - paused;
     assert!(
-        held <= Duration::from_millis(DEADMAN_MS + 50),
+        held <= Duration::from_millis(RUN_VALID_MS + 50),
         "{what}: the arm held {held:?} after"
     );
     std::thread::sleep(Duration::from_millis(1000).saturating_sub(paused.elapsed()));
@@ -651,13 +661,18 @@ fn a_paused_service_holds_the_arm_and_the_run_resumes_when_it_continues() {
 }
 
 #[test]
-fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it() {
+fn a_killed_control_side_service_is_a_stop_that_stays_until_the_operator_resets_it() {
+    // A restart is not a clean slate: a bridge, controller or watchdog that died without a
+    // word, restarted by the launcher after 100 ms (before the watchdog's heartbeat timeout),
+    // is a Stop that stays, latched, until the operator resets it.
     let mut cell = Cell::start("fmstopl");
     for (round, service) in [
         (0, "watchdog"),
         (0, "franka-bridge"),
+        (0, "controller"),
         (1, "watchdog"),
         (1, "franka-bridge"),
+        (1, "controller"),
     ] {
         let what = format!("round {round}, SIGKILL {service}");
         cell.wait_running(Duration::from_secs(30), &what);
@@ -667,35 +682,42 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
         let killed = Instant::now();
         signal_pid(pid, libc::SIGKILL);
         let new_pid = cell.wait_pid(service, Some(pid));
-        // A killed bridge is a Stop (the arm was left to nobody); a killed watchdog's
-        // successor starts in Stop only if one was latched, so it is the dead-man timer that
-        // holds the arm, and the new watchdog that judges afresh.
-        if service == "franka-bridge" {
-            cell.wait(Duration::from_secs(5), &what, |c| {
-                c.left_run(killed).is_some()
-            });
-            let (at, state, reason) = cell.left_run(killed).unwrap();
-            assert_eq!(state, SafetyState::Stop, "{what}");
-            assert_eq!(reason, VerdictReason::StaleHeartbeat as u32);
-            assert!(
-                at - killed <= hold_bound(),
-                "{what}: Stop after {:?}",
-                at - killed
-            );
-            // It stays: nothing moves the arm for 3 s, though every service is back.
-            cell.assert_stays_stopped(Duration::from_secs(3), &what);
-            let said = cell.reset();
-            assert!(said.contains("latched Stop: StaleHeartbeat"), "{said}");
-        } else {
+        if service == "watchdog" {
+            // Its verdicts stop: the bridge holds the arm once the last Run expires; the
+            // bridge and the controller latch a Stop when the new watchdog speaks.
             cell.wait(Duration::from_secs(3), &what, |c| {
                 c.first_hold_at_arm(killed).is_some()
             });
             let held = cell.first_hold_at_arm(killed).unwrap() - killed;
             assert!(
-                held <= Duration::from_millis(DEADMAN_MS + 50),
+                held <= Duration::from_millis(RUN_VALID_MS + 50),
                 "{what}: held after {held:?}"
             );
+            cell.wait(Duration::from_secs(5), &what, |c| {
+                c.verdict == Some(SafetyState::Stop)
+            });
+        } else {
+            // Held at once (a silent controller is a Hold, a silent bridge a Stop), and a Stop
+            // once the new process speaks, if not before.
+            cell.wait(Duration::from_secs(5), &what, |c| c.stopped_at(killed).is_some());
+            let (at, _, _) = cell.left_run(killed).unwrap();
+            assert!(
+                at - killed <= hold_bound(),
+                "{what}: held after {:?}",
+                at - killed
+            );
+            let (at, reason) = cell.stopped_at(killed).unwrap();
+            assert!(
+                reason == VerdictReason::StaleHeartbeat as u32
+                    || reason == VerdictReason::ServiceRestarted as u32,
+                "{what}: reason {reason}"
+            );
+            eprintln!("{what}: Stop after {:?} (reason {reason})", at - killed);
         }
+        // It stays: nothing moves the arm for 3 s, though every service is back.
+        cell.assert_stays_stopped(Duration::from_secs(3), &what);
+        let said = cell.reset();
+        assert!(said.contains("latched Stop:"), "{said}");
         cell.wait_running(Duration::from_secs(30), &format!("{what}: resume"));
         assert_eq!(cell.pid_of(service), Some(new_pid));
     }
@@ -717,8 +739,9 @@ fn a_killed_watchdog_or_bridge_is_a_stop_that_stays_until_the_operator_resets_it
     cell.reset();
     cell.wait_running(Duration::from_secs(30), &format!("{what}: after the reset"));
     let report = cell.finish();
-    assert_eq!(restarts(&report, "watchdog"), 2, "{report}");
-    assert_eq!(restarts(&report, "franka-bridge"), 2, "{report}");
+    for service in ["watchdog", "franka-bridge", "controller"] {
+        assert_eq!(restarts(&report, service), 2, "{service}: {report}");
+    }
 }
 
 #[test]

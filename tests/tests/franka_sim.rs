@@ -303,11 +303,13 @@ fn config(t: &TestDeployment, port: u16, home: [f64; 3], watchdog_services: &str
     let hi = [home[0] + 0.12, home[1] + 0.12, home[2] + 0.10];
     t.write_config(&format!(
         r#"
-[controller]
+[envelope]
 workspace_min_m = [{:.4}, {:.4}, {:.4}]
 workspace_max_m = [{:.4}, {:.4}, {:.4}]
 max_translation_step_m = 0.05
 max_rotation_step_rad = 0.2
+# The tests give the verdicts themselves, one a cycle, not the watchdog's 50 Hz.
+run_valid_ms = 500.0
 
 [franka-bridge]
 backend = "fci"

@@ -31,6 +31,7 @@ fn config_check(bytes: &[u8]) -> Result<(), String> {
         f.section::<pp_camera::CameraConfig>("camera").map(drop),
         f.section::<pp_tracker::TrackerConfig>("tracker").map(drop),
         f.section::<pp_policy::PolicyConfig>("policy").map(drop),
+        f.section::<pp_safety::EnvelopeConfig>("envelope").map(drop),
         f.section::<pp_controller::ControllerConfig>("controller")
             .map(drop),
         f.section::<pp_franka_bridge::BridgeConfig>("franka-bridge")

@@ -111,7 +111,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         while !latch.is_latched() && Instant::now() < end {
             std::thread::sleep(Duration::from_millis(10));
         }
-        let record = latch.read().expect("the Stop is latched on disk");
+        let record = latch.latched().expect("the Stop is latched on disk");
         assert_eq!(
             (record.reason.as_str(), record.source.as_deref()),
             ("StaleHeartbeat", Some("franka-bridge"))
@@ -152,10 +152,12 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         assert_eq!(state(&v), SafetyState::Stop);
 
         // The operator resets it: the command says what latched it; Hold, not Stop, after.
+        // Who it was comes from the kernel, not from the environment.
         let out = Command::new(bin("pointpolicy"))
             .args(["reset", "--config"])
             .arg(&config)
-            .env("SUDO_USER", "alice")
+            .env("SUDO_USER", "mallory")
+            .env("USER", "mallory")
             .output()
             .expect("run pointpolicy reset");
         let text = String::from_utf8_lossy(&out.stdout);
@@ -168,7 +170,10 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
             text.contains("latched Stop: StaleHeartbeat (source franka-bridge"),
             "{text}"
         );
-        assert!(text.contains("reset by alice"), "{text}");
+        // SAFETY: getuid has no preconditions.
+        let uid = unsafe { libc::getuid() };
+        assert!(text.contains(&format!("(uid {uid}, login uid")), "{text}");
+        assert!(!text.contains("mallory"), "{text}");
         assert!(!latch.is_latched());
         let v = wait_for(&verdicts, Duration::from_secs(2), |v| {
             state(v) != SafetyState::Stop
@@ -181,7 +186,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         .expect("the bridge stayed stopped after the reset");
         assert_eq!(s.mode, RobotMode::Holding as u32);
         let history = std::fs::read_to_string(t.state_dir().join("stop-history.log")).unwrap();
-        assert!(history.contains("reset by alice"), "{history}");
+        assert!(history.contains(&format!("(uid {uid}, login uid")), "{history}");
 
         // Nothing latched: a second reset says so and succeeds.
         let out = Command::new(bin("pointpolicy"))
@@ -202,6 +207,102 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
             "a clean bridge shutdown latched a Stop"
         );
         assert!(!latch.is_latched());
+        stop(&mut watchdog);
+    }
+    assert_eq!(
+        t.leftovers(),
+        Vec::<std::path::PathBuf>::new(),
+        "iceoryx2 files left"
+    );
+}
+
+/// Runs `pointpolicy reset` on `config`: whether it succeeded, and what it said (both streams).
+fn reset(config: &Path) -> (bool, String) {
+    let out = Command::new(bin("pointpolicy"))
+        .args(["reset", "--config"])
+        .arg(config)
+        .output()
+        .expect("run pointpolicy reset");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+#[test]
+fn a_deleted_or_corrupt_latch_is_a_stop_and_a_reset_needs_a_cell_that_can_resume() {
+    let t = TestDeployment::new("latchgone");
+    let config = t.write_config(
+        "[franka-bridge]\nbackend = \"loopback\"\n[watchdog]\nservices = [\"franka-bridge\"]\n",
+    );
+    let latch = StopLatch::in_dir(&t.state_dir());
+    {
+        let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
+        let verdicts = ipc.subscriber::<SafetyVerdict>().unwrap();
+        let states = ipc.subscriber::<RobotState>().unwrap();
+        let mut watchdog = start("watchdog", &config);
+        let mut bridge = start("franka-bridge", &config);
+        wait_for(&verdicts, Duration::from_secs(10), |v| {
+            v.reason == VerdictReason::StaleCamera as u32
+        })
+        .expect("the watchdog never judged the bridge healthy");
+
+        // The record deleted while everything runs: a Stop, not a reset (before, the running
+        // watchdog read a missing file as the operator's reset).
+        std::fs::remove_file(latch.path()).unwrap();
+        wait_for(&verdicts, Duration::from_secs(2), |v| {
+            state(v) == SafetyState::Stop
+        })
+        .expect("a deleted latch did not stop the watchdog");
+        wait_for(&states, Duration::from_secs(2), |s| {
+            s.mode == RobotMode::Stopped as u32
+        })
+        .expect("a deleted latch did not stop the bridge");
+
+        // No reset without a watchdog to judge the cell afterwards.
+        stop(&mut watchdog);
+        let (ok, said) = reset(&config);
+        assert!(!ok, "reset with no watchdog: {said}");
+        assert!(said.contains("watchdog"), "{said}");
+        assert!(latch.is_latched());
+
+        // The watchdog back: it starts in Stop (no record), and the reset now goes through.
+        let mut watchdog = start("watchdog", &config);
+        let first = wait_for(&verdicts, Duration::from_secs(10), |_| true).expect("verdicts");
+        assert_eq!(state(&first), SafetyState::Stop);
+        std::thread::sleep(Duration::from_millis(200));
+        let (ok, said) = reset(&config);
+        assert!(ok, "{said}");
+        assert!(said.contains("latched Stop: no latch record"), "{said}");
+        wait_for(&verdicts, Duration::from_secs(2), |v| {
+            state(v) == SafetyState::Hold
+        })
+        .expect("still Stop after the reset");
+
+        // A corrupt record (a torn write, a full disk): a Stop again.
+        std::fs::write(latch.path(), b"{\"state\": \"res").unwrap();
+        wait_for(&verdicts, Duration::from_secs(2), |v| {
+            state(v) == SafetyState::Stop
+        })
+        .expect("a corrupt latch did not stop the watchdog");
+        let (ok, said) = reset(&config);
+        assert!(ok, "{said}");
+        assert!(said.contains("corrupt latch"), "{said}");
+
+        // No reset without a bridge: nobody could say the arm is at rest and held.
+        std::fs::remove_file(latch.path()).unwrap();
+        wait_for(&verdicts, Duration::from_secs(2), |v| {
+            state(v) == SafetyState::Stop
+        })
+        .expect("Stop");
+        kill(&mut bridge);
+        std::thread::sleep(Duration::from_millis(300));
+        let (ok, said) = reset(&config);
+        assert!(!ok, "reset with no bridge: {said}");
+        assert!(said.contains("not running"), "{said}");
+        assert!(latch.is_latched());
         stop(&mut watchdog);
     }
     assert_eq!(

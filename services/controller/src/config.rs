@@ -1,26 +1,17 @@
-//! The `[controller]` section: the safety envelope's limits.
+//! The `[controller]` section: the controller's own rules (the gripper's debounce and wait).
+//! The envelope's limits are the `[envelope]` section's (`pp_safety`), shared with the bridge.
 
 use pp_runtime::ServiceSection;
 use pp_runtime::config::{FieldError, Validate, check_range};
 use pp_runtime::realtime::RealtimeConfig;
 use serde::Deserialize;
 
-use crate::envelope::EnvelopeLimits;
+use crate::envelope::ControllerLimits;
+use pp_safety::EnvelopeConfig;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerConfig {
-    /// Workspace box in the base frame, metres.
-    #[serde(default = "default_min")]
-    pub workspace_min_m: [f64; 3],
-    #[serde(default = "default_max")]
-    pub workspace_max_m: [f64; 3],
-    /// Largest translation between two consecutive targets (one cycle), metres.
-    #[serde(default = "default_step")]
-    pub max_translation_step_m: f64,
-    /// Largest rotation between two consecutive targets, radians.
-    #[serde(default = "default_rot")]
-    pub max_rotation_step_rad: f64,
     /// Consecutive actions that must ask for a gripper change before it is sent.
     #[serde(default = "default_debounce")]
     pub gripper_debounce_cycles: u32,
@@ -37,18 +28,6 @@ pub struct ControllerConfig {
     pub realtime: RealtimeConfig,
 }
 
-fn default_min() -> [f64; 3] {
-    [0.25, -0.35, 0.05]
-}
-fn default_max() -> [f64; 3] {
-    [0.75, 0.35, 0.65]
-}
-fn default_step() -> f64 {
-    0.05
-}
-fn default_rot() -> f64 {
-    0.3
-}
 fn default_debounce() -> u32 {
     2
 }
@@ -60,14 +39,15 @@ fn default_gripper_open() -> f64 {
 }
 
 impl ControllerConfig {
-    /// The envelope's limits: an action from a capture older than the deployment's
-    /// `cycle_deadline` is stale.
-    pub fn limits(&self, cycle_deadline: std::time::Duration) -> EnvelopeLimits {
-        EnvelopeLimits {
-            workspace_min_m: self.workspace_min_m,
-            workspace_max_m: self.workspace_max_m,
-            max_translation_step_m: self.max_translation_step_m,
-            max_rotation_step_rad: self.max_rotation_step_rad,
+    /// The controller's limits under `envelope`: an action from a capture older than the
+    /// deployment's `cycle_deadline` is stale.
+    pub fn limits(
+        &self,
+        envelope: &EnvelopeConfig,
+        cycle_deadline: std::time::Duration,
+    ) -> ControllerLimits {
+        ControllerLimits {
+            envelope: envelope.limits(),
             stale_after_ns: cycle_deadline.as_nanos() as u64,
             gripper_debounce_cycles: self.gripper_debounce_cycles,
             gripper_wait_max_ns: (self.gripper_wait_max_ms * 1e6) as u64,
@@ -78,32 +58,6 @@ impl ControllerConfig {
 
 impl Validate for ControllerConfig {
     fn validate(&self) -> Result<(), FieldError> {
-        for i in 0..3 {
-            check_range(
-                &format!("workspace_min_m[{i}]"),
-                self.workspace_min_m[i],
-                -1.5,
-                1.5,
-            )?;
-            check_range(
-                &format!("workspace_max_m[{i}]"),
-                self.workspace_max_m[i],
-                self.workspace_min_m[i],
-                1.5,
-            )?;
-        }
-        check_range(
-            "max_translation_step_m",
-            self.max_translation_step_m,
-            0.0,
-            0.2,
-        )?;
-        check_range(
-            "max_rotation_step_rad",
-            self.max_rotation_step_rad,
-            0.0,
-            1.0,
-        )?;
         check_range(
             "gripper_debounce_cycles",
             self.gripper_debounce_cycles,

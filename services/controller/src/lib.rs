@@ -7,4 +7,4 @@ pub mod config;
 pub mod envelope;
 
 pub use config::ControllerConfig;
-pub use envelope::{Decision, EnvelopeLimits, SafetyEnvelope};
+pub use envelope::{ControllerLimits, Decision, SafetyEnvelope};

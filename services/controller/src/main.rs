@@ -1,18 +1,18 @@
 //! `pp-controller`: ActionFrame + SafetyVerdict + RobotState -> TargetCommand.
 
-use nalgebra::Isometry3;
 use pp_controller::{ControllerConfig, SafetyEnvelope};
-use pp_geometry::isometry_from_pose;
-use pp_runtime::epoch::PeerEpoch;
+use pp_runtime::config::ConfigFile;
+use pp_runtime::epoch::{EpochSeen, PeerEpoch};
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
-use pp_runtime::latch::StopLatch;
+use pp_safety::{EnvelopeConfig, LatchSeen, StopKeeper, VerdictTaken, VerdictWindow};
 use pp_runtime::{
     Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, monotonic_ns,
     serve,
 };
+use shared_types::command_flags::REJECTED_OUT_OF_ORDER;
 use shared_types::{
     ActionFrame, Epoch, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters,
-    ServiceId, ServiceState, TargetCommand,
+    ServiceId, ServiceState, TargetCommand, VerdictReason,
 };
 
 fn main() {
@@ -21,14 +21,14 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<ControllerConfig>(ServiceId::Controller)?;
-    let mut envelope = SafetyEnvelope::new(cfg.limits(ctx.deployment.cycle_deadline));
+    let envelope_cfg: EnvelopeConfig = ConfigFile::read(&ctx.config)?.section("envelope")?;
+    let mut envelope =
+        SafetyEnvelope::new(cfg.limits(&envelope_cfg, ctx.deployment.cycle_deadline));
     // A Stop outlives this process: one latched before it started stands until the operator
     // resets it, whatever the verdicts say meanwhile.
-    let latch = StopLatch::of(&ctx.deployment);
-    if latch.read().is_some() {
+    let (stop, latched) = StopKeeper::open(&ctx.deployment, ServiceId::Controller);
+    if latched {
         envelope.latched_stop();
-        tracing::warn!(latch = %latch.path().display(),
-            "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
     }
     let inputs = Inputs {
         actions: ctx.ipc.subscriber()?,
@@ -37,11 +37,11 @@ fn run() -> Result<()> {
     };
     let mut controller = Controller {
         envelope,
-        latch,
+        stop,
         out: ctx.ipc.publisher()?,
         epoch: ctx.epoch,
-        // Until the watchdog speaks, the system holds.
-        verdict: SafetyState::Hold,
+        // Until the watchdog speaks, the system holds; a Run lasts `run_valid_ms`.
+        verdicts: VerdictWindow::new(envelope_cfg.run_valid_ns(), envelope_cfg.run_valid_ns()),
         counters: ServiceCounters::default(),
         seq: 0,
         last_cycle: NO_CYCLE,
@@ -67,10 +67,10 @@ enum Wake {
 
 struct Controller {
     envelope: SafetyEnvelope,
-    latch: StopLatch,
+    stop: StopKeeper,
     out: FramePublisher<TargetCommand>,
     epoch: Epoch,
-    verdict: SafetyState,
+    verdicts: VerdictWindow,
     counters: ServiceCounters,
     seq: u64,
     last_cycle: u64,
@@ -88,17 +88,21 @@ impl Controller {
             self.envelope
                 .observe_gripper(r.gripper_width_m, r.gripper_grasped != 0);
         }
-        let measured: Option<Isometry3<f64>> = state.map(|r| isometry_from_pose(&r.ee_pose));
         inputs.actions.try_drain(|action| {
             if action.stamps.episode != self.episode {
                 // The robot was put back at its start: the step reference is its pose now.
                 self.episode = action.stamps.episode;
                 self.envelope.new_episode();
             }
-            self.counters.resyncs += self.policy_epoch.restarted(action.epoch) as u64;
-            let d = self
-                .envelope
-                .decide(action, self.verdict, measured.as_ref(), monotonic_ns());
+            let now = monotonic_ns();
+            let d = if self.policy_epoch.see(action.epoch) == EpochSeen::Older {
+                // A dead policy's action still queued: answered as rejected, never followed.
+                self.envelope
+                    .rejection(action, state.as_ref(), REJECTED_OUT_OF_ORDER)
+            } else {
+                self.envelope
+                    .decide(action, self.verdicts.state(now), state.as_ref(), now)
+            };
             self.seq += 1;
             let mut stamps = action.stamps;
             stamps.t_command_ns = monotonic_ns();
@@ -123,6 +127,44 @@ impl Controller {
     }
 }
 
+impl Controller {
+    /// A verdict, distrusted first: a future stamp, an old Run, a dead watchdog's epoch are
+    /// refused and counted. A Stop, and a watchdog that came back without saying it was
+    /// stopping, are latched here too: no single process clears a Stop.
+    fn on_verdict(&mut self, v: &SafetyVerdict) {
+        let now = monotonic_ns();
+        // An unknown state on the wire is treated as the safest one.
+        let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
+        let stopping = v.reason == VerdictReason::WatchdogStopping as u32;
+        match self.verdicts.on_verdict(state, v.t_ns, v.epoch, stopping, now) {
+            VerdictTaken::Refused(_) => {
+                self.counters.rejected += 1;
+                return;
+            }
+            VerdictTaken::Restarted {
+                said_stopping: false,
+            } => {
+                tracing::error!("the watchdog came back without having stopped: Stop");
+                self.stop_latched("ServiceRestarted", Some(ServiceId::Watchdog));
+            }
+            VerdictTaken::Restarted { .. } => self.counters.resyncs += 1,
+            VerdictTaken::Taken => {}
+        }
+        if state == SafetyState::Stop && !self.envelope.stopped() {
+            let reason = VerdictReason::try_from(v.reason)
+                .map(|r| format!("{r:?}"))
+                .unwrap_or_else(|_| "OperatorStop".into());
+            let source = ServiceId::try_from(v.source).ok();
+            self.stop_latched(&reason, source);
+        }
+    }
+
+    fn stop_latched(&mut self, reason: &str, source: Option<ServiceId>) {
+        self.envelope.latched_stop();
+        self.stop.stop(reason, source, self.last_cycle);
+    }
+}
+
 impl Task for Controller {
     type Inputs = Inputs;
     type Wake = Wake;
@@ -135,24 +177,26 @@ impl Task for Controller {
     fn on_wake(&mut self, inputs: &Inputs, woke: Woke<Wake>, _: &mut Beats) -> Result<Next> {
         match woke {
             Woke::Task(Wake::Verdict) => {
-                if let Some(v) = inputs.verdicts.latest()? {
-                    // An unknown state on the wire is treated as the safest one.
-                    self.verdict = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
-                }
+                inputs.verdicts.drain(|v| self.on_verdict(v))?;
             }
             Woke::Task(Wake::Action) => self.on_actions(inputs)?,
-            Woke::Heartbeat => {
-                // One `stat` at the heartbeat rate while stopped: the operator's reset ends it.
-                if self.envelope.stopped()
-                    && self.verdict != SafetyState::Stop
-                    && !self.latch.is_latched()
+            // One read of the latch at the heartbeat rate: the operator's reset ends a Stop;
+            // a Stop another service latched (or a latch gone missing) is this one's too.
+            Woke::Heartbeat => match self.stop.on_heartbeat() {
+                LatchSeen::Clear
+                    if self.envelope.stopped() && self.verdicts.last() != SafetyState::Stop =>
                 {
                     self.envelope.reset_stop();
                     tracing::warn!(
                         "the Stop latch was reset: commands again once the verdict is Run"
                     );
                 }
-            }
+                LatchSeen::Stopped if !self.envelope.stopped() => {
+                    self.envelope.latched_stop();
+                    tracing::warn!("a Stop is latched: Stop");
+                }
+                _ => {}
+            },
         }
         Ok(Next::Wait)
     }
@@ -163,6 +207,9 @@ impl Task for Controller {
         } else {
             ServiceState::Running
         };
-        Health::of(state, self.last_cycle, self.counters)
+        Health {
+            fault: self.stop.fault(),
+            ..Health::of(state, self.last_cycle, self.counters)
+        }
     }
 }

@@ -513,6 +513,10 @@ impl RobotBackend for FciArm {
         self.finish();
         Some(self.stats.summary())
     }
+
+    fn in_control(&self) -> bool {
+        self.control.as_ref().is_some_and(|c| c.is_running())
+    }
 }
 
 impl Drop for FciArm {

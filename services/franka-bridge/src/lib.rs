@@ -16,7 +16,7 @@ pub mod hand;
 pub mod loopback;
 pub mod sim;
 
-pub use bridge::{Bridge, BridgeLimits, HoldCause, Refusal};
+pub use bridge::{Bridge, BridgeLimits, HoldCause, Refusal, StopCause};
 pub use config::BridgeConfig;
 
 use nalgebra::Isometry3;
@@ -76,11 +76,18 @@ pub trait RobotBackend {
     fn shutdown(&mut self) -> Option<String> {
         None
     }
+
+    /// Whether the backend commands the arm: it can hold it. False once control has ended
+    /// (the `fci` backend after a Stop); the operator's reset needs it true.
+    fn in_control(&self) -> bool {
+        true
+    }
 }
 
 /// The bridge's state message after a step: what the backend measured under `motion`, the
-/// mode it puts the arm in (Faulted whenever the backend reports an error), and the last
-/// command the bridge accepted.
+/// mode it puts the arm in (Faulted whenever the backend reports an error, Stopped while the
+/// bridge is), the last command the bridge accepted, its target, and whether the backend
+/// commands the arm (`in_control`).
 pub fn robot_state(
     seq: u64,
     epoch: shared_types::Epoch,
@@ -88,10 +95,15 @@ pub fn robot_state(
     m: &Measured,
     motion: &Motion,
     bridge: &Bridge,
+    in_control: bool,
 ) -> shared_types::RobotState {
     use shared_types::RobotMode;
+    let ee_pose = pp_geometry::pose_from_isometry(&m.ee);
+    let target = bridge.target_pose();
     let mode = if m.error_flags != 0 {
         RobotMode::Faulted
+    } else if bridge.stopped() {
+        RobotMode::Stopped
     } else {
         match motion {
             Motion::Follow { .. } => RobotMode::Moving,
@@ -103,7 +115,7 @@ pub fn robot_state(
         seq,
         epoch,
         t_ns: now_ns,
-        ee_pose: pp_geometry::pose_from_isometry(&m.ee),
+        ee_pose,
         q_rad: m.q_rad,
         dq_rad_s: m.dq_rad_s,
         gripper_width_m: m.gripper_width_m,
@@ -112,5 +124,10 @@ pub fn robot_state(
         error_flags: m.error_flags,
         last_command_seq: bridge.last_command_seq,
         last_command_stamps: bridge.last_command_stamps,
+        target_pose: target
+            .map(|t| pp_geometry::pose_from_isometry(&t))
+            .unwrap_or(ee_pose),
+        has_target: target.is_some() as u32,
+        in_control: in_control as u32,
     }
 }

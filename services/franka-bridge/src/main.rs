@@ -3,24 +3,23 @@
 use std::time::Duration;
 
 use nalgebra::{Isometry3, Translation3, Vector3};
-use pp_controller::ControllerConfig;
 use pp_franka_bridge::config::Arm;
 use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::sim::SimArm;
 use pp_franka_bridge::{
-    Bridge, BridgeConfig, BridgeLimits, HoldCause, Refusal, RobotBackend, robot_state,
+    Bridge, BridgeConfig, BridgeLimits, HoldCause, Refusal, RobotBackend, StopCause, robot_state,
 };
 use pp_runtime::config::ConfigFile;
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
-use pp_runtime::latch::StopLatch;
+use pp_safety::{EnvelopeConfig, LatchSeen, StopKeeper};
 use pp_runtime::{
     Beats, Health, Next, Result, RuntimeError, ServiceSection, StopReason, Task, Wakes, Woke,
     exit_on_error, monotonic_ns, serve,
 };
 use shared_types::{
     Epoch, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
-    TargetCommand,
+    TargetCommand, VerdictReason,
 };
 
 fn main() {
@@ -54,19 +53,20 @@ fn run() -> Result<()> {
         deadman_ms = cfg.deadman_ms,
         "bridge up"
     );
-    // The controller's envelope, from the same file: the bridge repeats its checks.
-    let controller: ControllerConfig = ConfigFile::read(&ctx.config)?.section("controller")?;
+    // The envelope the controller clamps into, from the same section: the bridge admits
+    // every command through it.
+    let envelope: EnvelopeConfig = ConfigFile::read(&ctx.config)?.section("envelope")?;
     let mut bridge = Bridge::new(BridgeLimits {
         deadman_ns: (cfg.deadman_ms * 1e6) as u64,
         max_command_age_ns: (cfg.max_command_age_ms * 1e6) as u64,
+        cycle_deadline_ns: ctx.deployment.cycle_deadline.as_nanos() as u64,
         max_verdict_age_ns: (cfg.max_verdict_age_ms * 1e6) as u64,
-        envelope: controller.limits(ctx.deployment.cycle_deadline),
+        run_valid_ns: envelope.run_valid_ns(),
+        envelope: envelope.limits(),
     });
-    let latch = StopLatch::of(&ctx.deployment);
-    if let Some(r) = latch.read() {
+    let (stop, latched) = StopKeeper::open(&ctx.deployment, ServiceId::FrankaBridge);
+    if latched {
         bridge.latched_stop();
-        tracing::warn!(reason = %r.reason, by = %r.by, latch = %latch.path().display(),
-            "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
     }
     let inputs = Inputs {
         commands: ctx.ipc.subscriber()?,
@@ -75,7 +75,7 @@ fn run() -> Result<()> {
     let mut task = BridgeTask {
         arm,
         bridge,
-        latch,
+        stop,
         out: ctx.ipc.publisher()?,
         epoch: ctx.epoch,
         state_period: Duration::from_secs_f64(1.0 / cfg.state_rate_hz),
@@ -105,7 +105,7 @@ enum Wake {
 struct BridgeTask {
     arm: Box<dyn RobotBackend>,
     bridge: Bridge,
-    latch: StopLatch,
+    stop: StopKeeper,
     out: FramePublisher<RobotState>,
     epoch: Epoch,
     state_period: Duration,
@@ -148,7 +148,9 @@ impl BridgeTask {
         let m = self.arm.step(now, &motion);
         self.bridge.on_measured(m.ee);
         let mut next = Next::Wait;
-        if self.bridge.on_robot_errors(m.error_flags, now) {
+        if self.bridge.on_robot_errors(m.error_flags) {
+            self.stop
+                .stop("BridgeFault", Some(ServiceId::FrankaBridge), self.last_cycle);
             tracing::error!(
                 error_flags = m.error_flags,
                 reason = self.arm.fault_reason().unwrap_or("-"),
@@ -168,8 +170,43 @@ impl BridgeTask {
             &m,
             &motion,
             &self.bridge,
+            self.arm.in_control(),
         ))?;
         Ok(next)
+    }
+}
+
+impl BridgeTask {
+    /// A verdict, distrusted first (refused ones are counted as rejected); a Stop it starts is
+    /// latched by the bridge itself.
+    fn on_verdict(&mut self, v: &SafetyVerdict) {
+        let now = monotonic_ns();
+        let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
+        let stopping = v.reason == VerdictReason::WatchdogStopping as u32;
+        let (taken, cause) = self
+            .bridge
+            .on_verdict(state, v.t_ns, v.epoch, stopping, now);
+        if matches!(taken, pp_safety::VerdictTaken::Refused(_)) {
+            self.counters.rejected += 1;
+        }
+        match cause {
+            Some(StopCause::Verdict) => {
+                let reason = VerdictReason::try_from(v.reason)
+                    .map(|r| format!("{r:?}"))
+                    .unwrap_or_else(|_| "OperatorStop".into());
+                self.stop
+                    .stop(&reason, ServiceId::try_from(v.source).ok(), self.last_cycle);
+            }
+            Some(StopCause::WatchdogRestarted) => {
+                tracing::error!("the watchdog came back without having stopped: Stop");
+                self.stop.stop(
+                    "ServiceRestarted",
+                    Some(ServiceId::Watchdog),
+                    self.last_cycle,
+                );
+            }
+            None => {}
+        }
     }
 }
 
@@ -187,20 +224,31 @@ impl Task for BridgeTask {
         let now = monotonic_ns();
         match woke {
             Woke::Task(Wake::Verdict) => {
-                inputs.verdicts.drain(|v| {
-                    let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
-                    self.bridge.on_verdict(state, v.t_ns, v.epoch, now);
-                })?;
+                inputs.verdicts.drain(|v| self.on_verdict(v))?;
             }
             Woke::Task(Wake::Command) => {
-                inputs.commands.drain(|c| self.on_command(c, now))?;
+                // Each command judged at its own reading of the clock: one taken before the
+                // drain would make a command published meanwhile look stamped in the future.
+                inputs
+                    .commands
+                    .drain(|c| self.on_command(c, monotonic_ns()))?;
             }
             Woke::Task(Wake::State) => return self.step(now),
             Woke::Heartbeat => {
-                // One `stat` at the heartbeat rate while stopped: the operator's reset ends
-                // the Stop (a robot fault needs the bridge restarted: the arm's error recovery).
-                if self.bridge.stopped() && !self.latch.is_latched() && self.bridge.reset_stop() {
-                    tracing::warn!("the Stop latch was reset: holding until the verdict is Run");
+                // One read of the latch at the heartbeat rate: the operator's reset ends the
+                // Stop (a robot fault needs the bridge restarted: the arm's error recovery); a
+                // Stop another service latched, or a latch gone missing, stops the arm.
+                match self.stop.on_heartbeat() {
+                    LatchSeen::Clear if self.bridge.stopped() && self.bridge.reset_stop() => {
+                        tracing::warn!(
+                            "the Stop latch was reset: holding until the verdict is Run"
+                        );
+                    }
+                    LatchSeen::Stopped if !self.bridge.stopped() => {
+                        tracing::warn!("a Stop is latched: Stop");
+                        self.bridge.stop_now();
+                    }
+                    _ => {}
                 }
                 self.counters.resyncs = self.bridge.resyncs;
             }
@@ -211,7 +259,7 @@ impl Task for BridgeTask {
     /// The bridge's state and its robot fault, if any.
     fn health(&self) -> Health {
         Health {
-            fault: self.bridge.robot_fault(),
+            fault: self.bridge.robot_fault() | self.stop.fault(),
             ..Health::of(self.bridge.service_state(), self.last_cycle, self.counters)
         }
     }

@@ -51,8 +51,16 @@ enum Cmd {
         #[arg(long)]
         plots: Option<PathBuf>,
     },
-    /// End a latched Stop: shows its cause, refuses while the arm moves, logs who reset it.
+    /// End a latched Stop: shows its cause; refuses unless the watchdog is up and the arm is
+    /// at rest in the bridge's control; records who reset it (uid, login uid).
     Reset {
+        /// The deployment file.
+        #[arg(long, short)]
+        config: PathBuf,
+    },
+    /// Write the deployment's first Stop-latch record ("never latched"), as an installation
+    /// does; keeps a record that exists. Without one, the services start in Stop.
+    Init {
         /// The deployment file.
         #[arg(long, short)]
         config: PathBuf,
@@ -75,6 +83,10 @@ fn main() {
                 pp_runtime::logging::init("reset");
                 pp_launcher::reset::reset(&d, &pp_launcher::reset::operator())
             }),
+        Cmd::Init { config } => ConfigFile::read(&config)
+            .and_then(|f| f.deployment())
+            .map_err(RuntimeError::from)
+            .and_then(|d| pp_launcher::reset::init(&d)),
     };
     if let Err(e) = result {
         eprintln!("error: pointpolicy: {e}");
@@ -134,6 +146,12 @@ fn run(
         source: e,
     })?;
 
+    // A state folder that does not exist is a new installation (a development cell, the
+    // simulator's fresh world): its first latch record. An existing folder keeps what it holds,
+    // a missing record in it included, which is a Stop.
+    if !deployment.state_dir.exists() {
+        pp_launcher::reset::init(&deployment)?;
+    }
     let console = Arc::new(Console::new());
     let ipc = Ipc::open(&deployment, "launcher")?;
     let monitor = Monitor::new(&ipc)?;
@@ -213,7 +231,7 @@ fn run(
     let _ = observed.poll(&monitor, Instant::now());
     let (text, json) = final_report(deployment.name.as_str(), ran_for, &sup, &observed, &killed);
     println!("{text}");
-    if let Some(r) = pp_runtime::latch::StopLatch::of(&deployment).read() {
+    if let Some(r) = pp_runtime::latch::StopLatch::of(&deployment).latched() {
         println!(
             "Stop latched: {} (source {}, by {}); `pointpolicy reset --config {}` ends it",
             r.reason,

@@ -5,7 +5,7 @@ use pp_policy::onnx::OnnxPolicy;
 use pp_policy::scripted::ScriptedPolicy;
 use pp_policy::{PolicyBackend, PolicyConfig, act_on};
 use pp_runtime::clock::sleep_until_ns;
-use pp_runtime::epoch::PeerEpoch;
+use pp_runtime::epoch::{EpochSeen, PeerEpoch};
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::{
     Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, serve,
@@ -108,9 +108,14 @@ impl Policy {
             tracing::info!(episode = self.episode, "new episode: history cleared");
         }
         // Both are recorded (no short-circuit): each input's epoch is followed.
-        let restarted = self.camera_epoch.restarted(obs.stamps.cycle_epoch)
-            | self.tracker_epoch.restarted(obs.epoch);
-        if restarted {
+        let camera = self.camera_epoch.see(obs.stamps.cycle_epoch);
+        let tracker = self.tracker_epoch.see(obs.epoch);
+        if camera == EpochSeen::Older || tracker == EpochSeen::Older {
+            // A dead process's frame: no action comes of it.
+            self.counters.rejected += 1;
+            return Ok(());
+        }
+        if camera == EpochSeen::Restarted || tracker == EpochSeen::Restarted {
             self.counters.resyncs += 1;
             self.backend.reset();
             tracing::info!("a restarted camera or tracker: history cleared");

@@ -23,11 +23,12 @@ pub struct WriteFailure(Arc<Mutex<Option<String>>>);
 
 impl WriteFailure {
     pub fn get(&self) -> Option<String> {
-        self.0.lock().expect("failure lock").clone()
+        // A poisoned lock still holds the error (a panic ends the process anyway).
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 
     fn set(&self, e: &io::Error) {
-        let mut slot = self.0.lock().expect("failure lock");
+        let mut slot = self.0.lock().unwrap_or_else(|p| p.into_inner());
         if slot.is_none() {
             *slot = Some(e.to_string());
         }

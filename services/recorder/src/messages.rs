@@ -445,6 +445,12 @@ pub struct Robot {
     pub mode: u32,
     pub error_flags: u64,
     pub last_command_seq: u64,
+    /// The target the bridge follows or holds (`has_target`), else the arm's pose.
+    pub target_position_m: [f64; 3],
+    pub target_orientation_xyzw: [f64; 4],
+    pub has_target: bool,
+    /// The bridge commands the arm (false once control ended).
+    pub in_control: bool,
 }
 
 impl Robot {
@@ -461,6 +467,10 @@ impl Robot {
             mode: s.mode,
             error_flags: s.error_flags,
             last_command_seq: s.last_command_seq,
+            target_position_m: s.target_pose.position_m,
+            target_orientation_xyzw: s.target_pose.orientation_xyzw,
+            has_target: s.has_target != 0,
+            in_control: s.in_control != 0,
         }
     }
 
@@ -483,6 +493,12 @@ impl Robot {
             error_flags: self.error_flags,
             last_command_seq: self.last_command_seq,
             last_command_stamps: CycleStamps::default(),
+            target_pose: Pose {
+                position_m: self.target_position_m,
+                orientation_xyzw: self.target_orientation_xyzw,
+            },
+            has_target: u32::from(self.has_target),
+            in_control: u32::from(self.in_control),
         }
     }
 }

@@ -26,6 +26,7 @@ pub const SECTIONS: &[&str] = &[
     "camera",
     "tracker",
     "policy",
+    "envelope",
     "controller",
     "franka-bridge",
     "watchdog",

@@ -284,6 +284,6 @@ mod tests {
             assert!(c["frames"].get(frame).is_some(), "{topic}: {frame}");
         }
         assert_eq!(c["enums"]["SafetyState"]["Stop"], 2);
-        assert_eq!(c["enums"]["VerdictReason"].as_object().unwrap().len(), 10);
+        assert_eq!(c["enums"]["VerdictReason"].as_object().unwrap().len(), 12);
     }
 }

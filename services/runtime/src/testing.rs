@@ -31,6 +31,10 @@ impl TestDeployment {
         // Short: iceoryx2 event sockets live under this folder and a socket path has at most 107 bytes.
         let dir = std::env::temp_dir().join(format!("pp{}-{n}", std::process::id()));
         std::fs::create_dir_all(dir.join("iceoryx2")).expect("temp dir");
+        // The test's installation: the first latch record, never latched.
+        crate::latch::StopLatch::in_dir(&dir.join("state"))
+            .install("test deployment")
+            .expect("the test deployment's latch");
         TestDeployment { name, dir }
     }
 

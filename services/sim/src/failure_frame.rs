@@ -46,7 +46,8 @@ pub fn write(
                 }
             };
         if let Some(kp) = keypoints {
-            for i in 0..kp.object_count as usize {
+            // The count is the tracker's word: never more points than the frame holds.
+            for i in 0..(kp.object_count as usize).min(kp.object_points_m.len()) {
                 let seen = kp.object_visible_mask & (1 << i) != 0;
                 let c = if seen {
                     Scalar::new(0., 200., 0., 0.)

@@ -18,6 +18,7 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Vector3};
 use pp_geometry::{isometry_from_pose, pose_from_isometry};
+use pp_runtime::epoch::EpochSeen;
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::{
     Beats, Health, Next, Result, RuntimeError, ServiceSection, Task, Wakes, Woke, monotonic_ns,
@@ -217,6 +218,10 @@ impl Outputs {
             error_flags: 0,
             last_command_seq: seq,
             last_command_stamps: *stamps,
+            // The simulator's own topic: the bridge publishes the target it follows.
+            target_pose: pose_from_isometry(&world.ee_pose()),
+            has_target: 0,
+            in_control: 1,
         })
     }
 
@@ -312,7 +317,12 @@ impl Sim {
         let mut hold = None;
         let current = self.episode + 1;
         commands.drain(|c| {
-            if self.bridge_epoch.restarted(c.epoch) {
+            let seen = self.bridge_epoch.see(c.epoch);
+            if seen == EpochSeen::Older {
+                // A dead bridge's command: not followed.
+                return;
+            }
+            if seen == EpochSeen::Restarted {
                 // A restarted bridge numbers its commands from 1 again.
                 self.applied_seq = 0;
                 self.pending = None;

@@ -2,7 +2,7 @@
 
 use pp_geometry::isometry_from_pose;
 use pp_runtime::clock::sleep_until_ns;
-use pp_runtime::epoch::PeerEpoch;
+use pp_runtime::epoch::{EpochSeen, PeerEpoch};
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::{
     Beats, Health, Next, Result, RuntimeError, ServiceSection, Task, Wakes, Woke, exit_on_error,
@@ -107,8 +107,15 @@ struct Tracker {
 impl Tracker {
     /// One stereo frame: its KeypointFrame, or a counted rejection without a robot state.
     fn on_frame(&mut self, frame: &StereoFrame) -> Result<()> {
-        self.counters.resyncs +=
-            self.camera_epoch.restarted(frame.header.stamps.cycle_epoch) as u64;
+        match self.camera_epoch.see(frame.header.stamps.cycle_epoch) {
+            EpochSeen::Same => {}
+            EpochSeen::Restarted => self.counters.resyncs += 1,
+            EpochSeen::Older => {
+                // A dead camera's frame (a queue drained late): not of now.
+                self.counters.rejected += 1;
+                return Ok(());
+            }
+        }
         if frame.header.stamps.episode != self.episode {
             self.episode = frame.header.stamps.episode;
             if let Some(o) = self.objects.as_mut() {
@@ -184,7 +191,10 @@ impl Task for Tracker {
         }
         // The robot state may have arrived in the same wake-up as a frame: read it first.
         inputs.robot.drain(|r| {
-            self.counters.resyncs += self.bridge_epoch.restarted(r.epoch) as u64;
+            match self.bridge_epoch.see(r.epoch) {
+                EpochSeen::Older => return,
+                seen => self.counters.resyncs += (seen == EpochSeen::Restarted) as u64,
+            }
             self.history.push(*r);
         })?;
         if woke.is(Wake::Stereo) {

@@ -1,7 +1,8 @@
 //! The watchdog's decisions, apart from any transport. Allocation-free: fixed tables for the
 //! services and the cycles in flight.
 
-use pp_runtime::epoch::PeerEpoch;
+use pp_runtime::epoch::{EpochSeen, PeerEpoch};
+use pp_safety::is_from_the_future;
 use shared_types::{
     Epoch, Heartbeat, KeypointFrame, NO_CYCLE, SafetyState, ServiceId, ServiceState, TargetCommand,
     TrackingStatus, VerdictReason, view_flags,
@@ -90,6 +91,8 @@ pub struct JudgeCounters {
     pub restarts: u64,
     /// Heartbeats ignored because another live process already speaks for that service.
     pub impostor_beats: u64,
+    /// Frames refused for what they claim: a stamp from the future, a dead camera's epoch.
+    pub distrusted: u64,
 }
 
 pub struct Judge {
@@ -119,6 +122,8 @@ pub struct Judge {
     ran: bool,
     /// A cycle ended late or rejected for a fault since the last evaluation: Hold as a miss.
     faulted_cycle: bool,
+    /// A control-side service came back as a new process without having said Stopping.
+    restarted_unannounced: Option<ServiceId>,
     verdict: Verdict,
     pub counters: JudgeCounters,
 }
@@ -143,6 +148,7 @@ impl Judge {
             robot_seq: None,
             ran: false,
             faulted_cycle: false,
+            restarted_unannounced: None,
             verdict: Verdict {
                 state: SafetyState::Hold,
                 reason: VerdictReason::Startup,
@@ -177,6 +183,7 @@ impl Judge {
         self.pending = [None; CYCLES_IN_FLIGHT];
         self.last_opened = None;
         self.faulted_cycle = false;
+        self.restarted_unannounced = None;
         self.consecutive_misses = 0;
         self.healthy_cycles = 0;
         self.ran = false;
@@ -208,10 +215,16 @@ impl Judge {
             && (b.epoch != hb.epoch || b.pid != hb.pid)
         {
             // Silence alone is no end: a paused process (SIGSTOP) lives on and may resume.
-            let ended = b.state == ServiceState::Stopping as u32 || !alive(b.pid);
-            if !ended {
+            let said_stopping = b.state == ServiceState::Stopping as u32;
+            if !said_stopping && alive(b.pid) {
                 self.counters.impostor_beats += 1;
                 return Beating::Impostor(id);
+            }
+            // A restart is not a clean slate: a controller or bridge that died without a
+            // word left the arm to nobody, however fast it came back. (A pipeline service's
+            // restart holds until it is healthy, as at start-up.)
+            if !said_stopping && matches!(id, ServiceId::Controller | ServiceId::FrankaBridge) {
+                self.restarted_unannounced.get_or_insert(id);
             }
             self.counters.restarts += 1;
             outcome = Beating::Restarted(id);
@@ -225,15 +238,28 @@ impl Judge {
         outcome
     }
 
-    /// A tracked frame: a cycle frame opens a cycle whose deadline runs from its capture.
-    pub fn on_keypoints(&mut self, kp: &KeypointFrame) {
-        if kp.stamps.episode != self.episode {
-            self.new_episode(kp.stamps.episode);
+    /// A tracked frame, read at `now_ns`: a cycle frame opens a cycle whose deadline runs
+    /// from its capture. A capture stamped in the future or a dead camera's frame is refused
+    /// and counted: one such stamp would otherwise keep the camera looking fresh for good.
+    pub fn on_keypoints(&mut self, kp: &KeypointFrame, now_ns: u64) {
+        let captured = kp.stamps.t_capture_latest_ns();
+        if is_from_the_future(captured, now_ns) {
+            self.counters.distrusted += 1;
+            return;
         }
         // The old camera's cycles in flight stay, named by its epoch: their commands may
         // still come, or they are missed.
-        self.counters.restarts += self.camera.restarted(kp.stamps.cycle_epoch) as u64;
-        let captured = kp.stamps.t_capture_latest_ns();
+        match self.camera.see(kp.stamps.cycle_epoch) {
+            EpochSeen::Older => {
+                self.counters.distrusted += 1;
+                return;
+            }
+            EpochSeen::Restarted => self.counters.restarts += 1,
+            EpochSeen::Same => {}
+        }
+        if kp.stamps.episode != self.episode {
+            self.new_episode(kp.stamps.episode);
+        }
         self.last_capture_ns = self.last_capture_ns.max(captured);
         // A tracker still initialising (it never found the objects: a restarted tracker, an
         // object not in view) has no object points to act on, as one that lost them.
@@ -249,10 +275,13 @@ impl Judge {
         // capture). No command comes for them: missed, and the arm holds.
         if let Some((epoch, last)) = self.last_opened
             && epoch == kp.stamps.cycle_epoch
-            && kp.cycle_id > last + 1
+            && kp.cycle_id > last.saturating_add(1)
         {
-            for _ in last + 1..kp.cycle_id {
-                self.counters.cycles_missed += 1;
+            // Bounded work whatever the gap (a cycle id near u64::MAX is one frame's word):
+            // past the misses that stop the arm, more change nothing.
+            let gap = kp.cycle_id - last - 1;
+            self.counters.cycles_missed = self.counters.cycles_missed.saturating_add(gap);
+            for _ in 0..gap.min(u64::from(self.limits.stop_after_misses) + 1) {
                 self.fault_cycle();
             }
             self.faulted_cycle = true;
@@ -315,6 +344,11 @@ impl Judge {
     /// it is unset), not when the watchdog got to it: a watchdog that was itself held up
     /// (paused, preempted) judges the cycles it missed as they happened.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) {
+        if is_from_the_future(cmd.stamps.t_command_ns, now_ns) {
+            // Not believed: its cycle stays open, and is missed unless a true command comes.
+            self.counters.distrusted += 1;
+            return;
+        }
         let sent_ns = if cmd.stamps.t_command_ns != 0 {
             cmd.stamps.t_command_ns
         } else {
@@ -361,7 +395,7 @@ impl Judge {
     /// order, and refused them) are missed.
     pub fn on_robot_state(&mut self, state: &shared_types::RobotState) {
         let lost_states = matches!(self.robot_seq,
-            Some((epoch, seq)) if epoch == state.epoch && state.seq > seq + 1);
+            Some((epoch, seq)) if epoch == state.epoch && state.seq > seq.saturating_add(1));
         self.robot_seq = Some((state.epoch, state.seq));
         let stamps = &state.last_command_stamps;
         if stamps.t_bridge_ns == 0 {
@@ -509,6 +543,9 @@ impl Judge {
                 ..self.verdict
             };
         }
+        if let Some(id) = self.restarted_unannounced {
+            return v(SafetyState::Stop, VerdictReason::ServiceRestarted, Some(id));
+        }
         if self.ran && self.consecutive_misses >= self.limits.stop_after_misses {
             return v(SafetyState::Stop, VerdictReason::ConsecutiveMisses, None);
         }
@@ -615,6 +652,10 @@ mod tests {
         }
     }
 
+    /// When the tests' frames are read: long after any capture of theirs (the judge's clock
+    /// is `evaluate`'s; this one only rules out stamps from the future).
+    const READ: u64 = u64::MAX / 2;
+
     fn kp(cycle: u64, t_capture: u64) -> KeypointFrame {
         KeypointFrame {
             cycle_id: cycle,
@@ -673,6 +714,9 @@ mod tests {
             error_flags: 0,
             last_command_seq: c.seq,
             last_command_stamps: stamps,
+            target_pose: c.pose,
+            has_target: 1,
+            in_control: 1,
         }
     }
 
@@ -702,7 +746,7 @@ mod tests {
                 };
                 j.beat(&hb(s, state), t + 170 * MS);
             }
-            j.on_keypoints(&kp(c, t));
+            j.on_keypoints(&kp(c, t), READ);
             j.evaluate(t + 100 * MS);
             j.evaluate(t + 170 * MS);
             t += 200 * MS;
@@ -716,7 +760,7 @@ mod tests {
                 j.beat(&hb(s, ServiceState::Running), t);
             }
             let k = kp(c, t);
-            j.on_keypoints(&k);
+            j.on_keypoints(&k, READ);
             sent(j, &k, t + 20 * MS);
             t += 50 * MS;
             j.evaluate(t);
@@ -744,7 +788,7 @@ mod tests {
         }
         let mut first = kp(3, t);
         first.stamps.episode = 2;
-        j.on_keypoints(&first);
+        j.on_keypoints(&first, READ);
         sent(&mut j, &first, t + 20 * MS);
         t += 50 * MS;
         j.evaluate(t);
@@ -758,7 +802,7 @@ mod tests {
             }
             let mut f = kp(c, t);
             f.stamps.episode = 2;
-            j.on_keypoints(&f);
+            j.on_keypoints(&f, READ);
             sent(&mut j, &f, t + 20 * MS);
             t += 50 * MS;
             j.evaluate(t);
@@ -774,7 +818,7 @@ mod tests {
             t += 200 * MS;
             let mut f = kp(c, t);
             f.stamps.episode = 2;
-            j.on_keypoints(&f);
+            j.on_keypoints(&f, READ);
             for s in SERVICES {
                 j.beat(&hb(s, ServiceState::Running), t + 170 * MS);
             }
@@ -783,7 +827,7 @@ mod tests {
         assert_eq!(j.verdict().state, SafetyState::Stop);
         let mut next = kp(9, t + 400 * MS);
         next.stamps.episode = 3;
-        j.on_keypoints(&next);
+        j.on_keypoints(&next, READ);
         j.evaluate(t + 400 * MS);
         assert_eq!(
             j.verdict().state,
@@ -839,7 +883,7 @@ mod tests {
     fn a_missed_deadline_holds_and_three_in_a_row_stop_for_good() {
         let mut j = judge();
         let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
-        j.on_keypoints(&kp(3, t));
+        j.on_keypoints(&kp(3, t), READ);
         for s in SERVICES {
             j.beat(&hb(s, ServiceState::Running), t + 170 * MS);
         }
@@ -850,7 +894,7 @@ mod tests {
         );
         for c in 4..6 {
             t += 200 * MS;
-            j.on_keypoints(&kp(c, t));
+            j.on_keypoints(&kp(c, t), READ);
             for s in SERVICES {
                 j.beat(&hb(s, ServiceState::Running), t + 170 * MS);
             }
@@ -939,7 +983,7 @@ mod tests {
             assert_eq!(j.verdict().state, SafetyState::Run);
             let mut stale = kp(3, t);
             stale.view_flags[1] = flag;
-            j.on_keypoints(&stale);
+            j.on_keypoints(&stale, READ);
             sent(&mut j, &stale, t + 10 * MS);
             j.evaluate(t + 20 * MS);
             assert_eq!(j.verdict().state, SafetyState::Hold, "flag {flag}");
@@ -959,7 +1003,7 @@ mod tests {
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
         let mut late = kp(3, t);
         late.view_flags[0] = view_flags::LATE;
-        j.on_keypoints(&late);
+        j.on_keypoints(&late, READ);
         sent(&mut j, &late, t + 10 * MS);
         j.evaluate(t + 20 * MS);
         assert_eq!(j.verdict().state, SafetyState::Run);
@@ -987,7 +1031,7 @@ mod tests {
         // Late, and judged before the watchdog's next evaluation: before, neither on time nor
         // missed.
         heartbeats(&mut j, t);
-        j.on_keypoints(&kp(3, t));
+        j.on_keypoints(&kp(3, t), READ);
         j.on_command(&cmd(3), t + 170 * MS);
         j.evaluate(t + 171 * MS);
         assert_eq!(j.counters.cycles_late, before.cycles_late + 1);
@@ -996,7 +1040,7 @@ mod tests {
         // Missed at the deadline (the arm holds then); its command coming after all makes
         // it late, counted once.
         heartbeats(&mut j, t);
-        j.on_keypoints(&kp(4, t));
+        j.on_keypoints(&kp(4, t), READ);
         j.evaluate(t + 170 * MS);
         assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
         j.on_command(&cmd(4), t + 180 * MS);
@@ -1006,7 +1050,7 @@ mod tests {
         // Missed for good: no command ever.
         let t = t + 200 * MS;
         heartbeats(&mut j, t);
-        j.on_keypoints(&kp(5, t));
+        j.on_keypoints(&kp(5, t), READ);
         j.evaluate(t + 170 * MS);
         assert_eq!(j.counters.cycles_missed, before.cycles_missed + 1);
         let c = j.counters;
@@ -1020,7 +1064,7 @@ mod tests {
         let mut t = run_healthy(&mut j, 0, 1000 * MS, 3);
         for c in 3..6 {
             heartbeats(&mut j, t);
-            j.on_keypoints(&kp(c, t));
+            j.on_keypoints(&kp(c, t), READ);
             j.on_command(&cmd_flags(c, REJECTED | REJECTED_NON_FINITE), t + 20 * MS);
             j.evaluate(t + 30 * MS);
             if c == 3 {
@@ -1080,13 +1124,13 @@ mod tests {
         assert_eq!(j.verdict().state, SafetyState::Run);
         // Cycle 502 of the old camera is in flight when it dies; the new one counts from 1.
         heartbeats(&mut j, t);
-        j.on_keypoints(&kp(502, t));
+        j.on_keypoints(&kp(502, t), READ);
         let new = |c: u64, at: u64| {
             let mut k = kp(c, at);
             k.stamps.cycle_epoch = 7;
             k
         };
-        j.on_keypoints(&new(1, t + 10 * MS));
+        j.on_keypoints(&new(1, t + 10 * MS), READ);
         assert_eq!(j.counters.restarts, 1);
         // The old camera's command for its own cycle 1 (long judged) closes nothing new.
         let before = j.counters;
@@ -1108,7 +1152,7 @@ mod tests {
         let resumed = t + 1000 * MS;
         for c in 3..9 {
             let k = kp(c, t);
-            j.on_keypoints(&k);
+            j.on_keypoints(&k, READ);
             let c = command_for(&k, t + 30 * MS);
             j.on_command(&c, resumed);
             j.on_robot_state(&accepted(&c, t + 31 * MS));
@@ -1126,7 +1170,7 @@ mod tests {
         let mut last = None;
         for c in 9..15 {
             let k = kp(c, t);
-            j.on_keypoints(&k);
+            j.on_keypoints(&k, READ);
             let sent = command_for(&k, t + 30 * MS);
             j.on_command(&sent, resumed);
             last = Some(sent);
@@ -1151,7 +1195,7 @@ mod tests {
         for c in 3..9 {
             // The camera (SERVICES' other one) goes silent; the bridge beats on.
             j.beat(&hb(ServiceId::FrankaBridge, ServiceState::Running), t);
-            j.on_keypoints(&kp(c, t));
+            j.on_keypoints(&kp(c, t), READ);
             j.evaluate(t + 150 * MS);
             j.evaluate(t + 170 * MS);
             t += 167 * MS;
@@ -1172,7 +1216,7 @@ mod tests {
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
         let before = j.counters;
         heartbeats(&mut j, t);
-        j.on_keypoints(&kp(5, t)); // 3 and 4 never came
+        j.on_keypoints(&kp(5, t), READ); // 3 and 4 never came
         sent(&mut j, &kp(5, t), t + 20 * MS);
         j.evaluate(t + 30 * MS);
         assert_eq!(j.counters.cycles_missed, before.cycles_missed + 2);
@@ -1181,7 +1225,7 @@ mod tests {
         // A new camera (epoch) counts from 1 again: no gap.
         let mut k = kp(1, t + 100 * MS);
         k.stamps.cycle_epoch = 9;
-        j.on_keypoints(&k);
+        j.on_keypoints(&k, READ);
         assert_eq!(j.counters.cycles_missed, before.cycles_missed + 2);
     }
 
@@ -1191,7 +1235,7 @@ mod tests {
         let t = 1000 * MS;
         heartbeats(&mut j, t);
         for c in 0..=CYCLES_IN_FLIGHT as u64 {
-            j.on_keypoints(&kp(c, t + c * MS));
+            j.on_keypoints(&kp(c, t + c * MS), READ);
         }
         // The oldest went out as missed to make room; the newest is in flight and on time.
         assert_eq!(j.counters.cycles_missed, 1);
@@ -1210,7 +1254,7 @@ mod tests {
         }
         let mut frame = kp(3, t);
         frame.tracking = TrackingStatus::Initialising as u32;
-        j.on_keypoints(&frame);
+        j.on_keypoints(&frame, READ);
         j.evaluate(t + 10 * MS);
         assert_eq!(
             (j.verdict().state, j.verdict().reason),
@@ -1224,7 +1268,7 @@ mod tests {
         let t = run_healthy(&mut j, 0, 1000 * MS, 3);
         let mut lost = kp(3, t);
         lost.tracking = TrackingStatus::Lost as u32;
-        j.on_keypoints(&lost);
+        j.on_keypoints(&lost, READ);
         sent(&mut j, &lost, t + 10 * MS);
         j.evaluate(t + 20 * MS);
         assert_eq!(j.verdict().reason, VerdictReason::TrackingLost);
@@ -1241,7 +1285,7 @@ mod tests {
         let before = j.counters;
         heartbeats(&mut j, t);
         let k = kp(3, t);
-        j.on_keypoints(&k);
+        j.on_keypoints(&k, READ);
         j.on_command(&command_for(&k, t + 20 * MS), t + 20 * MS);
         // Past the deadline, within the report's allowance: still in flight.
         heartbeats(&mut j, t + 170 * MS);
@@ -1262,7 +1306,7 @@ mod tests {
         heartbeats(&mut j, t);
         // Sent in time, reported within the allowance, accepted in time: on time.
         let k = kp(3, t);
-        j.on_keypoints(&k);
+        j.on_keypoints(&k, READ);
         let c = command_for(&k, t + 160 * MS);
         j.on_command(&c, t + 160 * MS);
         j.evaluate(t + 170 * MS);
@@ -1272,7 +1316,7 @@ mod tests {
         let t = t + 200 * MS;
         heartbeats(&mut j, t);
         let k = kp(4, t);
-        j.on_keypoints(&k);
+        j.on_keypoints(&k, READ);
         let c = command_for(&k, t + 160 * MS);
         j.on_command(&c, t + 160 * MS);
         j.on_robot_state(&accepted(&c, t + 170 * MS));
@@ -1283,9 +1327,9 @@ mod tests {
         let t = t + 200 * MS;
         heartbeats(&mut j, t);
         let (k5, k6) = (kp(5, t), kp(6, t + 100 * MS));
-        j.on_keypoints(&k5);
+        j.on_keypoints(&k5, READ);
         j.on_command(&command_for(&k5, t + 20 * MS), t + 20 * MS);
-        j.on_keypoints(&k6);
+        j.on_keypoints(&k6, READ);
         let c6 = command_for(&k6, t + 120 * MS);
         j.on_command(&c6, t + 120 * MS);
         j.on_robot_state(&accepted(&c6, t + 121 * MS));
@@ -1295,7 +1339,7 @@ mod tests {
         let t = t + 300 * MS;
         heartbeats(&mut j, t);
         let k = kp(7, t);
-        j.on_keypoints(&k);
+        j.on_keypoints(&k, READ);
         let c = command_for(&k, t + 20 * MS);
         j.on_command(&c, t + 20 * MS);
         j.evaluate(t + 190 * MS);

@@ -3,10 +3,11 @@
 use std::time::Duration;
 
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
-use pp_runtime::latch::{StopLatch, StopRecord, now_unix_s};
+use pp_runtime::latch::StopRecord;
+use pp_safety::{LatchSeen, StopKeeper};
 use pp_runtime::{
-    Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, monotonic_ns,
-    serve,
+    Beats, Health, Next, Result, ServiceSection, StopReason, Task, Wakes, Woke, exit_on_error,
+    monotonic_ns, serve,
 };
 use pp_watchdog::{Beating, Judge, WatchdogConfig};
 use shared_types::{
@@ -23,16 +24,9 @@ fn run() -> Result<()> {
     let mut judge = Judge::new(cfg.limits(ctx.deployment.cycle_deadline));
     // A Stop outlives this process: one latched before it started stands until the operator
     // resets it (`pointpolicy reset`), whatever the services say meanwhile.
-    let latch = StopLatch::of(&ctx.deployment);
-    let mut latched_on_disk = false;
-    if let Some(r) = latch.read() {
-        judge.latched(
-            reason_named(&r.reason),
-            r.source.as_deref().and_then(ServiceId::from_name),
-        );
-        latched_on_disk = true;
-        tracing::warn!(reason = %r.reason, by = %r.by, latch = %latch.path().display(),
-            "starting in Stop: a Stop is latched (pointpolicy reset clears it)");
+    let (stop, latched) = StopKeeper::open(&ctx.deployment, ServiceId::Watchdog);
+    if latched {
+        take_latched(&mut judge, &stop);
     }
     let inputs = Inputs {
         heartbeats: ctx.ipc.subscriber()?,
@@ -42,8 +36,7 @@ fn run() -> Result<()> {
     };
     let mut watchdog = Watchdog {
         judge,
-        latch,
-        latched_on_disk,
+        stop,
         out: ctx.ipc.publisher()?,
         epoch: ctx.epoch,
         verdict_period: Duration::from_secs_f64(1.0 / cfg.verdict_hz),
@@ -72,9 +65,7 @@ enum Wake {
 
 struct Watchdog {
     judge: Judge,
-    latch: StopLatch,
-    /// Whether this Stop is on disk (written once, at the Stop).
-    latched_on_disk: bool,
+    stop: StopKeeper,
     out: FramePublisher<SafetyVerdict>,
     epoch: Epoch,
     verdict_period: Duration,
@@ -113,15 +104,25 @@ impl Watchdog {
 
     fn publish_verdict(&mut self) -> Result<()> {
         let v = self.judge.verdict();
+        self.publish(v.state, v.reason, v.source, v.cycle_id)
+    }
+
+    fn publish(
+        &mut self,
+        state: SafetyState,
+        reason: VerdictReason,
+        source: Option<ServiceId>,
+        cycle_id: u64,
+    ) -> Result<()> {
         self.seq += 1;
         self.out.publish(&SafetyVerdict {
             seq: self.seq,
             epoch: self.epoch,
             t_ns: monotonic_ns(),
-            cycle_id: v.cycle_id,
-            state: v.state as u32,
-            reason: v.reason as u32,
-            source: v.source.map(|s| s as u32).unwrap_or(0),
+            cycle_id,
+            state: state as u32,
+            reason: reason as u32,
+            source: source.map(|s| s as u32).unwrap_or(0),
             _reserved: 0,
         })
     }
@@ -130,18 +131,8 @@ impl Watchdog {
     /// the verdict; a Stop is rare.
     fn latch_stop(&mut self) {
         let v = self.judge.verdict();
-        let record = StopRecord {
-            reason: format!("{:?}", v.reason),
-            source: v.source.map(|s| s.as_str().to_owned()),
-            cycle_id: v.cycle_id,
-            unix_s: now_unix_s(),
-            by: format!("watchdog (pid {})", std::process::id()),
-        };
-        match self.latch.latch(&record) {
-            Ok(()) => self.latched_on_disk = true,
-            Err(e) => tracing::error!(error = %e, latch = %self.latch.path().display(),
-                "could not latch the Stop on disk: it holds until this watchdog ends"),
-        }
+        let reason = format!("{:?}", v.reason);
+        self.stop.stop(&reason, v.source, v.cycle_id);
     }
 }
 
@@ -161,9 +152,16 @@ impl Task for Watchdog {
         // Every input is read at every wake-up, whichever woke it: the judgement below must
         // see every command that has come, or a cycle whose command is queued behind a
         // heartbeat would be judged missed.
+        // Frames stamped by their publishers are judged at their own reading of the clock:
+        // one taken before the drain would make a frame published meanwhile look stamped in
+        // the future.
         inputs.heartbeats.drain(|hb| self.on_heartbeat(hb, now))?;
-        inputs.keypoints.drain(|kp| self.judge.on_keypoints(kp))?;
-        inputs.commands.drain(|c| self.judge.on_command(c, now))?;
+        inputs
+            .keypoints
+            .drain(|kp| self.judge.on_keypoints(kp, monotonic_ns()))?;
+        inputs
+            .commands
+            .drain(|c| self.judge.on_command(c, monotonic_ns()))?;
         inputs.robot.drain(|r| self.judge.on_robot_state(r))?;
         let changed = self.judge.evaluate(monotonic_ns());
         if changed {
@@ -173,13 +171,27 @@ impl Task for Watchdog {
         if changed || woke.is(Wake::Verdict) {
             self.publish_verdict()?;
         }
-        if changed && self.judge.verdict().state == SafetyState::Stop && !self.latched_on_disk {
+        let stopped = self.judge.verdict().state == SafetyState::Stop;
+        if changed && stopped {
             self.latch_stop();
         }
-        if woke == Woke::Heartbeat && self.latched_on_disk && !self.latch.is_latched() {
-            self.latched_on_disk = false;
-            self.judge.operator_reset();
-            tracing::warn!("the Stop latch was reset: Hold until every service is healthy");
+        if woke == Woke::Heartbeat {
+            // One `stat` at the heartbeat rate: the operator's reset ends the Stop; a Stop
+            // latched by another service (the bridge's robot fault, a controller that saw the
+            // last watchdog die) is this watchdog's too.
+            match self.stop.on_heartbeat() {
+                LatchSeen::Clear if stopped => {
+                    self.judge.operator_reset();
+                    tracing::warn!(
+                        "the Stop latch was reset: Hold until every service is healthy"
+                    );
+                }
+                LatchSeen::Stopped if !stopped => {
+                    take_latched(&mut self.judge, &self.stop);
+                    self.publish_verdict()?;
+                }
+                _ => {}
+            }
         }
         Ok(Next::Wait)
     }
@@ -190,12 +202,42 @@ impl Task for Watchdog {
         } else {
             ServiceState::Running
         };
-        Health::of(
-            state,
-            self.judge.verdict().cycle_id,
-            service_counters(&self.judge),
-        )
+        Health {
+            fault: self.stop.fault(),
+            ..Health::of(
+                state,
+                self.judge.verdict().cycle_id,
+                service_counters(&self.judge),
+            )
+        }
     }
+
+    /// The last verdict says the watchdog stops on purpose: its successor is no restart to
+    /// the bridge and the controller (a Stop stays a Stop).
+    fn finish(&mut self, _inputs: &Inputs, _reason: StopReason) -> Result<()> {
+        let v = self.judge.verdict();
+        let state = match v.state {
+            SafetyState::Stop => SafetyState::Stop,
+            _ => SafetyState::Hold,
+        };
+        self.publish(state, VerdictReason::WatchdogStopping, None, v.cycle_id)
+    }
+}
+
+/// Goes to the Stop the latch holds (the watchdog's own from before, or another service's).
+fn take_latched(judge: &mut Judge, stop: &StopKeeper) {
+    let r = stop.latch().latched().unwrap_or_else(|| StopRecord {
+        reason: "OperatorStop".into(),
+        source: None,
+        cycle_id: shared_types::NO_CYCLE,
+        unix_s: 0.0,
+        by: "unknown".into(),
+    });
+    tracing::warn!(reason = %r.reason, by = %r.by, "a Stop is latched: Stop");
+    judge.latched(
+        reason_named(&r.reason),
+        r.source.as_deref().and_then(ServiceId::from_name),
+    );
 }
 
 /// The cycles' accounting (JudgeCounters) as a heartbeat's: on time, rejected, and late or
@@ -204,7 +246,8 @@ fn service_counters(judge: &Judge) -> ServiceCounters {
     let c = judge.counters;
     ServiceCounters {
         handled: c.cycles_on_time,
-        rejected: c.cycles_rejected,
+        // Frames refused for their stamps or epochs count with the rejected cycles.
+        rejected: c.cycles_rejected + c.distrusted,
         clamped: c.holds,
         late: c.cycles_late + c.cycles_missed,
         resyncs: c.restarts,

@@ -51,15 +51,16 @@ pub struct Session {
 }
 
 /// `F` with `l_to = F x_from` (pixels, homogeneous): the epipolar line in view `to` of a pixel
-/// of view `from` (distortion not modelled: the line guides a click).
-pub fn fundamental(from: &Camera, to: &Camera) -> Matrix3<f64> {
+/// of view `from` (distortion not modelled: the line guides a click); `None` where a camera
+/// matrix is singular (the session refuses such a calibration).
+pub fn fundamental(from: &Camera, to: &Camera) -> Option<Matrix3<f64>> {
     let rel = to.base_to_camera * from.base_to_camera.inverse();
     let t = rel.translation.vector;
     let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
     let r = rel.rotation.to_rotation_matrix().into_inner();
-    let kf = from.k.try_inverse().expect("a camera matrix is invertible");
-    let kt = to.k.try_inverse().expect("a camera matrix is invertible");
-    kt.transpose() * tx * r * kf
+    let kf = from.k.try_inverse()?;
+    let kt = to.k.try_inverse()?;
+    Some(kt.transpose() * tx * r * kf)
 }
 
 impl Session {
@@ -80,6 +81,12 @@ impl Session {
                 .find(|c| &c.name == name)
                 .ok_or_else(|| format!("{}: no camera {name:?}", calibration.display()))?
                 .clone();
+            if camera.k.try_inverse().is_none() {
+                return Err(format!(
+                    "{}: camera {name:?}: field `k`: a singular camera matrix",
+                    calibration.display()
+                ));
+            }
             let png = std::fs::read(image).map_err(|e| format!("{}: {e}", image.display()))?;
             if !png.starts_with(b"\x89PNG") {
                 return Err(format!("{}: not a PNG image", image.display()));
@@ -136,8 +143,9 @@ impl Session {
         let mut f = serde_json::Map::new();
         for (i, a) in self.views.iter().enumerate() {
             for (j, b) in self.views.iter().enumerate() {
-                if i != j {
-                    let m = fundamental(&a.camera, &b.camera);
+                if i != j
+                    && let Some(m) = fundamental(&a.camera, &b.camera)
+                {
                     let rows: Vec<Vec<f64>> = (0..3)
                         .map(|r| (0..3).map(|c| m[(r, c)]).collect())
                         .collect();
@@ -393,7 +401,7 @@ mod tests {
                 ),
             ],
         };
-        let f = fundamental(&cal.cameras[0], &cal.cameras[1]);
+        let f = fundamental(&cal.cameras[0], &cal.cameras[1]).unwrap();
         for x in [Vector3::new(0.5, 0.1, 0.02), Vector3::new(0.7, -0.2, 0.1)] {
             let a = cal.cameras[0].project(&x).unwrap();
             let b = cal.cameras[1].project(&x).unwrap();
