@@ -103,6 +103,7 @@ pub fn final_report(
         "service", "restarts", "last cycle", "handled", "rejected", "late", "resyncs", "exit"
     ));
     let mut services = Vec::new();
+    let mut recordings_removed = 0;
     for c in &sup.children {
         let hb = c.spec.service.and_then(|s| mon.beat_of(s)).map(|(h, _)| *h);
         let counters = hb.map(|h| h.counters).unwrap_or_default();
@@ -124,6 +125,14 @@ pub fn final_report(
             "handled": counters.handled, "rejected": counters.rejected, "clamped": counters.clamped, "late": counters.late,
             "resyncs": counters.resyncs, "exit": exit, "heartbeat_seen": hb.is_some(),
         }));
+        if c.spec.service == Some(shared_types::ServiceId::Recorder) && counters.clamped > 0 {
+            recordings_removed = counters.clamped;
+        }
+    }
+    if recordings_removed > 0 {
+        t.push_str(&format!(
+            "recorder: {recordings_removed} old recordings removed (the folder at its max_total_mb)\n"
+        ));
     }
     let total_s: f64 = mon.time_in_state_s.iter().sum::<f64>().max(1e-9);
     let pct = |i: usize| 100.0 * mon.time_in_state_s[i] / total_s;

@@ -35,6 +35,10 @@ pub struct RecorderConfig {
     /// A file is closed and the next one begun past this size...
     #[serde(default = "default_rotate_mb")]
     pub rotate_mb: f64,
+    /// The folder's recordings are kept under this many megabytes: before a file is begun,
+    /// the oldest go (counted in the heartbeat and the report).
+    #[serde(default = "default_max_total_mb")]
+    pub max_total_mb: f64,
     /// ... or this age.
     #[serde(default = "default_rotate_s")]
     pub rotate_s: f64,
@@ -98,6 +102,10 @@ fn default_poll_ms() -> f64 {
 fn default_rotate_mb() -> f64 {
     1024.0
 }
+fn default_max_total_mb() -> f64 {
+    // Twenty files at the default rotation: hours of recording, far from a full disk.
+    20_480.0
+}
 fn default_rotate_s() -> f64 {
     3600.0
 }
@@ -126,6 +134,8 @@ impl Validate for RecorderConfig {
             return Err(FieldError::new("folder", "expected a folder, found \"\""));
         }
         check_range("rotate_mb", self.rotate_mb, 1.0, 1.0e6)?;
+        // Room for the file being written and one before it, at least.
+        check_range("max_total_mb", self.max_total_mb, 2.0 * self.rotate_mb, 1.0e8)?;
         check_range("poll_ms", self.poll_ms, 1.0, 15.0)?;
         check_range("rotate_s", self.rotate_s, 1.0, 1.0e6)?;
         check_range("chunk_kb", self.chunk_kb, 16, 65_536)?;

@@ -14,6 +14,10 @@ use foxglove::{Context, McapCompression, McapWriteOptions, McapWriter, McapWrite
 pub struct Rotation {
     pub max_bytes: u64,
     pub max_age: Duration,
+    /// The folder's recordings are kept under this many bytes, the file being begun counted
+    /// at `max_bytes`: the oldest go first. A disk filled by recordings must not be the one
+    /// on which a Stop cannot be latched.
+    pub max_total_bytes: u64,
 }
 
 /// The first write error of a file, kept: Foxglove's SDK logs a failed write and goes on, and
@@ -76,6 +80,8 @@ pub struct Recording {
     files: u32,
     /// Bytes of the files closed so far.
     closed_bytes: u64,
+    /// Old recordings removed to keep the folder under its cap.
+    removed: u64,
 }
 
 impl Recording {
@@ -101,12 +107,45 @@ impl Recording {
             failure: WriteFailure::default(),
             files: 0,
             closed_bytes: 0,
+            removed: 0,
         };
         r.open_next()?;
         Ok(r)
     }
 
+    /// Removes the oldest recordings of the folder (by modification time, then name) until
+    /// they and a new file of `max_bytes` fit under `max_total_bytes`.
+    fn make_room(&mut self) -> io::Result<()> {
+        let mut files: Vec<(SystemTime, PathBuf, u64)> = std::fs::read_dir(&self.folder)?
+            .filter_map(|e| {
+                let e = e.ok()?;
+                let path = e.path();
+                let meta = e.metadata().ok()?;
+                (meta.is_file() && path.extension().is_some_and(|x| x == "mcap"))
+                    .then(|| (meta.modified().unwrap_or(UNIX_EPOCH), path, meta.len()))
+            })
+            .collect();
+        files.sort();
+        let mut total: u64 = files.iter().map(|f| f.2).sum();
+        for (_, path, len) in files {
+            if total.saturating_add(self.rotation.max_bytes) <= self.rotation.max_total_bytes {
+                break;
+            }
+            std::fs::remove_file(&path)?;
+            tracing::warn!(file = %path.display(), "an old recording removed: the folder is at its cap (max_total_mb)");
+            total -= len;
+            self.removed += 1;
+        }
+        Ok(())
+    }
+
+    /// Old recordings removed so far to keep the folder under its cap.
+    pub fn removed(&self) -> u64 {
+        self.removed
+    }
+
     fn open_next(&mut self) -> io::Result<()> {
+        self.make_room()?;
         let path = self.folder.join(format!(
             "{}_{}_{:03}.mcap",
             self.prefix,
@@ -247,6 +286,7 @@ mod tests {
         let rotation = Rotation {
             max_bytes: 20_000,
             max_age: Duration::from_secs(3600),
+            max_total_bytes: u64::MAX,
         };
         let mut r = Recording::begin(&ctx, &dir, "t", 4096, rotation).unwrap();
         let mut closed = vec![];
@@ -315,5 +355,33 @@ mod tests {
         // A leap day.
         let t = UNIX_EPOCH + Duration::from_secs(951_782_400);
         assert_eq!(utc_stamp(t), "20000229T000000Z");
+    }
+
+    #[test]
+    fn the_oldest_recordings_go_first_when_the_folder_is_at_its_cap() {
+        let dir = folder("cap");
+        std::fs::create_dir_all(&dir).unwrap();
+        // Three old recordings of 30 kB, oldest first, and a file that is no recording.
+        for (i, name) in ["a_old.mcap", "b_mid.mcap", "c_new.mcap"].iter().enumerate() {
+            let f = File::create(dir.join(name)).unwrap();
+            f.set_len(30_000).unwrap();
+            let t = UNIX_EPOCH + Duration::from_secs(1_000_000 + i as u64 * 60);
+            f.set_modified(t).unwrap();
+        }
+        std::fs::write(dir.join("notes.txt"), vec![b'x'; 50_000]).unwrap();
+        let ctx = Context::new();
+        let rotation = Rotation {
+            max_bytes: 20_000,
+            max_age: Duration::from_secs(3600),
+            // Room for two old files and the new one: the oldest goes.
+            max_total_bytes: 85_000,
+        };
+        let mut r = Recording::begin(&ctx, &dir, "t", 4096, rotation).unwrap();
+        assert_eq!(r.removed(), 1);
+        assert!(!dir.join("a_old.mcap").exists());
+        assert!(dir.join("b_mid.mcap").exists() && dir.join("c_new.mcap").exists());
+        assert!(dir.join("notes.txt").exists(), "only recordings are removed");
+        r.close().unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

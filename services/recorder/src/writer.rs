@@ -57,16 +57,20 @@ pub struct WriterStatus {
     pub records_dropped: AtomicU64,
     /// Recording stopped on a failed write (a full disk): the service goes on, Degraded.
     pub failed: AtomicBool,
+    /// Old recordings removed to keep the folder under `max_total_mb`.
+    pub files_removed: AtomicU64,
 }
 
 impl WriterStatus {
     /// As a heartbeat's counters: handled, messages written; rejected, views not recorded;
-    /// late, other frames not recorded (none while the writer keeps up).
+    /// late, other frames not recorded (none while the writer keeps up); clamped, old
+    /// recordings removed for the folder's cap.
     pub fn counters(&self) -> ServiceCounters {
         ServiceCounters {
             handled: self.written.load(Ordering::Relaxed),
             rejected: self.images_dropped.load(Ordering::Relaxed),
             late: self.records_dropped.load(Ordering::Relaxed),
+            clamped: self.files_removed.load(Ordering::Relaxed),
             ..ServiceCounters::default()
         }
     }
@@ -192,6 +196,7 @@ impl Writer {
             Rotation {
                 max_bytes: (cfg.rotate_mb * 1e6) as u64,
                 max_age: Duration::from_secs_f64(cfg.rotate_s),
+                max_total_bytes: (cfg.max_total_mb * 1e6) as u64,
             },
         )?;
         tracing::info!(file = %recording.path().display(), "recording");
@@ -203,6 +208,9 @@ impl Writer {
             free_tx.send(blank_frame()).expect("pool has room");
         }
         let status = Arc::new(WriterStatus::default());
+        status
+            .files_removed
+            .store(recording.removed(), Ordering::Relaxed);
         let mut state = WriterState {
             channels,
             recording: Some(recording),
@@ -356,6 +364,7 @@ impl WriterState {
         };
         match r.flush_and_rotate() {
             Ok(Some(closed)) => {
+                self.status.files_removed.store(r.removed(), Ordering::Relaxed);
                 tracing::info!(closed = %closed.display(), next = %r.path().display(), "recording rotated")
             }
             Ok(None) => {}
