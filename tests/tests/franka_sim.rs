@@ -502,8 +502,14 @@ fn streams_a_minute_of_6_hz_targets_without_a_reflex_and_settles_within_2_mm() {
             rig.send_cycle(offset(&home, d), monotonic_ns());
             rig.poll();
         }
-        // Let the arm settle on the last target.
-        std::thread::sleep(Duration::from_secs(4));
+        // Let the arm settle on the last target, still commanded: silent, the dead-man timer
+        // would hold the arm where it is (Hold brakes), short of the target.
+        let settle = Instant::now();
+        while settle.elapsed() < Duration::from_secs(4) {
+            std::thread::sleep(CYCLE);
+            rig.send_cycle(offset(&home, d), monotonic_ns());
+            rig.poll();
+        }
         rig.poll();
         if bridge_faulted(&rig) {
             return Err(spoiled(&bridge, "mid-stream"));
@@ -944,4 +950,239 @@ fn the_franka_hand_closes_and_opens_on_command() {
     );
     assert_eq!(rig.last_robot.unwrap().error_flags, 0);
     drop(sim);
+}
+
+/// One braking: where and how fast the arm was at the verdict, how far it went on, how long it
+/// took to come to rest, where it came to rest.
+struct Braking {
+    speed_m_s: f64,
+    overshoot_m: f64,
+    to_rest: Duration,
+    rest_from_verdict_m: f64,
+    rest_from_last_target_m: f64,
+    heartbeat_gap_max: Duration,
+}
+
+/// Drives the arm along the box's diagonal at the top speed the envelope lets it reach (each
+/// target a 5 cm step on from where the arm is), gives `verdict` half way, and watches for 3 s.
+fn brake_from_top_speed(
+    rig: &mut Rig,
+    states: &FrameSubscriber<RobotState>,
+    home: &Pose,
+    verdict: SafetyState,
+) -> Result<Braking, String> {
+    let diagonal = |s: f64| offset(home, [0.08 * s, 0.08 * s, 0.07 * s]);
+    let at = |r: &RobotState| position(&r.ee_pose);
+    // To the diagonal's start, and at rest there.
+    for _ in 0..24 {
+        for _ in 0..8 {
+            rig.send_verdict(SafetyState::Run);
+            std::thread::sleep(CYCLE / 8);
+        }
+        rig.send_cycle(diagonal(-1.0), monotonic_ns());
+        rig.poll();
+    }
+    if bridge_faulted(rig) {
+        return Err("before the run".into());
+    }
+    states.drain(|_| {}).unwrap();
+    // Along it: each target 5 cm on from where the arm is, until the arm is at speed.
+    let mut seen: Vec<(u64, [f64; 3], u32)> = Vec::new();
+    let mut speed = 0.0;
+    let mut last_target = position(&diagonal(-1.0));
+    'run: for _ in 0..12 {
+        let here = rig.last_robot.map(|r| at(&r)).unwrap_or(last_target);
+        let s = ((here[0] - home.position_m[0]) / 0.08 + 0.05 / 0.13).min(1.0);
+        last_target = position(&diagonal(s));
+        rig.send_cycle(diagonal(s), monotonic_ns());
+        for _ in 0..8 {
+            rig.send_verdict(SafetyState::Run);
+            std::thread::sleep(CYCLE / 8);
+            states
+                .drain(|r| seen.push((r.t_ns, at(r), r.mode)))
+                .unwrap();
+            if seen.len() >= 3 {
+                let (t1, p1, _) = seen[seen.len() - 3];
+                let (t2, p2, _) = seen[seen.len() - 1];
+                speed = distance(p1, p2) / ((t2 - t1) as f64 / 1e9);
+            }
+            // Half way along, at the speed 5 cm targets let the generator reach (it plans to
+            // stop at each: sqrt(2 a d), 0.2 m/s at 0.4 m/s^2 and 5 cm, less its jerk ramp).
+            if s > 0.0 {
+                break 'run;
+            }
+        }
+        rig.poll();
+    }
+    if bridge_faulted(rig) {
+        return Err("while at speed".into());
+    }
+    let at_verdict = seen.last().map(|s| s.1).ok_or("no robot state")?;
+    let verdict_ns = monotonic_ns();
+    rig.send_verdict(verdict);
+    let mut after: Vec<(u64, [f64; 3], u32)> = Vec::new();
+    let watch = Instant::now();
+    rig.beats.clear();
+    while watch.elapsed() < Duration::from_secs(3) {
+        rig.send_verdict(verdict);
+        std::thread::sleep(Duration::from_millis(20));
+        states
+            .drain(|r| after.push((r.t_ns, at(r), r.mode)))
+            .unwrap();
+        rig.poll();
+    }
+    if after.iter().any(|s| s.2 == RobotMode::Faulted as u32) {
+        return Err("while braking".into());
+    }
+    let overshoot_m = after
+        .iter()
+        .map(|s| distance(s.1, at_verdict))
+        .fold(0.0, f64::max);
+    // At rest: under 5 mm/s from then on (state to state).
+    let moving = |w: &[(u64, [f64; 3], u32)]| {
+        distance(w[0].1, w[1].1) / ((w[1].0 - w[0].0).max(1) as f64 / 1e9) > 0.005
+    };
+    let last_moving = after
+        .windows(2)
+        .rposition(moving)
+        .map(|i| after[i + 1].0)
+        .unwrap_or(verdict_ns);
+    let rest = after.last().ok_or("no state after the verdict")?.1;
+    let bridge_beats: Vec<u64> = rig
+        .beats
+        .iter()
+        .filter(|b| b.service == ServiceId::FrankaBridge as u32)
+        .map(|b| b.t_ns)
+        .collect();
+    let gap = bridge_beats
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]))
+        .max()
+        .unwrap_or(u64::MAX);
+    Ok(Braking {
+        speed_m_s: speed,
+        overshoot_m,
+        to_rest: Duration::from_nanos(last_moving.saturating_sub(verdict_ns)),
+        rest_from_verdict_m: distance(rest, at_verdict),
+        rest_from_last_target_m: distance(rest, last_target),
+        heartbeat_gap_max: Duration::from_nanos(gap),
+    })
+}
+
+#[test]
+fn hold_and_stop_brake_the_arm_from_top_speed_and_keep_it_where_it_was() {
+    keeping_time(|| {
+        let (t, sim, port, mut rig, home) = boot("fsimbrake", r#""franka-bridge""#);
+        let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
+        let bridge = start_service("franka-bridge", &cfg);
+        let controller = start_service("controller", &cfg);
+        let states = rig.ipc.subscriber::<RobotState>().unwrap();
+        rig.wait_robot(Duration::from_secs(20));
+        assert!(
+            sim.wait_for_line(Duration::from_secs(5), "SetCollisionBehavior"),
+            "the bridge did not set the collision thresholds:\n{}",
+            sim.text()
+        );
+        let mut rows = Vec::new();
+        for (what, verdict) in [("Hold", SafetyState::Hold), ("Stop", SafetyState::Stop)] {
+            let b = match brake_from_top_speed(&mut rig, &states, &home, verdict) {
+                Ok(b) => b,
+                Err(when) if bridge_faulted(&rig) => {
+                    return Err(spoiled(&bridge, &format!("{when} ({what})")));
+                }
+                Err(why) => panic!("{what}: {why}\nbridge:\n{}", bridge.text()),
+            };
+            println!(
+                "{what}: at {:.3} m/s, on {:.1} mm, at rest after {:.0} ms, {:.1} mm from where the verdict found it, {:.1} mm from the last target; bridge heartbeat gap at most {:.0} ms",
+                b.speed_m_s,
+                b.overshoot_m * 1e3,
+                b.to_rest.as_secs_f64() * 1e3,
+                b.rest_from_verdict_m * 1e3,
+                b.rest_from_last_target_m * 1e3,
+                b.heartbeat_gap_max.as_secs_f64() * 1e3
+            );
+            assert!(b.speed_m_s > 0.12, "{what}: never at speed");
+            // v^2 / 2a on the generator's per-axis budget (0.2 m/s, 0.4 m/s^2, 10 m/s^3 as
+            // norms) is 50 mm along the diagonal, with the jerk's ramp about 60.
+            assert!(b.overshoot_m < 0.08, "{what}: went on {:.3} m", b.overshoot_m);
+            assert!(
+                b.to_rest < Duration::from_millis(2500),
+                "{what}: at rest after {:?}",
+                b.to_rest
+            );
+            // It comes back to where it was at the verdict, not on to its last target.
+            assert!(
+                b.rest_from_verdict_m < 0.005,
+                "{what}: rests {:.3} m from where the verdict found it",
+                b.rest_from_verdict_m
+            );
+            assert!(b.rest_from_last_target_m > 0.02, "{what}: went on to its target");
+            assert!(
+                b.heartbeat_gap_max < Duration::from_millis(150),
+                "{what}: the bridge's heartbeat paused {:?}",
+                b.heartbeat_gap_max
+            );
+            rows.push(b);
+        }
+        // After the Stop, the bridge no longer controls the arm: a reset must wait for a restart.
+        let s = rig.wait_robot(Duration::from_secs(1));
+        assert_eq!(s.in_control, 0, "{s:?}");
+        drop(controller);
+        franka_sim_refused_nothing(&sim);
+        Ok(())
+    })
+}
+
+#[test]
+fn a_bridge_fault_with_no_watchdog_running_is_latched_by_the_bridge_itself() {
+    keeping_time(|| {
+        // The test gives the verdicts: no watchdog runs when the arm faults.
+        let (t, mut sim, port, mut rig, home) = boot("fsimlatch", r#""franka-bridge""#);
+        let cfg = config(&t, port, home.position_m, r#""franka-bridge""#);
+        let bridge = start_service("franka-bridge", &cfg);
+        let _controller = start_service("controller", &cfg);
+        rig.wait_robot(Duration::from_secs(20));
+        for k in 0..12 {
+            for _ in 0..8 {
+                rig.send_verdict(SafetyState::Run);
+                std::thread::sleep(CYCLE / 8);
+            }
+            let x = 0.03 * ((k as f64) * 0.5).sin();
+            rig.send_cycle(offset(&home, [x, 0.0, 0.0]), monotonic_ns());
+            rig.poll();
+        }
+        if bridge_faulted(&rig) {
+            return Err(spoiled(&bridge, "before the kill"));
+        }
+        let latch = pp_runtime::latch::StopLatch::in_dir(&t.state_dir());
+        assert!(!latch.is_latched());
+        signal(&sim.child, libc::SIGKILL);
+        let _ = sim.child.wait();
+        let end = Instant::now() + Duration::from_secs(3);
+        while !latch.is_latched() && Instant::now() < end {
+            rig.send_verdict(SafetyState::Run);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let cause = latch.latched().expect("the bridge did not latch its own fault");
+        assert_eq!(cause.reason, "BridgeFault", "{cause:?}");
+        assert!(cause.by.starts_with("franka-bridge"), "{cause:?}");
+        // A watchdog that starts now starts in Stop (the test gives up the verdict topic's
+        // one publisher first).
+        rig.verdicts_out = None;
+        let _watchdog = start_service("watchdog", &cfg);
+        let end = Instant::now() + Duration::from_secs(10);
+        let mut first = None;
+        while first.is_none() && Instant::now() < end {
+            rig.poll();
+            first = rig
+                .verdicts_seen
+                .iter()
+                .find(|(_, v)| v.epoch != pp_runtime::process_epoch())
+                .map(|(_, v)| *v);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let first = first.expect("no verdict from the watchdog");
+        assert_eq!(first.state, SafetyState::Stop as u32);
+        Ok(())
+    })
 }

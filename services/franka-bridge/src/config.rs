@@ -128,10 +128,41 @@ impl Validate for BridgeConfig {
                 1,
                 pp_runtime::realtime::MAX_FIFO_PRIORITY,
             )?;
-            // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3.
+            // FR3 Cartesian limits (FR3 datasheet / libfranka): 3 m/s, 9 m/s^2, 4500 m/s^3;
+            // rotation 2.5 rad/s, 17 rad/s^2, 8500 rad/s^3.
             check_range("fci.limits[0]", f.limits[0], 0.0, 3.0)?;
             check_range("fci.limits[1]", f.limits[1], 0.0, 9.0)?;
             check_range("fci.limits[2]", f.limits[2], 0.0, 4500.0)?;
+            check_range("fci.rotation_limits[0]", f.rotation_limits[0], 0.0, 2.5)?;
+            check_range("fci.rotation_limits[1]", f.rotation_limits[1], 0.0, 17.0)?;
+            check_range("fci.rotation_limits[2]", f.rotation_limits[2], 0.0, 8500.0)?;
+            // Collision thresholds: above the arm's own motion (a few N m), well below its
+            // joint torque limits (87 N m on joints 1-4, 12 N m on 5-7).
+            for (i, v) in f.collision.joint_torque_nm.iter().enumerate() {
+                check_range(&format!("fci.collision.joint_torque_nm[{i}]"), *v, 1.0, 87.0)?;
+            }
+            for (i, v) in f.collision.cartesian.iter().enumerate() {
+                check_range(&format!("fci.collision.cartesian[{i}]"), *v, 1.0, 100.0)?;
+            }
+            // FR3 payload: 3 kg.
+            check_range("fci.load.mass_kg", f.load.mass_kg, 0.0, 3.0)?;
+            for (i, v) in f.load.center_of_mass_m.iter().enumerate() {
+                check_range(&format!("fci.load.center_of_mass_m[{i}]"), *v, -0.5, 0.5)?;
+            }
+            for (i, v) in f.load.inertia_kg_m2.iter().enumerate() {
+                check_range(&format!("fci.load.inertia_kg_m2[{i}]"), *v, -1.0, 1.0)?;
+            }
+            if let Some(h) = &f.hand {
+                // Franka Hand: 0.1 m/s at most, 70 N continuous grasp force.
+                check_range("fci.hand.speed_m_s", h.speed_m_s, 0.001, 0.1)?;
+                check_range("fci.hand.force_n", h.force_n, 1.0, 70.0)?;
+            }
+            check_range(
+                "fci.max_turn_from_start_rad",
+                f.max_turn_from_start_rad,
+                0.05,
+                std::f64::consts::PI,
+            )?;
         }
         for (i, c) in self.home_position_m.iter().enumerate() {
             check_range(&format!("home_position_m[{i}]"), *c, -1.5, 1.5)?;
@@ -195,5 +226,29 @@ mod tests {
             .section::<BridgeConfig>("franka-bridge")
             .unwrap_err();
         assert_eq!(e.key.as_deref(), Some("franka-bridge.fci"), "{e}");
+    }
+
+    #[test]
+    fn every_limit_of_the_fci_section_is_range_checked_with_its_key_named() {
+        for (line, key) in [
+            ("rotation_limits = [9.0, 1.0, 20.0]", "fci.rotation_limits[0]"),
+            (
+                "[franka-bridge.fci.collision]\njoint_torque_nm = [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 500.0]",
+                "fci.collision.joint_torque_nm[6]",
+            ),
+            ("[franka-bridge.fci.load]\nmass_kg = 12.0", "fci.load.mass_kg"),
+            (
+                "[franka-bridge.fci.hand]\nhost = \"h\"\nforce_n = 140.0",
+                "fci.hand.force_n",
+            ),
+            ("max_turn_from_start_rad = 7.0", "fci.max_turn_from_start_rad"),
+        ] {
+            let e = bridge(line).unwrap_err().to_string();
+            assert!(e.contains(key), "{line}: {e}");
+            assert!(!e.contains('\n'), "one line: {e}");
+        }
+        let c = bridge("").unwrap().fci.unwrap();
+        assert_eq!(c.collision.joint_torque_nm[0], 20.0, "libfranka's example values");
+        assert_eq!(c.load.mass_kg, 0.0);
     }
 }

@@ -5,9 +5,17 @@
 //! A loop that ends on its own (a reflex, a communication-constraint violation, a lost
 //! connection, a deviation guard) is a fault: the error is kept, reported in `RobotState` and
 //! the heartbeat, and nothing restarts motion but an explicit reset (a restart of the bridge).
+//!
+//! Hold brakes: the generator's target becomes where the arm is, and it decelerates on its
+//! jerk-limited profile and comes back to that point. Stop brakes the same way and then ends
+//! control on a thread of its own (franka-rs' `stop` settles and joins the loop, which takes
+//! up to seconds), so that the service loop, its heartbeat and systemd's watchdog never wait
+//! on it. At connect the robot's own protections are set: collision thresholds, the load, and
+//! the deviation guard around the workspace.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use franka::{
     CartesianTargetControl, FrankaError, OtgLimits, RealtimeConfig, Robot, TargetControlOptions,
@@ -43,6 +51,8 @@ pub enum ConnectError {
     Robot { host: String, source: FrankaError },
     #[error("cannot start target control: {0}")]
     Control(FrankaError),
+    #[error("cannot set the robot's protections (collision thresholds, load): {0}")]
+    Protections(FrankaError),
     #[error("cannot connect to the hand at {host}: {source}")]
     Hand { host: String, source: FrankaError },
     #[error("hand state: {0}")]
@@ -86,7 +96,72 @@ pub struct FciConfig {
     /// a state every millisecond): a fault, well before the loop's own timeouts.
     #[serde(default = "default_state_timeout")]
     pub state_timeout_ms: f64,
+    /// The robot's collision reflexes (`setCollisionBehavior`), set at connect.
+    #[serde(default)]
+    pub collision: Collision,
+    /// What the hand carries beyond itself (`setLoad`), set at connect.
+    #[serde(default)]
+    pub load: Load,
+    /// franka-rs' orientation guard: the measured orientation may turn this far from the one
+    /// at connect before the loop freezes its target and ends. Its position guard is the
+    /// workspace's (the farthest corner of the `[envelope]` box from the start pose, and one
+    /// step).
+    #[serde(default = "default_max_turn_from_start")]
+    pub max_turn_from_start_rad: f64,
 }
+
+/// Collision thresholds, used as libfranka's examples do for both the acceleration and the
+/// nominal phase, lower and upper alike (`examples_common.cpp`, `setDefaultBehavior`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Collision {
+    /// Per joint, N m.
+    #[serde(default = "default_joint_thresholds")]
+    pub joint_torque_nm: [f64; 7],
+    /// Cartesian force (x, y, z, N) and torque (N m).
+    #[serde(default = "default_cartesian_thresholds")]
+    pub cartesian: [f64; 6],
+}
+
+impl Default for Collision {
+    fn default() -> Self {
+        Collision {
+            joint_torque_nm: default_joint_thresholds(),
+            cartesian: default_cartesian_thresholds(),
+        }
+    }
+}
+
+fn default_joint_thresholds() -> [f64; 7] {
+    [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0]
+}
+fn default_cartesian_thresholds() -> [f64; 6] {
+    [20.0, 20.0, 20.0, 25.0, 25.0, 25.0]
+}
+fn default_max_turn_from_start() -> f64 {
+    // franka-rs' own default.
+    0.5
+}
+
+/// The load on the flange beyond the hand (libfranka `setLoad`): none by default.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Load {
+    #[serde(default)]
+    pub mass_kg: f64,
+    /// Centre of mass in the flange frame, m.
+    #[serde(default)]
+    pub center_of_mass_m: [f64; 3],
+    /// Inertia about the centre of mass, column-major 3x3, kg m^2.
+    #[serde(default)]
+    pub inertia_kg_m2: [f64; 9],
+}
+
+/// The longest a Stop waits for the arm to come to rest before it ends control anyway.
+const BRAKE_WAIT: Duration = Duration::from_secs(5);
+
+/// The arm is at rest when every joint turns slower than this, rad/s.
+const AT_REST_RAD_S: f64 = 0.005;
 
 fn default_state_timeout() -> f64 {
     // 50 lost states: past FCI's own limit of 20 lost commands in a row, with room for a
@@ -203,8 +278,21 @@ const PROBE_AFTER_NS: u64 = 15_000_000;
 /// took more than 15 ms here, one run in three), and a probe in that window is accepted.
 const PROBE_EVERY_NS: u64 = 10_000_000;
 
+/// Control ending off the service loop: a thread waits for the arm to come to rest on its
+/// braking target, then (once the loop has let go of its handle) ends control.
+struct Ending {
+    /// Set by the thread once the arm is at rest (or the wait ran out): the loop drops its
+    /// handle so that the thread can end control.
+    at_rest: Arc<AtomicBool>,
+    /// The state at the end and the loop's result: its error's text and flags.
+    result: crossbeam_channel::Receiver<(Measured, Option<(String, u64)>)>,
+}
+
 pub struct FciArm {
-    control: Option<CartesianTargetControl>,
+    control: Option<Arc<CartesianTargetControl>>,
+    ending: Option<Ending>,
+    /// The generator's target is where the arm was when Hold began.
+    holding: bool,
     hand: Option<crate::hand::Hand>,
     hand_closed: Option<bool>,
     /// The robot's command address, for the liveness probe.
@@ -305,8 +393,14 @@ fn host_hint(rate: f64) -> String {
 }
 
 impl FciArm {
-    /// Connects and starts Cartesian target control anchored on the current pose.
-    pub fn connect(cfg: &FciConfig) -> Result<Self, ConnectError> {
+    /// Connects, sets the robot's protections, and starts Cartesian target control anchored
+    /// on the current pose; `workspace` (the `[envelope]` box, min and max) and `step` size
+    /// franka-rs' position guard.
+    pub fn connect(
+        cfg: &FciConfig,
+        workspace: ([f64; 3], [f64; 3]),
+        step_m: f64,
+    ) -> Result<Self, ConnectError> {
         let realtime = match cfg.realtime {
             FciRealtime::Enforce => RealtimeConfig::Enforce,
             FciRealtime::Ignore => RealtimeConfig::Ignore,
@@ -318,6 +412,17 @@ impl FciArm {
                     source,
                 })?,
             );
+        let c = &cfg.collision;
+        let (j, x) = (c.joint_torque_nm, c.cartesian);
+        robot
+            .set_collision_behavior(j, j, j, j, x, x, x, x)
+            .map_err(ConnectError::Protections)?;
+        let l = &cfg.load;
+        robot
+            .set_load(l.mass_kg, l.center_of_mass_m, l.inertia_kg_m2)
+            .map_err(ConnectError::Protections)?;
+        let start = robot.read_once().map_err(ConnectError::Protections)?;
+        let guard_m = position_guard(&start.O_T_EE, workspace, step_m);
         let stats = Arc::new(LoopStats::new());
         let observed = stats.clone();
         let limits = |l: [f64; 3]| OtgLimits {
@@ -329,7 +434,9 @@ impl FciArm {
             .with_limits(limits(cfg.limits))
             .with_rotation_limits(limits(cfg.rotation_limits))
             .with_realtime_priority(Some(cfg.loop_priority))
-            .with_cpu(cfg.loop_cpu);
+            .with_cpu(cfg.loop_cpu)
+            .with_max_deviation(guard_m)
+            .with_max_angular_deviation(cfg.max_turn_from_start_rad);
         if cfg.tracking == Tracking::Robot {
             options = options.with_backend(franka::Backend::RobotController);
         }
@@ -353,8 +460,15 @@ impl FciArm {
             Some(h) => Some(crate::hand::Hand::connect(h)?),
             None => None,
         };
+        tracing::info!(
+            guard_m,
+            turn_rad = cfg.max_turn_from_start_rad,
+            "the robot's protections are set: collision thresholds, load, deviation guard"
+        );
         Ok(FciArm {
-            control: Some(control),
+            control: Some(Arc::new(control)),
+            ending: None,
+            holding: false,
             hand,
             hand_closed: None,
             address,
@@ -379,13 +493,69 @@ impl FciArm {
         }
     }
 
-    /// Ends the loop and records why; `None` for a regular stop.
+    /// Ends the loop here and records why, waiting for it (the service is ending): braked
+    /// first, then settled and joined; an end already under way is waited for.
     fn finish(&mut self) {
-        if let Some(control) = self.control.take() {
-            let state = control.state();
-            match control.stop() {
-                Ok(()) => self.last = Self::measure(&state, self.last.error_flags),
-                Err(e) => {
+        if self.ending.is_none() {
+            self.end_control();
+        }
+        self.control = None;
+        if let Some(e) = self.ending.take()
+            && let Ok(result) = e.result.recv_timeout(BRAKE_WAIT + Duration::from_secs(5))
+        {
+            self.take_result(result);
+        }
+    }
+
+    /// The generator's target becomes where the arm is: it brakes on its jerk-limited
+    /// profile (and comes back to that point).
+    fn brake(&mut self) {
+        if let Some(c) = &self.control {
+            let here = isometry_from_column_major(&c.state().O_T_EE);
+            let p = here.translation.vector;
+            let q = here.rotation.coords;
+            let target = ([p.x, p.y, p.z], [q[0], q[1], q[2], q[3]]);
+            if let Err(e) = c.set_target(target.0, target.1) {
+                tracing::warn!("brake target refused by franka-rs: {e}");
+            }
+            self.last_target = Some(target);
+        }
+    }
+
+    /// Brakes, then ends control on a thread of its own once the arm is at rest.
+    fn end_control(&mut self) {
+        let Some(control) = self.control.clone() else {
+            return;
+        };
+        self.brake();
+        let at_rest = Arc::new(AtomicBool::new(false));
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        let flag = at_rest.clone();
+        let spawned = std::thread::Builder::new()
+            .name("fci-stop".into())
+            .spawn(move || {
+                let since = Instant::now();
+                while control.is_running() && since.elapsed() < BRAKE_WAIT {
+                    let s = control.state();
+                    if s.dq.iter().all(|v| v.abs() < AT_REST_RAD_S) {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                flag.store(true, Ordering::Release);
+                // The service loop lets go of its handle at its next step.
+                let mut handle = control;
+                let control = loop {
+                    match Arc::try_unwrap(handle) {
+                        Ok(c) => break c,
+                        Err(h) => {
+                            handle = h;
+                            std::thread::sleep(Duration::from_millis(2));
+                        }
+                    }
+                };
+                let state = control.state();
+                let error = control.stop().err().map(|e| {
                     let mut text = e.to_string();
                     if let FrankaError::Control(c) = &e
                         && let Some(rate) = commands_received(c)
@@ -393,13 +563,65 @@ impl FciArm {
                     {
                         text.push_str(&host_hint(rate));
                     }
-                    let flags = error_flags_of(&e);
-                    self.last = Self::measure(&state, flags);
-                    self.ended = Some(text);
+                    (text, error_flags_of(&e))
+                });
+                let _ = tx.send((Self::measure(&state, 0), error));
+            });
+        match spawned {
+            Ok(_) => {
+                self.ending = Some(Ending {
+                    at_rest,
+                    result: rx,
+                })
+            }
+            Err(e) => {
+                // No thread: end it here, as a service that ends would.
+                tracing::error!("cannot start the thread that ends control: {e}");
+                if let Some(c) = self.control.take().and_then(|c| Arc::try_unwrap(c).ok()) {
+                    let _ = c.stop();
                 }
             }
         }
     }
+
+    /// The end of control: the state it ended in, and its error if it ended in one.
+    fn take_result(&mut self, (measured, error): (Measured, Option<(String, u64)>)) {
+        let flags = self.last.error_flags;
+        self.last = measured;
+        self.last.error_flags = flags;
+        if let Some((text, error_flags)) = error {
+            self.last.error_flags |= error_flags;
+            self.ended = Some(text);
+        }
+    }
+
+    /// Follows an ending under way: lets go of the handle once the arm is at rest, takes the
+    /// result once control has ended.
+    fn follow_ending(&mut self) {
+        let Some(e) = &self.ending else {
+            return;
+        };
+        if e.at_rest.load(Ordering::Acquire) {
+            self.control = None;
+        }
+        if let Ok(result) = e.result.try_recv() {
+            self.ending = None;
+            self.take_result(result);
+        }
+    }
+}
+
+/// franka-rs' position guard: the measured position may stray this far from the start pose
+/// (`start`, column-major) before the loop ends. The farthest corner of the workspace box
+/// from the start, and one step: every target the envelope admits is inside, and the arm
+/// cannot stray more than a step out of the box.
+pub fn position_guard(start: &[f64; 16], (min, max): ([f64; 3], [f64; 3]), step_m: f64) -> f64 {
+    let p = [start[12], start[13], start[14]];
+    let far: f64 = (0..3)
+        .map(|i| (p[i] - min[i]).abs().max((p[i] - max[i]).abs()).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    far + step_m
 }
 
 impl FciArm {
@@ -419,6 +641,14 @@ impl FciArm {
 
 impl RobotBackend for FciArm {
     fn step(&mut self, now_ns: u64, motion: &Motion) -> Measured {
+        if self.ending.is_some() {
+            // Braking, then ending control on its thread: only the arm's state is read.
+            self.follow_ending();
+            if let Some(c) = &self.control {
+                self.last = Self::measure(&c.state(), self.last.error_flags);
+            }
+            return self.last;
+        }
         let running = self.control.as_ref().is_some_and(|c| c.is_running());
         if self.control.is_some() && !running {
             // The loop ended by itself: a fault.
@@ -435,6 +665,7 @@ impl RobotBackend for FciArm {
                 gripper_close,
                 ..
             } => {
+                self.holding = false;
                 if let Some(h) = &self.hand
                     && self.hand_closed != Some(*gripper_close)
                 {
@@ -454,9 +685,17 @@ impl RobotBackend for FciArm {
                     self.last_target = Some(wanted);
                 }
             }
-            // The generator settles on the last target it has: nothing new is sent.
-            Motion::Hold => {}
-            Motion::Stop => self.finish(),
+            // Brake: the target becomes where the arm is, once, as the Hold begins.
+            Motion::Hold => {
+                if !self.holding {
+                    self.brake();
+                    self.holding = true;
+                }
+            }
+            Motion::Stop => {
+                self.end_control();
+                return self.last;
+            }
         }
         if let Some(c) = &self.control {
             let state = c.state();
@@ -515,7 +754,7 @@ impl RobotBackend for FciArm {
     }
 
     fn in_control(&self) -> bool {
-        self.control.as_ref().is_some_and(|c| c.is_running())
+        self.ending.is_none() && self.control.as_ref().is_some_and(|c| c.is_running())
     }
 }
 
@@ -634,5 +873,14 @@ mod tests {
             )),
             MOTION_LIMIT
         );
+    }
+
+    #[test]
+    fn the_position_guard_reaches_the_farthest_corner_of_the_box_and_a_step_on() {
+        let mut start = [0.0; 16];
+        start[12..15].copy_from_slice(&[0.5, 0.0, 0.35]);
+        let g = position_guard(&start, ([0.25, -0.35, 0.05], [0.75, 0.35, 0.65]), 0.05);
+        let far = (0.25f64.powi(2) + 0.35f64.powi(2) + 0.30f64.powi(2)).sqrt();
+        assert!((g - (far + 0.05)).abs() < 1e-12, "{g}");
     }
 }

@@ -32,6 +32,9 @@ fn run() -> Result<()> {
         Translation3::from(Vector3::from(cfg.home_position_m)),
         pp_geometry::backtrack::reference_reset_orientation(),
     );
+    // The envelope the controller clamps into, from the same section: the bridge admits
+    // every command through it (and sizes the fci backend's deviation guard by its box).
+    let envelope: EnvelopeConfig = ConfigFile::read(&ctx.config)?.section("envelope")?;
     let arm: Box<dyn RobotBackend> = match cfg
         .arm()
         .map_err(|e| ctx.field_error("franka-bridge", e))?
@@ -44,7 +47,9 @@ fn run() -> Result<()> {
         Arm::Sim => Box::new(SimArm::new(&ctx.ipc, home)?),
         Arm::Fci(fci) => {
             tracing::warn!(host = %fci.host, "connecting to the arm: it holds its pose, then follows accepted targets");
-            let arm = FciArm::connect(fci).map_err(|e| RuntimeError::failed("fci", e))?;
+            let workspace = (envelope.workspace_min_m, envelope.workspace_max_m);
+            let arm = FciArm::connect(fci, workspace, envelope.max_translation_step_m)
+                .map_err(|e| RuntimeError::failed("fci", e))?;
             Box::new(arm)
         }
     };
@@ -53,9 +58,6 @@ fn run() -> Result<()> {
         deadman_ms = cfg.deadman_ms,
         "bridge up"
     );
-    // The envelope the controller clamps into, from the same section: the bridge admits
-    // every command through it.
-    let envelope: EnvelopeConfig = ConfigFile::read(&ctx.config)?.section("envelope")?;
     let mut bridge = Bridge::new(BridgeLimits {
         deadman_ns: (cfg.deadman_ms * 1e6) as u64,
         max_command_age_ns: (cfg.max_command_age_ms * 1e6) as u64,
