@@ -134,8 +134,9 @@ impl Validate for RecorderConfig {
             return Err(FieldError::new("folder", "expected a folder, found \"\""));
         }
         check_range("rotate_mb", self.rotate_mb, 1.0, 1.0e6)?;
-        // Room for the file being written and one before it, at least.
-        check_range("max_total_mb", self.max_total_mb, 2.0 * self.rotate_mb, 1.0e8)?;
+        // Below the rotation size, each new file removes every older one: allowed, the
+        // file being written is never removed.
+        check_range("max_total_mb", self.max_total_mb, 1.0, 1.0e9)?;
         check_range("poll_ms", self.poll_ms, 1.0, 15.0)?;
         check_range("rotate_s", self.rotate_s, 1.0, 1.0e6)?;
         check_range("chunk_kb", self.chunk_kb, 16, 65_536)?;
