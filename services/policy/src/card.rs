@@ -22,6 +22,9 @@ pub struct ModelCard {
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct CardFiles {
+    /// SHA-256 of the ONNX file the card describes: the service runs that file and no other
+    /// (a model swapped beside its card, a file changed on disk, are refused).
+    pub onnx_sha256: String,
     /// SHA-256 of the statistics file the model was trained with: statistics of another model
     /// (another task, another dataset) do not match it.
     #[serde(default)]

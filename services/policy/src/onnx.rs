@@ -156,24 +156,10 @@ impl OnnxPolicy {
             e => model_error(&stats_path, strip(&e.to_string(), &stats_path)),
         })?;
         if let Some(want) = &card.files.stats_sha256 {
-            let bytes = std::fs::read(&stats_path)
-                .map_err(|e| model_error(&stats_path, format!("cannot read: {e}")))?;
-            let have: String = Sha256::digest(&bytes)
-                .iter()
-                .map(|b| format!("{b:02x}"))
-                .collect();
-            if &have != want {
-                return Err(model_error(
-                    &stats_path,
-                    format!(
-                        "not the statistics the model was trained with (sha256 {}..., the card {} says {}...)",
-                        &have[..12],
-                        card_path.display(),
-                        &want[..want.len().min(12)]
-                    ),
-                ));
-            }
+            pinned(&stats_path, want, &card_path, "the statistics the model was trained with")?;
         }
+        // The model is pinned by its card: another file (swapped, changed on disk) is refused.
+        pinned(path, &card.files.onnx_sha256, &card_path, "the model its card describes")?;
         let model = OnnxModel::load(
             path,
             cfg.threads,
@@ -300,4 +286,28 @@ impl PolicyBackend for OnnxPolicy {
     fn name(&self) -> &'static str {
         "onnx"
     }
+}
+
+
+/// `path`'s bytes hash to `want` (SHA-256, hex), as the card at `card` says; else an error
+/// naming the file and saying it is not `what`.
+fn pinned(path: &Path, want: &str, card: &Path, what: &str) -> Result<(), ModelError> {
+    let bytes =
+        std::fs::read(path).map_err(|e| model_error(path, format!("cannot read: {e}")))?;
+    let have: String = Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    if have != want {
+        return Err(model_error(
+            path,
+            format!(
+                "not {what} (sha256 {}..., the card {} says {}...)",
+                &have[..12],
+                card.display(),
+                &want[..want.len().min(12)]
+            ),
+        ));
+    }
+    Ok(())
 }

@@ -87,6 +87,34 @@ fn statistics_of_another_model_are_refused() {
 }
 
 #[test]
+fn a_model_file_other_than_the_one_its_card_pins_is_refused() {
+    // The same card beside another model of the same shape (another dataset's): refused, as
+    // is a card that pins no file.
+    let dir = common::scratch("swapped");
+    let model = common::copy_model(&common::tiny_model("datasets/close_drawer.npz"), &dir);
+    let card = std::fs::read_to_string(model.with_extension("card.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&card).unwrap();
+    v["files"]["onnx_sha256"] = serde_json::json!("0".repeat(64));
+    std::fs::write(model.with_extension("card.json"), v.to_string()).unwrap();
+    refused(
+        &common::config(&model),
+        &model,
+        "not the model its card describes",
+    );
+    v["files"]
+        .as_object_mut()
+        .unwrap()
+        .remove("onnx_sha256");
+    std::fs::write(model.with_extension("card.json"), v.to_string()).unwrap();
+    refused(
+        &common::config(&model),
+        &model.with_extension("card.json"),
+        "onnx_sha256",
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_model_of_another_task_is_refused() {
     let model = common::tiny_model("datasets/close_drawer.npz");
     let mut cfg = common::config(&model);
