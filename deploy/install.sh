@@ -20,6 +20,9 @@ ort_lib="$(ls -d .deps/onnxruntime-*/lib/libonnxruntime.so 2>/dev/null | head -1
 install -d -m 0755 /usr/local/lib/pointpolicy
 install -m 0644 "$(readlink -f "$ort_lib")" /usr/local/lib/pointpolicy/libonnxruntime.so
 id pointpolicy >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin pointpolicy
+# /dev/cpu_dma_latency for the services' group.
+install -m 0644 deploy/udev/60-pointpolicy.rules /etc/udev/rules.d/
+udevadm control --reload-rules 2>/dev/null && udevadm trigger --sysname-match=cpu_dma_latency 2>/dev/null || true
 install -d -m 0755 /etc/pointpolicy
 [ -f /etc/pointpolicy/pointpolicy.toml ] || install -m 0644 deploy/config/pointpolicy.toml /etc/pointpolicy/
 # The Stop latch's first record ("never latched"), in the folder systemd's StateDirectory= gives
