@@ -4,15 +4,17 @@
 //! and saves the annotation file the tracker reads (`pp_tracker::annotation`).
 //!
 //! The server is a few lines over `std::net` on loopback: the page (one HTML file with its
-//! script, no build step), the two images, the state, triangulation and save. Saving refuses an
+//! script, no build step), the two images, the state, triangulation and save, each request
+//! through the door of [`crate::local_server`] (a token, the Host and Origin, JSON only). Saving refuses an
 //! inconsistent annotation (a point in one view only, a body of fewer than 3 points, a name
 //! twice) with the reason, which the page shows; what it writes is read back by the tracker's own
 //! parser before it is kept.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::Write;
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 
 use nalgebra::{Matrix3, Vector2};
 use pp_geometry::calibration::Calibration;
@@ -20,6 +22,8 @@ use pp_geometry::camera::Camera;
 use pp_geometry::triangulate::{TriangulationSettings, triangulate};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
+
+use crate::local_server::{self, Door};
 
 const PAGE: &str = include_str!("annotate.html");
 
@@ -312,58 +316,66 @@ impl Session {
         }
     }
 
-    /// Serves the page until the process ends: one request per connection, each with a 5 s
-    /// deadline to read it.
-    pub fn serve(&mut self, listener: TcpListener) {
-        for stream in listener.incoming().flatten() {
-            if let Err(e) = self.one(stream) {
-                eprintln!("pp-annotate: a request failed: {e}");
-            }
-        }
-    }
+}
 
-    fn one(&mut self, mut stream: TcpStream) -> std::io::Result<()> {
-        stream.set_read_timeout(Some(Duration::from_secs(5)))?;
-        let mut reader = BufReader::new(stream.try_clone()?);
-        let mut line = String::new();
-        reader.read_line(&mut line)?;
-        let mut words = line.split_whitespace();
-        let (method, path) = (words.next().unwrap_or(""), words.next().unwrap_or("/"));
-        let (method, path) = (
-            method.to_owned(),
-            path.split('?').next().unwrap_or("/").to_owned(),
-        );
-        let mut length = 0usize;
-        loop {
-            let mut h = String::new();
-            if reader.read_line(&mut h)? == 0 || h == "\r\n" || h == "\n" {
-                break;
-            }
-            if let Some((k, v)) = h.split_once(':')
-                && k.eq_ignore_ascii_case("content-length")
-            {
-                length = v.trim().parse().unwrap_or(0);
-            }
+/// Serves `session` on `listener` until the process ends: each connection on a thread of its
+/// own (at most [`local_server::MAX_CONNECTIONS`]), each request through `door`.
+pub fn serve(session: Session, listener: TcpListener, door: Door) {
+    let session = Arc::new(Mutex::new(session));
+    let door = Arc::new(door);
+    let open = Arc::new(AtomicUsize::new(0));
+    for stream in listener.incoming().flatten() {
+        if open.load(Ordering::Acquire) >= local_server::MAX_CONNECTIONS {
+            // Busy: the client tries again; the connections served go on.
+            continue;
         }
-        if length > 16 << 20 {
-            return Err(std::io::Error::other("request body over 16 MB"));
+        open.fetch_add(1, Ordering::AcqRel);
+        let (session, door, served) = (session.clone(), door.clone(), open.clone());
+        let spawned = std::thread::Builder::new()
+            .name("annotate-client".into())
+            .spawn(move || {
+                if let Err(e) = one(&session, &door, stream) {
+                    eprintln!("pp-annotate: a request failed: {e}");
+                }
+                served.fetch_sub(1, Ordering::AcqRel);
+            });
+        if spawned.is_err() {
+            open.fetch_sub(1, Ordering::AcqRel);
         }
-        let mut body = vec![0u8; length];
-        reader.read_exact(&mut body)?;
-        let (code, kind, reply) = self.handle(&method, &path, &body);
-        let reason = match code {
-            200 => "OK",
-            400 => "Bad Request",
-            _ => "Not Found",
-        };
-        write!(
-            stream,
-            "HTTP/1.1 {code} {reason}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n",
-            reply.len()
-        )?;
-        stream.write_all(&reply)?;
-        stream.flush()
     }
+}
+
+/// One connection: one request, refused at the door or answered by the session.
+fn one(session: &Mutex<Session>, door: &Door, mut stream: TcpStream) -> std::io::Result<()> {
+    let (code, kind, reply, cookie) = match local_server::read_request(&stream)? {
+        Err((code, reason)) => (code, "text/plain", reason.as_bytes().to_vec(), None),
+        Ok(req) => match door.admit(&req) {
+            Err((code, reason)) => (code, "text/plain", reason.as_bytes().to_vec(), None),
+            Ok(()) => {
+                // A poisoned lock (a panic mid-request) still holds a usable session.
+                let mut s = session.lock().unwrap_or_else(|p| p.into_inner());
+                let (code, kind, reply) = s.handle(&req.method, &req.path, &req.body);
+                (code, kind, reply, door.cookie_for(&req))
+            }
+        },
+    };
+    let reason = match code {
+        200 => "OK",
+        400 => "Bad Request",
+        403 => "Forbidden",
+        413 => "Content Too Large",
+        415 => "Unsupported Media Type",
+        431 => "Request Header Fields Too Large",
+        _ => "Not Found",
+    };
+    write!(
+        stream,
+        "HTTP/1.1 {code} {reason}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\n{}Connection: close\r\n\r\n",
+        reply.len(),
+        cookie.unwrap_or_default()
+    )?;
+    stream.write_all(&reply)?;
+    stream.flush()
 }
 
 #[cfg(test)]

@@ -14,6 +14,7 @@
 pub mod annotate;
 pub mod edges;
 pub mod intrinsics;
+pub mod local_server;
 
 use std::path::{Path, PathBuf};
 

@@ -252,7 +252,8 @@ fn reference(dir: &Path) -> (PathBuf, PathBuf, Value) {
     (dir.join("calibration.json"), refdir, truth)
 }
 
-fn start_page(calibration: &Path, refdir: &Path, out: &Path) -> (Killed, u16) {
+/// The page's process and the address it printed (with its token).
+fn start_page(calibration: &Path, refdir: &Path, out: &Path) -> (Killed, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_pp-annotate"))
         .args(["--task", "bread_on_plate", "--port", "0", "--calibration"])
         .arg(calibration)
@@ -275,13 +276,21 @@ fn start_page(calibration: &Path, refdir: &Path, out: &Path) -> (Killed, u16) {
     BufReader::new(child.stdout.take().unwrap())
         .read_line(&mut line)
         .unwrap();
-    let port = line
-        .split("127.0.0.1:")
+    let url = line
+        .split_whitespace()
+        .find(|w| w.starts_with("http://127.0.0.1:") && w.contains("?token="))
+        .unwrap_or_else(|| panic!("no address with a token in {line:?}"))
+        .to_owned();
+    (Killed(child), url)
+}
+
+/// The port of a page address.
+fn port_of(url: &str) -> u16 {
+    url.split("127.0.0.1:")
         .nth(1)
         .and_then(|r| r.split('/').next())
         .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no address in {line:?}"));
-    (Killed(child), port)
+        .unwrap_or_else(|| panic!("no port in {url:?}"))
 }
 
 fn scratch(tag: &str) -> PathBuf {
@@ -307,13 +316,9 @@ impl Session {
         let dir = scratch(tag);
         let (calibration, refdir, truth) = reference(&dir);
         let out = dir.join("annotation.json");
-        let (page, port) = start_page(&calibration, &refdir, &out);
+        let (page, url) = start_page(&calibration, &refdir, &out);
         let b = Browser::start(&dir.join("chrome"));
-        b.call(
-            "POST",
-            "/url",
-            Some(json!({"url": format!("http://127.0.0.1:{port}/")})),
-        );
+        b.call("POST", "/url", Some(json!({ "url": url })));
         b.settle();
         Session {
             dir,
@@ -502,4 +507,73 @@ fn decode_base64(s: &str) -> Vec<u8> {
         }
     }
     out
+}
+
+/// A raw request to the page: its status line's code.
+fn raw(port: u16, request: &str) -> u16 {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    s.write_all(request.as_bytes()).unwrap();
+    let mut head = String::new();
+    BufReader::new(s).read_line(&mut head).unwrap();
+    head.split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| panic!("no status in {head:?}"))
+}
+
+#[test]
+fn the_page_serves_only_its_own_requests_and_a_slow_client_blocks_no_other() {
+    let dir = scratch("door");
+    let (calibration, refdir, _) = reference(&dir);
+    let (_page, url) = start_page(&calibration, &refdir, &dir.join("annotation.json"));
+    let port = port_of(&url);
+    let token = url.split("?token=").nth(1).unwrap();
+    let host = format!("127.0.0.1:{port}");
+    let get = |path: &str, extra: &str| {
+        raw(
+            port,
+            &format!("GET {path} HTTP/1.1\r\nHost: {host}\r\n{extra}Connection: close\r\n\r\n"),
+        )
+    };
+    assert_eq!(get(&format!("/?token={token}"), ""), 200, "the printed address");
+    assert_eq!(get("/api/state", &format!("Cookie: pp_annotate={token}\r\n")), 200);
+    assert_eq!(get("/api/state", ""), 403, "no token");
+    assert_eq!(get("/api/state?token=0123", ""), 403, "a wrong token");
+    // DNS rebinding: another name for 127.0.0.1.
+    let rebound = raw(
+        port,
+        &format!("GET /api/state?token={token} HTTP/1.1\r\nHost: evil.example:{port}\r\nConnection: close\r\n\r\n"),
+    );
+    assert_eq!(rebound, 403, "a foreign Host");
+    assert_eq!(
+        get(
+            &format!("/api/state?token={token}"),
+            "Origin: http://evil.example\r\n"
+        ),
+        403,
+        "a foreign Origin"
+    );
+    // A form another page posts (no preflight): not JSON.
+    let body = "point_names=x";
+    let form = raw(
+        port,
+        &format!(
+            "POST /api/save?token={token} HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/x-www-form-urlencoded\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        ),
+    );
+    assert_eq!(form, 415, "a form post");
+    let huge = format!("X-Filler: {}\r\n", "a".repeat(20_000));
+    assert_eq!(get(&format!("/?token={token}"), &huge), 431, "a head over 16 kB");
+    // A client that connects and says nothing: the next request is answered meanwhile.
+    let _slow = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let t = Instant::now();
+    assert_eq!(get(&format!("/api/state?token={token}"), ""), 200);
+    assert!(
+        t.elapsed() < Duration::from_secs(2),
+        "waited {:?} behind a silent client",
+        t.elapsed()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -60,13 +60,22 @@ fn main() {
         Ok::<_, String>((session, listener))
     })();
     match session {
-        Ok((mut session, listener)) => {
-            let addr = listener.local_addr().expect("bound");
+        Ok((session, listener)) => {
+            let port = listener.local_addr().map(|a| a.port()).unwrap_or(args.port);
+            let door = match pp_cell::local_server::Door::new(port) {
+                Ok(d) => d,
+                Err(e) => {
+                    eprintln!("error: pp-annotate: no random token: {e}");
+                    std::process::exit(2);
+                }
+            };
+            // The token is the page's key: only who sees this line opens it.
             println!(
-                "pp-annotate: open http://{addr}/ (saves {})",
+                "pp-annotate: open {} (saves {})",
+                door.address(),
                 args.out.display()
             );
-            session.serve(listener);
+            pp_cell::annotate::serve(session, listener, door);
         }
         Err(e) => {
             eprintln!("error: pp-annotate: {e}");
