@@ -24,6 +24,7 @@ struct Cell {
     arm: LoopbackArm,
     now_ns: u64,
     seq: u64,
+    verdict_seq: u64,
 }
 
 impl Cell {
@@ -31,7 +32,9 @@ impl Cell {
     /// the bridge's state ticks until the next cycle. Returns the arm's motion at the end.
     fn cycle(&mut self, verdict: SafetyState, target: &Isometry3<f64>) -> Motion {
         let now = self.now_ns;
-        self.bridge.on_verdict(verdict, now, 1, false, now);
+        self.verdict_seq += 1;
+        self.bridge
+            .on_verdict(verdict, self.verdict_seq, now, 1, false, now);
         self.seq += 1;
         let command = TargetCommand {
             seq: self.seq,
@@ -45,6 +48,8 @@ impl Cell {
             pose: pose_from_isometry(target),
             gripper_close: 0,
             flags: 0,
+            // The example drives the bridge's logic, not its transport: no MAC to check.
+            mac: [0; 16],
         };
         let _ = self.bridge.on_command(&command, now); // refused while not Run: the arm holds
         let mut motion = Motion::Hold;
@@ -52,8 +57,9 @@ impl Cell {
             self.now_ns += MS;
             if ms % 20 == 0 {
                 // A Run lets targets through for a few verdict periods only.
+                self.verdict_seq += 1;
                 self.bridge
-                    .on_verdict(verdict, self.now_ns, 1, false, self.now_ns);
+                    .on_verdict(verdict, self.verdict_seq, self.now_ns, 1, false, self.now_ns);
             }
             motion = self.bridge.motion(self.now_ns);
             let measured = self.arm.step(self.now_ns, &motion);
@@ -92,6 +98,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         arm: LoopbackArm::new(home, 0.25, 1.0),
         now_ns: 1_000 * MS,
         seq: 0,
+        verdict_seq: 0,
     };
     cell.bridge.on_measured(home);
     // 4 cm along x, one step of the envelope away.

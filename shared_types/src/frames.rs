@@ -20,6 +20,11 @@ pub const NO_CYCLE: u64 = u64::MAX;
 /// and cycle ids start over) and re-synchronises instead of rejecting what follows as old.
 pub type Epoch = u64;
 
+/// A control frame's message authentication code: the first 16 bytes of HMAC-SHA256, under
+/// the publisher's key, of every byte of the frame before it (`pp_runtime::auth`). The last
+/// field of the frames that move the arm (`SafetyVerdict`, `TargetCommand`).
+pub type Mac = [u8; 16];
+
 /// A payload that may be written in place into shared memory.
 ///
 /// # Safety
@@ -299,7 +304,7 @@ pub mod command_flags {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pointpolicy::TargetCommand.v3")]
+#[type_name("pointpolicy::TargetCommand.v4")]
 pub struct TargetCommand {
     /// Counts from 1 in each [`Self::epoch`].
     pub seq: u64,
@@ -313,6 +318,9 @@ pub struct TargetCommand {
     pub gripper_close: u32,
     /// [`command_flags`] bits.
     pub flags: u32,
+    /// The controller's MAC over every byte before it ([`Mac`]); zero on the simulator's
+    /// command topic, which nothing judges by.
+    pub mac: Mac,
 }
 
 // SAFETY: repr(C), integers and floats only, no padding (layout.rs).
@@ -320,7 +328,7 @@ unsafe impl PlainData for TargetCommand {}
 
 impl Frame for TargetCommand {
     const TOPIC: Topic = Topic::Target;
-    const LAYOUT_VERSION: u32 = 3;
+    const LAYOUT_VERSION: u32 = 4;
 }
 
 /// The safety state of DESIGN section 5.
@@ -357,7 +365,7 @@ pub enum VerdictReason {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("pointpolicy::SafetyVerdict.v2")]
+#[type_name("pointpolicy::SafetyVerdict.v3")]
 pub struct SafetyVerdict {
     pub seq: u64,
     /// The watchdog's [`Epoch`].
@@ -372,6 +380,8 @@ pub struct SafetyVerdict {
     /// [`crate::ServiceId`] the reason is about, 0 for none.
     pub source: u32,
     pub _reserved: u32,
+    /// The watchdog's MAC over every byte before it ([`Mac`]).
+    pub mac: Mac,
 }
 
 // SAFETY: repr(C), integers and floats only, no padding (layout.rs).
@@ -379,7 +389,7 @@ unsafe impl PlainData for SafetyVerdict {}
 
 impl Frame for SafetyVerdict {
     const TOPIC: Topic = Topic::Verdict;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 /// A service's own view of its health.

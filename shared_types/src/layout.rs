@@ -193,7 +193,8 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
             stamps,
             pose,
             gripper_close,
-            flags
+            flags,
+            mac
         }),
         layout_of!(SafetyVerdict {
             seq,
@@ -203,7 +204,8 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
             state,
             reason,
             source,
-            _reserved
+            _reserved,
+            mac
         }),
         layout_of!(Heartbeat {
             seq,
@@ -232,8 +234,8 @@ const _: () = {
     assert!(size_of::<RobotState>() == 360 && align_of::<RobotState>() == 8);
     assert!(size_of::<KeypointFrame>() == 792 && align_of::<KeypointFrame>() == 8);
     assert!(size_of::<ActionFrame>() == 2392 && align_of::<ActionFrame>() == 8);
-    assert!(size_of::<TargetCommand>() == 160 && align_of::<TargetCommand>() == 8);
-    assert!(size_of::<SafetyVerdict>() == 48 && align_of::<SafetyVerdict>() == 8);
+    assert!(size_of::<TargetCommand>() == 176 && align_of::<TargetCommand>() == 8);
+    assert!(size_of::<SafetyVerdict>() == 64 && align_of::<SafetyVerdict>() == 8);
     assert!(size_of::<Heartbeat>() == 88 && align_of::<Heartbeat>() == 8);
 };
 

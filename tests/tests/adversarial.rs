@@ -6,7 +6,10 @@
 //!
 //! Every case failed on the tree before the safety kernel: the bridge took a refused command
 //! as the base of the next step, believed stamps from the future, looped over a cycle gap of
-//! 2^64, took a dead controller's queued commands, and kept a silent Run for 500 ms.
+//! 2^64, took a dead controller's queued commands, and kept a silent Run for 500 ms. The rogue
+//! processes here sign with the deployment's keys (a process that has them: the checks after
+//! the MAC are under test), except where the MAC itself is: without the keys, with another
+//! key, and a genuine frame replayed.
 
 mod common;
 
@@ -110,6 +113,8 @@ fn at(x: f64) -> Pose {
 
 /// A rogue controller and watchdog in front of the real bridge (loopback arm).
 struct Front {
+    /// Signs what it publishes (`None`: as a process without the keys).
+    keys: Option<(pp_runtime::auth::Key, pp_runtime::auth::Key)>,
     commands: FramePublisher<TargetCommand>,
     verdicts: FramePublisher<SafetyVerdict>,
     states: FrameSubscriber<RobotState>,
@@ -120,8 +125,9 @@ struct Front {
 }
 
 impl Front {
-    fn open(ipc: &Ipc) -> Front {
+    fn open(ipc: &Ipc, t: &TestDeployment) -> Front {
         Front {
+            keys: Some((t.key(ServiceId::Watchdog), t.key(ServiceId::Controller))),
             commands: ipc.publisher().unwrap(),
             verdicts: ipc.publisher().unwrap(),
             states: ipc.subscriber().unwrap(),
@@ -134,8 +140,7 @@ impl Front {
 
     fn verdict_at(&mut self, state: SafetyState, t_ns: u64) {
         self.verdict_seq += 1;
-        self.verdicts
-            .publish(&SafetyVerdict {
+        let mut v = SafetyVerdict {
                 seq: self.verdict_seq,
                 epoch: self.epoch,
                 t_ns,
@@ -144,8 +149,12 @@ impl Front {
                 reason: VerdictReason::AllHealthy as u32,
                 source: 0,
                 _reserved: 0,
-            })
-            .unwrap();
+                mac: [0; 16],
+            };
+        if let Some((watchdog, _)) = &self.keys {
+            watchdog.sign(&mut v);
+        }
+        self.verdicts.publish(&v).unwrap();
     }
 
     /// Run verdicts at 50 Hz for `how_long`.
@@ -160,7 +169,7 @@ impl Front {
     fn command(&mut self, pose: Pose, epoch: u64) -> TargetCommand {
         self.seq += 1;
         let now = monotonic_ns();
-        TargetCommand {
+        let mut c = TargetCommand {
             seq: self.seq,
             epoch,
             cycle_id: self.seq,
@@ -172,7 +181,12 @@ impl Front {
             pose,
             gripper_close: 0,
             flags: 0,
+            mac: [0; 16],
+        };
+        if let Some((_, controller)) = &self.keys {
+            controller.sign(&mut c);
         }
+        c
     }
 
     fn send(&mut self, cmd: &TargetCommand) {
@@ -199,7 +213,7 @@ fn a_refused_far_command_then_one_a_step_from_it_does_not_move_the_arm_there() {
     let config = bridge_cell(&t);
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
-        let mut front = Front::open(&ipc);
+        let mut front = Front::open(&ipc, &t);
         let bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         front.run_for(Duration::from_millis(100));
@@ -237,7 +251,7 @@ fn a_future_stamp_on_a_verdict_and_an_older_epoch_after_a_restart_are_refused() 
     let config = bridge_cell(&t);
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
-        let mut front = Front::open(&ipc);
+        let mut front = Front::open(&ipc, &t);
         let bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         // A Run stamped 10 s ahead: before, it passed every age check (and kept the arm
@@ -284,7 +298,7 @@ fn a_run_that_stops_coming_holds_the_arm_within_its_validity() {
     let config = bridge_cell(&t);
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
-        let mut front = Front::open(&ipc);
+        let mut front = Front::open(&ipc, &t);
         let bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         front.run_for(Duration::from_millis(100));
@@ -438,7 +452,9 @@ fn the_controller_refuses_an_action_captured_in_the_future() {
             chunk_robot_points_m: [[[0.0; 3]; 9]; 20],
             chunk_gripper: [0.0; 20],
         };
-        let run = |seq: u64| SafetyVerdict {
+        let watchdog = t.key(ServiceId::Watchdog);
+        let run = |seq: u64| {
+            let mut v = SafetyVerdict {
             seq,
             epoch,
             t_ns: monotonic_ns(),
@@ -447,6 +463,10 @@ fn the_controller_refuses_an_action_captured_in_the_future() {
             reason: 0,
             source: 0,
             _reserved: 0,
+            mac: [0; 16],
+            };
+            watchdog.sign(&mut v);
+            v
         };
         for (cycle, future) in [(1, false), (2, true), (3, false)] {
             arm.t_ns = monotonic_ns();
@@ -476,3 +496,65 @@ fn the_controller_refuses_an_action_captured_in_the_future() {
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }
+
+#[test]
+fn a_verdict_or_a_command_without_its_publishers_key_or_replayed_does_not_move_the_arm() {
+    let t = TestDeployment::new("advmac");
+    let config = bridge_cell(&t);
+    {
+        let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
+        let mut front = Front::open(&ipc, &t);
+        let bridge = Service::start("franka-bridge", &config);
+        wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
+        let epoch = front.epoch;
+        let rejected = |front: &Front| {
+            heartbeat(&front.heartbeats, ServiceId::FrankaBridge)
+                .counters
+                .rejected
+        };
+        let target_x = |front: &mut Front| front.state_after(Duration::from_millis(300));
+
+        // Without the keys (any other process of the services' user): nothing moves.
+        let keys = front.keys.take();
+        let before = rejected(&front);
+        for _ in 0..5 {
+            front.verdict_at(SafetyState::Run, monotonic_ns());
+            let c = front.command(at(HOME[0] + 0.03), epoch);
+            front.commands.publish(&c).unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let s = front.state_after(Duration::from_millis(200));
+        assert_eq!(s.has_target, 0, "an unsigned command moved the arm: {s:?}");
+        assert_eq!(s.mode, RobotMode::Holding as u32, "an unsigned Run was taken");
+        let after = rejected(&front);
+        assert!(after >= before + 10, "refused and counted: {before} -> {after}");
+
+        // Another key (a wrong or stale key file): the same.
+        let wrong = pp_runtime::auth::Key::from_bytes([9; pp_runtime::auth::KEY_LEN]);
+        front.keys = Some((wrong.clone(), wrong));
+        let c = front.command(at(HOME[0] + 0.03), epoch);
+        front.verdict_at(SafetyState::Run, monotonic_ns());
+        front.commands.publish(&c).unwrap();
+        assert_eq!(front.state_after(Duration::from_millis(200)).has_target, 0);
+
+        // The keys: followed. Then the same genuine command again (a replay): refused.
+        front.keys = keys;
+        let c = front.command(at(HOME[0] + 0.03), epoch);
+        front.send(&c);
+        let s = target_x(&mut front);
+        assert!((s.target_pose.position_m[0] - (HOME[0] + 0.03)).abs() < 1e-9, "{s:?}");
+        let mut replayed = c;
+        replayed.pose = at(HOME[0] + 0.06);
+        // A changed copy keeps the old MAC: refused; the genuine copy: out of order.
+        front.send(&replayed);
+        front.send(&c);
+        let s = target_x(&mut front);
+        assert!(
+            (s.target_pose.position_m[0] - (HOME[0] + 0.03)).abs() < 1e-9,
+            "a changed or replayed command moved the arm: {s:?}"
+        );
+        bridge.stop();
+    }
+    assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
+}
+

@@ -171,6 +171,8 @@ struct Rig {
     verdicts: FrameSubscriber<SafetyVerdict>,
     heartbeats: FrameSubscriber<Heartbeat>,
     ipc: Ipc,
+    /// The watchdog's key: the test signs the verdicts it gives as the watchdog would.
+    watchdog_key: pp_runtime::auth::Key,
     cycle: u64,
     verdict_seq: u64,
     pub last_robot: Option<RobotState>,
@@ -191,6 +193,7 @@ impl Rig {
             verdicts: ipc.subscriber().unwrap(),
             heartbeats: ipc.subscriber().unwrap(),
             ipc,
+            watchdog_key: t.key(ServiceId::Watchdog),
             cycle: 0,
             verdict_seq: 0,
             last_robot: None,
@@ -228,7 +231,7 @@ impl Rig {
     /// Acts as the watchdog (for tests where it is not under test).
     fn send_verdict(&mut self, state: SafetyState) {
         self.verdict_seq += 1;
-        let v = SafetyVerdict {
+        let mut v = SafetyVerdict {
             seq: self.verdict_seq,
             epoch: pp_runtime::process_epoch(),
             t_ns: monotonic_ns(),
@@ -237,7 +240,9 @@ impl Rig {
             reason: 0,
             source: 0,
             _reserved: 0,
+            mac: [0; 16],
         };
+        self.watchdog_key.sign(&mut v);
         let ipc = &self.ipc;
         self.verdicts_out
             .get_or_insert_with(|| ipc.publisher().expect("the verdict topic's one publisher"))

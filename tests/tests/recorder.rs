@@ -177,6 +177,7 @@ fn verdict(seq: u64) -> SafetyVerdict {
         reason: 0,
         source: 0,
         _reserved: 0,
+        mac: [0; 16],
     }
 }
 

@@ -56,6 +56,7 @@ fn command(seq: u64, target: &Isometry3<f64>) -> TargetCommand {
         pose: pose_from_isometry(target),
         gripper_close: 0,
         flags: 0,
+        mac: [0; 16],
     }
 }
 

@@ -62,6 +62,7 @@ pub fn iox_deployment(name: &str) -> Deployment {
         cycle_deadline: std::time::Duration::from_secs_f64(1.0 / 6.0),
         iceoryx2_root: None,
         state_dir: std::env::temp_dir().join("pointpolicy-bench-state"),
+        key_dir: None,
         config_path: "ipc-bench".into(),
     }
 }

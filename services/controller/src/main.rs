@@ -30,12 +30,17 @@ fn run() -> Result<()> {
     if latched {
         envelope.latched_stop();
     }
+    // Its commands are signed, and it believes only the watchdog's signed verdicts.
+    let key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Controller)?;
+    let watchdog_key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Watchdog)?;
     let inputs = Inputs {
         actions: ctx.ipc.subscriber()?,
         verdicts: ctx.ipc.subscriber()?,
         robot: ctx.ipc.subscriber()?,
     };
     let mut controller = Controller {
+        key,
+        watchdog_key,
         envelope,
         stop,
         out: ctx.ipc.publisher()?,
@@ -66,6 +71,8 @@ enum Wake {
 }
 
 struct Controller {
+    key: pp_runtime::auth::Key,
+    watchdog_key: pp_runtime::auth::Key,
     envelope: SafetyEnvelope,
     stop: StopKeeper,
     out: FramePublisher<TargetCommand>,
@@ -106,7 +113,7 @@ impl Controller {
             self.seq += 1;
             let mut stamps = action.stamps;
             stamps.t_command_ns = monotonic_ns();
-            let cmd = TargetCommand {
+            let mut cmd = TargetCommand {
                 seq: self.seq,
                 epoch: self.epoch,
                 cycle_id: action.cycle_id,
@@ -114,7 +121,9 @@ impl Controller {
                 pose: d.pose,
                 gripper_close: d.gripper_close,
                 flags: d.flags,
+                mac: [0; 16],
             };
+            self.key.sign(&mut cmd);
             let c = &mut self.counters;
             c.handled += 1;
             c.resyncs += d.camera_restarted as u64;
@@ -132,11 +141,19 @@ impl Controller {
     /// refused and counted. A Stop, and a watchdog that came back without saying it was
     /// stopping, are latched here too: no single process clears a Stop.
     fn on_verdict(&mut self, v: &SafetyVerdict) {
+        if !self.watchdog_key.verify(v) {
+            // Not the watchdog's: another process of the services' user wrote it.
+            self.counters.rejected += 1;
+            return;
+        }
         let now = monotonic_ns();
         // An unknown state on the wire is treated as the safest one.
         let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
         let stopping = v.reason == VerdictReason::WatchdogStopping as u32;
-        match self.verdicts.on_verdict(state, v.t_ns, v.epoch, stopping, now) {
+        match self
+            .verdicts
+            .on_verdict(state, v.seq, v.t_ns, v.epoch, stopping, now)
+        {
             VerdictTaken::Refused(_) => {
                 self.counters.rejected += 1;
                 return;

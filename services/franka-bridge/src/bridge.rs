@@ -57,6 +57,8 @@ pub enum Refusal {
     NoArmState,
     /// Stopped, or the verdict is not Run.
     NotRunning,
+    /// Without the controller's MAC: written by another process.
+    Unauthenticated,
 }
 
 impl From<Violation> for Refusal {
@@ -177,11 +179,13 @@ impl Bridge {
         }
     }
 
-    /// A verdict the watchdog (`epoch`) sent at `sent_ns`; `stopping`: its last, at a clean
-    /// shutdown. Returns what became of it, and the Stop to latch if it starts one.
+    /// A verdict (number `seq`) the watchdog (`epoch`) sent at `sent_ns`; `stopping`: its
+    /// last, at a clean shutdown. Returns what became of it, and the Stop to latch if it
+    /// starts one. Its MAC is the caller's to check first.
     pub fn on_verdict(
         &mut self,
         state: SafetyState,
+        seq: u64,
         sent_ns: u64,
         epoch: Epoch,
         stopping: bool,
@@ -189,7 +193,7 @@ impl Bridge {
     ) -> (VerdictTaken, Option<StopCause>) {
         let taken = self
             .verdicts
-            .on_verdict(state, sent_ns, epoch, stopping, now_ns);
+            .on_verdict(state, seq, sent_ns, epoch, stopping, now_ns);
         let cause = match taken {
             VerdictTaken::Refused(_) => None,
             VerdictTaken::Restarted {
@@ -421,6 +425,7 @@ mod tests {
             },
             gripper_close: 0,
             flags,
+            mac: [0; 16],
         }
     }
 
@@ -438,7 +443,13 @@ mod tests {
 
     /// A verdict of the watchdog of epoch 1, sent at `sent_ns`.
     fn verdict(b: &mut Bridge, state: SafetyState, sent_ns: u64, now_ns: u64) -> VerdictTaken {
-        b.on_verdict(state, sent_ns, 1, false, now_ns).0
+        b.on_verdict(state, next_seq(), sent_ns, 1, false, now_ns).0
+    }
+
+    /// The watchdog's verdicts are numbered: each one of the tests' is a new one.
+    fn next_seq() -> u64 {
+        static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+        SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     }
 
     #[test]
@@ -500,7 +511,7 @@ mod tests {
             b.on_command(&cmd_at(1, 0, 5000 * MS), 5000 * MS),
             Err(Refusal::NotRunning)
         );
-        let (taken, cause) = b.on_verdict(SafetyState::Stop, MS, 1, false, 5000 * MS);
+        let (taken, cause) = b.on_verdict(SafetyState::Stop, next_seq(), MS, 1, false, 5000 * MS);
         assert_eq!((taken, cause), (VerdictTaken::Taken, Some(StopCause::Verdict)));
         assert!(b.stopped());
     }
@@ -723,8 +734,8 @@ mod tests {
     #[test]
     fn a_watchdog_back_without_having_said_it_stopped_is_a_stop() {
         let mut b = bridge(300 * MS, u64::MAX);
-        assert_eq!(b.on_verdict(SafetyState::Run, T, 10, false, T).1, None);
-        let (taken, cause) = b.on_verdict(SafetyState::Hold, T, 20, false, T);
+        assert_eq!(b.on_verdict(SafetyState::Run, next_seq(), T, 10, false, T).1, None);
+        let (taken, cause) = b.on_verdict(SafetyState::Hold, next_seq(), T, 20, false, T);
         assert_eq!(
             (taken, cause),
             (
@@ -737,8 +748,8 @@ mod tests {
         assert!(b.stopped());
         // A clean restart (its last verdict said so) is none.
         let mut b = bridge(300 * MS, u64::MAX);
-        b.on_verdict(SafetyState::Hold, T, 10, true, T);
-        assert_eq!(b.on_verdict(SafetyState::Hold, T, 20, false, T).1, None);
+        b.on_verdict(SafetyState::Hold, next_seq(), T, 10, true, T);
+        assert_eq!(b.on_verdict(SafetyState::Hold, next_seq(), T, 20, false, T).1, None);
         assert!(!b.stopped());
     }
 }

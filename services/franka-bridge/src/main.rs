@@ -66,6 +66,9 @@ fn run() -> Result<()> {
         run_valid_ns: envelope.run_valid_ns(),
         envelope: envelope.limits(),
     });
+    // It believes only the watchdog's signed verdicts and the controller's signed commands.
+    let watchdog_key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Watchdog)?;
+    let controller_key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Controller)?;
     let (stop, latched) = StopKeeper::open(&ctx.deployment, ServiceId::FrankaBridge);
     if latched {
         bridge.latched_stop();
@@ -75,6 +78,8 @@ fn run() -> Result<()> {
         verdicts: ctx.ipc.subscriber()?,
     };
     let mut task = BridgeTask {
+        watchdog_key,
+        controller_key,
         arm,
         bridge,
         stop,
@@ -105,6 +110,8 @@ enum Wake {
 }
 
 struct BridgeTask {
+    watchdog_key: pp_runtime::auth::Key,
+    controller_key: pp_runtime::auth::Key,
     arm: Box<dyn RobotBackend>,
     bridge: Bridge,
     stop: StopKeeper,
@@ -121,7 +128,13 @@ struct BridgeTask {
 
 impl BridgeTask {
     fn on_command(&mut self, c: &TargetCommand, now: u64) {
-        match self.bridge.on_command(c, now) {
+        let judged = if self.controller_key.verify(c) {
+            self.bridge.on_command(c, now)
+        } else {
+            // Not the controller's: another process of the services' user wrote it.
+            Err(Refusal::Unauthenticated)
+        };
+        match judged {
             Ok(()) => {
                 self.counters.handled += 1;
                 self.last_cycle = c.cycle_id;
@@ -182,12 +195,20 @@ impl BridgeTask {
     /// A verdict, distrusted first (refused ones are counted as rejected); a Stop it starts is
     /// latched by the bridge itself.
     fn on_verdict(&mut self, v: &SafetyVerdict) {
+        if !self.watchdog_key.verify(v) {
+            self.counters.rejected += 1;
+            if self.last_refusal != Some(Refusal::Unauthenticated) {
+                tracing::warn!(seq = v.seq, "a verdict not signed by the watchdog: refused");
+                self.last_refusal = Some(Refusal::Unauthenticated);
+            }
+            return;
+        }
         let now = monotonic_ns();
         let state = SafetyState::try_from(v.state).unwrap_or(SafetyState::Stop);
         let stopping = v.reason == VerdictReason::WatchdogStopping as u32;
         let (taken, cause) = self
             .bridge
-            .on_verdict(state, v.t_ns, v.epoch, stopping, now);
+            .on_verdict(state, v.seq, v.t_ns, v.epoch, stopping, now);
         if matches!(taken, pp_safety::VerdictTaken::Refused(_)) {
             self.counters.rejected += 1;
         }

@@ -62,6 +62,8 @@ impl SimArm {
             pose: pose_from_isometry(pose),
             gripper_close: close as u32,
             flags,
+            // The simulator's topic: nothing judges by it.
+            mac: [0; 16],
         };
         if let Err(e) = self.commands.publish(&cmd) {
             self.fault = Some(format!("sim_command: {e}"));

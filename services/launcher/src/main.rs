@@ -98,6 +98,13 @@ fn main() {
     }
 }
 
+fn make_keys(dir: &Path) -> Result<()> {
+    pp_runtime::auth::make_keys(dir, &pp_runtime::auth::SIGNERS).map_err(|e| RuntimeError::Io {
+        path: dir.to_owned(),
+        source: e,
+    })
+}
+
 fn bin_dir(cfg: &LauncherConfig) -> PathBuf {
     cfg.bin_dir.clone().unwrap_or_else(|| {
         std::env::current_exe()
@@ -152,6 +159,26 @@ fn run(
     if !deployment.state_dir.exists() {
         pp_launcher::reset::init(&deployment)?;
     }
+    // The control frames' keys: those of the file's key folder (made where missing), else a
+    // set of this run's own, which the children find through $CREDENTIALS_DIRECTORY as under
+    // systemd, and which goes with the run.
+    let run_keys = match &deployment.key_dir {
+        Some(dir) => {
+            make_keys(dir)?;
+            None
+        }
+        None => {
+            let dir = std::env::temp_dir().join(format!(
+                "pointpolicy-keys-{}-{}",
+                deployment.name.as_str(),
+                std::process::id()
+            ));
+            make_keys(&dir)?;
+            // SAFETY: before any thread of the launcher starts.
+            unsafe { std::env::set_var("CREDENTIALS_DIRECTORY", &dir) };
+            Some(dir)
+        }
+    };
     let console = Arc::new(Console::new());
     let ipc = Ipc::open(&deployment, "launcher")?;
     let monitor = Monitor::new(&ipc)?;
@@ -231,6 +258,9 @@ fn run(
     let _ = observed.poll(&monitor, Instant::now());
     let (text, json) = final_report(deployment.name.as_str(), ran_for, &sup, &observed, &killed);
     println!("{text}");
+    if let Some(dir) = &run_keys {
+        let _ = std::fs::remove_dir_all(dir);
+    }
     if let Some(r) = pp_runtime::latch::StopLatch::of(&deployment).latched() {
         println!(
             "Stop latched: {} (source {}, by {}); `pointpolicy reset --config {}` ends it",

@@ -235,6 +235,7 @@ mod tests {
             reason: 0,
             source: 0,
             _reserved: 0,
+            mac: [0; 16],
         }
     }
 

@@ -132,6 +132,11 @@ pub struct DeploymentSection {
     /// Where iceoryx2 keeps its node and service files; its default when unset.
     #[serde(default)]
     pub iceoryx2_root: Option<PathBuf>,
+    /// Where the control frames' keys are (`<service>.key`, 32 bytes each): when unset,
+    /// systemd's `$CREDENTIALS_DIRECTORY` (the units' `LoadCredential=`), which the launcher
+    /// also sets for its children (a key set of its own for each run).
+    #[serde(default)]
+    pub key_dir: Option<PathBuf>,
     /// Where the deployment keeps what outlives its processes (the Stop latch): when unset,
     /// `<name>` under systemd's `$STATE_DIRECTORY` (the units' `StateDirectory=pointpolicy`),
     /// else under `/var/lib/pointpolicy`.
@@ -171,6 +176,8 @@ pub struct Deployment {
     pub iceoryx2_root: Option<PathBuf>,
     /// The deployment's state folder (the Stop latch).
     pub state_dir: PathBuf,
+    /// The control frames' keys, if the file or the environment names a folder.
+    pub key_dir: Option<PathBuf>,
     /// The file it came from, for messages and for children the launcher starts.
     pub config_path: PathBuf,
 }
@@ -255,6 +262,9 @@ impl ConfigFile {
                 d.cycle_deadline_ms.unwrap_or(1e3 / d.control_rate_hz) / 1e3,
             ),
             iceoryx2_root: d.iceoryx2_root,
+            key_dir: d
+                .key_dir
+                .or_else(|| std::env::var_os("CREDENTIALS_DIRECTORY").map(PathBuf::from)),
             state_dir: d.state_dir.unwrap_or_else(|| {
                 std::env::var_os("STATE_DIRECTORY")
                     // systemd may list several, separated by colons: the first is the unit's.

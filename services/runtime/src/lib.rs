@@ -14,6 +14,7 @@
 //! services that run a model; [`contract`], the wire contract as data for clients in other
 //! languages.
 
+pub mod auth;
 pub mod clock;
 pub mod config;
 pub mod contract;

@@ -31,10 +31,12 @@ impl TestDeployment {
         // Short: iceoryx2 event sockets live under this folder and a socket path has at most 107 bytes.
         let dir = std::env::temp_dir().join(format!("pp{}-{n}", std::process::id()));
         std::fs::create_dir_all(dir.join("iceoryx2")).expect("temp dir");
-        // The test's installation: the first latch record, never latched.
+        // The test's installation: the first latch record, never latched, and the keys.
         crate::latch::StopLatch::in_dir(&dir.join("state"))
             .install("test deployment")
             .expect("the test deployment's latch");
+        crate::auth::make_keys(&dir.join("keys"), &crate::auth::SIGNERS)
+            .expect("the test deployment's keys");
         TestDeployment { name, dir }
     }
 
@@ -47,13 +49,24 @@ impl TestDeployment {
         self.dir.join("state")
     }
 
+    /// The control frames' keys of this deployment.
+    pub fn key_dir(&self) -> PathBuf {
+        self.dir.join("keys")
+    }
+
+    /// The key `service` signs with (what a test playing that service needs).
+    pub fn key(&self, service: shared_types::ServiceId) -> crate::auth::Key {
+        crate::auth::load_key(&self.deployment(), service).expect("the test deployment's key")
+    }
+
     /// The `[deployment]` section of this test deployment.
     pub fn deployment_section(&self) -> String {
         format!(
-            "[deployment]\nname = \"{}\"\niceoryx2_root = \"{}\"\nstate_dir = \"{}\"\n",
+            "[deployment]\nname = \"{}\"\niceoryx2_root = \"{}\"\nstate_dir = \"{}\"\nkey_dir = \"{}\"\n",
             self.name.as_str(),
             self.iceoryx2_root().display(),
-            self.state_dir().display()
+            self.state_dir().display(),
+            self.key_dir().display()
         )
     }
 
@@ -82,6 +95,7 @@ impl TestDeployment {
             cycle_deadline: std::time::Duration::from_secs_f64(1.0 / 6.0),
             iceoryx2_root: Some(self.iceoryx2_root()),
             state_dir: self.state_dir(),
+            key_dir: Some(self.key_dir()),
             config_path: self.dir.join("config.toml"),
         }
     }

@@ -61,6 +61,7 @@ impl Task for Counting {
                     reason: 0,
                     source: 0,
                     _reserved: 0,
+                    mac: [0; 16],
                 })?;
                 self.said_up = true;
             }

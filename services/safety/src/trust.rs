@@ -36,6 +36,8 @@ pub enum Distrust {
     Old,
     /// From an epoch older than the watchdog's last: a dead process's frame.
     OlderEpoch,
+    /// Not newer than the last verdict of its watchdog (a replayed frame).
+    Replayed,
 }
 
 /// What became of a verdict.
@@ -61,10 +63,13 @@ pub struct VerdictWindow {
     watchdog: PeerEpoch,
     /// The last verdict said the watchdog is stopping (its clean shutdown).
     said_stopping: bool,
+    /// The sequence number of the last verdict taken, in the watchdog's epoch.
+    last_seq: Option<u64>,
     /// Verdicts refused, each cause counted.
     pub future: u64,
     pub old: u64,
     pub older_epoch: u64,
+    pub replayed: u64,
 }
 
 impl VerdictWindow {
@@ -78,17 +83,20 @@ impl VerdictWindow {
             arrived_ns: None,
             watchdog: PeerEpoch::default(),
             said_stopping: false,
+            last_seq: None,
             future: 0,
             old: 0,
             older_epoch: 0,
+            replayed: 0,
         }
     }
 
-    /// A verdict `state` of the watchdog `epoch`, sent at `sent_ns`, read at `now_ns`;
-    /// `stopping`: the watchdog says it shuts down (its last verdict).
+    /// A verdict `state` (number `seq`) of the watchdog `epoch`, sent at `sent_ns`, read at
+    /// `now_ns`; `stopping`: the watchdog says it shuts down (its last verdict).
     pub fn on_verdict(
         &mut self,
         state: SafetyState,
+        seq: u64,
         sent_ns: u64,
         epoch: Epoch,
         stopping: bool,
@@ -103,6 +111,10 @@ impl VerdictWindow {
             self.older_epoch += 1;
             return VerdictTaken::Refused(Distrust::OlderEpoch);
         }
+        if seen == EpochSeen::Same && self.last_seq.is_some_and(|last| seq <= last) {
+            self.replayed += 1;
+            return VerdictTaken::Refused(Distrust::Replayed);
+        }
         if state == SafetyState::Run && now_ns.saturating_sub(sent_ns) > self.max_run_age_ns {
             self.old += 1;
             return VerdictTaken::Refused(Distrust::Old);
@@ -115,6 +127,7 @@ impl VerdictWindow {
             VerdictTaken::Taken
         };
         self.state = state;
+        self.last_seq = Some(seq);
         self.arrived_ns = Some(now_ns);
         self.said_stopping = stopping;
         taken
@@ -145,7 +158,7 @@ impl VerdictWindow {
 
     /// Verdicts refused so far.
     pub fn refused(&self) -> u64 {
-        self.future + self.old + self.older_epoch
+        self.future + self.old + self.older_epoch + self.replayed
     }
 }
 
@@ -166,7 +179,7 @@ mod tests {
         assert!(!is_from_the_future(u64::MAX, u64::MAX), "no overflow");
         let mut w = VerdictWindow::new(100 * MS, 100 * MS);
         assert_eq!(
-            w.on_verdict(SafetyState::Run, u64::MAX, 1, false, T),
+            w.on_verdict(SafetyState::Run, 1, u64::MAX, 1, false, T),
             VerdictTaken::Refused(Distrust::Future)
         );
         assert_eq!((w.state(T), w.future), (SafetyState::Hold, 1));
@@ -176,34 +189,34 @@ mod tests {
     fn a_run_that_stops_coming_is_a_hold_within_its_validity() {
         let mut w = VerdictWindow::new(100 * MS, 100 * MS);
         assert_eq!(
-            w.on_verdict(SafetyState::Run, T, 1, false, T),
+            w.on_verdict(SafetyState::Run, 2, T, 1, false, T),
             VerdictTaken::Taken
         );
         assert_eq!(w.state(T + 100 * MS), SafetyState::Run);
         assert_eq!(w.state(T + 101 * MS), SafetyState::Hold);
         assert!(w.run_expired(T + 101 * MS));
         // A Stop holds whatever its age.
-        w.on_verdict(SafetyState::Stop, T + 200 * MS, 1, false, T + 200 * MS);
+        w.on_verdict(SafetyState::Stop, 3, T + 200 * MS, 1, false, T + 200 * MS);
         assert_eq!(w.state(T + 100_000 * MS), SafetyState::Stop);
     }
 
     #[test]
     fn an_older_epoch_is_refused_and_a_restart_says_whether_the_last_one_said_stopping() {
         let mut w = VerdictWindow::new(100 * MS, 100 * MS);
-        w.on_verdict(SafetyState::Run, T, 20, false, T);
+        w.on_verdict(SafetyState::Run, 4, T, 20, false, T);
         assert_eq!(
-            w.on_verdict(SafetyState::Run, T, 10, false, T),
+            w.on_verdict(SafetyState::Run, 5, T, 10, false, T),
             VerdictTaken::Refused(Distrust::OlderEpoch)
         );
         assert_eq!(
-            w.on_verdict(SafetyState::Hold, T, 30, false, T),
+            w.on_verdict(SafetyState::Hold, 6, T, 30, false, T),
             VerdictTaken::Restarted {
                 said_stopping: false
             }
         );
-        w.on_verdict(SafetyState::Hold, T, 30, true, T);
+        w.on_verdict(SafetyState::Hold, 7, T, 30, true, T);
         assert_eq!(
-            w.on_verdict(SafetyState::Hold, T, 40, false, T),
+            w.on_verdict(SafetyState::Hold, 8, T, 40, false, T),
             VerdictTaken::Restarted {
                 said_stopping: true
             }
@@ -212,14 +225,28 @@ mod tests {
     }
 
     #[test]
+    fn a_replayed_verdict_is_refused() {
+        let mut w = VerdictWindow::new(100 * MS, 100 * MS);
+        assert_eq!(
+            w.on_verdict(SafetyState::Stop, 5, T, 1, false, T),
+            VerdictTaken::Taken
+        );
+        assert_eq!(
+            w.on_verdict(SafetyState::Run, 5, T, 1, false, T),
+            VerdictTaken::Refused(Distrust::Replayed)
+        );
+        assert_eq!(w.state(T), SafetyState::Stop);
+    }
+
+    #[test]
     fn an_old_run_is_refused_but_an_old_stop_is_taken() {
         let mut w = VerdictWindow::new(100 * MS, 100 * MS);
         assert_eq!(
-            w.on_verdict(SafetyState::Run, T - 500 * MS, 1, false, T),
+            w.on_verdict(SafetyState::Run, 9, T - 500 * MS, 1, false, T),
             VerdictTaken::Refused(Distrust::Old)
         );
         assert_eq!(
-            w.on_verdict(SafetyState::Stop, T - 500 * MS, 1, false, T),
+            w.on_verdict(SafetyState::Stop, 10, T - 500 * MS, 1, false, T),
             VerdictTaken::Taken
         );
         assert_eq!(w.state(T), SafetyState::Stop);

@@ -686,6 +686,7 @@ mod tests {
             pose: Pose::IDENTITY,
             gripper_close: 0,
             flags: 0,
+            mac: [0; 16],
         }
     }
 
@@ -1012,6 +1013,7 @@ mod tests {
     fn cmd_flags(cycle: u64, flags: u32) -> TargetCommand {
         TargetCommand {
             flags,
+            mac: [0; 16],
             ..cmd(cycle)
         }
     }

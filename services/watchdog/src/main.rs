@@ -34,7 +34,10 @@ fn run() -> Result<()> {
         commands: ctx.ipc.subscriber()?,
         robot: ctx.ipc.subscriber()?,
     };
+    // Its verdicts are signed: nothing but this process can write a Run the bridge believes.
+    let key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Watchdog)?;
     let mut watchdog = Watchdog {
+        key,
         judge,
         stop,
         out: ctx.ipc.publisher()?,
@@ -64,6 +67,7 @@ enum Wake {
 }
 
 struct Watchdog {
+    key: pp_runtime::auth::Key,
     judge: Judge,
     stop: StopKeeper,
     out: FramePublisher<SafetyVerdict>,
@@ -115,7 +119,7 @@ impl Watchdog {
         cycle_id: u64,
     ) -> Result<()> {
         self.seq += 1;
-        self.out.publish(&SafetyVerdict {
+        let mut v = SafetyVerdict {
             seq: self.seq,
             epoch: self.epoch,
             t_ns: monotonic_ns(),
@@ -124,7 +128,10 @@ impl Watchdog {
             reason: reason as u32,
             source: source.map(|s| s as u32).unwrap_or(0),
             _reserved: 0,
-        })
+            mac: [0; 16],
+        };
+        self.key.sign(&mut v);
+        self.out.publish(&v)
     }
 
     /// Written once the Stop is published: the fsyncs take milliseconds, which must not delay
