@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{bin, report_service as service, run_deployment, sim_deployment, start_quiet};
+use common::{bin, report_service as service, run_deployment, signal, sim_deployment, start_quiet};
 use pp_runtime::ipc::Ipc;
 use pp_runtime::testing::TestDeployment;
 use shared_types::{Heartbeat, KeypointFrame, SafetyVerdict, ServiceId, StereoFrame};
@@ -413,4 +413,61 @@ fn a_websocket_client_of_the_live_view_receives_the_views_and_the_points() {
     recorder.kill().unwrap();
     recorder.wait().unwrap();
     drop(ipc);
+}
+
+#[test]
+fn recordings_at_their_cap_rotate_out_and_leave_room_for_the_stop_latch() {
+    // One small disk for the recordings and the Stop latch, as a robot PC's /var/lib often is:
+    // recordings kept under max_total_mb never fill it.
+    let t = TestDeployment::new("reccap");
+    let disk = SmallDisk::mount(&t.dir.join("disk"), "8m");
+    let folder = disk.0.join("recordings");
+    let config = t.write_config(&format!(
+        "[recorder]\nfolder = \"{}\"\nflush_ms = 200.0\nchunk_kb = 64\nrotate_mb = 1.0\nmax_total_mb = 3.0\n",
+        folder.display()
+    ));
+    let ipc = Ipc::open(&t.deployment(), "test").unwrap();
+    let beats = ipc.subscriber::<Heartbeat>().unwrap();
+    let stereo = ipc.publisher::<StereoFrame>().unwrap();
+    let mut recorder = start_quiet("recorder", &config);
+    wait_for_recorder(&beats);
+    // About 20 MB of noise views: more than twice the disk.
+    let start = Instant::now();
+    let mut sent = 0u64;
+    let mut removed = 0;
+    while start.elapsed() < Duration::from_secs(6) {
+        sent += 1;
+        publish_noise(&stereo, sent);
+        std::thread::sleep(Duration::from_millis(150));
+        beats
+            .drain(|h| {
+                if h.service == ServiceId::Recorder as u32 {
+                    removed = h.counters.clamped;
+                }
+            })
+            .unwrap();
+    }
+    let total: u64 = std::fs::read_dir(&folder)
+        .unwrap()
+        .map(|e| e.unwrap().metadata().unwrap().len())
+        .sum();
+    signal(&recorder, libc::SIGTERM);
+    assert!(recorder.wait().unwrap().success());
+    assert!(removed > 0, "no recording rotated out ({sent} views sent)");
+    // The cap, and the file being written past it by at most a rotation.
+    assert!(total <= 4_200_000, "{total} bytes of recordings on an 8 MB disk");
+    // The latch has room on the same disk.
+    let latch = pp_runtime::latch::StopLatch::in_dir(&disk.0.join("state"));
+    latch.install("test").unwrap();
+    let cause = pp_runtime::latch::StopRecord {
+        reason: "StaleHeartbeat".into(),
+        source: None,
+        cycle_id: 1,
+        unix_s: 1.0,
+        by: "test".into(),
+    };
+    latch.latch(&cause).expect("the Stop latched beside the recordings");
+    assert!(latch.is_latched());
+    drop(ipc);
+    drop(disk);
 }
