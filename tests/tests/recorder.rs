@@ -471,3 +471,58 @@ fn recordings_at_their_cap_rotate_out_and_leave_room_for_the_stop_latch() {
     drop(ipc);
     drop(disk);
 }
+
+#[test]
+fn the_live_view_refuses_a_foreign_page_and_a_client_without_its_token() {
+    let t = TestDeployment::new("recgate");
+    let folder = t.dir.join("recordings");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let config = t.write_config(&format!(
+        "[recorder]\nfolder = \"{}\"\n\n[recorder.live]\nenabled = true\nport = {port}\ntoken = \"s3cret\"\n",
+        folder.display()
+    ));
+    let ipc = Ipc::open(&t.deployment(), "test").unwrap();
+    let beats = ipc.subscriber::<Heartbeat>().unwrap();
+    let mut recorder = start_quiet("recorder", &config);
+    wait_for_recorder(&beats);
+    use tungstenite::client::IntoClientRequest;
+    let connect = |query: &str, origin: Option<&str>| {
+        let mut request = format!("ws://127.0.0.1:{port}/{query}")
+            .into_client_request()
+            .unwrap();
+        let h = request.headers_mut();
+        h.insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        if let Some(o) = origin {
+            h.insert("Origin", o.parse().unwrap());
+        }
+        tungstenite::connect(request)
+    };
+    let refused = |r: Result<_, tungstenite::Error>| match r {
+        Err(tungstenite::Error::Http(resp)) => resp.status().as_u16(),
+        Err(e) => panic!("not an HTTP refusal: {e}"),
+        Ok(_) => 101,
+    };
+    assert_eq!(refused(connect("", None)), 403, "no token");
+    assert_eq!(refused(connect("?token=wrong", None)), 403, "a wrong token");
+    assert_eq!(
+        refused(connect("?token=s3cret", Some("https://evil.example"))),
+        403,
+        "a foreign page"
+    );
+    // With its token, from the Foxglove web app: the server says who it is.
+    let (mut ws, _) = connect("?token=s3cret", Some("https://app.foxglove.dev"))
+        .expect("the token admits the client");
+    let first = ws.read().expect("the server's first message");
+    assert!(
+        first.to_text().unwrap_or("").contains("serverInfo"),
+        "{first:?}"
+    );
+    drop(ws);
+    signal(&recorder, libc::SIGTERM);
+    assert!(recorder.wait().unwrap().success());
+    drop(ipc);
+}

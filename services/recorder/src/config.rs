@@ -80,6 +80,11 @@ pub struct LiveView {
     pub host: String,
     #[serde(default = "default_port")]
     pub port: u16,
+    /// A client must give this as `?token=` in its address (the Foxglove app's connection
+    /// URL); unset, any client of the allowed origins (the loopback, Foxglove's web app) may
+    /// connect.
+    #[serde(default)]
+    pub token: Option<String>,
 }
 
 impl Default for LiveView {
@@ -88,6 +93,7 @@ impl Default for LiveView {
             enabled: false,
             host: default_host(),
             port: default_port(),
+            token: None,
         }
     }
 }

@@ -9,6 +9,7 @@
 
 pub mod config;
 pub mod file;
+pub mod live_gate;
 pub mod messages;
 pub mod replay;
 pub mod writer;

@@ -172,18 +172,29 @@ impl Writer {
         let ctx = Context::new();
         let channels = Channels::new(&ctx);
         let live = if cfg.live.enabled {
+            let where_ = format!("live view on {}:{}", cfg.live.host, cfg.live.port);
+            // The server on a loopback port of its own; clients reach it through the gate.
+            let gate = std::net::TcpListener::bind((cfg.live.host.as_str(), cfg.live.port))
+                .map_err(|e| std::io::Error::other(format!("{where_}: {e}")))?;
             let server = foxglove::WebSocketServer::new()
                 .name(format!("pointpolicy {prefix}"))
-                .bind(cfg.live.host.clone(), cfg.live.port)
+                .bind("127.0.0.1", 0)
                 .context(&ctx)
                 .start_blocking()
-                .map_err(|e| {
-                    std::io::Error::other(format!(
-                        "live view on {}:{}: {e}",
-                        cfg.live.host, cfg.live.port
-                    ))
-                })?;
-            tracing::info!(host = %cfg.live.host, port = server.port(), "live view up");
+                .map_err(|e| std::io::Error::other(format!("{where_}: {e}")))?;
+            crate::live_gate::serve(
+                gate,
+                server.port(),
+                crate::live_gate::Admission {
+                    token: cfg.live.token.clone(),
+                },
+            );
+            let loopback = ["127.0.0.1", "localhost", "::1"].contains(&cfg.live.host.as_str());
+            if !loopback {
+                tracing::warn!(host = %cfg.live.host,
+                    "the live view listens beyond the loopback: every client that reaches it sees the robot's data (set [recorder.live] token)");
+            }
+            tracing::info!(host = %cfg.live.host, port = cfg.live.port, "live view up");
             Some(server)
         } else {
             None
