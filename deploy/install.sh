@@ -25,10 +25,11 @@ install -m 0644 deploy/udev/60-pointpolicy.rules /etc/udev/rules.d/
 udevadm control --reload-rules 2>/dev/null && udevadm trigger --sysname-match=cpu_dma_latency 2>/dev/null || true
 install -d -m 0755 /etc/pointpolicy
 [ -f /etc/pointpolicy/pointpolicy.toml ] || install -m 0644 deploy/config/pointpolicy.toml /etc/pointpolicy/
-# The control frames' keys (the watchdog's and the controller's: their frames move the arm),
-# root's alone; the units hand each to the services that sign or verify with it.
+# The services' keys (each signs its heartbeats; the watchdog's verdicts and the controller's
+# commands move the arm), root's alone; the units hand each to the services that sign or verify
+# with it.
 install -d -m 0700 /etc/pointpolicy/keys
-for k in watchdog controller; do
+for k in camera tracker policy controller franka-bridge watchdog recorder; do
   [ -f "/etc/pointpolicy/keys/$k.key" ] || (umask 077; head -c 32 /dev/urandom > "/etc/pointpolicy/keys/$k.key")
 done
 # The Stop latch's first record ("never latched"), in the folder systemd's StateDirectory= gives

@@ -199,6 +199,7 @@ class Contract:
             self.flags: dict[str, dict[str, int]] = data["flags"]
             self.services: dict[str, int] = data["services"]
             self.constants: dict[str, int] = data["constants"]
+            self.mac: dict = data["mac"]
             self.service_name_format: str = data["service_name"]
             self.file_prefix_format: str = data["file_prefix"]
         except KeyError as e:

@@ -8,6 +8,7 @@ services do.
 
 from __future__ import annotations
 
+import os
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -30,6 +31,9 @@ class Deployment:
     heartbeat_hz: float
     iceoryx2_root: Path | None
     config_path: Path
+    # The control frames' keys: [deployment] key_dir, else systemd's $CREDENTIALS_DIRECTORY
+    # (which the launcher sets too); None where neither names one.
+    key_dir: Path | None = None
     sections: dict[str, Any] = field(repr=False, default_factory=dict)
     contract: Contract = field(repr=False, default=CONTRACT)
 
@@ -63,12 +67,14 @@ class Deployment:
                 f"with a letter, found {name!r}"
             )
         root = d.get("iceoryx2_root")
+        keys = d.get("key_dir") or os.environ.get("CREDENTIALS_DIRECTORY")
         return cls(
             name=name,
             control_rate_hz=number("control_rate_hz", 6.0, 0.5, 60.0),
             heartbeat_hz=number("heartbeat_hz", 50.0, 50.0, 1000.0),
             iceoryx2_root=Path(root) if root else None,
             config_path=path,
+            key_dir=Path(keys) if keys else None,
             sections=data,
             contract=contract,
         )
@@ -91,3 +97,22 @@ class Deployment:
         if not isinstance(node, dict):
             raise ConfigError(f"{self.config_path}: {name}: expected a section")
         return node
+
+    def key(self, service: str) -> bytes:
+        """The key `service` signs its frames with (the contract's `mac.key_file`), or a
+        ConfigError naming the file."""
+        mac = self.contract.mac
+        if self.key_dir is None:
+            raise ConfigError(
+                f"{self.config_path}: key `deployment.key_dir`: no key folder for the {service} key: "
+                "set it, or run under systemd's LoadCredential= or the launcher"
+            )
+        path = self.key_dir / mac["key_file"].format(service=service)
+        try:
+            key = path.read_bytes()
+        except OSError as e:
+            raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+        if len(key) != mac["key_bytes"]:
+            raise ConfigError(f"{path}: expected a key of {mac['key_bytes']} bytes, found {len(key)}")
+        return key
+

@@ -21,6 +21,9 @@ its actions exactly as the Rust policy's: a late or malformed one is rejected an
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
+import hmac
 import importlib
 import importlib.util
 import logging
@@ -171,6 +174,9 @@ class Host:
         self.actions = self.ipc.publisher("action")
         self.beats = self.ipc.publisher("heartbeat")
         self.beat = c.frames["Heartbeat"]()
+        # Heartbeats are signed (the contract's `mac`): the watchdog judges by no other.
+        self.key = deployment.key("policy")
+        self.mac_offset = type(self.beat).mac.offset
         self.beat.epoch = self.epoch
         self.beat.service = c.services["policy"]
         self.beat.pid = os.getpid()
@@ -188,6 +194,13 @@ class Host:
         self.systemd = _Systemd()
         self.complaints = 0
 
+    def sign(self, frame) -> None:
+        """Writes `frame`'s MAC: HMAC-SHA256 under the service's key over every byte before the
+        mac field, its first `mac.bytes` (the contract's `mac`)."""
+        covered = ctypes.string_at(ctypes.addressof(frame), self.mac_offset)
+        tag = hmac.new(self.key, covered, hashlib.sha256).digest()[: self.c.mac["bytes"]]
+        ctypes.memmove(ctypes.addressof(frame) + self.mac_offset, tag, len(tag))
+
     def send_beat(self, state: str | None = None) -> None:
         b = self.beat
         b.seq += 1
@@ -196,6 +209,7 @@ class Host:
             state = "Running" if self.fault == 0 else "Faulted"
         b.state = self.states[state]
         b.fault = self.fault
+        self.sign(b)
         self.beats.publish(b)
         if state != "Faulted":
             self.systemd.alive()
@@ -352,6 +366,9 @@ def serve(config: str, spec: str | None = None) -> int:
         return 2
     try:
         host = Host(deployment, policy)
+    except ConfigError as e:  # its key: missing or not a key
+        print(f"error: pp-policy: {e}", file=sys.stderr)
+        return 2
     except IpcError as e:
         print(f"error: pp-policy: {e}", file=sys.stderr)
         return 1

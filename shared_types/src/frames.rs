@@ -442,7 +442,7 @@ pub mod safety_faults {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
-#[type_name("pointpolicy::Heartbeat.v2")]
+#[type_name("pointpolicy::Heartbeat.v3")]
 pub struct Heartbeat {
     pub seq: u64,
     /// The service's [`Epoch`]: with `pid`, which process of the service this is.
@@ -457,6 +457,9 @@ pub struct Heartbeat {
     pub fault: u32,
     pub pid: u32,
     pub counters: ServiceCounters,
+    /// The service's MAC over every byte before it ([`Mac`]): the watchdog judges by signed
+    /// heartbeats only.
+    pub mac: Mac,
 }
 
 // SAFETY: repr(C), integers and floats only, no padding (layout.rs).
@@ -464,7 +467,7 @@ unsafe impl PlainData for Heartbeat {}
 
 impl Frame for Heartbeat {
     const TOPIC: Topic = Topic::Heartbeat;
-    const LAYOUT_VERSION: u32 = 2;
+    const LAYOUT_VERSION: u32 = 3;
 }
 
 /// Wire enums are carried as u32; an unknown value is an error the receiver counts.

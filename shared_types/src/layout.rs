@@ -216,7 +216,8 @@ pub fn all_frame_layouts() -> Vec<FrameLayout> {
             state,
             fault,
             pid,
-            counters
+            counters,
+            mac
         }),
     ]
 }
@@ -236,7 +237,7 @@ const _: () = {
     assert!(size_of::<ActionFrame>() == 2392 && align_of::<ActionFrame>() == 8);
     assert!(size_of::<TargetCommand>() == 176 && align_of::<TargetCommand>() == 8);
     assert!(size_of::<SafetyVerdict>() == 64 && align_of::<SafetyVerdict>() == 8);
-    assert!(size_of::<Heartbeat>() == 88 && align_of::<Heartbeat>() == 8);
+    assert!(size_of::<Heartbeat>() == 104 && align_of::<Heartbeat>() == 8);
 };
 
 #[cfg(test)]

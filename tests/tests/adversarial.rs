@@ -558,3 +558,65 @@ fn a_verdict_or_a_command_without_its_publishers_key_or_replayed_does_not_move_t
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }
 
+
+#[test]
+fn a_heartbeat_without_its_services_key_does_not_make_that_service_look_alive() {
+    let t = TestDeployment::new("advbeat");
+    let config = t.write_config("[watchdog]\nservices = [\"franka-bridge\"]\n");
+    {
+        let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
+        let beats: FramePublisher<Heartbeat> = ipc.publisher().unwrap();
+        let verdicts: FrameSubscriber<SafetyVerdict> = ipc.subscriber().unwrap();
+        let watchdog = Service::start("watchdog", &config);
+        wait_for(&verdicts, Duration::from_secs(10), |_| true).expect("the watchdog is up");
+        // A process of the services' user pretends to be the bridge (no bridge runs).
+        let epoch = monotonic_ns();
+        let mut beat = Heartbeat {
+            seq: 0,
+            epoch,
+            t_ns: 0,
+            last_cycle_id: shared_types::NO_CYCLE,
+            service: ServiceId::FrankaBridge as u32,
+            state: shared_types::ServiceState::Running as u32,
+            fault: 0,
+            pid: std::process::id(),
+            counters: shared_types::ServiceCounters::default(),
+            mac: [0; 16],
+        };
+        let send = |key: Option<&pp_runtime::auth::Key>, beat: &mut Heartbeat| {
+            beat.seq += 1;
+            beat.t_ns = monotonic_ns();
+            if let Some(k) = key {
+                k.sign(beat);
+            }
+            beats.publish(beat).unwrap();
+        };
+        let bridge_unseen = |v: &SafetyVerdict| {
+            v.reason == VerdictReason::Startup as u32
+                && v.source == ServiceId::FrankaBridge as u32
+        };
+        for _ in 0..25 {
+            send(None, &mut beat);
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let v = wait_for(&verdicts, Duration::from_secs(1), |_| true).unwrap();
+        assert!(bridge_unseen(&v), "unsigned heartbeats were believed: {v:?}");
+        // With the bridge's key (a process that has it): the watchdog takes them.
+        let key = t.key(ServiceId::FrankaBridge);
+        let mut taken = None;
+        for _ in 0..50 {
+            send(Some(&key), &mut beat);
+            std::thread::sleep(Duration::from_millis(20));
+            verdicts
+                .drain(|v| {
+                    if !bridge_unseen(v) {
+                        taken = Some(*v);
+                    }
+                })
+                .unwrap();
+        }
+        assert!(taken.is_some(), "signed heartbeats were not taken");
+        watchdog.stop();
+    }
+    assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
+}

@@ -1,9 +1,10 @@
-//! Who may move the arm: the frames that do (`SafetyVerdict`, `TargetCommand`) carry a MAC
-//! under their publisher's key (HMAC-SHA256 of every byte before the `mac` field, its first 16
+//! Who may move the arm: the frames that do (`SafetyVerdict`, `TargetCommand`), and the
+//! heartbeats the watchdog judges by, carry a MAC under their publisher's key (HMAC-SHA256 of every byte before the `mac` field, its first 16
 //! bytes), so that another process of the services' user, which can write into their shared
 //! memory, cannot forge one. One key per deployment and publisher, `<key_dir>/<service>.key`
-//! (32 bytes, from the kernel's random source): the watchdog signs verdicts, the controller
-//! commands; the controller and the bridge hold the keys they verify with. Under systemd the
+//! (32 bytes, from the kernel's random source): every service signs its heartbeats, the
+//! watchdog its verdicts, the controller its commands; the watchdog, the controller and the
+//! bridge hold the keys they verify with. Under systemd the
 //! files come through `LoadCredential=` (readable by that unit alone); the launcher makes a
 //! set for each run; a test deployment makes its own.
 //!
@@ -16,15 +17,16 @@ use std::path::{Path, PathBuf};
 
 use hmac::{Hmac, Mac as _};
 use sha2::Sha256;
-use shared_types::{Mac, PlainData, SafetyVerdict, ServiceId, TargetCommand};
+use shared_types::{Heartbeat, Mac, PlainData, SafetyVerdict, ServiceId, TargetCommand};
 
 use crate::config::{ConfigError, Deployment};
 
 /// Bytes of a key.
 pub const KEY_LEN: usize = 32;
 
-/// The publishers whose frames are signed.
-pub const SIGNERS: [ServiceId; 2] = [ServiceId::Watchdog, ServiceId::Controller];
+/// The publishers whose frames are signed: every service signs its heartbeats; the watchdog
+/// its verdicts too, the controller its commands.
+pub const SIGNERS: [ServiceId; ServiceId::ALL.len()] = ServiceId::ALL;
 
 /// A frame with a MAC as its last field.
 pub trait Signed: PlainData {
@@ -33,6 +35,15 @@ pub trait Signed: PlainData {
 }
 
 impl Signed for SafetyVerdict {
+    fn mac(&self) -> &Mac {
+        &self.mac
+    }
+    fn mac_mut(&mut self) -> &mut Mac {
+        &mut self.mac
+    }
+}
+
+impl Signed for Heartbeat {
     fn mac(&self) -> &Mac {
         &self.mac
     }

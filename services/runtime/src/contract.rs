@@ -184,6 +184,15 @@ pub fn contract() -> Value {
         "about": "The Point Policy wire contract, written by pp_runtime::contract \
                   (POINTPOLICY_WRITE_CONTRACT=1 cargo test -p pp_runtime contract). Do not edit.",
         "service_name": "pointpolicy/{deployment}/{topic}",
+        // How a frame's `mac` field is made (crate::auth): a client that publishes a
+        // heartbeat signs it so.
+        "mac": {
+            "algorithm": "HMAC-SHA256",
+            "bytes": std::mem::size_of::<shared_types::Mac>(),
+            "covers": "every byte of the frame before its mac field",
+            "key_file": "{service}.key",
+            "key_bytes": crate::auth::KEY_LEN,
+        },
         "file_prefix": "pp_{deployment}_",
         "constants": {
             "ROBOT_POINTS": method::ROBOT_POINTS,
@@ -221,11 +230,13 @@ pub fn contract() -> Value {
                 "CLAMPED_ROTATION_STEP": c::CLAMPED_ROTATION_STEP,
                 "GRIPPER_DEBOUNCED": c::GRIPPER_DEBOUNCED,
                 "GRIPPER_WAIT": c::GRIPPER_WAIT,
+                "CLAMPED_NEAR_ARM": c::CLAMPED_NEAR_ARM,
                 "REJECTED": c::REJECTED,
                 "REJECTED_NON_FINITE": c::REJECTED_NON_FINITE,
                 "REJECTED_STALE": c::REJECTED_STALE,
                 "REJECTED_OUT_OF_ORDER": c::REJECTED_OUT_OF_ORDER,
                 "REJECTED_NOT_RUNNING": c::REJECTED_NOT_RUNNING,
+                "REJECTED_OUTSIDE": c::REJECTED_OUTSIDE,
                 "SIM_HOLD_HERE": c::SIM_HOLD_HERE,
             },
             "policy_faults": {

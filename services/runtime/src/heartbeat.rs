@@ -10,6 +10,7 @@ use crate::ipc::{FramePublisher, Ipc};
 use crate::systemd::SystemdNotifier;
 
 pub struct HeartbeatSender {
+    key: crate::auth::Key,
     out: FramePublisher<Heartbeat>,
     beat: Heartbeat,
     period_ns: u64,
@@ -17,9 +18,16 @@ pub struct HeartbeatSender {
 }
 
 impl HeartbeatSender {
-    /// `period`: the deployment's heartbeat period (what [`Self::due`] measures against).
-    pub fn new(ipc: &Ipc, service: ServiceId, period: core::time::Duration) -> Result<Self> {
+    /// `period`: the deployment's heartbeat period (what [`Self::due`] measures against);
+    /// `key`: the service's own, which signs each heartbeat.
+    pub fn new(
+        ipc: &Ipc,
+        service: ServiceId,
+        period: core::time::Duration,
+        key: crate::auth::Key,
+    ) -> Result<Self> {
         Ok(HeartbeatSender {
+            key,
             out: ipc.publisher::<Heartbeat>()?,
             period_ns: period.as_nanos() as u64,
             beat: Heartbeat {
@@ -32,6 +40,7 @@ impl HeartbeatSender {
                 fault: 0,
                 pid: std::process::id(),
                 counters: ServiceCounters::default(),
+                mac: [0; 16],
             },
             systemd: SystemdNotifier::from_env(),
         })
@@ -58,6 +67,7 @@ impl HeartbeatSender {
         self.beat.last_cycle_id = last_cycle_id;
         self.beat.counters = *counters;
         self.beat.fault = fault;
+        self.key.sign(&mut self.beat);
         self.out.publish(&self.beat)?;
         if state != ServiceState::Faulted {
             self.systemd.alive();
@@ -80,6 +90,7 @@ impl HeartbeatSender {
         self.beat.state = ServiceState::Stopping as u32;
         self.beat.last_cycle_id = last_cycle_id;
         self.beat.counters = *counters;
+        self.key.sign(&mut self.beat);
         if let Err(e) = self.out.publish(&self.beat) {
             tracing::warn!(error = %e, "could not send the last heartbeat");
         }

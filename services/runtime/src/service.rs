@@ -142,8 +142,16 @@ impl ServiceContext {
         config_error(&self.config, format!("{section}.{}", e.key), e.message)
     }
 
+    /// The service's heartbeat, signed with its own key (a configuration mistake, exit 2,
+    /// where the key is missing).
     pub fn heartbeat(&self) -> Result<HeartbeatSender> {
-        HeartbeatSender::new(&self.ipc, self.id, self.deployment.heartbeat_period())
+        let key = crate::auth::load_key(&self.deployment, self.id)?;
+        HeartbeatSender::new(
+            &self.ipc,
+            self.id,
+            self.deployment.heartbeat_period(),
+            key,
+        )
     }
 
     /// Once the ports exist: real-time set-up (warnings, not failures), then READY to systemd.

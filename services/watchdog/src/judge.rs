@@ -649,6 +649,7 @@ mod tests {
             fault: 0,
             pid: 1,
             counters: ServiceCounters::default(),
+            mac: [0; 16],
         }
     }
 

@@ -21,7 +21,9 @@ fn main() {
 
 fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<WatchdogConfig>(ServiceId::Watchdog)?;
-    let mut judge = Judge::new(cfg.limits(ctx.deployment.cycle_deadline));
+    let limits = cfg.limits(ctx.deployment.cycle_deadline);
+    let expected = limits.expected.clone();
+    let mut judge = Judge::new(limits);
     // A Stop outlives this process: one latched before it started stands until the operator
     // resets it (`pointpolicy reset`), whatever the services say meanwhile.
     let (stop, latched) = StopKeeper::open(&ctx.deployment, ServiceId::Watchdog);
@@ -36,8 +38,21 @@ fn run() -> Result<()> {
     };
     // Its verdicts are signed: nothing but this process can write a Run the bridge believes.
     let key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Watchdog)?;
+    // And it judges by signed heartbeats only: each service's key, by its id (those of the
+    // services it watches are required; another's heartbeats without a key are ignored).
+    let mut beat_keys = vec![None; ServiceId::ALL.len() + 1];
+    for id in ServiceId::ALL {
+        beat_keys[id as usize] = match pp_runtime::auth::load_key(&ctx.deployment, id) {
+            Ok(k) => Some(k),
+            Err(e) if expected.contains(&id) || id == ServiceId::Watchdog => return Err(e.into()),
+            Err(_) => None,
+        };
+    }
     let mut watchdog = Watchdog {
         key,
+        beat_keys,
+        beat_seqs: vec![None; ServiceId::ALL.len() + 1],
+        warned_unsigned: false,
         judge,
         stop,
         out: ctx.ipc.publisher()?,
@@ -68,6 +83,11 @@ enum Wake {
 
 struct Watchdog {
     key: pp_runtime::auth::Key,
+    /// Each service's key, by its id.
+    beat_keys: Vec<Option<pp_runtime::auth::Key>>,
+    /// Each service's last heartbeat `(epoch, seq)`: a replayed one is refused.
+    beat_seqs: Vec<Option<(shared_types::Epoch, u64)>>,
+    warned_unsigned: bool,
     judge: Judge,
     stop: StopKeeper,
     out: FramePublisher<SafetyVerdict>,
@@ -80,6 +100,26 @@ struct Watchdog {
 
 impl Watchdog {
     fn on_heartbeat(&mut self, hb: &Heartbeat, now: u64) {
+        let id = hb.service as usize;
+        let key = self.beat_keys.get(id).and_then(|k| k.as_ref());
+        let replayed = matches!(self.beat_seqs.get(id),
+            Some(Some((epoch, seq))) if *epoch == hb.epoch && hb.seq <= *seq);
+        if !key.is_some_and(|k| k.verify(hb)) || replayed {
+            // Not the service's own (another process wrote it, or a service of no key), or a
+            // copy of an old one: as if it never came.
+            self.judge.counters.distrusted += 1;
+            if !self.warned_unsigned {
+                self.warned_unsigned = true;
+                tracing::error!(
+                    service = hb.service,
+                    pid = hb.pid,
+                    replayed,
+                    "a heartbeat not signed by its service, or replayed: ignored (counted)"
+                );
+            }
+            return;
+        }
+        self.beat_seqs[id] = Some((hb.epoch, hb.seq));
         match self.judge.on_heartbeat(hb, now, pp_runtime::process_alive) {
             Beating::Taken => {}
             Beating::Restarted(s) => {
