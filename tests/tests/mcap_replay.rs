@@ -102,10 +102,18 @@ fn a_lossless_recording_replayed_through_the_tracker_gives_the_live_object_point
         "every frame answered by the tracker: {camera}"
     );
     assert_eq!(camera["rejected"], 0, "{camera}");
+    // Every frame the live tracker saw, and the recording holds, is replayed; the run's end
+    // may cut the last one (its cycle recorded, its frame not: the recorder stops first).
+    let replayable = recorded.frames.iter().filter(|f| f.tracked).count();
+    assert!(
+        replayable <= live_points.len() && live_points.len() - replayable <= 1,
+        "{} tracked frames, {replayable} of them recorded",
+        live_points.len()
+    );
     assert_eq!(
         camera["handled"].as_u64().unwrap() as usize,
-        live_points.len(),
-        "every frame the live tracker saw is replayed: {camera}"
+        replayable,
+        "every recorded frame the live tracker saw is replayed: {camera}"
     );
 
     let replayed = RecordedRun::read(&only_recording(&replay.dir.join("recordings"))).unwrap();
