@@ -58,8 +58,14 @@ impl Cell {
             if ms % 20 == 0 {
                 // A Run lets targets through for a few verdict periods only.
                 self.verdict_seq += 1;
-                self.bridge
-                    .on_verdict(verdict, self.verdict_seq, self.now_ns, 1, false, self.now_ns);
+                self.bridge.on_verdict(
+                    verdict,
+                    self.verdict_seq,
+                    self.now_ns,
+                    1,
+                    false,
+                    self.now_ns,
+                );
             }
             motion = self.bridge.motion(self.now_ns);
             let measured = self.arm.step(self.now_ns, &motion);

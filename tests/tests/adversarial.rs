@@ -141,16 +141,16 @@ impl Front {
     fn verdict_at(&mut self, state: SafetyState, t_ns: u64) {
         self.verdict_seq += 1;
         let mut v = SafetyVerdict {
-                seq: self.verdict_seq,
-                epoch: self.epoch,
-                t_ns,
-                cycle_id: self.seq,
-                state: state as u32,
-                reason: VerdictReason::AllHealthy as u32,
-                source: 0,
-                _reserved: 0,
-                mac: [0; 16],
-            };
+            seq: self.verdict_seq,
+            epoch: self.epoch,
+            t_ns,
+            cycle_id: self.seq,
+            state: state as u32,
+            reason: VerdictReason::AllHealthy as u32,
+            source: 0,
+            _reserved: 0,
+            mac: [0; 16],
+        };
         if let Some((watchdog, _)) = &self.keys {
             watchdog.sign(&mut v);
         }
@@ -223,7 +223,10 @@ fn a_refused_far_command_then_one_a_step_from_it_does_not_move_the_arm_there() {
         front.send(&c);
         let s = front.state_after(Duration::from_millis(400));
         assert_eq!(s.has_target, 1);
-        assert!((s.ee_pose.position_m[0] - (HOME[0] + 0.04)).abs() < 2e-3, "{s:?}");
+        assert!(
+            (s.ee_pose.position_m[0] - (HOME[0] + 0.04)).abs() < 2e-3,
+            "{s:?}"
+        );
         // Far (20 cm on): refused. Then a step from the refused one: refused too.
         for x in [HOME[0] + 0.24, HOME[0] + 0.20, HOME[0] + 0.16] {
             let c = front.command(at(x), epoch);
@@ -256,7 +259,9 @@ fn a_future_stamp_on_a_verdict_and_an_older_epoch_after_a_restart_are_refused() 
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         // A Run stamped 10 s ahead: before, it passed every age check (and kept the arm
         // running 10 s past a dead watchdog). Refused: the bridge holds, commands are refused.
-        let before = heartbeat(&front.heartbeats, ServiceId::FrankaBridge).counters.rejected;
+        let before = heartbeat(&front.heartbeats, ServiceId::FrankaBridge)
+            .counters
+            .rejected;
         let epoch = front.epoch;
         for _ in 0..5 {
             front.verdict_at(SafetyState::Run, monotonic_ns() + 10_000 * MS);
@@ -270,8 +275,13 @@ fn a_future_stamp_on_a_verdict_and_an_older_epoch_after_a_restart_are_refused() 
         let s = newest.unwrap();
         assert_eq!(s.mode, RobotMode::Holding as u32, "{s:?}");
         assert_eq!(s.has_target, 0, "a command got through: {s:?}");
-        let after = heartbeat(&front.heartbeats, ServiceId::FrankaBridge).counters.rejected;
-        assert!(after >= before + 10, "refused and counted: {before} -> {after}");
+        let after = heartbeat(&front.heartbeats, ServiceId::FrankaBridge)
+            .counters
+            .rejected;
+        assert!(
+            after >= before + 10,
+            "refused and counted: {before} -> {after}"
+        );
 
         // A controller restarted (a later epoch) is followed; the dead one's command, still
         // queued somewhere, is refused.
@@ -279,7 +289,10 @@ fn a_future_stamp_on_a_verdict_and_an_older_epoch_after_a_restart_are_refused() 
         let c = front.command(at(HOME[0] + 0.03), new_epoch);
         front.send(&c);
         let s = front.state_after(Duration::from_millis(300));
-        assert!((s.target_pose.position_m[0] - (HOME[0] + 0.03)).abs() < 1e-9, "{s:?}");
+        assert!(
+            (s.target_pose.position_m[0] - (HOME[0] + 0.03)).abs() < 1e-9,
+            "{s:?}"
+        );
         let dead = front.command(at(HOME[0] + 0.06), epoch);
         front.send(&dead);
         let s = front.state_after(Duration::from_millis(300));
@@ -374,13 +387,18 @@ fn the_watchdog_refuses_a_future_capture_and_answers_a_cycle_gap_of_2_64_at_once
         let epoch = monotonic_ns();
         // Fresh frames: the camera is not stale.
         for c in 1..=5 {
-            frames.publish(&keypoints(c, monotonic_ns(), epoch)).unwrap();
+            frames
+                .publish(&keypoints(c, monotonic_ns(), epoch))
+                .unwrap();
             std::thread::sleep(Duration::from_millis(20));
         }
         let fresh = wait_for(&verdicts, Duration::from_secs(1), |v| {
             v.reason != VerdictReason::StaleCamera as u32
         });
-        assert!(fresh.is_some(), "fresh frames did not end the stale-camera Hold");
+        assert!(
+            fresh.is_some(),
+            "fresh frames did not end the stale-camera Hold"
+        );
         // One frame captured "10 s from now": before, it kept the camera fresh for good.
         frames
             .publish(&keypoints(6, monotonic_ns() + 10_000 * MS, epoch))
@@ -394,7 +412,9 @@ fn the_watchdog_refuses_a_future_capture_and_answers_a_cycle_gap_of_2_64_at_once
         assert!(hb.counters.rejected >= 1, "not counted: {:?}", hb.counters);
 
         // A cycle id near u64::MAX: before, the watchdog looped over the gap (2^64 cycles).
-        frames.publish(&keypoints(7, monotonic_ns(), epoch)).unwrap();
+        frames
+            .publish(&keypoints(7, monotonic_ns(), epoch))
+            .unwrap();
         std::thread::sleep(Duration::from_millis(30));
         verdicts.drain(|_| {}).unwrap();
         let sent = Instant::now();
@@ -455,15 +475,15 @@ fn the_controller_refuses_an_action_captured_in_the_future() {
         let watchdog = t.key(ServiceId::Watchdog);
         let run = |seq: u64| {
             let mut v = SafetyVerdict {
-            seq,
-            epoch,
-            t_ns: monotonic_ns(),
-            cycle_id: 0,
-            state: SafetyState::Run as u32,
-            reason: 0,
-            source: 0,
-            _reserved: 0,
-            mac: [0; 16],
+                seq,
+                epoch,
+                t_ns: monotonic_ns(),
+                cycle_id: 0,
+                state: SafetyState::Run as u32,
+                reason: 0,
+                source: 0,
+                _reserved: 0,
+                mac: [0; 16],
             };
             watchdog.sign(&mut v);
             v
@@ -525,9 +545,16 @@ fn a_verdict_or_a_command_without_its_publishers_key_or_replayed_does_not_move_t
         }
         let s = front.state_after(Duration::from_millis(200));
         assert_eq!(s.has_target, 0, "an unsigned command moved the arm: {s:?}");
-        assert_eq!(s.mode, RobotMode::Holding as u32, "an unsigned Run was taken");
+        assert_eq!(
+            s.mode,
+            RobotMode::Holding as u32,
+            "an unsigned Run was taken"
+        );
         let after = rejected(&front);
-        assert!(after >= before + 10, "refused and counted: {before} -> {after}");
+        assert!(
+            after >= before + 10,
+            "refused and counted: {before} -> {after}"
+        );
 
         // Another key (a wrong or stale key file): the same.
         let wrong = pp_runtime::auth::Key::from_bytes([9; pp_runtime::auth::KEY_LEN]);
@@ -542,7 +569,10 @@ fn a_verdict_or_a_command_without_its_publishers_key_or_replayed_does_not_move_t
         let c = front.command(at(HOME[0] + 0.03), epoch);
         front.send(&c);
         let s = target_x(&mut front);
-        assert!((s.target_pose.position_m[0] - (HOME[0] + 0.03)).abs() < 1e-9, "{s:?}");
+        assert!(
+            (s.target_pose.position_m[0] - (HOME[0] + 0.03)).abs() < 1e-9,
+            "{s:?}"
+        );
         let mut replayed = c;
         replayed.pose = at(HOME[0] + 0.06);
         // A changed copy keeps the old MAC: refused; the genuine copy: out of order.
@@ -557,7 +587,6 @@ fn a_verdict_or_a_command_without_its_publishers_key_or_replayed_does_not_move_t
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }
-
 
 #[test]
 fn a_heartbeat_without_its_services_key_does_not_make_that_service_look_alive() {
@@ -592,15 +621,17 @@ fn a_heartbeat_without_its_services_key_does_not_make_that_service_look_alive() 
             beats.publish(beat).unwrap();
         };
         let bridge_unseen = |v: &SafetyVerdict| {
-            v.reason == VerdictReason::Startup as u32
-                && v.source == ServiceId::FrankaBridge as u32
+            v.reason == VerdictReason::Startup as u32 && v.source == ServiceId::FrankaBridge as u32
         };
         for _ in 0..25 {
             send(None, &mut beat);
             std::thread::sleep(Duration::from_millis(20));
         }
         let v = wait_for(&verdicts, Duration::from_secs(1), |_| true).unwrap();
-        assert!(bridge_unseen(&v), "unsigned heartbeats were believed: {v:?}");
+        assert!(
+            bridge_unseen(&v),
+            "unsigned heartbeats were believed: {v:?}"
+        );
         // With the bridge's key (a process that has it): the watchdog takes them.
         let key = t.key(ServiceId::FrankaBridge);
         let mut taken = None;

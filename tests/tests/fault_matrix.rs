@@ -699,7 +699,9 @@ fn a_killed_control_side_service_is_a_stop_that_stays_until_the_operator_resets_
         } else {
             // Held at once (a silent controller is a Hold, a silent bridge a Stop), and a Stop
             // once the new process speaks, if not before.
-            cell.wait(Duration::from_secs(5), &what, |c| c.stopped_at(killed).is_some());
+            cell.wait(Duration::from_secs(5), &what, |c| {
+                c.stopped_at(killed).is_some()
+            });
             let (at, _, _) = cell.left_run(killed).unwrap();
             assert!(
                 at - killed <= hold_bound(),

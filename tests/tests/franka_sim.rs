@@ -1109,7 +1109,11 @@ fn hold_and_stop_brake_the_arm_from_top_speed_and_keep_it_where_it_was() {
             assert!(b.speed_m_s > 0.12, "{what}: never at speed");
             // v^2 / 2a on the generator's per-axis budget (0.2 m/s, 0.4 m/s^2, 10 m/s^3 as
             // norms) is 50 mm along the diagonal, with the jerk's ramp about 60.
-            assert!(b.overshoot_m < 0.08, "{what}: went on {:.3} m", b.overshoot_m);
+            assert!(
+                b.overshoot_m < 0.08,
+                "{what}: went on {:.3} m",
+                b.overshoot_m
+            );
             assert!(
                 b.to_rest < Duration::from_millis(2500),
                 "{what}: at rest after {:?}",
@@ -1121,7 +1125,10 @@ fn hold_and_stop_brake_the_arm_from_top_speed_and_keep_it_where_it_was() {
                 "{what}: rests {:.3} m from where the verdict found it",
                 b.rest_from_verdict_m
             );
-            assert!(b.rest_from_last_target_m > 0.02, "{what}: went on to its target");
+            assert!(
+                b.rest_from_last_target_m > 0.02,
+                "{what}: went on to its target"
+            );
             assert!(
                 b.heartbeat_gap_max < Duration::from_millis(150),
                 "{what}: the bridge's heartbeat paused {:?}",
@@ -1168,7 +1175,9 @@ fn a_bridge_fault_with_no_watchdog_running_is_latched_by_the_bridge_itself() {
             rig.send_verdict(SafetyState::Run);
             std::thread::sleep(Duration::from_millis(20));
         }
-        let cause = latch.latched().expect("the bridge did not latch its own fault");
+        let cause = latch
+            .latched()
+            .expect("the bridge did not latch its own fault");
         assert_eq!(cause.reason, "BridgeFault", "{cause:?}");
         assert!(cause.by.starts_with("franka-bridge"), "{cause:?}");
         // A watchdog that starts now starts in Stop (the test gives up the verdict topic's

@@ -455,7 +455,10 @@ fn recordings_at_their_cap_rotate_out_and_leave_room_for_the_stop_latch() {
     assert!(recorder.wait().unwrap().success());
     assert!(removed > 0, "no recording rotated out ({sent} views sent)");
     // The cap, and the file being written past it by at most a rotation.
-    assert!(total <= 4_200_000, "{total} bytes of recordings on an 8 MB disk");
+    assert!(
+        total <= 4_200_000,
+        "{total} bytes of recordings on an 8 MB disk"
+    );
     // The latch has room on the same disk.
     let latch = pp_runtime::latch::StopLatch::in_dir(&disk.0.join("state"));
     latch.install("test").unwrap();
@@ -466,7 +469,9 @@ fn recordings_at_their_cap_rotate_out_and_leave_room_for_the_stop_latch() {
         unix_s: 1.0,
         by: "test".into(),
     };
-    latch.latch(&cause).expect("the Stop latched beside the recordings");
+    latch
+        .latch(&cause)
+        .expect("the Stop latched beside the recordings");
     assert!(latch.is_latched());
     drop(ipc);
     drop(disk);

@@ -186,7 +186,10 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         .expect("the bridge stayed stopped after the reset");
         assert_eq!(s.mode, RobotMode::Holding as u32);
         let history = std::fs::read_to_string(t.state_dir().join("stop-history.log")).unwrap();
-        assert!(history.contains(&format!("(uid {uid}, login uid")), "{history}");
+        assert!(
+            history.contains(&format!("(uid {uid}, login uid")),
+            "{history}"
+        );
 
         // Nothing latched: a second reset says so and succeeds.
         let out = Command::new(bin("pointpolicy"))

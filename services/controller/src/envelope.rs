@@ -258,7 +258,12 @@ impl SafetyEnvelope {
             flags |= GRIPPER_WAIT;
             // The reference: the target the bridge accepted, or where the arm is, if that is
             // still inside the envelope (the arm has not fallen behind it).
-            if self.limits.envelope.admit(reference.pose(), &reference, &arm).is_err() {
+            if self
+                .limits
+                .envelope
+                .admit(reference.pose(), &reference, &arm)
+                .is_err()
+            {
                 return reject(REJECTED_OUTSIDE, self, camera_restarted);
             }
             *reference.pose()
@@ -477,14 +482,26 @@ mod tests {
     fn nan_stale_repeated_and_not_running_are_rejected_with_the_last_safe_target() {
         let mut e = Cell::new(limits());
         let ok = e.decide(&action(5, [0.47, 0.0, 0.35], NOW), SafetyState::Run, NOW);
-        let nan = e.decide(&action(6, [f64::NAN, 0.0, 0.35], NOW), SafetyState::Run, NOW);
+        let nan = e.decide(
+            &action(6, [f64::NAN, 0.0, 0.35], NOW),
+            SafetyState::Run,
+            NOW,
+        );
         assert_eq!(nan.flags, REJECTED | REJECTED_NON_FINITE);
         assert_eq!(nan.pose, ok.pose);
-        let inf = e.decide(&action(6, [0.4, f64::INFINITY, 0.35], NOW), SafetyState::Run, NOW);
+        let inf = e.decide(
+            &action(6, [0.4, f64::INFINITY, 0.35], NOW),
+            SafetyState::Run,
+            NOW,
+        );
         assert!(inf.rejected());
         let repeated = e.decide(&action(5, [0.47, 0.0, 0.35], NOW), SafetyState::Run, NOW);
         assert_eq!(repeated.flags, REJECTED | REJECTED_OUT_OF_ORDER);
-        let stale = e.decide(&action(7, [0.47, 0.0, 0.35], NOW - 500_000_000), SafetyState::Run, NOW);
+        let stale = e.decide(
+            &action(7, [0.47, 0.0, 0.35], NOW - 500_000_000),
+            SafetyState::Run,
+            NOW,
+        );
         assert_eq!(stale.flags, REJECTED | REJECTED_STALE);
         let held = e.decide(&action(8, [0.47, 0.0, 0.35], NOW), SafetyState::Hold, NOW);
         assert_eq!(held.flags, REJECTED | REJECTED_NOT_RUNNING);
@@ -502,11 +519,7 @@ mod tests {
         );
         let mut b = action(2, [0.45, 0.0, 0.35], NOW);
         b.gripper_close = 0;
-        assert_eq!(
-            e.decide(&b, SafetyState::Run, NOW)
-                .gripper_close,
-            0
-        );
+        assert_eq!(e.decide(&b, SafetyState::Run, NOW).gripper_close, 0);
         let mut c = action(3, [0.45, 0.0, 0.35], NOW);
         c.gripper_close = 1;
         e.decide(&c, SafetyState::Run, NOW);
@@ -594,7 +607,11 @@ mod tests {
         let ms = 1_000_000;
         // The fingers are blocked at 6 cm, grasping nothing.
         e.observe_gripper(0.06, false);
-        let d = e.decide(&asking(2, 0.47, 1, NOW + 100 * ms), SafetyState::Run, NOW + 100 * ms);
+        let d = e.decide(
+            &asking(2, 0.47, 1, NOW + 100 * ms),
+            SafetyState::Run,
+            NOW + 100 * ms,
+        );
         assert_eq!(d.flags, GRIPPER_WAIT);
         let t = NOW + 1_200 * ms;
         let d = e.decide(&asking(3, 0.47, 1, t), SafetyState::Run, t);

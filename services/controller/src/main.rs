@@ -4,11 +4,11 @@ use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_runtime::config::ConfigFile;
 use pp_runtime::epoch::{EpochSeen, PeerEpoch};
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
-use pp_safety::{EnvelopeConfig, LatchSeen, StopKeeper, VerdictTaken, VerdictWindow};
 use pp_runtime::{
     Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, monotonic_ns,
     serve,
 };
+use pp_safety::{EnvelopeConfig, LatchSeen, StopKeeper, VerdictTaken, VerdictWindow};
 use shared_types::command_flags::REJECTED_OUT_OF_ORDER;
 use shared_types::{
     ActionFrame, Epoch, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters,

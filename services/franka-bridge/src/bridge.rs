@@ -438,7 +438,10 @@ mod tests {
     }
 
     fn run(b: &mut Bridge, now_ns: u64) {
-        assert_eq!(verdict(b, SafetyState::Run, now_ns, now_ns), VerdictTaken::Taken);
+        assert_eq!(
+            verdict(b, SafetyState::Run, now_ns, now_ns),
+            VerdictTaken::Taken
+        );
     }
 
     /// A verdict of the watchdog of epoch 1, sent at `sent_ns`.
@@ -512,7 +515,10 @@ mod tests {
             Err(Refusal::NotRunning)
         );
         let (taken, cause) = b.on_verdict(SafetyState::Stop, next_seq(), MS, 1, false, 5000 * MS);
-        assert_eq!((taken, cause), (VerdictTaken::Taken, Some(StopCause::Verdict)));
+        assert_eq!(
+            (taken, cause),
+            (VerdictTaken::Taken, Some(StopCause::Verdict))
+        );
         assert!(b.stopped());
     }
 
@@ -523,7 +529,10 @@ mod tests {
         let mut b = bridge(300 * MS, u64::MAX);
         run(&mut b, T);
         // From where the arm is (no target yet): one step.
-        assert_eq!(b.on_command(&cmd_to(1, 0, T, 0.09), T + 5), Err(Refusal::Step));
+        assert_eq!(
+            b.on_command(&cmd_to(1, 0, T, 0.09), T + 5),
+            Err(Refusal::Step)
+        );
         assert_eq!(b.on_command(&cmd_to(1, 0, T, 0.04), T + 10), Ok(()));
         // From the last accepted target: one step.
         assert_eq!(b.on_command(&cmd_to(2, 0, T, 0.09), T + 15), Ok(()));
@@ -722,7 +731,11 @@ mod tests {
         let mut b = bridge(300 * MS, u64::MAX);
         b.latched_stop();
         run(&mut b, T);
-        assert_eq!(b.motion(T + 1), Motion::Hold, "held in control: the operator can reset");
+        assert_eq!(
+            b.motion(T + 1),
+            Motion::Hold,
+            "held in control: the operator can reset"
+        );
         assert_eq!(
             b.on_command(&cmd_at(1, 0, T), T + 2),
             Err(Refusal::NotRunning)
@@ -734,7 +747,11 @@ mod tests {
     #[test]
     fn a_watchdog_back_without_having_said_it_stopped_is_a_stop() {
         let mut b = bridge(300 * MS, u64::MAX);
-        assert_eq!(b.on_verdict(SafetyState::Run, next_seq(), T, 10, false, T).1, None);
+        assert_eq!(
+            b.on_verdict(SafetyState::Run, next_seq(), T, 10, false, T)
+                .1,
+            None
+        );
         let (taken, cause) = b.on_verdict(SafetyState::Hold, next_seq(), T, 20, false, T);
         assert_eq!(
             (taken, cause),
@@ -749,7 +766,11 @@ mod tests {
         // A clean restart (its last verdict said so) is none.
         let mut b = bridge(300 * MS, u64::MAX);
         b.on_verdict(SafetyState::Hold, next_seq(), T, 10, true, T);
-        assert_eq!(b.on_verdict(SafetyState::Hold, next_seq(), T, 20, false, T).1, None);
+        assert_eq!(
+            b.on_verdict(SafetyState::Hold, next_seq(), T, 20, false, T)
+                .1,
+            None
+        );
         assert!(!b.stopped());
     }
 }

@@ -139,7 +139,12 @@ impl Validate for BridgeConfig {
             // Collision thresholds: above the arm's own motion (a few N m), well below its
             // joint torque limits (87 N m on joints 1-4, 12 N m on 5-7).
             for (i, v) in f.collision.joint_torque_nm.iter().enumerate() {
-                check_range(&format!("fci.collision.joint_torque_nm[{i}]"), *v, 1.0, 87.0)?;
+                check_range(
+                    &format!("fci.collision.joint_torque_nm[{i}]"),
+                    *v,
+                    1.0,
+                    87.0,
+                )?;
             }
             for (i, v) in f.collision.cartesian.iter().enumerate() {
                 check_range(&format!("fci.collision.cartesian[{i}]"), *v, 1.0, 100.0)?;
@@ -231,24 +236,36 @@ mod tests {
     #[test]
     fn every_limit_of_the_fci_section_is_range_checked_with_its_key_named() {
         for (line, key) in [
-            ("rotation_limits = [9.0, 1.0, 20.0]", "fci.rotation_limits[0]"),
+            (
+                "rotation_limits = [9.0, 1.0, 20.0]",
+                "fci.rotation_limits[0]",
+            ),
             (
                 "[franka-bridge.fci.collision]\njoint_torque_nm = [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 500.0]",
                 "fci.collision.joint_torque_nm[6]",
             ),
-            ("[franka-bridge.fci.load]\nmass_kg = 12.0", "fci.load.mass_kg"),
+            (
+                "[franka-bridge.fci.load]\nmass_kg = 12.0",
+                "fci.load.mass_kg",
+            ),
             (
                 "[franka-bridge.fci.hand]\nhost = \"h\"\nforce_n = 140.0",
                 "fci.hand.force_n",
             ),
-            ("max_turn_from_start_rad = 7.0", "fci.max_turn_from_start_rad"),
+            (
+                "max_turn_from_start_rad = 7.0",
+                "fci.max_turn_from_start_rad",
+            ),
         ] {
             let e = bridge(line).unwrap_err().to_string();
             assert!(e.contains(key), "{line}: {e}");
             assert!(!e.contains('\n'), "one line: {e}");
         }
         let c = bridge("").unwrap().fci.unwrap();
-        assert_eq!(c.collision.joint_torque_nm[0], 20.0, "libfranka's example values");
+        assert_eq!(
+            c.collision.joint_torque_nm[0], 20.0,
+            "libfranka's example values"
+        );
         assert_eq!(c.load.mass_kg, 0.0);
     }
 }

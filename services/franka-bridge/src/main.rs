@@ -12,11 +12,11 @@ use pp_franka_bridge::{
 };
 use pp_runtime::config::ConfigFile;
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
-use pp_safety::{EnvelopeConfig, LatchSeen, StopKeeper};
 use pp_runtime::{
     Beats, Health, Next, Result, RuntimeError, ServiceSection, StopReason, Task, Wakes, Woke,
     exit_on_error, monotonic_ns, serve,
 };
+use pp_safety::{EnvelopeConfig, LatchSeen, StopKeeper};
 use shared_types::{
     Epoch, NO_CYCLE, RobotState, SafetyState, SafetyVerdict, ServiceCounters, ServiceId,
     TargetCommand, VerdictReason,
@@ -164,8 +164,11 @@ impl BridgeTask {
         self.bridge.on_measured(m.ee);
         let mut next = Next::Wait;
         if self.bridge.on_robot_errors(m.error_flags) {
-            self.stop
-                .stop("BridgeFault", Some(ServiceId::FrankaBridge), self.last_cycle);
+            self.stop.stop(
+                "BridgeFault",
+                Some(ServiceId::FrankaBridge),
+                self.last_cycle,
+            );
             tracing::error!(
                 error_flags = m.error_flags,
                 reason = self.arm.fault_reason().unwrap_or("-"),

@@ -182,15 +182,8 @@ fn user_name(uid: u32) -> Option<String> {
     let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
     let mut out: *mut libc::passwd = std::ptr::null_mut();
     // SAFETY: valid buffers of the stated sizes; `out` is set to `&pwd` or null.
-    let rc = unsafe {
-        libc::getpwuid_r(
-            uid,
-            &mut pwd,
-            buf.as_mut_ptr().cast(),
-            buf.len(),
-            &mut out,
-        )
-    };
+    let rc =
+        unsafe { libc::getpwuid_r(uid, &mut pwd, buf.as_mut_ptr().cast(), buf.len(), &mut out) };
     if rc != 0 || out.is_null() {
         return None;
     }
@@ -248,8 +241,7 @@ mod tests {
     }
 
     #[test]
-    fn a_reset_is_refused_for_a_stale_state_a_moving_arm_a_bridge_out_of_control_or_no_watchdog()
-    {
+    fn a_reset_is_refused_for_a_stale_state_a_moving_arm_a_bridge_out_of_control_or_no_watchdog() {
         let at_rest = state(RobotMode::Stopped, 0.0);
         let live = verdict(NOW - 10_000_000);
         assert_eq!(refusal(Some(&at_rest), Some(&live), NOW), None);

@@ -156,10 +156,20 @@ impl OnnxPolicy {
             e => model_error(&stats_path, strip(&e.to_string(), &stats_path)),
         })?;
         if let Some(want) = &card.files.stats_sha256 {
-            pinned(&stats_path, want, &card_path, "the statistics the model was trained with")?;
+            pinned(
+                &stats_path,
+                want,
+                &card_path,
+                "the statistics the model was trained with",
+            )?;
         }
         // The model is pinned by its card: another file (swapped, changed on disk) is refused.
-        pinned(path, &card.files.onnx_sha256, &card_path, "the model its card describes")?;
+        pinned(
+            path,
+            &card.files.onnx_sha256,
+            &card_path,
+            "the model its card describes",
+        )?;
         let model = OnnxModel::load(
             path,
             cfg.threads,
@@ -288,12 +298,10 @@ impl PolicyBackend for OnnxPolicy {
     }
 }
 
-
 /// `path`'s bytes hash to `want` (SHA-256, hex), as the card at `card` says; else an error
 /// naming the file and saying it is not `what`.
 fn pinned(path: &Path, want: &str, card: &Path, what: &str) -> Result<(), ModelError> {
-    let bytes =
-        std::fs::read(path).map_err(|e| model_error(path, format!("cannot read: {e}")))?;
+    let bytes = std::fs::read(path).map_err(|e| model_error(path, format!("cannot read: {e}")))?;
     let have: String = Sha256::digest(&bytes)
         .iter()
         .map(|b| format!("{b:02x}"))

@@ -101,10 +101,7 @@ fn a_model_file_other_than_the_one_its_card_pins_is_refused() {
         &model,
         "not the model its card describes",
     );
-    v["files"]
-        .as_object_mut()
-        .unwrap()
-        .remove("onnx_sha256");
+    v["files"].as_object_mut().unwrap().remove("onnx_sha256");
     std::fs::write(model.with_extension("card.json"), v.to_string()).unwrap();
     refused(
         &common::config(&model),

@@ -362,7 +362,10 @@ mod tests {
         let dir = folder("cap");
         std::fs::create_dir_all(&dir).unwrap();
         // Three old recordings of 30 kB, oldest first, and a file that is no recording.
-        for (i, name) in ["a_old.mcap", "b_mid.mcap", "c_new.mcap"].iter().enumerate() {
+        for (i, name) in ["a_old.mcap", "b_mid.mcap", "c_new.mcap"]
+            .iter()
+            .enumerate()
+        {
             let f = File::create(dir.join(name)).unwrap();
             f.set_len(30_000).unwrap();
             let t = UNIX_EPOCH + Duration::from_secs(1_000_000 + i as u64 * 60);
@@ -380,7 +383,10 @@ mod tests {
         assert_eq!(r.removed(), 1);
         assert!(!dir.join("a_old.mcap").exists());
         assert!(dir.join("b_mid.mcap").exists() && dir.join("c_new.mcap").exists());
-        assert!(dir.join("notes.txt").exists(), "only recordings are removed");
+        assert!(
+            dir.join("notes.txt").exists(),
+            "only recordings are removed"
+        );
         r.close().unwrap();
         let _ = std::fs::remove_dir_all(&dir);
     }

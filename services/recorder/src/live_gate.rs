@@ -121,8 +121,12 @@ mod tests {
     use super::*;
 
     fn head(target: &str, origin: Option<&str>) -> String {
-        let origin = origin.map(|o| format!("Origin: {o}\r\n")).unwrap_or_default();
-        format!("GET {target} HTTP/1.1\r\nHost: 127.0.0.1:8765\r\n{origin}Upgrade: websocket\r\n\r\n")
+        let origin = origin
+            .map(|o| format!("Origin: {o}\r\n"))
+            .unwrap_or_default();
+        format!(
+            "GET {target} HTTP/1.1\r\nHost: 127.0.0.1:8765\r\n{origin}Upgrade: websocket\r\n\r\n"
+        )
     }
 
     #[test]
@@ -130,8 +134,14 @@ mod tests {
         let open = Admission { token: None };
         assert_eq!(open.refusal(&head("/", None)), None, "the desktop app");
         assert_eq!(open.refusal(&head("/", Some(FOXGLOVE_APP))), None);
-        assert_eq!(open.refusal(&head("/", Some("http://localhost:3000"))), None);
-        assert!(open.refusal(&head("/", Some("https://evil.example"))).is_some());
+        assert_eq!(
+            open.refusal(&head("/", Some("http://localhost:3000"))),
+            None
+        );
+        assert!(
+            open.refusal(&head("/", Some("https://evil.example")))
+                .is_some()
+        );
         assert!(
             open.refusal(&head("/", Some("http://127.0.0.1.evil.example")))
                 .is_some()

@@ -375,7 +375,9 @@ impl WriterState {
         };
         match r.flush_and_rotate() {
             Ok(Some(closed)) => {
-                self.status.files_removed.store(r.removed(), Ordering::Relaxed);
+                self.status
+                    .files_removed
+                    .store(r.removed(), Ordering::Relaxed);
                 tracing::info!(closed = %closed.display(), next = %r.path().display(), "recording rotated")
             }
             Ok(None) => {}

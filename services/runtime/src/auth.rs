@@ -134,7 +134,8 @@ pub fn load_key(deployment: &Deployment, service: ServiceId) -> Result<Key, Conf
         ));
     };
     let path = key_path(dir, service);
-    let bytes = std::fs::read(&path).map_err(|e| error(path.clone(), format!("cannot read: {e}")))?;
+    let bytes =
+        std::fs::read(&path).map_err(|e| error(path.clone(), format!("cannot read: {e}")))?;
     let bytes: [u8; KEY_LEN] = bytes.try_into().map_err(|b: Vec<u8>| {
         error(
             path.clone(),
@@ -225,7 +226,10 @@ mod tests {
             ..crate::testing::TestDeployment::new("keys").deployment()
         };
         let e = load_key(&d, ServiceId::Controller).unwrap_err().to_string();
-        assert!(e.contains("controller.key") && e.contains("32 bytes"), "{e}");
+        assert!(
+            e.contains("controller.key") && e.contains("32 bytes"),
+            "{e}"
+        );
         assert!(load_key(&d, ServiceId::Watchdog).is_ok());
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -58,7 +58,11 @@ mod tests {
         assert_eq!(p.see(10), EpochSeen::Same);
         assert_eq!(p.see(20), EpochSeen::Restarted);
         assert_eq!(p.see(10), EpochSeen::Older, "the dead process's frame");
-        assert_eq!(p.see(20), EpochSeen::Same, "the older frame changed nothing");
+        assert_eq!(
+            p.see(20),
+            EpochSeen::Same,
+            "the older frame changed nothing"
+        );
         p.forget();
         assert_eq!(p.see(5), EpochSeen::Same);
     }

@@ -372,7 +372,10 @@ mod tests {
         let text = std::fs::read_to_string(latch.path()).unwrap();
         assert!(text.contains("\"login_uid\": 1000"), "{text}");
         let history = std::fs::read_to_string(dir.join("state").join(HISTORY)).unwrap();
-        assert!(history.contains("latched by watchdog: BridgeFault"), "{history}");
+        assert!(
+            history.contains("latched by watchdog: BridgeFault"),
+            "{history}"
+        );
         assert!(
             history.contains("reset by alice (uid 1000, login uid 1000; was: BridgeFault"),
             "{history}"
@@ -385,7 +388,11 @@ mod tests {
         let dir = scratch("torn");
         let latch = StopLatch::in_dir(&dir);
         let missing = latch.latched().expect("no record: a Stop");
-        assert!(missing.reason.starts_with("no latch record"), "{}", missing.reason);
+        assert!(
+            missing.reason.starts_with("no latch record"),
+            "{}",
+            missing.reason
+        );
         latch.install("test").unwrap();
         let g = latch.latch(&cause("StaleHeartbeat")).unwrap();
         latch.reset(&alice()).unwrap();

@@ -146,12 +146,7 @@ impl ServiceContext {
     /// where the key is missing).
     pub fn heartbeat(&self) -> Result<HeartbeatSender> {
         let key = crate::auth::load_key(&self.deployment, self.id)?;
-        HeartbeatSender::new(
-            &self.ipc,
-            self.id,
-            self.deployment.heartbeat_period(),
-            key,
-        )
+        HeartbeatSender::new(&self.ipc, self.id, self.deployment.heartbeat_period(), key)
     }
 
     /// Once the ports exist: real-time set-up (warnings, not failures), then READY to systemd.

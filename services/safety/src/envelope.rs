@@ -126,8 +126,7 @@ impl EnvelopeLimits {
         let from_arm = matches!(reference, Reference::Arm(_));
         Bounds {
             step_m: self.max_translation_step_m - if from_arm { ARM_READ_SLACK_M } else { 0.0 },
-            turn_rad: self.max_rotation_step_rad
-                - if from_arm { ARM_READ_SLACK_RAD } else { 0.0 },
+            turn_rad: self.max_rotation_step_rad - if from_arm { ARM_READ_SLACK_RAD } else { 0.0 },
             from_arm_m: self.max_from_arm_m - ARM_READ_SLACK_M,
             turn_from_arm_rad: self.max_turn_from_arm_rad - ARM_READ_SLACK_RAD,
         }

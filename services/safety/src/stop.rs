@@ -100,8 +100,7 @@ impl StopKeeper {
         }
         match self.latch.read() {
             Latch::Stopped { generation, .. } => {
-                self.held
-                    .get_or_insert(generation.max(self.last_clear));
+                self.held.get_or_insert(generation.max(self.last_clear));
                 LatchSeen::Stopped
             }
             Latch::Clear { generation } => match self.held {
@@ -165,7 +164,11 @@ mod tests {
         let (_, latched) = StopKeeper::in_latch(StopLatch::in_dir(&dir), ServiceId::Controller);
         assert!(latched, "a new process starts in Stop");
         StopLatch::in_dir(&dir).reset(&operator()).unwrap();
-        assert_eq!(k.on_heartbeat(), LatchSeen::Clear, "the operator's reset ends it");
+        assert_eq!(
+            k.on_heartbeat(),
+            LatchSeen::Clear,
+            "the operator's reset ends it"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 
@@ -176,7 +179,11 @@ mod tests {
         let (mut k, _) = StopKeeper::in_latch(StopLatch::in_dir(&dir), ServiceId::Watchdog);
         assert_eq!(k.on_heartbeat(), LatchSeen::Clear);
         std::fs::remove_file(latch.path()).unwrap();
-        assert_eq!(k.on_heartbeat(), LatchSeen::Stopped, "a deleted latch is a Stop");
+        assert_eq!(
+            k.on_heartbeat(),
+            LatchSeen::Stopped,
+            "a deleted latch is a Stop"
+        );
         latch.reset(&operator()).unwrap();
         assert_eq!(k.on_heartbeat(), LatchSeen::Clear);
         // A Stop, then the reset record of before copied back over it: still a Stop.
@@ -184,7 +191,11 @@ mod tests {
         k.stop("ConsecutiveMisses", None, 3);
         assert_eq!(k.on_heartbeat(), LatchSeen::Stopped);
         std::fs::write(latch.path(), old_reset).unwrap();
-        assert_eq!(k.on_heartbeat(), LatchSeen::Stopped, "a reset of an earlier generation");
+        assert_eq!(
+            k.on_heartbeat(),
+            LatchSeen::Stopped,
+            "a reset of an earlier generation"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

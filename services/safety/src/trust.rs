@@ -46,7 +46,9 @@ pub enum VerdictTaken {
     Taken,
     /// Taken, and the first of a new watchdog process: if the last one did not say it was
     /// stopping, the caller latches a Stop (a restart is not a clean slate).
-    Restarted { said_stopping: bool },
+    Restarted {
+        said_stopping: bool,
+    },
     Refused(Distrust),
 }
 

@@ -4,11 +4,11 @@ use std::time::Duration;
 
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::latch::StopRecord;
-use pp_safety::{LatchSeen, StopKeeper};
 use pp_runtime::{
     Beats, Health, Next, Result, ServiceSection, StopReason, Task, Wakes, Woke, exit_on_error,
     monotonic_ns, serve,
 };
+use pp_safety::{LatchSeen, StopKeeper};
 use pp_watchdog::{Beating, Judge, WatchdogConfig};
 use shared_types::{
     Epoch, Heartbeat, KeypointFrame, RobotState, SafetyState, SafetyVerdict, ServiceCounters,
@@ -229,9 +229,7 @@ impl Task for Watchdog {
             match self.stop.on_heartbeat() {
                 LatchSeen::Clear if stopped => {
                     self.judge.operator_reset();
-                    tracing::warn!(
-                        "the Stop latch was reset: Hold until every service is healthy"
-                    );
+                    tracing::warn!("the Stop latch was reset: Hold until every service is healthy");
                 }
                 LatchSeen::Stopped if !stopped => {
                     take_latched(&mut self.judge, &self.stop);

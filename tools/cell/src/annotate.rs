@@ -315,7 +315,6 @@ impl Session {
             _ => json_reply(404, json!({"error": "not found"})),
         }
     }
-
 }
 
 /// Serves `session` on `listener` until the process ends: each connection on a thread of its

@@ -210,7 +210,10 @@ mod tests {
             origin: Some("http://evil.example".into()),
             ..request("POST")
         };
-        assert_eq!(d.admit(&foreign).unwrap_err().1, "Forbidden: foreign Origin");
+        assert_eq!(
+            d.admit(&foreign).unwrap_err().1,
+            "Forbidden: foreign Origin"
+        );
         let own = Request {
             origin: Some("http://localhost:8123".into()),
             ..request("POST")

@@ -536,14 +536,23 @@ fn the_page_serves_only_its_own_requests_and_a_slow_client_blocks_no_other() {
             &format!("GET {path} HTTP/1.1\r\nHost: {host}\r\n{extra}Connection: close\r\n\r\n"),
         )
     };
-    assert_eq!(get(&format!("/?token={token}"), ""), 200, "the printed address");
-    assert_eq!(get("/api/state", &format!("Cookie: pp_annotate={token}\r\n")), 200);
+    assert_eq!(
+        get(&format!("/?token={token}"), ""),
+        200,
+        "the printed address"
+    );
+    assert_eq!(
+        get("/api/state", &format!("Cookie: pp_annotate={token}\r\n")),
+        200
+    );
     assert_eq!(get("/api/state", ""), 403, "no token");
     assert_eq!(get("/api/state?token=0123", ""), 403, "a wrong token");
     // DNS rebinding: another name for 127.0.0.1.
     let rebound = raw(
         port,
-        &format!("GET /api/state?token={token} HTTP/1.1\r\nHost: evil.example:{port}\r\nConnection: close\r\n\r\n"),
+        &format!(
+            "GET /api/state?token={token} HTTP/1.1\r\nHost: evil.example:{port}\r\nConnection: close\r\n\r\n"
+        ),
     );
     assert_eq!(rebound, 403, "a foreign Host");
     assert_eq!(
@@ -565,7 +574,11 @@ fn the_page_serves_only_its_own_requests_and_a_slow_client_blocks_no_other() {
     );
     assert_eq!(form, 415, "a form post");
     let huge = format!("X-Filler: {}\r\n", "a".repeat(20_000));
-    assert_eq!(get(&format!("/?token={token}"), &huge), 431, "a head over 16 kB");
+    assert_eq!(
+        get(&format!("/?token={token}"), &huge),
+        431,
+        "a head over 16 kB"
+    );
     // A client that connects and says nothing: the next request is answered meanwhile.
     let _slow = TcpStream::connect(("127.0.0.1", port)).unwrap();
     let t = Instant::now();
