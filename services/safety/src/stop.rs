@@ -28,6 +28,18 @@ pub struct StopKeeper {
     held: Option<u64>,
     /// The generation of the last clear record seen.
     last_clear: u64,
+    /// The record as last read, with its file's identity: a heartbeat re-reads the file only
+    /// when a `stat` says it changed (every write is a new file, renamed into place).
+    cached: Option<(FileStamp, Latch)>,
+}
+
+/// What tells one version of the latch file from another: device, inode, size, mtime (ns).
+type FileStamp = (u64, u64, u64, i64, i64);
+
+fn file_stamp(path: &std::path::Path) -> Option<FileStamp> {
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::symlink_metadata(path).ok()?;
+    Some((m.dev(), m.ino(), m.size(), m.mtime(), m.mtime_nsec()))
 }
 
 impl StopKeeper {
@@ -44,6 +56,7 @@ impl StopKeeper {
             unwritten: None,
             held: None,
             last_clear: 0,
+            cached: None,
         };
         let latched = match keeper.latch.read() {
             Latch::Stopped { cause, generation } => {
@@ -98,7 +111,7 @@ impl StopKeeper {
             self.write(r);
             return LatchSeen::Stopped;
         }
-        match self.latch.read() {
+        match self.read_latch() {
             Latch::Stopped { generation, .. } => {
                 self.held.get_or_insert(generation.max(self.last_clear));
                 LatchSeen::Stopped
@@ -112,6 +125,19 @@ impl StopKeeper {
                 }
             },
         }
+    }
+
+    /// The latch now: one `stat`, and a read only where the file changed since the last.
+    fn read_latch(&mut self) -> Latch {
+        let stamp = file_stamp(&self.latch.path());
+        if let (Some(s), Some((cached, latch))) = (stamp, &self.cached)
+            && s == *cached
+        {
+            return latch.clone();
+        }
+        let latch = self.latch.read();
+        self.cached = stamp.map(|s| (s, latch.clone()));
+        latch
     }
 
     /// The heartbeat's fault code for the latch (0: none).
