@@ -44,5 +44,31 @@ for d in deploy/systemd/pointpolicy@*.service.d; do
   install -d "/etc/systemd/system/$(basename "$d")"
   install -m 0644 "$d"/*.conf "/etc/systemd/system/$(basename "$d")/"
 done
+# The robot's address, from the configuration: the only one the bridge's unit may reach, and
+# the one only the services' user may reach (deploy/nftables/robot-access.nft).
+robot_hosts=$(python3 - /etc/pointpolicy/pointpolicy.toml <<'PY'
+import ipaddress, sys, tomllib
+fci = tomllib.load(open(sys.argv[1], "rb")).get("franka-bridge", {}).get("fci", {})
+hosts = {fci.get("host", "172.16.0.2"), fci.get("hand", {}).get("host", fci.get("host", "172.16.0.2"))}
+for h in sorted(hosts):
+    try:
+        ipaddress.IPv4Address(h)
+    except ValueError:
+        sys.exit(f"install.sh: /etc/pointpolicy/pointpolicy.toml: franka-bridge.fci host {h!r}: expected an IPv4 address")
+print(" ".join(sorted(hosts)))
+PY
+)
+{ echo "# Written by deploy/install.sh from /etc/pointpolicy/pointpolicy.toml ([franka-bridge.fci] host)."
+  echo "[Service]"; echo "IPAddressAllow="; echo "IPAddressAllow=$robot_hosts"; } \
+  > /etc/systemd/system/pointpolicy@franka-bridge.service.d/robot-address.conf
+robot_set="{ $(echo "$robot_hosts" | sed 's/ /, /g') }"
+sed "s|^define robot = .*|define robot = $robot_set|" deploy/nftables/robot-access.nft \
+  > /etc/pointpolicy/robot-access.nft
+if command -v nft >/dev/null; then
+  nft -f /etc/pointpolicy/robot-access.nft
+  echo "loaded /etc/pointpolicy/robot-access.nft; include it from /etc/nftables.conf to keep it across boots"
+else
+  echo "install.sh: nft not found: install nftables and load /etc/pointpolicy/robot-access.nft" >&2
+fi
 systemctl daemon-reload
 echo "installed; start with: systemctl enable --now pointpolicy.target"

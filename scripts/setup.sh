@@ -15,7 +15,8 @@ root=$(pwd)
 # EGL + Mesa: the simulator's off-screen rendering (Mesa's software device where there is no GPU);
 # systemd for `systemd-analyze` (the units' test: verify, security --offline); stress-ng for the
 # load benchmark (scripts/bench_load.py); chromium and its WebDriver for the annotation page's
-# browser tests (tools/cell/tests/annotate.rs).
+# browser tests (tools/cell/tests/annotate.rs); nftables for the robot's access rule's test
+# (deploy/nftables/, tests/tests/robot_access.rs).
 # PyTorch (CPU), numpy and matplotlib for Debian's own python3 (/usr/bin/python3): training,
 # export and the tests that read the datasets as numpy does (OpenBLAS' threaded build: DESIGN 10).
 apt_packages=(
@@ -25,7 +26,7 @@ apt_packages=(
   python3-venv
   libegl1 libegl-mesa0 libgl1-mesa-dri
   python3-torch python3-numpy python3-matplotlib libopenblas0-pthread
-  systemd stress-ng
+  systemd stress-ng nftables
   chromium chromium-driver
 )
 

@@ -108,3 +108,46 @@ fn every_service_unit_is_exposed_at_most_4_0() {
         "exposure above 4.0: {levels:?}"
     );
 }
+
+/// The last value of `key` in an assembled unit (an empty assignment resets a list).
+fn directive(unit: &str, key: &str) -> Vec<String> {
+    let mut values = Vec::new();
+    for line in unit.lines() {
+        if let Some(v) = line.strip_prefix(&format!("{key}=")) {
+            if v.is_empty() {
+                values.clear();
+            } else {
+                values.extend(v.split_whitespace().map(str::to_owned));
+            }
+        }
+    }
+    values
+}
+
+#[test]
+fn only_the_bridge_reaches_the_network_and_only_the_robot_and_every_unit_has_its_own_shm() {
+    let dir = units_dir("network");
+    for s in services() {
+        let unit = std::fs::read_to_string(instance(&dir, s)).unwrap();
+        assert_eq!(directive(&unit, "IPAddressDeny"), ["any"], "{s}");
+        let allowed = directive(&unit, "IPAddressAllow");
+        let private = directive(&unit, "PrivateNetwork");
+        match s {
+            "franka-bridge" => assert_eq!(allowed, ["172.16.0.2"], "{s}"),
+            "recorder" => assert_eq!(allowed, ["localhost"], "{s}"),
+            _ => assert_eq!(
+                (allowed.len(), private.as_slice()),
+                (0, &["yes".to_owned()][..]),
+                "{s}"
+            ),
+        }
+        assert!(
+            directive(&unit, "BindPaths").contains(&"/run/pointpolicy/shm:/dev/shm".to_owned()),
+            "{s}: the host's /dev/shm"
+        );
+    }
+    // The deployment's file names the same folder, which every service checks.
+    let config = include_str!("../../deploy/config/pointpolicy.toml");
+    assert!(config.contains("shm_dir = \"/run/pointpolicy/shm\""));
+    let _ = std::fs::remove_dir_all(&dir);
+}

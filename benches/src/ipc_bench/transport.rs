@@ -61,6 +61,7 @@ pub fn iox_deployment(name: &str) -> Deployment {
         heartbeat_hz: 50.0,
         cycle_deadline: std::time::Duration::from_secs_f64(1.0 / 6.0),
         iceoryx2_root: None,
+        shm_dir: None,
         state_dir: std::env::temp_dir().join("pointpolicy-bench-state"),
         key_dir: None,
         config_path: "ipc-bench".into(),

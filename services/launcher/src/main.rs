@@ -80,8 +80,14 @@ fn main() {
             .and_then(|f| f.deployment())
             .map_err(RuntimeError::from)
             .and_then(|d| {
+                // Who ran it, by the kernel's account, before root is dropped: then the
+                // deployment's /dev/shm, and its services' user, so that the ports this
+                // command opens are theirs to open too.
+                let operator = pp_launcher::reset::operator();
+                pp_runtime::shm_root::enter(&d)?;
+                pp_runtime::shm_root::become_owner_of(&d.state_dir)?;
                 pp_runtime::logging::init("reset");
-                pp_launcher::reset::reset(&d, &pp_launcher::reset::operator())
+                pp_launcher::reset::reset(&d, &operator)
             }),
         Cmd::Init { config } => ConfigFile::read(&config)
             .and_then(|f| f.deployment())
@@ -147,6 +153,9 @@ fn run(
 ) -> Result<()> {
     let file = ConfigFile::read(config_path)?;
     let deployment = file.deployment()?;
+    // First, while the launcher has one thread: the deployment's own /dev/shm, which every
+    // child inherits.
+    pp_runtime::shm_root::enter(&deployment)?;
     let cfg: LauncherConfig = file.section("launcher")?;
     let config_path = std::fs::canonicalize(config_path).map_err(|e| RuntimeError::Io {
         path: config_path.to_owned(),

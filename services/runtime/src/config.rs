@@ -132,6 +132,11 @@ pub struct DeploymentSection {
     /// Where iceoryx2 keeps its node and service files; its default when unset.
     #[serde(default)]
     pub iceoryx2_root: Option<PathBuf>,
+    /// The deployment's own shared-memory folder, which its services see as `/dev/shm`
+    /// (`pp_runtime::shm_root`): the units bind it there (`BindPaths=`), the launcher's `run`
+    /// and `reset` (as root) bind it themselves. Unset: the host's `/dev/shm`.
+    #[serde(default)]
+    pub shm_dir: Option<PathBuf>,
     /// Where the control frames' keys are (`<service>.key`, 32 bytes each): when unset,
     /// systemd's `$CREDENTIALS_DIRECTORY` (the units' `LoadCredential=`), which the launcher
     /// also sets for its children (a key set of its own for each run).
@@ -158,6 +163,17 @@ impl Validate for DeploymentSection {
             .map_err(|e| FieldError::new("name", format!("expected {e}")))?;
         check_range("control_rate_hz", self.control_rate_hz, 0.5, 60.0)?;
         check_range("heartbeat_hz", self.heartbeat_hz, 50.0, 1000.0)?;
+        if let Some(p) = &self.shm_dir
+            && !p.is_absolute()
+        {
+            return Err(FieldError::new(
+                "shm_dir",
+                format!(
+                    "expected an absolute path, found {:?}",
+                    p.display().to_string()
+                ),
+            ));
+        }
         if let Some(d) = self.cycle_deadline_ms {
             check_range("cycle_deadline_ms", d, 1.0, 2000.0)?;
         }
@@ -174,6 +190,8 @@ pub struct Deployment {
     /// From capture to command; one control period unless the file sets it.
     pub cycle_deadline: std::time::Duration,
     pub iceoryx2_root: Option<PathBuf>,
+    /// The folder bound over `/dev/shm` for the deployment's processes, if the file names one.
+    pub shm_dir: Option<PathBuf>,
     /// The deployment's state folder (the Stop latch).
     pub state_dir: PathBuf,
     /// The control frames' keys, if the file or the environment names a folder.
@@ -262,6 +280,7 @@ impl ConfigFile {
                 d.cycle_deadline_ms.unwrap_or(1e3 / d.control_rate_hz) / 1e3,
             ),
             iceoryx2_root: d.iceoryx2_root,
+            shm_dir: d.shm_dir,
             key_dir: d
                 .key_dir
                 .or_else(|| std::env::var_os("CREDENTIALS_DIRECTORY").map(PathBuf::from)),

@@ -7,7 +7,8 @@
 //! every process that opens a service must ask for compatible settings.
 //!
 //! Isolation: iceoryx2's file prefix is derived from the deployment name, so two deployments
-//! (two robots, or parallel tests) share no file in `/dev/shm` or iceoryx2's root folder.
+//! (two robots, or parallel tests) share no file in `/dev/shm` or iceoryx2's root folder; a
+//! deployment with a `shm_dir` has a `/dev/shm` of its own ([`crate::shm_root`]).
 
 use core::marker::PhantomData;
 
@@ -184,6 +185,7 @@ impl Ipc {
     /// Creates the node `node_name` of `deployment`, after removing what dead nodes of the
     /// deployment left behind (a crashed or SIGKILLed service).
     pub fn open(deployment: &Deployment, node_name: &str) -> Result<Ipc> {
+        crate::shm_root::check(deployment)?;
         let config = iceoryx2_config(deployment)?;
         let name = NodeName::new(node_name)
             .map_err(|e| RuntimeError::ipc(format!("node name {node_name:?}"), e))?;

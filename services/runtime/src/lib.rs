@@ -10,9 +10,9 @@
 //! ```
 //!
 //! Layers, each using only the ones above it: [`clock`], [`error`]; [`config`]; [`logging`],
-//! [`realtime`], [`systemd`]; [`ipc`]; [`heartbeat`], [`service`]; [`task`]; [`onnx`] for the
-//! services that run a model; [`contract`], the wire contract as data for clients in other
-//! languages.
+//! [`realtime`], [`systemd`]; [`shm_root`], [`ipc`]; [`heartbeat`], [`service`]; [`task`];
+//! [`onnx`] for the services that run a model; [`contract`], the wire contract as data for
+//! clients in other languages.
 
 pub mod auth;
 pub mod clock;
@@ -27,6 +27,7 @@ pub mod logging;
 pub mod onnx;
 pub mod realtime;
 pub mod service;
+pub mod shm_root;
 pub mod systemd;
 pub mod task;
 pub mod testing;

@@ -94,6 +94,7 @@ impl TestDeployment {
             heartbeat_hz: 50.0,
             cycle_deadline: std::time::Duration::from_secs_f64(1.0 / 6.0),
             iceoryx2_root: Some(self.iceoryx2_root()),
+            shm_dir: None,
             state_dir: self.state_dir(),
             key_dir: Some(self.key_dir()),
             config_path: self.dir.join("config.toml"),
