@@ -13,11 +13,9 @@
 
 mod common;
 
-use std::path::Path;
-use std::process::Child;
 use std::time::{Duration, Instant};
 
-use common::{signal, start_quiet, wait_with_deadline};
+use common::{Service, heartbeat, wait_for_any as wait_for};
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber, Ipc};
 use pp_runtime::monotonic_ns;
 use pp_runtime::testing::TestDeployment;
@@ -29,79 +27,6 @@ use shared_types::{
 const MS: u64 = 1_000_000;
 /// The loopback arm's home (`[franka-bridge] home_position_m`, its default).
 const HOME: [f64; 3] = [0.5, 0.0, 0.35];
-
-/// A service process, stopped (SIGTERM, exit 0) at the end or killed if the test fails first.
-struct Service(Child);
-
-impl Service {
-    fn start(service: &str, config: &Path) -> Service {
-        Service(start_quiet(service, config))
-    }
-
-    fn stop(mut self) {
-        signal(&self.0, libc::SIGTERM);
-        let status = wait_with_deadline(&mut self.0, Duration::from_secs(5));
-        assert_eq!(status.code(), Some(0), "{status}");
-    }
-}
-
-impl Drop for Service {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-/// The newest frame of `sub` that satisfies `pred`, waiting at most `timeout`.
-fn wait_for<T: Copy + shared_types::Frame>(
-    sub: &FrameSubscriber<T>,
-    timeout: Duration,
-    pred: impl Fn(&T) -> bool,
-) -> Option<T> {
-    let end = Instant::now() + timeout;
-    while Instant::now() < end {
-        let mut hit = None;
-        sub.drain(|f| {
-            if pred(f) {
-                hit = Some(*f);
-            }
-        })
-        .expect("receive");
-        if hit.is_some() {
-            return hit;
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    None
-}
-
-/// The newest heartbeat of `service`, waiting at most `timeout` for one.
-fn heartbeat(sub: &FrameSubscriber<Heartbeat>, service: ServiceId) -> Heartbeat {
-    let mut newest = None;
-    let end = Instant::now() + Duration::from_secs(5);
-    while Instant::now() < end {
-        sub.drain(|h| {
-            if h.service == service as u32 {
-                newest = Some(*h);
-            }
-        })
-        .unwrap();
-        if newest.is_some() {
-            std::thread::sleep(Duration::from_millis(40));
-            sub.drain(|h| {
-                if h.service == service as u32 {
-                    newest = Some(*h);
-                }
-            })
-            .unwrap();
-            return newest.unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    panic!("no heartbeat of {service:?}");
-}
 
 fn at(x: f64) -> Pose {
     Pose {
@@ -214,7 +139,7 @@ fn a_refused_far_command_then_one_a_step_from_it_does_not_move_the_arm_there() {
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
         let mut front = Front::open(&ipc, &t);
-        let bridge = Service::start("franka-bridge", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         front.run_for(Duration::from_millis(100));
         let epoch = front.epoch;
@@ -255,7 +180,7 @@ fn a_future_stamp_on_a_verdict_and_an_older_epoch_after_a_restart_are_refused() 
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
         let mut front = Front::open(&ipc, &t);
-        let bridge = Service::start("franka-bridge", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         // A Run stamped 10 s ahead: before, it passed every age check (and kept the arm
         // running 10 s past a dead watchdog). Refused: the bridge holds, commands are refused.
@@ -312,7 +237,7 @@ fn a_run_that_stops_coming_holds_the_arm_within_its_validity() {
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
         let mut front = Front::open(&ipc, &t);
-        let bridge = Service::start("franka-bridge", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         front.run_for(Duration::from_millis(100));
         let epoch = front.epoch;
@@ -381,8 +306,8 @@ fn the_watchdog_refuses_a_future_capture_and_answers_a_cycle_gap_of_2_64_at_once
         let frames: FramePublisher<KeypointFrame> = ipc.publisher().unwrap();
         let verdicts: FrameSubscriber<SafetyVerdict> = ipc.subscriber().unwrap();
         let heartbeats: FrameSubscriber<Heartbeat> = ipc.subscriber().unwrap();
-        let watchdog = Service::start("watchdog", &config);
-        let bridge = Service::start("franka-bridge", &config);
+        let mut watchdog = Service::start("watchdog", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         wait_for(&verdicts, Duration::from_secs(10), |_| true).expect("the watchdog is up");
         let epoch = monotonic_ns();
         // Fresh frames: the camera is not stale.
@@ -449,7 +374,7 @@ fn the_controller_refuses_an_action_captured_in_the_future() {
         let verdicts: FramePublisher<SafetyVerdict> = ipc.publisher().unwrap();
         let states: FramePublisher<RobotState> = ipc.publisher().unwrap();
         let commands: FrameSubscriber<TargetCommand> = ipc.subscriber().unwrap();
-        let controller = Service::start("controller", &config);
+        let mut controller = Service::start("controller", &config);
         std::thread::sleep(Duration::from_millis(500));
         let epoch = monotonic_ns();
         // SAFETY: RobotState is PlainData (integers and floats): zero bytes are valid.
@@ -524,7 +449,7 @@ fn a_verdict_or_a_command_without_its_publishers_key_or_replayed_does_not_move_t
     {
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
         let mut front = Front::open(&ipc, &t);
-        let bridge = Service::start("franka-bridge", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         wait_for(&front.states, Duration::from_secs(10), |_| true).expect("the bridge is up");
         let epoch = front.epoch;
         let rejected = |front: &Front| {
@@ -596,7 +521,7 @@ fn a_heartbeat_without_its_services_key_does_not_make_that_service_look_alive() 
         let ipc = Ipc::open(&t.deployment(), "rogue").unwrap();
         let beats: FramePublisher<Heartbeat> = ipc.publisher().unwrap();
         let verdicts: FrameSubscriber<SafetyVerdict> = ipc.subscriber().unwrap();
-        let watchdog = Service::start("watchdog", &config);
+        let mut watchdog = Service::start("watchdog", &config);
         wait_for(&verdicts, Duration::from_secs(10), |_| true).expect("the watchdog is up");
         // A process of the services' user pretends to be the bridge (no bridge runs).
         let epoch = monotonic_ns();

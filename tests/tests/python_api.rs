@@ -1,6 +1,7 @@
 //! The Python API (`python/pointpolicy`): frames cross between Rust and Python processes with
 //! the same values, a contract whose layout changed is refused by the Python side, and a policy
-//! written in Python drives the simulator deployment through `pp-policy`'s `python` backend.
+//! written in Python drives the simulator deployment through `pp-policy`'s `python` backend; a
+//! Python process that writes verdicts, targets and heartbeats of its own moves nothing.
 
 mod common;
 
@@ -640,4 +641,112 @@ fn python_backend_mistakes_name_the_file_and_the_key() {
         assert!(line.contains(&format!("key `{key}`")), "{line}");
         assert!(line.contains(what), "{what}: {line}");
     }
+}
+
+/// A Python process of the services' user, through the Python API: Run verdicts and targets
+/// into the real bridge (loopback arm), unsigned, signed with a guessed key, and a genuine
+/// target replayed; then heartbeats of a bridge that does not run, into the real watchdog.
+/// The arm does not move, the watchdog does not see the bridge, and the bridge counts every
+/// frame it refused.
+const ROGUE: &str = r#"
+import hmac, hashlib, os, sys, time, ctypes
+from pointpolicy import Deployment, Ipc
+d = Deployment.read(sys.argv[1])
+ipc = Ipc(d, "rogue")
+phase = sys.argv[2]
+epoch = time.monotonic_ns()
+guessed = os.urandom(32)
+def sign(frame, key):
+    n = type(frame).mac.offset
+    raw = ctypes.string_at(ctypes.addressof(frame), n)
+    frame.mac[:] = hmac.new(key, raw, hashlib.sha256).digest()[:16]
+if phase == "bridge":
+    verdicts, targets = ipc.publisher("verdict"), ipc.publisher("target")
+    V, T = verdicts.frame, targets.frame
+    for i in range(1, 61):
+        now = time.monotonic_ns()
+        v = V(seq=i, epoch=epoch, t_ns=now, cycle_id=i, state=0, reason=0, source=0)
+        t = T(seq=i, epoch=epoch, cycle_id=i, gripper_close=0, flags=0)
+        t.stamps.t_capture_ns[:] = [now - 20_000_000] * 2
+        t.stamps.t_command_ns = now
+        t.pose.position_m[:] = [0.53, 0.0, 0.35]
+        t.pose.orientation_xyzw[:] = [1.0, 0.0, 0.0, 0.0]
+        if i % 2 == 0:
+            sign(v, guessed)
+            sign(t, guessed)
+        verdicts.publish(v)
+        targets.publish(t)
+        time.sleep(0.02)
+    # A genuine target (the controller's key, read as a process that has it would), sent,
+    # then sent again: the copy is a replay.
+    t = T(seq=1000, epoch=epoch + 1, cycle_id=1000, gripper_close=0, flags=0)
+    t.stamps.t_capture_ns[:] = [time.monotonic_ns() - 20_000_000] * 2
+    t.stamps.t_command_ns = time.monotonic_ns()
+    t.pose.position_m[:] = [0.53, 0.0, 0.35]
+    t.pose.orientation_xyzw[:] = [1.0, 0.0, 0.0, 0.0]
+    sign(t, d.key("controller"))
+    for _ in range(2):
+        targets.publish(t)
+        time.sleep(0.05)
+else:
+    beats = ipc.publisher("heartbeat")
+    H = beats.frame
+    for i in range(1, 41):
+        h = H(seq=i, epoch=epoch, t_ns=time.monotonic_ns(), last_cycle_id=2**64 - 1,
+              service=5, state=1, fault=0, pid=os.getpid())
+        if i % 2 == 0:
+            sign(h, guessed)
+        beats.publish(h)
+        time.sleep(0.02)
+print("sent")
+"#;
+
+#[test]
+fn a_python_process_that_writes_verdicts_targets_and_heartbeats_does_not_move_the_arm() {
+    use common::{Service, heartbeat, wait_for_any};
+    use shared_types::{Heartbeat, RobotMode, RobotState, SafetyVerdict, ServiceId, VerdictReason};
+    assert_eq!(ServiceId::FrankaBridge as u32, 5, "the script's bridge id");
+    let t = TestDeployment::new("pyrogue");
+    let config = t.write_config(
+        "[franka-bridge]\nbackend = \"loopback\"\n[watchdog]\nservices = [\"franka-bridge\"]\n",
+    );
+    {
+        let ipc = Ipc::open(&t.deployment(), "observer").unwrap();
+        let states = ipc.subscriber::<RobotState>().unwrap();
+        let beats = ipc.subscriber::<Heartbeat>().unwrap();
+        let verdicts = ipc.subscriber::<SafetyVerdict>().unwrap();
+
+        let mut bridge = Service::start("franka-bridge", &config);
+        wait_for_any(&states, Duration::from_secs(10), |_| true).expect("the bridge is up");
+        let before = heartbeat(&beats, ServiceId::FrankaBridge).counters.rejected;
+        let o = run_python(ROGUE, &[config.to_str().unwrap(), "bridge"]);
+        assert!(o.status.success(), "{}", text(&o));
+        std::thread::sleep(Duration::from_millis(200));
+        let mut newest = None;
+        states.drain(|s| newest = Some(*s)).unwrap();
+        let s = newest.expect("robot states");
+        assert_eq!(s.has_target, 0, "a rogue target moved the arm: {s:?}");
+        assert_eq!(s.mode, RobotMode::Holding as u32, "{s:?}");
+        assert!((s.ee_pose.position_m[0] - 0.5).abs() < 1e-6, "{s:?}");
+        let after = heartbeat(&beats, ServiceId::FrankaBridge).counters.rejected;
+        // 60 verdicts and 60 targets without a valid MAC, the genuine target without a Run,
+        // and its replay.
+        assert!(
+            after >= before + 120,
+            "refused but not counted: {before} -> {after}"
+        );
+        bridge.stop();
+
+        let mut watchdog = Service::start("watchdog", &config);
+        wait_for_any(&verdicts, Duration::from_secs(10), |_| true).expect("the watchdog is up");
+        let o = run_python(ROGUE, &[config.to_str().unwrap(), "heartbeat"]);
+        assert!(o.status.success(), "{}", text(&o));
+        let v = wait_for_any(&verdicts, Duration::from_secs(1), |_| true).unwrap();
+        assert!(
+            v.reason == VerdictReason::Startup as u32 && v.source == ServiceId::FrankaBridge as u32,
+            "forged heartbeats made the bridge look alive: {v:?}"
+        );
+        watchdog.stop();
+    }
+    assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }

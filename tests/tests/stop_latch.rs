@@ -8,66 +8,17 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Child, Command};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{bin, signal, start_quiet, wait_with_deadline};
-use pp_runtime::ipc::{FrameSubscriber, Ipc};
+use common::{Service, bin, wait_for_newest as wait_for};
+use pp_runtime::ipc::Ipc;
 use pp_runtime::latch::StopLatch;
 use pp_runtime::testing::TestDeployment;
 use shared_types::{RobotMode, RobotState, SafetyState, SafetyVerdict, VerdictReason};
 
-/// A service process, killed if the test fails before it stops it.
-struct Service(Child);
-
-impl Drop for Service {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-fn start(service: &str, config: &Path) -> Service {
-    Service(start_quiet(service, config))
-}
-
-/// Waits until the newest frame of `sub` satisfies `pred` (or `timeout`); returns it.
-fn wait_for<T: Copy + shared_types::Frame>(
-    sub: &FrameSubscriber<T>,
-    timeout: Duration,
-    pred: impl Fn(&T) -> bool,
-) -> Option<T> {
-    let end = Instant::now() + timeout;
-    while Instant::now() < end {
-        let mut newest = None;
-        sub.drain(|f| newest = Some(*f)).expect("receive");
-        if let Some(f) = newest
-            && pred(&f)
-        {
-            return Some(f);
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    None
-}
-
 fn state(v: &SafetyVerdict) -> SafetyState {
     SafetyState::try_from(v.state).expect("a verdict state")
-}
-
-fn stop(s: &mut Service) {
-    signal(&s.0, libc::SIGTERM);
-    assert_eq!(
-        wait_with_deadline(&mut s.0, Duration::from_secs(5)).code(),
-        Some(0)
-    );
-}
-
-fn kill(s: &mut Service) {
-    signal(&s.0, libc::SIGKILL);
-    wait_with_deadline(&mut s.0, Duration::from_secs(5));
 }
 
 #[test]
@@ -81,8 +32,8 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let verdicts = ipc.subscriber::<SafetyVerdict>().unwrap();
         let states = ipc.subscriber::<RobotState>().unwrap();
-        let mut watchdog = start("watchdog", &config);
-        let mut bridge = start("franka-bridge", &config);
+        let mut watchdog = Service::start("watchdog", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         // No camera: Hold (stale camera), never Stop.
         let held = wait_for(&verdicts, Duration::from_secs(10), |v| {
             v.reason == VerdictReason::StaleCamera as u32
@@ -96,7 +47,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
 
         // The bridge dies without a word: Stop within the heartbeat timeout, latched on disk.
         let killed_at = Instant::now();
-        kill(&mut bridge);
+        bridge.kill();
         let stopped = wait_for(&verdicts, Duration::from_secs(2), |v| {
             state(v) == SafetyState::Stop
         })
@@ -119,7 +70,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
 
         // The bridge comes back: it starts stopped, and the verdict stays Stop.
         let _ = wait_for(&states, Duration::from_millis(50), |_| false); // the dead one's
-        let mut bridge = start("franka-bridge", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         let s = wait_for(&states, Duration::from_secs(10), |_| true)
             .expect("no robot state from the restarted bridge");
         assert_eq!(
@@ -136,10 +87,10 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         );
 
         // The watchdog comes back: in Stop from its first verdict.
-        kill(&mut watchdog);
+        watchdog.kill();
         std::thread::sleep(Duration::from_millis(100));
         let _ = wait_for(&verdicts, Duration::from_millis(50), |_| false);
-        let mut watchdog = start("watchdog", &config);
+        let mut watchdog = Service::start("watchdog", &config);
         let first = wait_for(&verdicts, Duration::from_secs(10), |_| true)
             .expect("no verdict from the restarted watchdog");
         assert_eq!(
@@ -201,7 +152,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
         assert!(String::from_utf8_lossy(&out.stdout).contains("no Stop is latched"));
 
         // A bridge shut down on purpose (SIGTERM) is a Hold, not a Stop.
-        stop(&mut bridge);
+        bridge.stop();
         std::thread::sleep(Duration::from_millis(500));
         let v = wait_for(&verdicts, Duration::from_secs(1), |_| true).expect("verdicts");
         assert_eq!(
@@ -210,7 +161,7 @@ fn a_stop_survives_restarts_of_the_bridge_and_the_watchdog_until_the_operator_re
             "a clean bridge shutdown latched a Stop"
         );
         assert!(!latch.is_latched());
-        stop(&mut watchdog);
+        watchdog.stop();
     }
     assert_eq!(
         t.leftovers(),
@@ -245,8 +196,8 @@ fn a_deleted_or_corrupt_latch_is_a_stop_and_a_reset_needs_a_cell_that_can_resume
         let ipc = Ipc::open(&t.deployment(), "probe").unwrap();
         let verdicts = ipc.subscriber::<SafetyVerdict>().unwrap();
         let states = ipc.subscriber::<RobotState>().unwrap();
-        let mut watchdog = start("watchdog", &config);
-        let mut bridge = start("franka-bridge", &config);
+        let mut watchdog = Service::start("watchdog", &config);
+        let mut bridge = Service::start("franka-bridge", &config);
         wait_for(&verdicts, Duration::from_secs(10), |v| {
             v.reason == VerdictReason::StaleCamera as u32
         })
@@ -265,14 +216,14 @@ fn a_deleted_or_corrupt_latch_is_a_stop_and_a_reset_needs_a_cell_that_can_resume
         .expect("a deleted latch did not stop the bridge");
 
         // No reset without a watchdog to judge the cell afterwards.
-        stop(&mut watchdog);
+        watchdog.stop();
         let (ok, said) = reset(&config);
         assert!(!ok, "reset with no watchdog: {said}");
         assert!(said.contains("watchdog"), "{said}");
         assert!(latch.is_latched());
 
         // The watchdog back: it starts in Stop (no record), and the reset now goes through.
-        let mut watchdog = start("watchdog", &config);
+        let mut watchdog = Service::start("watchdog", &config);
         let first = wait_for(&verdicts, Duration::from_secs(10), |_| true).expect("verdicts");
         assert_eq!(state(&first), SafetyState::Stop);
         std::thread::sleep(Duration::from_millis(200));
@@ -301,13 +252,13 @@ fn a_deleted_or_corrupt_latch_is_a_stop_and_a_reset_needs_a_cell_that_can_resume
             state(v) == SafetyState::Stop
         })
         .expect("Stop");
-        kill(&mut bridge);
+        bridge.kill();
         std::thread::sleep(Duration::from_millis(300));
         let (ok, said) = reset(&config);
         assert!(!ok, "reset with no bridge: {said}");
         assert!(said.contains("not running"), "{said}");
         assert!(latch.is_latched());
-        stop(&mut watchdog);
+        watchdog.stop();
     }
     assert_eq!(
         t.leftovers(),

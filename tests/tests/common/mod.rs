@@ -243,3 +243,109 @@ pub fn report_service<'a>(report: &'a serde_json::Value, name: &str) -> &'a serd
         .find(|s| s["name"] == name)
         .unwrap_or_else(|| panic!("{name} not in the report: {report}"))
 }
+
+/// A service process, stopped (SIGTERM, exit 0) or killed by the test, and killed if the test
+/// fails before it does either.
+pub struct Service(pub Child);
+
+impl Service {
+    pub fn start(service: &str, config: &std::path::Path) -> Service {
+        Service(start_quiet(service, config))
+    }
+
+    /// SIGTERM; it must exit 0 within 5 s.
+    pub fn stop(&mut self) {
+        signal(&self.0, libc::SIGTERM);
+        let status = wait_with_deadline(&mut self.0, Duration::from_secs(5));
+        assert_eq!(status.code(), Some(0), "{status}");
+    }
+
+    /// SIGKILL, and reaped.
+    pub fn kill(&mut self) {
+        signal(&self.0, libc::SIGKILL);
+        wait_with_deadline(&mut self.0, Duration::from_secs(5));
+    }
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+/// The newest of the frames `sub` receives that satisfies `pred`, waiting at most `timeout`
+/// for one.
+pub fn wait_for_any<T: Copy + shared_types::Frame>(
+    sub: &pp_runtime::ipc::FrameSubscriber<T>,
+    timeout: Duration,
+    pred: impl Fn(&T) -> bool,
+) -> Option<T> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        let mut hit = None;
+        sub.drain(|f| {
+            if pred(f) {
+                hit = Some(*f);
+            }
+        })
+        .expect("receive");
+        if hit.is_some() {
+            return hit;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    None
+}
+
+/// The newest frame `sub` receives once it satisfies `pred`, waiting at most `timeout`.
+pub fn wait_for_newest<T: Copy + shared_types::Frame>(
+    sub: &pp_runtime::ipc::FrameSubscriber<T>,
+    timeout: Duration,
+    pred: impl Fn(&T) -> bool,
+) -> Option<T> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        let mut newest = None;
+        sub.drain(|f| newest = Some(*f)).expect("receive");
+        if let Some(f) = newest
+            && pred(&f)
+        {
+            return Some(f);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
+}
+
+/// The newest heartbeat of `service`, waiting at most 5 s for one.
+pub fn heartbeat(
+    sub: &pp_runtime::ipc::FrameSubscriber<shared_types::Heartbeat>,
+    service: shared_types::ServiceId,
+) -> shared_types::Heartbeat {
+    let mut newest = None;
+    let end = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < end {
+        sub.drain(|h| {
+            if h.service == service as u32 {
+                newest = Some(*h);
+            }
+        })
+        .unwrap();
+        if let Some(h) = newest {
+            // What was already on its way.
+            std::thread::sleep(Duration::from_millis(40));
+            sub.drain(|h| {
+                if h.service == service as u32 {
+                    newest = Some(*h);
+                }
+            })
+            .unwrap();
+            return newest.unwrap_or(h);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("no heartbeat of {service:?}");
+}
