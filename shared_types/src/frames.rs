@@ -122,6 +122,10 @@ pub struct StereoHeader {
     pub height: u32,
 }
 
+// SAFETY: repr(C), integers only, no padding (layout.rs: its size is the sum of its fields').
+// Plain data on its own as well as in a StereoFrame, for what writes or reads a header alone.
+unsafe impl PlainData for StereoHeader {}
+
 /// Two 640x480 RGB8 views paired by capture time (about 1.8 MB).
 #[repr(C)]
 #[derive(Debug, ZeroCopySend)]

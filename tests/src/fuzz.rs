@@ -70,17 +70,18 @@ pub fn fuzz(
     accepted
 }
 
-struct XorShift(u64);
+/// The fuzzer's random numbers: xorshift64, deterministic for a seed.
+pub struct XorShift(pub u64);
 
 impl XorShift {
-    fn next(&mut self) -> u64 {
+    pub fn next(&mut self) -> u64 {
         self.0 ^= self.0 << 13;
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;
         self.0
     }
 
-    fn below(&mut self, n: usize) -> usize {
+    pub fn below(&mut self, n: usize) -> usize {
         if n == 0 {
             0
         } else {
@@ -168,5 +169,66 @@ fn mutate(b: &mut Vec<u8>, seeds: &[Vec<u8>], rng: &mut XorShift) {
             }
         }
         _ => b.push(INTERESTING[rng.below(INTERESTING.len())]),
+    }
+}
+
+/// Values a word of a frame takes that its consumer must survive: the ends of the integers,
+/// NaN, the infinities, -0, huge and tiny floats.
+const EXTREME_WORDS: &[u64] = &[
+    0,
+    1,
+    u64::MAX,
+    u64::MAX - 1,
+    i64::MAX as u64,
+    1 << 63,
+    u32::MAX as u64,
+    0x7ff8_0000_0000_0000, // NaN
+    0x7ff0_0000_0000_0000, // +inf
+    0xfff0_0000_0000_0000, // -inf
+    0x8000_0000_0000_0000, // -0.0
+    0x7fef_ffff_ffff_ffff, // f64::MAX
+    0x0000_0000_0000_0001, // the smallest subnormal
+    0x3ff0_0000_0000_0000, // 1.0
+    0xbff0_0000_0000_0000, // -1.0
+];
+
+/// The bytes of a plain-data frame.
+pub fn frame_bytes<T: shared_types::PlainData>(frame: &mut T) -> &mut [u8] {
+    // SAFETY: PlainData is repr(C) without padding, every bit pattern of it a value: its
+    // bytes may be written with anything.
+    unsafe {
+        std::slice::from_raw_parts_mut((frame as *mut T).cast::<u8>(), std::mem::size_of::<T>())
+    }
+}
+
+/// A frame as a faulty or hostile writer leaves it: one in eight all random bytes; the others
+/// `frame` with one to four of its 8-byte words set to extreme values, bits flipped or bytes
+/// made random. What the frame's consumer must refuse or survive, never panic on.
+pub fn mutate_frame<T: shared_types::PlainData>(frame: &mut T, rng: &mut XorShift) {
+    let bytes = frame_bytes(frame);
+    let len = bytes.len();
+    if rng.below(8) == 0 {
+        for chunk in bytes.chunks_mut(8) {
+            let r = rng.next().to_le_bytes();
+            chunk.copy_from_slice(&r[..chunk.len()]);
+        }
+        return;
+    }
+    for _ in 0..1 + rng.below(4) {
+        match rng.below(3) {
+            0 if len >= 8 => {
+                let at = rng.below(len / 8) * 8;
+                let w = EXTREME_WORDS[rng.below(EXTREME_WORDS.len())];
+                bytes[at..at + 8].copy_from_slice(&w.to_le_bytes());
+            }
+            1 => {
+                let at = rng.below(len);
+                bytes[at] ^= 1 << rng.below(8);
+            }
+            _ => {
+                let at = rng.below(len);
+                bytes[at] = rng.next() as u8;
+            }
+        }
     }
 }

@@ -193,8 +193,10 @@ impl SafetyEnvelope {
             ..this.rejection(action, robot, flags)
         };
         // A dead camera's cycle (an epoch older than the newest seen) is not of now.
-        let camera_restarted = match self.camera_epoch.see(action.stamps.cycle_epoch) {
-            EpochSeen::Older => return reject(REJECTED_OUT_OF_ORDER, self, false),
+        let camera_restarted = match self.camera_epoch.see(action.stamps.cycle_epoch, now_ns) {
+            EpochSeen::Older | EpochSeen::Future => {
+                return reject(REJECTED_OUT_OF_ORDER, self, false);
+            }
             EpochSeen::Restarted => {
                 self.last_cycle = None;
                 true

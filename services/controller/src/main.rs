@@ -2,7 +2,7 @@
 
 use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_runtime::config::ConfigFile;
-use pp_runtime::epoch::{EpochSeen, PeerEpoch};
+use pp_runtime::epoch::PeerEpoch;
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
 use pp_runtime::{
     Beats, Health, Next, Result, ServiceSection, Task, Wakes, Woke, exit_on_error, monotonic_ns,
@@ -102,7 +102,7 @@ impl Controller {
                 self.envelope.new_episode();
             }
             let now = monotonic_ns();
-            let d = if self.policy_epoch.see(action.epoch) == EpochSeen::Older {
+            let d = if self.policy_epoch.see(action.epoch, now).refused() {
                 // A dead policy's action still queued: answered as rejected, never followed.
                 self.envelope
                     .rejection(action, state.as_ref(), REJECTED_OUT_OF_ORDER)

@@ -228,8 +228,9 @@ impl Bridge {
     /// passed, no stamp from the future); a command of the live controller that is merely held
     /// (not running, out of order) also feeds the dead-man timer.
     pub fn on_command(&mut self, cmd: &TargetCommand, now_ns: u64) -> Result<(), Refusal> {
-        match self.controller.see(cmd.epoch) {
+        match self.controller.see(cmd.epoch, now_ns) {
             EpochSeen::Older => return Err(Refusal::OlderEpoch),
+            EpochSeen::Future => return Err(Refusal::Future),
             EpochSeen::Restarted => {
                 // A restarted controller: its numbers start again.
                 self.resyncs += 1;
@@ -470,7 +471,8 @@ mod tests {
     #[test]
     fn refuses_rejected_repeated_and_held_commands_and_latches_stop() {
         let mut b = bridge(300 * MS, u64::MAX);
-        run(&mut b, 0);
+        // At 1 ns: the watchdog's epoch (1) is not after now.
+        run(&mut b, 1);
         assert_eq!(
             b.on_command(&cmd(1, command_flags::REJECTED), 10),
             Err(Refusal::RejectedUpstream)

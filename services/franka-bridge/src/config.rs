@@ -81,6 +81,22 @@ pub enum Arm<'a> {
 }
 
 impl BridgeConfig {
+    /// The bridge's limits under `envelope`; `cycle_deadline` is the deployment's.
+    pub fn limits(
+        &self,
+        envelope: &pp_safety::EnvelopeConfig,
+        cycle_deadline: std::time::Duration,
+    ) -> crate::BridgeLimits {
+        crate::BridgeLimits {
+            deadman_ns: (self.deadman_ms * 1e6) as u64,
+            max_command_age_ns: (self.max_command_age_ms * 1e6) as u64,
+            cycle_deadline_ns: cycle_deadline.as_nanos() as u64,
+            max_verdict_age_ns: (self.max_verdict_age_ms * 1e6) as u64,
+            run_valid_ns: envelope.run_valid_ns(),
+            envelope: envelope.limits(),
+        }
+    }
+
     /// The configured arm and its section; the error names the missing section.
     pub fn arm(&self) -> Result<Arm<'_>, FieldError> {
         Ok(match self.backend {

@@ -8,7 +8,7 @@ use pp_franka_bridge::fci::FciArm;
 use pp_franka_bridge::loopback::LoopbackArm;
 use pp_franka_bridge::sim::SimArm;
 use pp_franka_bridge::{
-    Bridge, BridgeConfig, BridgeLimits, HoldCause, Refusal, RobotBackend, StopCause, robot_state,
+    Bridge, BridgeConfig, HoldCause, Refusal, RobotBackend, StopCause, robot_state,
 };
 use pp_runtime::config::ConfigFile;
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};
@@ -58,14 +58,7 @@ fn run() -> Result<()> {
         deadman_ms = cfg.deadman_ms,
         "bridge up"
     );
-    let mut bridge = Bridge::new(BridgeLimits {
-        deadman_ns: (cfg.deadman_ms * 1e6) as u64,
-        max_command_age_ns: (cfg.max_command_age_ms * 1e6) as u64,
-        cycle_deadline_ns: ctx.deployment.cycle_deadline.as_nanos() as u64,
-        max_verdict_age_ns: (cfg.max_verdict_age_ms * 1e6) as u64,
-        run_valid_ns: envelope.run_valid_ns(),
-        envelope: envelope.limits(),
-    });
+    let mut bridge = Bridge::new(cfg.limits(&envelope, ctx.deployment.cycle_deadline));
     // It believes only the watchdog's signed verdicts and the controller's signed commands.
     let watchdog_key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Watchdog)?;
     let controller_key = pp_runtime::auth::load_key(&ctx.deployment, ServiceId::Controller)?;

@@ -86,16 +86,16 @@ pub(crate) fn save_json(value: &impl Serialize, path: &Path) -> Result<(), Board
 }
 
 /// Reads a board file; a field that does not parse is named.
-pub(crate) fn load_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, BoardError> {
-    let err = |field: String, message: String| BoardError {
+pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<T, BoardError> {
+    let de = &mut serde_json::Deserializer::from_slice(bytes);
+    serde_path_to_error::deserialize(de).map_err(|e| BoardError {
         path: path.into(),
-        field,
-        message,
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| err(String::new(), e.to_string()))?;
-    let de = &mut serde_json::Deserializer::from_str(&text);
-    serde_path_to_error::deserialize(de)
-        .map_err(|e| err(e.path().to_string(), e.inner().to_string()))
+        field: e.path().to_string(),
+        message: e.inner().to_string(),
+    })
 }
 
 /// A printed grid of markers: `rows` x `cols`, ids row by row from `first_id`, squares of
@@ -171,7 +171,17 @@ impl ArucoBoard {
     }
 
     pub fn load(path: &Path) -> Result<ArucoBoard, BoardError> {
-        let board: ArucoBoard = load_json(path)?;
+        let bytes = std::fs::read(path).map_err(|e| BoardError {
+            path: path.into(),
+            field: String::new(),
+            message: e.to_string(),
+        })?;
+        Self::parse(path, &bytes)
+    }
+
+    /// A board file's bytes, read from `path` (named in errors).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<ArucoBoard, BoardError> {
+        let board: ArucoBoard = parse_json(path, bytes)?;
         board.validate().map_err(|(field, message)| BoardError {
             path: path.into(),
             field,

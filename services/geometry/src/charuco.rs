@@ -16,7 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::board::{BoardError, DICTIONARIES, load_json, save_json};
+use crate::board::{BoardError, DICTIONARIES, parse_json, save_json};
 
 pub const FORMAT: &str = "pointpolicy-charuco-board";
 pub const VERSION: u32 = 1;
@@ -71,7 +71,17 @@ impl CharucoBoard {
     }
 
     pub fn load(path: &Path) -> Result<CharucoBoard, BoardError> {
-        let board: CharucoBoard = load_json(path)?;
+        let bytes = std::fs::read(path).map_err(|e| BoardError {
+            path: path.into(),
+            field: String::new(),
+            message: e.to_string(),
+        })?;
+        Self::parse(path, &bytes)
+    }
+
+    /// A board file's bytes, read from `path` (named in errors).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<CharucoBoard, BoardError> {
+        let board: CharucoBoard = parse_json(path, bytes)?;
         board.validate().map_err(|(field, message)| BoardError {
             path: path.into(),
             field: field.into(),

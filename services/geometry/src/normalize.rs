@@ -100,14 +100,22 @@ impl NormStats {
     }
 
     pub fn load(path: &Path) -> Result<NormStats, NormError> {
+        let bytes = std::fs::read(path).map_err(|e| NormError::File {
+            path: path.into(),
+            field: String::new(),
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::parse(path, &bytes)
+    }
+
+    /// Statistics in `bytes`, read from `path` (named in errors).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<NormStats, NormError> {
         let err = |field: &str, message: String| NormError::File {
             path: path.into(),
             field: field.into(),
             message,
         };
-        let text =
-            std::fs::read_to_string(path).map_err(|e| err("", format!("cannot read: {e}")))?;
-        let mut de = serde_json::Deserializer::from_str(&text);
+        let mut de = serde_json::Deserializer::from_slice(bytes);
         let s: NormStats = serde_path_to_error::deserialize(&mut de)
             .map_err(|e| err(&e.path().to_string(), e.inner().to_string()))?;
         if s.format != FORMAT || s.version != 1 {

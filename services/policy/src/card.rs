@@ -39,9 +39,14 @@ impl ModelCard {
 
     /// Reads a card; a mistake is `(field, message)`.
     pub fn load(path: &Path) -> Result<ModelCard, (String, String)> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| (String::new(), format!("cannot read: {e}")))?;
-        let mut de = serde_json::Deserializer::from_str(&text);
+        let bytes =
+            std::fs::read(path).map_err(|e| (String::new(), format!("cannot read: {e}")))?;
+        Self::parse(&bytes)
+    }
+
+    /// A card's bytes; a mistake is `(field, message)`.
+    pub fn parse(bytes: &[u8]) -> Result<ModelCard, (String, String)> {
+        let mut de = serde_json::Deserializer::from_slice(bytes);
         let card: ModelCard = serde_path_to_error::deserialize(&mut de)
             .map_err(|e| (e.path().to_string(), e.inner().to_string()))?;
         if card.format != FORMAT || card.version != 1 {

@@ -108,9 +108,10 @@ impl Policy {
             tracing::info!(episode = self.episode, "new episode: history cleared");
         }
         // Both are recorded (no short-circuit): each input's epoch is followed.
-        let camera = self.camera_epoch.see(obs.stamps.cycle_epoch);
-        let tracker = self.tracker_epoch.see(obs.epoch);
-        if camera == EpochSeen::Older || tracker == EpochSeen::Older {
+        let now = pp_runtime::monotonic_ns();
+        let camera = self.camera_epoch.see(obs.stamps.cycle_epoch, now);
+        let tracker = self.tracker_epoch.see(obs.epoch, now);
+        if camera.refused() || tracker.refused() {
             // A dead process's frame: no action comes of it.
             self.counters.rejected += 1;
             return Ok(());

@@ -50,13 +50,21 @@ pub enum ReadError {
 
 impl RecordedRun {
     pub fn read(path: &Path) -> Result<RecordedRun, ReadError> {
+        let bytes = std::fs::read(path).map_err(|e| ReadError::File {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::parse(path, &bytes)
+    }
+
+    /// The recording in `bytes`, read from `path` (named in errors).
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<RecordedRun, ReadError> {
         let fail = |message: String| ReadError::File {
             path: path.display().to_string(),
             message,
         };
-        let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
         let options = mcap::read::Options::IgnoreEndMagic.into();
-        let stream = mcap::MessageStream::new_with_options(&bytes, options)
+        let stream = mcap::MessageStream::new_with_options(bytes, options)
             .map_err(|e| fail(format!("not an MCAP file one can read: {e}")))?;
         let image_topics = topics::per_view("image");
         let mut run = RecordedRun::default();

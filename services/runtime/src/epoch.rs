@@ -16,6 +16,16 @@ pub enum EpochSeen {
     Restarted,
     /// An earlier process than the one seen: not to be believed.
     Older,
+    /// A process that started after now: no process of this host did. Refused, and taken
+    /// for nothing: were it the newest, the true publisher's frames would all be older.
+    Future,
+}
+
+impl EpochSeen {
+    /// The frame is not to be believed (a dead process's, or an impossible one).
+    pub fn refused(self) -> bool {
+        matches!(self, EpochSeen::Older | EpochSeen::Future)
+    }
 }
 
 /// The epoch last seen on one input.
@@ -25,8 +35,12 @@ pub struct PeerEpoch {
 }
 
 impl PeerEpoch {
-    /// Judges `epoch` against the newest seen; a later one becomes the newest.
-    pub fn see(&mut self, epoch: Epoch) -> EpochSeen {
+    /// Judges `epoch`, of a frame received by `now_ns` (CLOCK_MONOTONIC, as the epoch),
+    /// against the newest seen; a later one becomes the newest.
+    pub fn see(&mut self, epoch: Epoch, now_ns: u64) -> EpochSeen {
+        if epoch > now_ns {
+            return EpochSeen::Future;
+        }
         match self.seen {
             Some(e) if epoch < e => EpochSeen::Older,
             Some(e) if epoch > e => {
@@ -51,19 +65,35 @@ impl PeerEpoch {
 mod tests {
     use super::*;
 
+    const NOW: u64 = 1_000;
+
     #[test]
     fn a_later_epoch_is_a_restart_an_earlier_one_is_refused_and_the_first_is_neither() {
         let mut p = PeerEpoch::default();
-        assert_eq!(p.see(10), EpochSeen::Same);
-        assert_eq!(p.see(10), EpochSeen::Same);
-        assert_eq!(p.see(20), EpochSeen::Restarted);
-        assert_eq!(p.see(10), EpochSeen::Older, "the dead process's frame");
+        assert_eq!(p.see(10, NOW), EpochSeen::Same);
+        assert_eq!(p.see(10, NOW), EpochSeen::Same);
+        assert_eq!(p.see(20, NOW), EpochSeen::Restarted);
+        assert_eq!(p.see(10, NOW), EpochSeen::Older, "the dead process's frame");
         assert_eq!(
-            p.see(20),
+            p.see(20, NOW),
             EpochSeen::Same,
             "the older frame changed nothing"
         );
         p.forget();
-        assert_eq!(p.see(5), EpochSeen::Same);
+        assert_eq!(p.see(5, NOW), EpochSeen::Same);
+    }
+
+    #[test]
+    fn an_epoch_after_now_is_refused_and_does_not_lock_the_true_publisher_out() {
+        let mut p = PeerEpoch::default();
+        assert_eq!(
+            p.see(u64::MAX, NOW),
+            EpochSeen::Future,
+            "the first frame too"
+        );
+        assert_eq!(p.see(10, NOW), EpochSeen::Same);
+        assert_eq!(p.see(NOW + 1, NOW), EpochSeen::Future);
+        assert!(EpochSeen::Future.refused() && EpochSeen::Older.refused());
+        assert_eq!(p.see(10, NOW), EpochSeen::Same, "still the publisher's");
     }
 }

@@ -105,6 +105,20 @@ pub fn next_generation(previous: u64) -> u64 {
     now.max(previous.saturating_add(1))
 }
 
+/// A Stop for a record that could not be read: the cause says why.
+fn stopped(why: String) -> Latch {
+    Latch::Stopped {
+        cause: StopRecord {
+            reason: why,
+            source: None,
+            cycle_id: shared_types::NO_CYCLE,
+            unix_s: 0.0,
+            by: "unknown".into(),
+        },
+        generation: 0,
+    }
+}
+
 impl StopLatch {
     pub fn of(deployment: &Deployment) -> StopLatch {
         StopLatch::in_dir(&deployment.state_dir)
@@ -128,16 +142,6 @@ impl StopLatch {
     /// not for a cycle's path.
     pub fn read(&self) -> Latch {
         let path = self.path();
-        let stopped = |why: String| Latch::Stopped {
-            cause: StopRecord {
-                reason: why,
-                source: None,
-                cycle_id: shared_types::NO_CYCLE,
-                unix_s: 0.0,
-                by: "unknown".into(),
-            },
-            generation: 0,
-        };
         let bytes = match std::fs::read(&path) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
@@ -148,7 +152,13 @@ impl StopLatch {
             }
             Err(e) => return stopped(format!("unreadable latch {}: {e}", path.display())),
         };
-        match serde_json::from_slice::<LatchRecord>(&bytes) {
+        Self::parse(&path, &bytes)
+    }
+
+    /// The latch a record's bytes hold, read from `path` (named in the cause): a Stop unless
+    /// they are a whole record of a state that is not one.
+    pub fn parse(path: &Path, bytes: &[u8]) -> Latch {
+        match serde_json::from_slice::<LatchRecord>(bytes) {
             Ok(r) if r.state == LatchState::Stop => Latch::Stopped {
                 generation: r.generation,
                 cause: StopRecord {

@@ -83,10 +83,12 @@ pub struct Clamped {
     pub flags: u32,
 }
 
-/// Whether `pose` is a pose at all: finite, with a quaternion that normalises.
+/// Whether `pose` is a pose at all: finite, with a quaternion that normalises. Its squared
+/// norm must be finite too: a component near `f64::MAX` is finite, but its square is not, and
+/// the quaternion normalises to zero.
 pub fn is_valid_pose(pose: &Pose) -> bool {
     let norm2: f64 = pose.orientation_xyzw.iter().map(|v| v * v).sum();
-    pose.is_finite() && norm2 > 1e-6
+    pose.is_finite() && norm2.is_finite() && norm2 > 1e-6
 }
 
 /// The numbers one check holds a pose to: the configured limits for the admission, tightened
@@ -317,6 +319,11 @@ mod tests {
         p = Pose::IDENTITY;
         p.position_m[1] = f64::NAN;
         assert!(!is_valid_pose(&p));
+        // Found by the frame fuzzer (tests/tests/fuzz_frames.rs): finite components whose
+        // squares are not; the controller let the zero quaternion it normalised to through.
+        p = Pose::IDENTITY;
+        p.orientation_xyzw = [1.0, 0.0, 0.0, f64::MAX];
+        assert!(!is_valid_pose(&p), "its norm overflows");
         let l = limits();
         let nan = at(f64::NAN, 0.0, 0.3);
         let arm = at(0.45, 0.0, 0.35);

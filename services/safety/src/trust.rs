@@ -30,7 +30,7 @@ pub fn age_ns(stamp_ns: u64, now_ns: u64) -> Option<u64> {
 /// Why a verdict was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Distrust {
-    /// Stamped later than now.
+    /// Stamped, or of an epoch, later than now.
     Future,
     /// A Run sent longer ago than its bound.
     Old,
@@ -108,7 +108,11 @@ impl VerdictWindow {
             self.future += 1;
             return VerdictTaken::Refused(Distrust::Future);
         }
-        let seen = self.watchdog.see(epoch);
+        let seen = self.watchdog.see(epoch, now_ns);
+        if seen == EpochSeen::Future {
+            self.future += 1;
+            return VerdictTaken::Refused(Distrust::Future);
+        }
         if seen == EpochSeen::Older {
             self.older_epoch += 1;
             return VerdictTaken::Refused(Distrust::OlderEpoch);

@@ -317,8 +317,8 @@ impl Sim {
         let mut hold = None;
         let current = self.episode + 1;
         commands.drain(|c| {
-            let seen = self.bridge_epoch.see(c.epoch);
-            if seen == EpochSeen::Older {
+            let seen = self.bridge_epoch.see(c.epoch, pp_runtime::monotonic_ns());
+            if seen.refused() {
                 // A dead bridge's command: not followed.
                 return;
             }

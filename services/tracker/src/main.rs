@@ -107,10 +107,13 @@ struct Tracker {
 impl Tracker {
     /// One stereo frame: its KeypointFrame, or a counted rejection without a robot state.
     fn on_frame(&mut self, frame: &StereoFrame) -> Result<()> {
-        match self.camera_epoch.see(frame.header.stamps.cycle_epoch) {
+        match self
+            .camera_epoch
+            .see(frame.header.stamps.cycle_epoch, pp_runtime::monotonic_ns())
+        {
             EpochSeen::Same => {}
             EpochSeen::Restarted => self.counters.resyncs += 1,
-            EpochSeen::Older => {
+            EpochSeen::Older | EpochSeen::Future => {
                 // A dead camera's frame (a queue drained late): not of now.
                 self.counters.rejected += 1;
                 return Ok(());
@@ -191,8 +194,8 @@ impl Task for Tracker {
         }
         // The robot state may have arrived in the same wake-up as a frame: read it first.
         inputs.robot.drain(|r| {
-            match self.bridge_epoch.see(r.epoch) {
-                EpochSeen::Older => return,
+            match self.bridge_epoch.see(r.epoch, pp_runtime::monotonic_ns()) {
+                EpochSeen::Older | EpochSeen::Future => return,
                 seen => self.counters.resyncs += (seen == EpochSeen::Restarted) as u64,
             }
             self.history.push(*r);

@@ -249,8 +249,8 @@ impl Judge {
         }
         // The old camera's cycles in flight stay, named by its epoch: their commands may
         // still come, or they are missed.
-        match self.camera.see(kp.stamps.cycle_epoch) {
-            EpochSeen::Older => {
+        match self.camera.see(kp.stamps.cycle_epoch, now_ns) {
+            EpochSeen::Older | EpochSeen::Future => {
                 self.counters.distrusted += 1;
                 return;
             }

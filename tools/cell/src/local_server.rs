@@ -49,10 +49,29 @@ pub type Refusal = (u16, &'static str);
 /// Reads one request from `stream`, within the bounds above.
 pub fn read_request(stream: &TcpStream) -> std::io::Result<Result<Request, Refusal>> {
     stream.set_read_timeout(Some(READ_TIMEOUT))?;
-    let mut reader = BufReader::new(stream.try_clone()?);
+    parse_request(BufReader::new(stream.try_clone()?))
+}
+
+/// One line of the head, read no further than the head's bound allows (a line without its end
+/// would otherwise be read, and held, whole).
+fn head_line(
+    reader: &mut impl BufRead,
+    head_bytes: usize,
+    line: &mut String,
+) -> std::io::Result<usize> {
+    let room = (MAX_HEAD_BYTES + 1).saturating_sub(head_bytes) as u64;
+    reader.take(room).read_line(line)
+}
+
+/// Reads one request from `reader`, within the bounds above: an error where the bytes are
+/// not text or end early, a refusal where they are too many.
+pub fn parse_request(mut reader: impl BufRead) -> std::io::Result<Result<Request, Refusal>> {
     let mut head_bytes = 0;
     let mut line = String::new();
-    head_bytes += reader.read_line(&mut line)?;
+    head_bytes += head_line(&mut reader, head_bytes, &mut line)?;
+    if head_bytes > MAX_HEAD_BYTES {
+        return Ok(Err((431, "Request Header Fields Too Large")));
+    }
     let mut words = line.split_whitespace();
     let method = words.next().unwrap_or("").to_owned();
     let target = words.next().unwrap_or("/");
@@ -69,7 +88,7 @@ pub fn read_request(stream: &TcpStream) -> std::io::Result<Result<Request, Refus
     let mut length = 0usize;
     for n in 0.. {
         let mut h = String::new();
-        let read = reader.read_line(&mut h)?;
+        let read = head_line(&mut reader, head_bytes, &mut h)?;
         head_bytes += read;
         if head_bytes > MAX_HEAD_BYTES || n >= MAX_HEAD_LINES {
             return Ok(Err((431, "Request Header Fields Too Large")));

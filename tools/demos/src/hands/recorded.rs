@@ -58,6 +58,20 @@ fn load(
     views: [&str; VIEWS],
     frames: usize,
 ) -> Result<Vec<[Option<ViewHand>; VIEWS]>, DemoError> {
+    let bytes =
+        std::fs::read(path).map_err(|e| DemoError::input(path, format!("cannot read: {e}")))?;
+    parse(path, &bytes, task, views, frames)
+}
+
+/// A demonstration's recorded landmarks in `bytes`, read from `path` (named in errors), for
+/// the demonstration of `task` seen by `views` in videos of `frames` frames.
+pub fn parse(
+    path: &Path,
+    bytes: &[u8],
+    task: &str,
+    views: [&str; VIEWS],
+    frames: usize,
+) -> Result<Vec<[Option<ViewHand>; VIEWS]>, DemoError> {
     let err = |field: &str, message: String| {
         DemoError::input(
             path,
@@ -68,8 +82,7 @@ fn load(
             },
         )
     };
-    let bytes = std::fs::read(path).map_err(|e| err("", format!("cannot read: {e}")))?;
-    let mut de = serde_json::Deserializer::from_slice(&bytes);
+    let mut de = serde_json::Deserializer::from_slice(bytes);
     let f: FileRepr = serde_path_to_error::deserialize(&mut de)
         .map_err(|e| err(&e.path().to_string(), e.into_inner().to_string()))?;
     if f.format != FORMAT || f.version != VERSION {
