@@ -364,6 +364,8 @@ fn the_watchdog_judges_any_frame_in_any_order_without_a_panic() {
                 s.t_ns = now - MS;
                 s.ee_pose = pose_at(HOME);
                 s.last_command_seq = i.saturating_sub(2);
+                s.last_command_stamps.t_capture_ns = [now - 40 * MS; 2];
+                s.last_command_stamps.t_bridge_ns = now - MS;
                 if mutated {
                     mutate_frame(&mut s, &mut rng);
                 }

@@ -31,6 +31,10 @@ impl Replay {
         let path = recording(Path::new(&cfg.path))?;
         let run = RecordedRun::read(&path).map_err(|e| e.to_string())?;
         tracing::info!(path = %path.display(), "recording read");
+        if let Some(first) = &run.first_undecodable {
+            tracing::warn!(path = %path.display(), skipped = run.undecodable, %first,
+                "messages that do not decode were skipped");
+        }
         if let Some(why) = &run.truncated {
             tracing::warn!(path = %path.display(), %why, "the recording ends early: replayed to its last whole chunk");
         }

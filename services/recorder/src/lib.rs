@@ -11,6 +11,7 @@ pub mod config;
 pub mod file;
 pub mod live_gate;
 pub mod messages;
+pub mod prescan;
 pub mod replay;
 pub mod writer;
 

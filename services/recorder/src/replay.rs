@@ -40,6 +40,9 @@ pub struct RecordedRun {
     pub incomplete: usize,
     /// Why reading stopped before the file's end, where it did.
     pub truncated: Option<String>,
+    /// Messages of the topics read that did not decode, skipped; the first one's reason.
+    pub undecodable: usize,
+    pub first_undecodable: Option<String>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -64,7 +67,9 @@ impl RecordedRun {
             message,
         };
         let options = mcap::read::Options::IgnoreEndMagic.into();
-        let stream = mcap::MessageStream::new_with_options(bytes, options)
+        // Only what is whole: mcap allocates whatever a length it reads says.
+        let (readable, cut) = crate::prescan::readable_prefix(bytes);
+        let stream = mcap::MessageStream::new_with_options(&bytes[..readable], options)
             .map_err(|e| fail(format!("not an MCAP file one can read: {e}")))?;
         let image_topics = topics::per_view("image");
         let mut run = RecordedRun::default();
@@ -80,14 +85,26 @@ impl RecordedRun {
                 Err(e) => return Err(fail(format!("not an MCAP file one can read: {e}"))),
             };
             let topic = m.channel.topic.as_str();
-            let json_error = |e: serde_json::Error| {
-                fail(format!("a {topic} message at log time {}: {e}", m.log_time))
+            // A message that does not decode (a NaN the frame held is JSON's null, which reads
+            // back as no number; a damaged file) is skipped and counted: one bad frame does
+            // not make the rest of the recording unreadable.
+            let mut skip = |e: &dyn std::fmt::Display| {
+                run.undecodable += 1;
+                run.first_undecodable.get_or_insert_with(|| {
+                    format!("a {topic} message at log time {}: {e}", m.log_time)
+                });
             };
             if topic == topics::CAMERA_FRAME {
                 if pending.take().is_some() {
                     run.incomplete += 1;
                 }
-                let h: CameraFrame = serde_json::from_slice(&m.data).map_err(json_error)?;
+                let h: CameraFrame = match serde_json::from_slice(&m.data) {
+                    Ok(h) => h,
+                    Err(e) => {
+                        skip(&e);
+                        continue;
+                    }
+                };
                 let header = StereoHeader {
                     frame_seq: h.frame_seq,
                     cycle_id: h.cycle_id,
@@ -108,8 +125,13 @@ impl RecordedRun {
                 let Some((frame, got)) = pending.as_mut() else {
                     continue;
                 };
-                let image = CompressedImage::decode(&m.data[..])
-                    .map_err(|e| fail(format!("a {topic} message: {e}")))?;
+                let image = match CompressedImage::decode(&m.data[..]) {
+                    Ok(i) => i,
+                    Err(e) => {
+                        skip(&e);
+                        continue;
+                    }
+                };
                 frame.views[v] = image.data.to_vec();
                 frame.format = image.format;
                 got[v] = true;
@@ -117,12 +139,19 @@ impl RecordedRun {
                     run.frames.push(pending.take().expect("pending").0);
                 }
             } else if topic == topics::ROBOT_STATE {
-                let r: Robot = serde_json::from_slice(&m.data).map_err(json_error)?;
-                run.robot.push(r.to_state(REPLAY_EPOCH));
+                match serde_json::from_slice::<Robot>(&m.data) {
+                    Ok(r) => run.robot.push(r.to_state(REPLAY_EPOCH)),
+                    Err(e) => skip(&e),
+                }
             } else if topic == topics::TRACKER_CYCLE {
-                run.tracked
-                    .push(serde_json::from_slice(&m.data).map_err(json_error)?);
+                match serde_json::from_slice(&m.data) {
+                    Ok(c) => run.tracked.push(c),
+                    Err(e) => skip(&e),
+                }
             }
+        }
+        if cut.is_some() {
+            run.truncated = cut;
         }
         run.incomplete += usize::from(pending.is_some());
         run.robot.sort_by_key(|s| s.t_ns);

@@ -404,7 +404,11 @@ impl Judge {
         let (seq, epoch) = (state.last_command_seq, stamps.cycle_epoch);
         // The accepted command's cycle, by its capture: a command's sequence number alone
         // starts over with a restarted controller.
-        let accepted_due = stamps.t_capture_latest_ns() + self.limits.deadline_ns;
+        // Saturating: the stamps are the bridge's words, unchecked here (a capture stamp near
+        // u64::MAX overflowed and ended the watchdog; found by tests/tests/random_frames.rs).
+        let accepted_due = stamps
+            .t_capture_latest_ns()
+            .saturating_add(self.limits.deadline_ns);
         for i in 0..CYCLES_IN_FLIGHT {
             let Some(pending) = self.pending[i] else {
                 continue;

@@ -133,13 +133,22 @@ pub fn write_sim_reference(task: &str, seed: u64, out: &std::path::Path) {
     );
 }
 
-/// Starts `pp-<service>` on `config`, its output discarded.
+/// Starts `pp-<service>` on `config`, its output discarded (shown with `PP_TEST_LOGS=1`, for
+/// reading why a test failed).
 pub fn start_quiet(service: &str, config: &std::path::Path) -> Child {
+    let shown = std::env::var_os("PP_TEST_LOGS").is_some();
+    let out = || {
+        if shown {
+            std::process::Stdio::inherit()
+        } else {
+            std::process::Stdio::null()
+        }
+    };
     std::process::Command::new(bin(&format!("pp-{service}")))
         .arg("--config")
         .arg(config)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
+        .stdout(out())
+        .stderr(out())
         .spawn()
         .unwrap_or_else(|e| panic!("start pp-{service}: {e}"))
 }
