@@ -49,8 +49,12 @@ struct SceneArgs {
     #[arg(long, value_enum)]
     task: TaskArg,
     /// Use the novel object instances.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "instance_seed")]
     novel: bool,
+    /// Use the instance drawn from this seed within the task's kind (seeds from 1000000 on are
+    /// never used in training).
+    #[arg(long)]
+    instance_seed: Option<u64>,
     /// Start objects from the held-out positions.
     #[arg(long)]
     held_out: bool,
@@ -64,10 +68,10 @@ impl SceneArgs {
     fn spec(&self) -> SceneSpec {
         SceneSpec {
             task: self.task.into(),
-            instance: if self.novel {
-                Instance::Novel
-            } else {
-                Instance::Train
+            instance: match (self.instance_seed, self.novel) {
+                (Some(seed), _) => Instance::Drawn(seed),
+                (None, true) => Instance::Novel,
+                (None, false) => Instance::Train,
             },
             distractors: self.distractors,
             ..SceneSpec::new(self.task.into())

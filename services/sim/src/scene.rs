@@ -25,12 +25,25 @@ pub enum Embodiment {
     Human,
 }
 
-/// The object instance set of a task: the training one, or a novel one (the paper's
-/// generalisation to unseen objects: another size, shape or texture).
+/// The object instance set of a task: the training one, a novel one (the paper's
+/// generalisation to unseen objects: another size, shape or texture), or one drawn from a seed
+/// within the task's kind ([`crate::tasks::dims`], [`Instance::unseen`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Instance {
     Train,
     Novel,
+    Drawn(u64),
+}
+
+/// Drawn instances of seeds from here on are never seen in training (by the correspondence
+/// model or the policy); those below are for training the correspondence model.
+pub const UNSEEN_INSTANCES_FROM: u64 = 1_000_000;
+
+impl Instance {
+    /// An instance whose seed is kept from every training.
+    pub fn unseen(self) -> bool {
+        matches!(self, Instance::Drawn(s) if s >= UNSEEN_INSTANCES_FROM)
+    }
 }
 
 /// A scene model: which task, which objects, who acts.

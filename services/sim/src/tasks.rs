@@ -158,17 +158,52 @@ impl Placement {
     }
 }
 
-/// Object dimensions of one instance set.
-#[derive(Debug, Clone, Copy)]
+/// A drawer's handle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Handle {
+    /// A bar across the front on two posts.
+    Bar,
+    /// A round knob on a short stem.
+    Knob,
+}
+
+/// The shape of one instance of each task's objects: sizes, and the variants its kind allows.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dims {
     /// Bread half sizes (box) along its length, across the pinch, up.
     pub bread: [f64; 3],
     pub plate_radius: f64,
     pub plate_half_height: f64,
+    /// A round plate (a cylinder), else a square one.
+    pub plate_round: bool,
     pub bottle_radius: f64,
     pub bottle_half_length: f64,
+    /// The neck's radius, as a share of the bottle's, and its half length.
+    pub neck_share: f64,
+    pub neck_half_length: f64,
     /// Cabinet half sizes (depth, width, height).
     pub cabinet: [f64; 3],
+    pub handle: Handle,
+}
+
+/// The ranges a drawn instance's sizes come from: each kind as far as the task stays one the
+/// Franka Hand can do (a loaf narrower than its 80 mm stroke, a bottle it can close around, a
+/// drawer front it can push).
+mod ranges {
+    pub const BREAD_HALF_M: [(f64, f64); 3] = [(0.035, 0.06), (0.016, 0.025), (0.012, 0.022)];
+    pub const PLATE_RADIUS_M: (f64, f64) = (0.075, 0.105);
+    pub const PLATE_HALF_HEIGHT_M: (f64, f64) = (0.005, 0.008);
+    pub const BOTTLE_RADIUS_M: (f64, f64) = (0.02, 0.028);
+    pub const BOTTLE_HALF_LENGTH_M: (f64, f64) = (0.06, 0.08);
+    pub const NECK_SHARE: (f64, f64) = (0.35, 0.6);
+    pub const NECK_HALF_LENGTH_M: (f64, f64) = (0.012, 0.028);
+    pub const CABINET_HALF_M: [(f64, f64); 3] = [(0.12, 0.15), (0.15, 0.22), (0.08, 0.11)];
+}
+
+/// A random number generator of drawn instance `seed`, one stream per purpose (`salt`).
+fn drawn_rng(seed: u64, salt: u64) -> StdRng {
+    use rand::SeedableRng;
+    StdRng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ salt)
 }
 
 pub fn dims(instance: Instance) -> Dims {
@@ -177,24 +212,72 @@ pub fn dims(instance: Instance) -> Dims {
             bread: [0.045, 0.02, 0.018],
             plate_radius: 0.085,
             plate_half_height: 0.007,
+            plate_round: true,
             bottle_radius: 0.024,
             bottle_half_length: 0.075,
+            neck_share: 0.45,
+            neck_half_length: 0.02,
             cabinet: [0.14, 0.17, 0.10],
+            handle: Handle::Bar,
         },
         Instance::Novel => Dims {
             bread: [0.055, 0.022, 0.015],
             plate_radius: 0.10,
             plate_half_height: 0.006,
+            plate_round: false,
             bottle_radius: 0.026,
             bottle_half_length: 0.065,
+            neck_share: 0.45,
+            neck_half_length: 0.02,
             cabinet: [0.13, 0.21, 0.085],
+            handle: Handle::Knob,
         },
+        Instance::Drawn(seed) => {
+            let mut rng = drawn_rng(seed, 1);
+            let mut draw = |(lo, hi): (f64, f64)| uniform(&mut rng, lo, hi);
+            use ranges::*;
+            Dims {
+                bread: BREAD_HALF_M.map(&mut draw),
+                plate_radius: draw(PLATE_RADIUS_M),
+                plate_half_height: draw(PLATE_HALF_HEIGHT_M),
+                plate_round: draw((0.0, 1.0)) < 0.5,
+                bottle_radius: draw(BOTTLE_RADIUS_M),
+                bottle_half_length: draw(BOTTLE_HALF_LENGTH_M),
+                neck_share: draw(NECK_SHARE),
+                neck_half_length: draw(NECK_HALF_LENGTH_M),
+                cabinet: CABINET_HALF_M.map(&mut draw),
+                handle: if draw((0.0, 1.0)) < 0.5 {
+                    Handle::Bar
+                } else {
+                    Handle::Knob
+                },
+            }
+        }
     }
 }
 
 /// The task's object textures: (file name, seed, base colour, contrast). Every surface a point
 /// is annotated on has its own pattern (see [`crate::textures`]).
 fn texture_specs(task: Task, instance: Instance) -> Vec<(&'static str, u64, [f64; 3], f64)> {
+    if let Instance::Drawn(seed) = instance {
+        // Any colour and pattern: what an instance of the kind looks like is not its shape.
+        let mut rng = drawn_rng(seed, 2);
+        let mut surface = |name: &'static str, k: u64| {
+            let base = [0; 3].map(|_| uniform(&mut rng, 0.12, 0.9));
+            let contrast = uniform(&mut rng, 0.35, 0.75);
+            (
+                name,
+                1_000 + seed.wrapping_mul(8).wrapping_add(k),
+                base,
+                contrast,
+            )
+        };
+        return match task {
+            Task::CloseDrawer => vec![surface("cabinet.png", 0), surface("drawer_front.png", 1)],
+            Task::BreadOnPlate => vec![surface("bread.png", 2), surface("plate.png", 3)],
+            Task::BottleUpright => vec![surface("bottle.png", 4)],
+        };
+    }
     let novel = instance == Instance::Novel;
     let pick = |train: [f64; 3], other: [f64; 3]| if novel { other } else { train };
     let seed = |s: u64| if novel { s + 100 } else { s };
@@ -265,17 +348,18 @@ pub fn assets_xml(task: Task, instance: Instance) -> String {
 pub fn objects_xml(task: Task, instance: Instance) -> String {
     let d = dims(instance);
     match task {
-        Task::CloseDrawer => drawer_xml(&d, instance),
+        Task::CloseDrawer => drawer_xml(&d),
         Task::BreadOnPlate => {
             let [bl, bw, bh] = d.bread;
             let (pr, ph) = (d.plate_radius, d.plate_half_height);
-            let plate_geom = match instance {
-                Instance::Train => format!(
+            let plate_geom = if d.plate_round {
+                format!(
                     r#"<geom name="plate" type="cylinder" size="{pr} {ph}" material="plate" mass="0.35"/>"#
-                ),
-                Instance::Novel => format!(
+                )
+            } else {
+                format!(
                     r#"<geom name="plate" type="box" size="{pr} {pr} {ph}" material="plate" mass="0.35"/>"#
-                ),
+                )
             };
             let s = 0.7 * pr;
             format!(
@@ -308,12 +392,12 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
             // The bottle's own z axis runs from its base to its cap; lying, it points along
             // world +y (standing it up is a rotation of +90 deg about world x).
             let (r, l) = (d.bottle_radius, d.bottle_half_length);
-            let neck_r = 0.45 * r;
+            let (neck_r, neck_l) = (d.neck_share * r, d.neck_half_length);
             format!(
                 r#"    <body name="bottle" pos="0.53 0 {r}" quat="0.70710678 -0.70710678 0 0">
       <freejoint name="bottle"/>
       <geom name="bottle" type="cylinder" size="{r} {l}" material="bottle" mass="0.15" friction="1.2 0.01 0.0005" condim="4"/>
-      <geom name="bottle_neck" type="cylinder" pos="0 0 {nz}" size="{neck_r} 0.02" material="bottle" mass="0.01" condim="4"/>
+      <geom name="bottle_neck" type="cylinder" pos="0 0 {nz}" size="{neck_r} {neck_l}" material="bottle" mass="0.01" condim="4"/>
       <geom name="bottle_cap" type="cylinder" pos="0 0 {cz}" size="{cap_r} 0.006" rgba="0.9 0.9 0.2 1" mass="0.002"/>
       <site name="kp_bottle_base_0" pos="{sx} -{sy} -{zb}" size="0.003" rgba="0 0 0 0"/>
       <site name="kp_bottle_base_1" pos="-{sx} -{sy} -{zb}" size="0.003" rgba="0 0 0 0"/>
@@ -324,8 +408,8 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
       <site name="kp_bottle_top" pos="0 -{r} 0" size="0.003" rgba="0 0 0 0"/>
     </body>
 "#,
-                nz = l + 0.02,
-                cz = l + 0.046,
+                nz = l + neck_l,
+                cz = l + 2.0 * neck_l + 0.006,
                 cap_r = neck_r + 0.002,
                 // On the label, 40 deg either side of the top line, and along it.
                 sx = r * 0.643,
@@ -339,18 +423,18 @@ pub fn objects_xml(task: Task, instance: Instance) -> String {
 /// A cabinet (a mocap body: immovable, placed at reset) with a drawer on a slide joint that
 /// opens toward the robot (-x). The drawer has its own mass, damping and friction, so a push
 /// closes it only as far as the hand pushes.
-fn drawer_xml(d: &Dims, instance: Instance) -> String {
+fn drawer_xml(d: &Dims) -> String {
     let [cx, cy, cz] = d.cabinet;
     let wall = 0.01;
-    let handle = match instance {
-        Instance::Train => format!(
+    let handle = match d.handle {
+        Handle::Bar => format!(
             r#"<geom name="handle" type="capsule" fromto="-{hx} -0.06 0 -{hx} 0.06 0" size="0.008" material="metal" mass="0.05"/>
         <geom class="visual" type="box" pos="-{px} -0.055 0" size="0.015 0.005 0.005" material="metal"/>
         <geom class="visual" type="box" pos="-{px} 0.055 0" size="0.015 0.005 0.005" material="metal"/>"#,
             hx = 0.035,
             px = 0.02,
         ),
-        Instance::Novel => r#"<geom name="handle" type="sphere" pos="-0.03 0 0" size="0.015" material="metal" mass="0.05"/>
+        Handle::Knob => r#"<geom name="handle" type="sphere" pos="-0.03 0 0" size="0.015" material="metal" mass="0.05"/>
         <geom class="visual" type="cylinder" fromto="-0.03 0 0 -0.005 0 0" size="0.006" material="metal"/>"#
             .to_owned(),
     };

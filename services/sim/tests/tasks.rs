@@ -88,3 +88,46 @@ fn novel_instances_held_out_positions_and_distractors_are_performable() {
         assert!(outside, "{placement:?} is a held-out position");
     }
 }
+
+/// Instances drawn from seeds, of both splits: each is a physical instance of its task's kind
+/// (the scripted plan, which reads its sizes, still performs the task), and the draw is the
+/// seed's alone.
+#[test]
+fn drawn_instances_are_performable_and_the_seeds_own() {
+    use pp_sim::scene::{Instance, UNSEEN_INSTANCES_FROM};
+    use pp_sim::tasks::{dims, objects_xml};
+    for (i, task) in Task::ALL.into_iter().enumerate() {
+        for seed in [7 + i as u64, UNSEEN_INSTANCES_FROM + 3 + i as u64] {
+            let instance = Instance::Drawn(seed);
+            assert_eq!(instance.unseen(), seed >= UNSEEN_INSTANCES_FROM);
+            assert_eq!(objects_xml(task, instance), objects_xml(task, instance));
+            assert_ne!(
+                dims(instance),
+                dims(Instance::Drawn(seed + 1)),
+                "another seed, another instance"
+            );
+            let spec = SceneSpec {
+                instance,
+                ..SceneSpec::new(task)
+            };
+            let mut world = World::new(spec, CameraRig::stereo()).unwrap();
+            let placement = world.reset(200 + seed, Split::Train);
+            let player = PlanPlayer::new(
+                home_pose(),
+                plan(
+                    &placement,
+                    instance,
+                    Outcome::Success,
+                    &Variation::none(),
+                    &home_pose(),
+                ),
+            );
+            let s = run_plan(&mut world, &player, 1.0, CONTROL_RATE_HZ, |_, _| {});
+            assert!(
+                s.success,
+                "{task:?} instance {seed} ({:?}): {s:?} at {placement:?}",
+                dims(instance)
+            );
+        }
+    }
+}
