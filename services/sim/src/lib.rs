@@ -6,6 +6,7 @@ pub mod board;
 pub mod cameras;
 pub mod charuco;
 pub mod config;
+pub mod correspondence;
 pub mod demo;
 pub mod episode;
 pub mod failure_frame;

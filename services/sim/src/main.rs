@@ -108,6 +108,23 @@ enum Tool {
         #[arg(long, default_value = "target/sim/charuco")]
         out: PathBuf,
     },
+    /// Render drawn instances with their ground-truth correspondence, the correspondence
+    /// model's training data: per instance and view `<out>/<seed>_<camera>.png` and `.npz`
+    /// (`object` [h, w], `place` [h, w, 3]: each cell's object and its canonical place).
+    Correspondence {
+        #[arg(long, value_enum)]
+        task: TaskArg,
+        /// The first instance seed (from 1000000 on: instances kept from training).
+        #[arg(long, default_value_t = 0)]
+        from: u64,
+        #[arg(long, default_value_t = 100)]
+        count: u64,
+        /// Pixels per ground-truth cell.
+        #[arg(long, default_value_t = 4)]
+        stride: usize,
+        #[arg(long, default_value = "target/sim/correspondence")]
+        out: PathBuf,
+    },
     /// Write the cameras' calibration in the project's format.
     Calibration {
         #[arg(long, default_value = "target/sim/calibration.json")]
@@ -198,6 +215,19 @@ fn run_tool(tool: Tool) -> Result<(), Box<dyn std::error::Error>> {
             for path in pp_sim::demo::write_charuco_views(&out)? {
                 println!("{}", path.display());
             }
+        }
+        Tool::Correspondence {
+            task,
+            from,
+            count,
+            stride,
+            out,
+        } => {
+            let task: Task = task.into();
+            let dir = out.join(task.name());
+            let files =
+                pp_sim::correspondence::write_dataset(task, from..from + count, stride, &dir)?;
+            println!("{} files in {}", files.len(), dir.display());
         }
         Tool::Calibration { out } => {
             if let Some(dir) = out.parent() {

@@ -558,12 +558,41 @@ impl World {
 
     /// Renders view `view` into `out` (row-major RGB8, the rig's image size).
     pub fn render(&mut self, view: usize, out: &mut [u8]) -> Result<(), SimError> {
+        self.render_views(view, out, None)
+    }
+
+    /// Renders view `view` into `rgb`, and into `depth` each pixel's distance along the
+    /// camera's axis (metres; the OpenCV frame's z), row-major, the rig's image size. For
+    /// ground truth, not the cycle: the depth buffer is read back only here.
+    pub fn render_with_depth(
+        &mut self,
+        view: usize,
+        rgb: &mut [u8],
+        depth: &mut [f32],
+    ) -> Result<(), SimError> {
+        self.render_views(view, rgb, Some(depth))
+    }
+
+    fn render_views(
+        &mut self,
+        view: usize,
+        out: &mut [u8],
+        depth: Option<&mut [f32]>,
+    ) -> Result<(), SimError> {
         let [w, h] = self.rig.image_size;
         let need = (w * h * 3) as usize;
         if out.len() != need {
             return Err(SimError::Buffer {
                 got: out.len(),
                 need,
+            });
+        }
+        if let Some(d) = &depth
+            && d.len() != (w * h) as usize
+        {
+            return Err(SimError::Buffer {
+                got: d.len(),
+                need: (w * h) as usize,
             });
         }
         if self.renderer.is_none() {
@@ -576,6 +605,9 @@ impl World {
         }
         let renderer = self.renderer.as_mut().expect("created above");
         renderer.set_camera(MjvCamera::new_fixed(self.ids.cameras[view]));
+        if depth.is_some() != renderer.depth_enabled() {
+            renderer.set_depth_rendering(depth.is_some());
+        }
         renderer
             .sync_data(&mut self.data)
             .map_err(|e| SimError::Render(e.to_string()))?;
@@ -583,7 +615,16 @@ impl World {
             .render()
             .map_err(|e| SimError::Render(e.to_string()))?;
         out.copy_from_slice(renderer.rgb_flat().expect("rgb rendering is on"));
+        if let Some(d) = depth {
+            d.copy_from_slice(renderer.depth_flat().expect("depth rendering is on"));
+        }
         Ok(())
+    }
+
+    /// A body's pose (base frame) by its MJCF name, if the scene has it.
+    pub fn body_pose(&self, name: &str) -> Option<Isometry3<f64>> {
+        let b = self.data.model().name_to_id(MjtObjBase::mjOBJ_BODY, name)?;
+        Some(tasks::pose_of(&self.data.xpos()[b], &self.data.xquat()[b]))
     }
 }
 

@@ -105,3 +105,64 @@ fn the_benchmark_reports_render_time_and_lockstep_rate() {
         "{out}"
     );
 }
+
+#[test]
+fn render_of_a_drawn_instance_and_its_ground_truth_correspondence() {
+    let out = tmp("drawn");
+    let o = pp_sim()
+        .args([
+            "render",
+            "--task",
+            "bottle-upright",
+            "--instance-seed",
+            "1000002",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let drawn = std::fs::read(out.join("cam_left.png")).unwrap();
+    let o = pp_sim()
+        .args(["render", "--task", "bottle-upright", "--out"])
+        .arg(out.join("train"))
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert_ne!(
+        drawn,
+        std::fs::read(out.join("train/cam_left.png")).unwrap()
+    );
+
+    let o = pp_sim()
+        .args([
+            "correspondence",
+            "--task",
+            "bread-on-plate",
+            "--from",
+            "4",
+            "--count",
+            "1",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = out.join("bread_on_plate");
+    for view in ["cam_left", "cam_right"] {
+        assert!(dir.join(format!("4_{view}.png")).exists());
+        let npz =
+            pp_geometry::npz::read_npz(&std::fs::read(dir.join(format!("4_{view}.npz"))).unwrap())
+                .unwrap();
+        assert_eq!(npz["object"].shape, [120, 160]);
+        assert_eq!(npz["place"].shape, [120, 160, 3]);
+        let objects = &npz["object"].data;
+        for id in [1.0, 2.0] {
+            assert!(
+                objects.iter().filter(|&&o| o == id).count() > 20,
+                "object {id} in view {view}"
+            );
+        }
+    }
+}
