@@ -15,8 +15,8 @@
 //! - the recorder: every frame into the messages it writes, as JSON.
 //!
 //! CI runs 20 000 inputs per consumer (2 000 for the policy); the long run is
-//! `PP_FUZZ_ITERATIONS=1000000 cargo nextest run --release -p pp_system_tests --test
-//! fuzz_frames` (docs/benchmarks.md has its table). The service processes themselves, under
+//! `PP_FUZZ_ITERATIONS=1000000 cargo nextest run --release --profile fuzz -p pp_system_tests
+//! --test fuzz_frames` (docs/benchmarks.md has its table). The service processes themselves, under
 //! random frames on every topic they read, are in `random_frames.rs`.
 
 use std::path::Path;

@@ -3,8 +3,9 @@
 //! exports), annotation, `.npz` and `.npy`, recordings (MCAP), model cards and statistics,
 //! hand landmarks, target scripts, board files, the local server's requests and the Stop
 //! latch's record. Each returns an error for a bad input and never panics (the release build
-//! checks overflows). CI runs 20 000 inputs per parser (5 000 of the recording); the long run is `PP_FUZZ_ITERATIONS=1000000 cargo nextest run --release -p pp_system_tests
-//! --test fuzz_parsers` (docs/benchmarks.md has its figures).
+//! checks overflows). CI runs 20 000 inputs per parser (5 000 of the recording); the long run
+//! is `PP_FUZZ_ITERATIONS=1000000 cargo nextest run --release --profile fuzz -p
+//! pp_system_tests --test fuzz_parsers` (docs/benchmarks.md has its figures).
 
 use std::path::Path;
 

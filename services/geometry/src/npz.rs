@@ -79,9 +79,13 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
     let body = &b[start + header_len..];
     if let Some(chars) = descr.strip_prefix("<U") {
         let chars: usize = chars.parse().map_err(|_| format!("bad dtype {descr}"))?;
+        // Each size checked, the item's too: an empty array of a huge string type
+        // overflowed here (found by the 10^6 run in an overflow-checked build).
+        let item = chars
+            .checked_mul(4)
+            .ok_or_else(|| format!("dtype {descr} has too many bytes per item"))?;
         let bytes = n
-            .checked_mul(chars)
-            .and_then(|v| v.checked_mul(4))
+            .checked_mul(item)
             .ok_or_else(|| format!("shape {shape_text} of {descr} has too many bytes"))?;
         if chars == 0 && n > body.len() {
             return Err(format!(
@@ -91,7 +95,7 @@ pub fn parse_npy(b: &[u8]) -> Result<NpyArray, String> {
         let text = body
             .get(..bytes)
             .ok_or("truncated text data")?
-            .chunks_exact((chars * 4).max(1))
+            .chunks_exact(item.max(1))
             .map(|c| {
                 c.chunks_exact(4)
                     .map(|u| u32::from_le_bytes(u.try_into().expect("4 bytes")))
@@ -352,6 +356,14 @@ pub(crate) mod tests {
         out.extend_from_slice(header.as_bytes());
         out.extend_from_slice(body);
         out
+    }
+
+    #[test]
+    fn an_empty_array_of_a_string_type_too_large_for_a_word_is_an_error_not_a_panic() {
+        let mut b = npy_header("<U9223372036854775807", &[0]);
+        b.extend_from_slice(&[0; 16]);
+        let e = parse_npy(&b).unwrap_err();
+        assert!(e.contains("too many bytes per item"), "{e}");
     }
 
     #[test]
