@@ -168,7 +168,7 @@ pub fn render_canonical(
 /// Renders the drawn instances `seeds` of `task`, each at a placement of its own, and writes
 /// each view as `<dir>/<seed>_<camera>.png` beside its ground truth `<seed>_<camera>.npz`
 /// (`object` int32 [h, w], `place` float32 [h, w, 3], at `stride`): the correspondence
-/// model's training data. Returns the files written.
+/// model's training data, and `<dir>/manifest.json`. Returns the files written.
 pub fn write_dataset(
     task: Task,
     seeds: std::ops::Range<u64>,
@@ -206,6 +206,23 @@ pub fn write_dataset(
             written.extend([png, path]);
         }
     }
+    // What a trainer needs to know of the files, and the one place that says which instances
+    // it may not see.
+    let manifest = dir.join("manifest.json");
+    let text = serde_json::json!({
+        "format": "pointpolicy-correspondence-views",
+        "version": 1,
+        "task": task.name(),
+        "stride": stride,
+        "parts": parts(task, &dims(crate::scene::Instance::Train)).iter().map(|p| p.body).collect::<Vec<_>>(),
+        "unseen_instances_from": crate::scene::UNSEEN_INSTANCES_FROM,
+    });
+    std::fs::write(
+        &manifest,
+        serde_json::to_string_pretty(&text).expect("JSON"),
+    )
+    .map_err(|e| io(&manifest, e))?;
+    written.push(manifest);
     Ok(written)
 }
 
