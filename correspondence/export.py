@@ -44,6 +44,11 @@ def fixture_crop(view):
     return grey(rgb)
 
 
+def instance_range(folder):
+    seeds = sorted({int(n.split("_")[0]) for n in os.listdir(folder) if n.endswith(".png")})
+    return {"first": seeds[0], "count": len(seeds)}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--run", required=True, help="the training's --out folder (its checkpoint.pt)")
@@ -82,7 +87,12 @@ def main(argv=None):
         "signature": {"image": "float32 [1, 3, H, W] RGB 0..255", "features": f"float32 [1, {DIMS}, H/{STRIDE}, W/{STRIDE}]"},
         "stride": STRIDE,
         "dims": DIMS,
-        "data": {"views": args.views, "tasks": tasks},
+        "data": {
+            "views": args.views,
+            "tasks": tasks,
+            "instances": {t: instance_range(os.path.join(args.views, t)) for t in tasks},
+            "made_by": "pp-sim correspondence --task <task> --from <first> --count <count> --out <views>",
+        },
         "command": "/usr/bin/python3 -m correspondence.train " + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in state["args"].items() if v not in (None, False, True)
         ),

@@ -99,3 +99,61 @@ fn a_file_that_is_not_such_a_model_is_refused_naming_it() {
         "{msg}"
     );
 }
+
+/// The shipped correspondence model (`models/correspondence`, made by `correspondence/`):
+/// ONNX Runtime gives the features PyTorch gave on its parity fixture, its card pins the file,
+/// and every cell's vector is a unit one.
+#[test]
+fn the_shipped_correspondence_model_gives_pytorchs_features() {
+    use pp_runtime::onnx::{BoundRun, ExecutionProvider, OnnxModel};
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../models/correspondence");
+    let onnx = dir.join("correspondence.onnx");
+    let card: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("correspondence.card.json")).unwrap())
+            .unwrap();
+    let bytes = std::fs::read(&onnx).unwrap();
+    let sha: String = sha2::Digest::finalize(sha2::Digest::chain_update(
+        <sha2::Sha256 as sha2::Digest>::new(),
+        &bytes,
+    ))
+    .iter()
+    .map(|b| format!("{b:02x}"))
+    .collect();
+    assert_eq!(
+        card["onnx_sha256"].as_str().unwrap(),
+        sha,
+        "the card's file"
+    );
+    let fixture =
+        pp_geometry::npz::read_npz(&std::fs::read(dir.join("correspondence.parity.npz")).unwrap())
+            .unwrap();
+    let (image, features) = (&fixture["image"], &fixture["features"]);
+    let m = OnnxModel::load(
+        &onnx,
+        1,
+        ExecutionProvider::Cpu,
+        "features",
+        &["image"],
+        &["features"],
+    )
+    .unwrap();
+    let mut run = BoundRun::new(m, ("image", &image.shape), ("features", &features.shape)).unwrap();
+    for (d, v) in run.input().iter_mut().zip(&image.data) {
+        *d = *v as f32;
+    }
+    let out = run.run().unwrap();
+    let worst = out
+        .iter()
+        .zip(&features.data)
+        .map(|(a, b)| (f64::from(*a) - b).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-4, "ONNX Runtime differs from PyTorch by {worst}");
+    let (c, cells) = (features.shape[1], features.shape[2] * features.shape[3]);
+    for cell in 0..cells {
+        let norm: f64 = (0..c)
+            .map(|k| out[k * cells + cell].powi(2) as f64)
+            .sum::<f64>()
+            .sqrt();
+        assert!((norm - 1.0).abs() < 1e-3, "cell {cell}: norm {norm}");
+    }
+}
