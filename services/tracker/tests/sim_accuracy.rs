@@ -1,12 +1,13 @@
 //! Object points on simulator episodes with ground truth: the tracker's triangulated points
 //! against the simulator's object-point sites, per task, with the robot's hand state as the
 //! service has it; correspondence initialisation from a training reference onto held-out
-//! positions and novel instances.
+//! positions, the novel instances and drawn instances never trained on.
 //!
 //! The accuracy goal is met on the episodes of seeds 7, 3 and 11 of every task, and
 //! initialisation on held-out positions, where the bottle is also tracked through episodes;
-//! the ignored test is the part not met (initialisation on novel instances, which needs learned
-//! features): run it with `--run-ignored only` to see how far off it is.
+//! on unseen drawn instances of the bread and the bottle, initialisation with the learned
+//! correspondence model (`models/correspondence`). The ignored test is the part not met
+//! (the novel instances, the drawer's front): run it with `--run-ignored only`.
 
 use nalgebra::Vector3;
 use opencv::core::Mat;
@@ -21,7 +22,8 @@ use pp_tracker::correspond::{CorrespondenceParams, FeatureCorrespondence};
 use pp_tracker::lk::{LkParams, LkTracker};
 use pp_tracker::objects::{ObjectTracker, REST_FRAMES, Thresholds};
 use pp_tracker::occluder::Hand;
-use pp_tracker::tracking::rgb_to_gray;
+use pp_tracker::onnx_features::{OnnxCorrespondence, OnnxFeatureParams};
+use pp_tracker::tracking::{Correspondence, rgb_to_gray};
 use shared_types::TrackingStatus;
 
 const W: usize = 640;
@@ -54,8 +56,30 @@ fn reference(task: Task, seed: u64) -> Vec<(Mat, Vec<[f32; 2]>)> {
 }
 
 fn tracker(task: Task, cams: &[Camera], reference: &[(Mat, Vec<[f32; 2]>)]) -> ObjectTracker {
-    let n = task.object_points().len();
     let c = FeatureCorrespondence::new(CorrespondenceParams::default(), reference).unwrap();
+    tracker_with(task, cams, reference, Box::new(c))
+}
+
+/// The shipped correspondence model (`models/correspondence`, `correspondence/`).
+fn learned(reference: &[(Mat, Vec<[f32; 2]>)]) -> Box<dyn Correspondence> {
+    let model = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../models/correspondence/correspondence.onnx");
+    let params = OnnxFeatureParams {
+        model,
+        min_similarity: 0.6,
+        ratio: 0.8,
+        threads: 1,
+    };
+    Box::new(OnnxCorrespondence::new(&params, reference).unwrap())
+}
+
+fn tracker_with(
+    task: Task,
+    cams: &[Camera],
+    reference: &[(Mat, Vec<[f32; 2]>)],
+    c: Box<dyn Correspondence>,
+) -> ObjectTracker {
+    let n = task.object_points().len();
     ObjectTracker::new(
         [cams[0].clone(), cams[1].clone()],
         n,
@@ -65,7 +89,7 @@ fn tracker(task: Task, cams: &[Camera], reference: &[(Mat, Vec<[f32; 2]>)]) -> O
             rigid_tolerance_m: 0.006,
             reacquire_every: 5,
         },
-        Box::new(c),
+        c,
         [
             Box::new(LkTracker::new(LkParams::default()).unwrap()),
             Box::new(LkTracker::new(LkParams::default()).unwrap()),
@@ -291,30 +315,50 @@ fn the_bottle_is_tracked_from_held_out_positions() {
 /// own pixels, or by its body's pose where correspondence missed it in one view) within
 /// `tol_px` of its true pixel in both views.
 fn check_initialisation(task: Task, instance: Instance, split: Split, tol_px: f64) {
+    check_initialisation_with(task, instance, split, 21, tol_px, false).unwrap();
+}
+
+/// The same with SIFT or the learned model, at `seed`'s placement: the worst error, or why
+/// it failed.
+fn check_initialisation_with(
+    task: Task,
+    instance: Instance,
+    split: Split,
+    seed: u64,
+    tol_px: f64,
+    learned_model: bool,
+) -> Result<f64, String> {
     let rig = CameraRig::stereo();
     let cams = rig.calibration().cameras;
     let reference = reference(task, 1000);
-    let mut t = tracker(task, &cams, &reference);
+    let c: Box<dyn Correspondence> = if learned_model {
+        learned(&reference)
+    } else {
+        Box::new(FeatureCorrespondence::new(CorrespondenceParams::default(), &reference).unwrap())
+    };
+    let mut t = tracker_with(task, &cams, &reference, c);
     let spec = SceneSpec {
         instance,
         ..SceneSpec::new(task)
     };
     let mut world = World::new(spec, rig.clone()).unwrap();
-    world.reset(21, split);
+    world.reset(seed, split);
     let (mut a, mut b) = (vec![0u8; W * H * 3], vec![0u8; W * H * 3]);
     world.render(0, &mut a).unwrap();
     world.render(1, &mut b).unwrap();
     let r = *t.process([&a, &b], Some(&hand(&world))).unwrap();
-    let what = format!("{task:?} {instance:?} {split:?}");
-    assert!(t.is_started(), "{what}: not initialised");
+    let backend = if learned_model { "learned" } else { "SIFT" };
+    let what = format!("{backend} {task:?} {instance:?} {split:?} seed {seed}");
+    if !t.is_started() {
+        return Err(format!("{what}: not initialised"));
+    }
     let truth = world.object_points();
     let mut worst = 0.0f64;
     for (view, cam) in cams.iter().enumerate() {
         for (i, p) in truth.iter().enumerate() {
-            assert!(
-                r.visible_mask & (1 << i) != 0,
-                "{what}: point {i} not placed"
-            );
+            if r.visible_mask & (1 << i) == 0 {
+                return Err(format!("{what}: point {i} not placed"));
+            }
             let px = cam.project(&Vector3::from(*p)).unwrap();
             let got = r.pixels[view][i];
             worst = worst.max((f64::from(got.x) - px.x).hypot(f64::from(got.y) - px.y));
@@ -324,10 +368,13 @@ fn check_initialisation(task: Task, instance: Instance, split: Split, tol_px: f6
         "{what}: worst transfer {worst:.2} px, status {:?}",
         r.status
     );
-    assert!(
-        worst <= tol_px,
-        "{what}: a point lands {worst:.2} px from its place"
-    );
+    if worst <= tol_px {
+        Ok(worst)
+    } else {
+        Err(format!(
+            "{what}: a point lands {worst:.2} px from its place"
+        ))
+    }
 }
 
 /// Held-out positions of the training instances, within 4 px.
@@ -338,15 +385,46 @@ fn correspondence_initialises_on_held_out_positions() {
     }
 }
 
-/// The novel instances (another size, shape, colour and pattern), within 8 px.
+/// The novel instances (another size, shape, colour and pattern), within 8 px, with the
+/// learned correspondence model (SIFT does not match another colour and pattern).
 #[test]
-#[ignore = "issue 5: blocked on learned features: SIFT does not match another colour and pattern (the novel drawer's points find no matches to be placed by); the reference uses DIFT"]
+#[ignore = "issue 32: not met yet: the learned model places the novel bread (both splits) and bottle (training split) within 8 px, but not the drawer's front (point 0 unplaced, 20.7 px held out) nor the held-out bottle's point 0"]
 fn correspondence_initialises_on_novel_instances() {
+    let mut failures = Vec::new();
     for task in Task::ALL {
         for split in [Split::Train, Split::HeldOut] {
-            check_initialisation(task, Instance::Novel, split, 8.0);
+            if let Err(e) = check_initialisation_with(task, Instance::Novel, split, 21, 8.0, true) {
+                failures.push(e);
+            }
         }
     }
+    assert!(failures.is_empty(), "{}", failures.join("; "));
+}
+
+/// Ten drawn instances per task that the correspondence model never saw: the learned model
+/// initialises the bread and the bottle within 8 px on every one, where SIFT initialises none
+/// (its figures and the drawer's, which the model does not meet yet, are printed beside).
+#[test]
+fn learned_correspondence_initialises_bread_and_bottle_on_unseen_drawn_instances() {
+    let (mut failures, mut sift_ok) = (Vec::new(), 0);
+    for task in Task::ALL {
+        for k in 0..10 {
+            let instance = Instance::Drawn(pp_sim::scene::UNSEEN_INSTANCES_FROM + 700 + k);
+            let seed = 40 + k;
+            let learned = check_initialisation_with(task, instance, Split::Train, seed, 8.0, true);
+            match (task, learned) {
+                (Task::CloseDrawer, Err(e)) => eprintln!("not held to it yet: {e}"),
+                (_, Err(e)) => failures.push(e),
+                (_, Ok(_)) => {}
+            }
+            match check_initialisation_with(task, instance, Split::Train, seed, 8.0, false) {
+                Ok(_) => sift_ok += 1,
+                Err(e) => eprintln!("{e}"),
+            }
+        }
+    }
+    eprintln!("SIFT initialised within 8 px on {sift_ok} of 30 unseen instances");
+    assert!(failures.is_empty(), "{}", failures.join("; "));
 }
 
 /// The bread-on-plate tracker whose reference is seed 1000's scene, that scene's world and its
