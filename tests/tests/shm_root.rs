@@ -11,7 +11,7 @@ use std::os::unix::fs::PermissionsExt;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::bin;
+use common::{bin, skeleton_config};
 use pp_runtime::ipc::iceoryx2_prefix;
 use pp_runtime::testing::TestDeployment;
 
@@ -28,13 +28,7 @@ fn names_with_prefix(dir: &std::path::Path, prefix: &str) -> Vec<String> {
 }
 
 fn skeleton_with_shm_dir(t: &TestDeployment, shm: &std::path::Path) -> std::path::PathBuf {
-    let skeleton = include_str!("../../deploy/config/skeleton.toml");
-    let mut table: toml::Table = skeleton.parse().expect("skeleton.toml parses");
-    table.remove("deployment");
-    t.write_config_with(
-        &format!("shm_dir = \"{}\"\n", shm.display()),
-        &toml::to_string(&table).unwrap(),
-    )
+    skeleton_config(t, &format!("shm_dir = \"{}\"\n", shm.display()))
 }
 
 #[test]

@@ -6,16 +6,13 @@ mod common;
 
 use std::process::{Command, Stdio};
 
-use common::bin;
+use common::{bin, skeleton_config};
 use pp_runtime::testing::TestDeployment;
 
 #[test]
 fn skeleton_pipeline_runs_end_to_end() {
     let t = TestDeployment::new("skeleton");
-    let skeleton = include_str!("../../deploy/config/skeleton.toml");
-    let mut table: toml::Table = skeleton.parse().expect("skeleton.toml parses");
-    table.remove("deployment");
-    let config = t.write_config(&toml::to_string(&table).unwrap());
+    let config = skeleton_config(&t, "");
     let report = t.dir.join("report.json");
     let out = Command::new(bin("pointpolicy"))
         .args(["run", "--duration", "6", "--config"])

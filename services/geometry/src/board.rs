@@ -85,6 +85,15 @@ pub(crate) fn save_json(value: &impl Serialize, path: &Path) -> Result<(), Board
     })
 }
 
+/// A board file's bytes; an error names the file.
+pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>, BoardError> {
+    std::fs::read(path).map_err(|e| BoardError {
+        path: path.into(),
+        field: String::new(),
+        message: e.to_string(),
+    })
+}
+
 /// Reads a board file; a field that does not parse is named.
 pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(
     path: &Path,
@@ -171,12 +180,7 @@ impl ArucoBoard {
     }
 
     pub fn load(path: &Path) -> Result<ArucoBoard, BoardError> {
-        let bytes = std::fs::read(path).map_err(|e| BoardError {
-            path: path.into(),
-            field: String::new(),
-            message: e.to_string(),
-        })?;
-        Self::parse(path, &bytes)
+        Self::parse(path, &read_file(path)?)
     }
 
     /// A board file's bytes, read from `path` (named in errors).

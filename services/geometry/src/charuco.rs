@@ -16,7 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::board::{BoardError, DICTIONARIES, parse_json, save_json};
+use crate::board::{BoardError, DICTIONARIES, parse_json, read_file, save_json};
 
 pub const FORMAT: &str = "pointpolicy-charuco-board";
 pub const VERSION: u32 = 1;
@@ -71,12 +71,7 @@ impl CharucoBoard {
     }
 
     pub fn load(path: &Path) -> Result<CharucoBoard, BoardError> {
-        let bytes = std::fs::read(path).map_err(|e| BoardError {
-            path: path.into(),
-            field: String::new(),
-            message: e.to_string(),
-        })?;
-        Self::parse(path, &bytes)
+        Self::parse(path, &read_file(path)?)
     }
 
     /// A board file's bytes, read from `path` (named in errors).

@@ -358,3 +358,15 @@ pub fn heartbeat(
     }
     panic!("no heartbeat of {service:?}");
 }
+
+/// The skeleton deployment (deploy/config/skeleton.toml) as `t`'s, with `deployment_keys`
+/// added to its `[deployment]`; the file's path.
+pub fn skeleton_config(
+    t: &pp_runtime::testing::TestDeployment,
+    deployment_keys: &str,
+) -> std::path::PathBuf {
+    let skeleton = include_str!("../../../deploy/config/skeleton.toml");
+    let mut table: toml::Table = skeleton.parse().expect("skeleton.toml parses");
+    table.remove("deployment");
+    t.write_config_with(deployment_keys, &toml::to_string(&table).unwrap())
+}
