@@ -43,8 +43,14 @@ impl Similarity {
     }
 }
 
+/// A triple proposes a fit only where its triangle is this far from a line (the sine of its
+/// angle at the first point): about 6 degrees.
+const MIN_SPREAD: f64 = 0.1;
+
 /// The fit (rigid, or a similarity `with_scale`) that the most pairs `from[k] -> to[k]` agree
-/// with to `tolerance`: every triple of pairs proposes one, the first with the most votes wins,
+/// with to `tolerance`: every triple of pairs whose `from` points span a triangle proposes one
+/// (three in a row leave the rotation about their line free, and would place the rest of the
+/// body anywhere around it), the first with the most votes wins,
 /// and it is fitted again on the pairs that agree with it, which `agree` marks. None unless
 /// three agree: then no one can tell the right pairs from the wrong ones. Allocation-free for
 /// up to `N` pairs (a tracker's bodies, every frame).
@@ -62,6 +68,10 @@ pub fn consensus_fit<const N: usize>(
     for a in 0..n {
         for b in a + 1..n {
             for c in b + 1..n {
+                let (ab, ac) = (from[b] - from[a], from[c] - from[a]);
+                if ab.cross(&ac).norm() < MIN_SPREAD * ab.norm() * ac.norm() {
+                    continue;
+                }
                 let Ok(s) = umeyama(
                     &[from[a], from[b], from[c]],
                     &[to[a], to[b], to[c]],
@@ -284,6 +294,29 @@ mod tests {
         assert!(consensus_fit::<8>(&from, &to, 0.005, false, &mut agree).is_none());
         // Nor with two pairs only.
         assert!(consensus_fit::<8>(&from[..2], &to[..2], 0.005, true, &mut agree[..2]).is_none());
+    }
+
+    #[test]
+    fn three_points_in_a_row_fix_no_fit() {
+        // A drawer front's left column agrees, its right column was placed wide of it: the
+        // column alone would turn the front any way about its line.
+        let from: Vec<_> = [
+            [0.0, 0.1, 0.06],
+            [0.0, 0.1, 0.0],
+            [0.0, 0.1, -0.06],
+            [0.0, -0.1, 0.0],
+        ]
+        .iter()
+        .map(|p| Vector3::from(*p))
+        .collect();
+        let mut to = from.clone();
+        to[3].y -= 0.04;
+        let mut agree = [false; 4];
+        assert!(consensus_fit::<4>(&from, &to, 0.005, true, &mut agree).is_none());
+        // With the fourth point where it belongs, the fit is found.
+        to[3] = from[3];
+        assert!(consensus_fit::<4>(&from, &to, 0.005, true, &mut agree).is_some());
+        assert_eq!(agree, [true; 4]);
     }
 
     #[test]

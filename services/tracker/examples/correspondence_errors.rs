@@ -24,6 +24,9 @@ use pp_tracker::correspond::{CorrespondenceParams, FeatureCorrespondence};
 use pp_tracker::onnx_features::{OnnxCorrespondence, OnnxFeatureParams};
 use pp_tracker::tracking::{Correspondence, Support, rgb_to_gray};
 
+/// An instance at a scene seed's placement.
+type Target = (Instance, u64, Split);
+
 const W: usize = 640;
 const H: usize = 480;
 
@@ -93,7 +96,7 @@ fn main() {
                 Box::new(OnnxCorrespondence::new(&params, &reference).expect("the model")),
             ));
         }
-        let sets: Vec<(String, Vec<(Instance, u64, Split)>)> = vec![
+        let sets: Vec<(String, Vec<Target>)> = vec![
             (
                 "training instance, held-out positions".into(),
                 (0..5)
@@ -124,7 +127,12 @@ fn main() {
                     .collect(),
             ),
         ];
+        let mut bodies = vec![None; reference[0].1.len()];
+        for (b, group) in task.rigid_groups().iter().enumerate() {
+            group.iter().for_each(|&i| bodies[i] = Some(b));
+        }
         for (name, backend) in backends.iter_mut() {
+            backend.set_bodies(&bodies);
             for (set, targets) in &sets {
                 let (mut errors, mut total) = (Vec::new(), 0usize);
                 for &(instance, seed, split) in targets {

@@ -12,6 +12,7 @@
 pub mod annotation;
 pub mod body;
 pub mod config;
+pub mod consistent;
 pub mod correspond;
 pub mod history;
 pub mod instances;

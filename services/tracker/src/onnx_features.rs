@@ -6,9 +6,13 @@
 //!   outputs: features float32 [1, C, h, w]  one C-vector per cell, stride H / h
 //!
 //! Each annotated point takes the feature of its reference image at its place (bilinear); on a
-//! new frame it goes to the cell whose feature is most similar (cosine), refined to a fraction
-//! of a cell by a parabola through the neighbours, if the similarity reaches `min_similarity`
-//! and the match is distinct (Lowe's ratio against the best match away from it).
+//! new frame its candidate places are the cells whose features are most similar (cosine, local
+//! maxima reaching `min_similarity`), each refined to a fraction of a cell by a parabola
+//! through the neighbours. The points of a rigid body take the candidates that agree with the
+//! body's reference layout ([`crate::consistent`]: a drawer front's left and right points look
+//! alike, its layout does not); a point on no body, or of a body no layout explains, goes to
+//! its most similar place if that match is distinct (Lowe's ratio against the best match away
+//! from it).
 //! The tests run a model of the same signature that `scripts/models/make_test_features.py`
 //! writes (`services/tracker/models/test_features.onnx`, a fixed random convolution).
 
@@ -18,8 +22,13 @@ use opencv::core::Mat;
 use opencv::prelude::*;
 use ort::value::TensorRef;
 
+use crate::consistent::{self, Candidate};
 use crate::onnx::{Model, load, onnx_error};
-use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as peak};
+use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as peak_offset};
+
+/// Places kept per point for [`consistent::choose`]: a symmetric body's point has its own
+/// place and its twin's among its best few.
+const CANDIDATES: usize = 4;
 
 /// Settings (`[tracker.onnx_features]`).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -103,6 +112,10 @@ pub struct OnnxCorrespondence {
     ratio: f32,
     /// Per view, each annotated point's unit feature in the reference (None: off the map).
     references: Vec<Vec<Option<Vec<f32>>>>,
+    /// Per view, each annotated point's pixel in the reference.
+    points: Vec<Vec<[f32; 2]>>,
+    /// Each point's rigid body ([`Correspondence::set_bodies`]).
+    bodies: Vec<Option<usize>>,
     image: Vec<f32>,
     similarity: Vec<f32>,
 }
@@ -125,6 +138,8 @@ impl OnnxCorrespondence {
             min_similarity: params.min_similarity,
             ratio: params.ratio,
             references: Vec::new(),
+            points: Vec::new(),
+            bodies: Vec::new(),
             image: Vec::new(),
             similarity: Vec::new(),
         };
@@ -132,6 +147,7 @@ impl OnnxCorrespondence {
             let f = c.features(gray)?;
             c.references
                 .push(points.iter().map(|p| f.at_pixel(p[0], p[1])).collect());
+            c.points.push(points.clone());
         }
         Ok(c)
     }
@@ -185,8 +201,74 @@ impl OnnxCorrespondence {
     }
 }
 
+impl OnnxCorrespondence {
+    /// Up to [`CANDIDATES`] places for one point: the local maxima of its similarity map that
+    /// reach `min_similarity`, most similar first, each to a fraction of a cell. Also whether
+    /// the best is distinct (Lowe's ratio against the best similarity away from it).
+    fn candidates(&self, f: &Features, out: &mut Vec<Candidate>) -> bool {
+        out.clear();
+        let s = |i: usize, j: usize| self.similarity[i * f.w + j];
+        for i in 0..f.h {
+            for j in 0..f.w {
+                let v = s(i, j);
+                if v < self.min_similarity {
+                    continue;
+                }
+                let neighbours = (i.saturating_sub(1)..(i + 2).min(f.h))
+                    .flat_map(|a| (j.saturating_sub(1)..(j + 2).min(f.w)).map(move |b| (a, b)));
+                // A plateau keeps its first cell only.
+                let peak = neighbours
+                    .filter(|&(a, b)| (a, b) != (i, j))
+                    .all(|(a, b)| s(a, b) < v || (s(a, b) == v && (a, b) > (i, j)));
+                if !peak {
+                    continue;
+                }
+                let dx = if j > 0 && j + 1 < f.w {
+                    peak_offset(s(i, j - 1), v, s(i, j + 1))
+                } else {
+                    0.0
+                };
+                let dy = if i > 0 && i + 1 < f.h {
+                    peak_offset(s(i - 1, j), v, s(i + 1, j))
+                } else {
+                    0.0
+                };
+                out.push(Candidate {
+                    at: [
+                        (j as f32 + dx + 0.5) * f.stride - 0.5,
+                        (i as f32 + dy + 0.5) * f.stride - 0.5,
+                    ],
+                    similarity: v,
+                });
+            }
+        }
+        out.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
+        let Some(best) = out.first().copied() else {
+            return false;
+        };
+        out.truncate(CANDIDATES);
+        // The best similarity more than two cells from the best place.
+        let (bj, bi) = (
+            ((best.at[0] + 0.5) / f.stride - 0.5).round() as usize,
+            ((best.at[1] + 0.5) / f.stride - 0.5).round() as usize,
+        );
+        let second = (0..f.h * f.w)
+            .filter(|&cell| {
+                let (a, b) = (cell / f.w, cell % f.w);
+                a.abs_diff(bi) > 2 || b.abs_diff(bj) > 2
+            })
+            .map(|cell| self.similarity[cell])
+            .fold(f32::MIN, f32::max);
+        // Distances of unit vectors from their cosines.
+        let distance = |cos: f32| (2.0 - 2.0 * cos).max(0.0).sqrt();
+        distance(best.similarity) < self.ratio * distance(second)
+    }
+}
+
 impl Correspondence for OnnxCorrespondence {
-    /// Each point by its own feature vector: `support` does not apply.
+    /// Each point by its own feature vector: `support` does not apply. The points of a body
+    /// go where a map of its reference layout agrees ([`consistent::choose`]); where none
+    /// does, and for points on no body, each to its best place if that place is distinct.
     fn transfer(
         &mut self,
         view: usize,
@@ -207,14 +289,16 @@ impl Correspondence for OnnxCorrespondence {
             );
             x < mask.cols() && y < mask.rows() && mask.at_2d::<u8>(y, x).is_ok_and(|&m| m == 0)
         };
-        let refs = &self.references[view];
-        let mut out = vec![None; refs.len()];
+        let n = self.references[view].len();
+        let mut candidates = vec![Vec::new(); n];
+        let mut distinct = vec![false; n];
         self.similarity.resize(f.h * f.w, 0.0);
-        for (p, r) in out.iter_mut().zip(refs) {
-            let Some(r) = r else { continue };
-            let (mut best, mut at) = (f32::MIN, 0usize);
+        for i in 0..n {
+            let Some(r) = &self.references[view][i] else {
+                continue;
+            };
             for cell in 0..f.h * f.w {
-                let s: f32 = if masked(cell) {
+                self.similarity[cell] = if masked(cell) {
                     -1.0
                 } else {
                     f.data[cell * f.c..(cell + 1) * f.c]
@@ -223,44 +307,41 @@ impl Correspondence for OnnxCorrespondence {
                         .map(|(a, b)| a * b)
                         .sum()
                 };
-                self.similarity[cell] = s;
-                if s > best {
-                    (best, at) = (s, cell);
+            }
+            distinct[i] = self.candidates(&f, &mut candidates[i]);
+        }
+        let mut out: Vec<Option<[f32; 2]>> = (0..n)
+            .map(|i| distinct[i].then(|| candidates[i][0].at))
+            .collect();
+        let bodies = self
+            .bodies
+            .iter()
+            .flatten()
+            .map(|&b| b + 1)
+            .max()
+            .unwrap_or(0);
+        for body in 0..bodies {
+            let members: Vec<usize> = (0..n)
+                .filter(|&i| self.bodies.get(i) == Some(&Some(body)))
+                .collect();
+            if members.len() < 3 {
+                continue;
+            }
+            let reference: Vec<[f32; 2]> = members.iter().map(|&i| self.points[view][i]).collect();
+            let cands: Vec<Vec<Candidate>> =
+                members.iter().map(|&i| candidates[i].clone()).collect();
+            let need = members.len().div_ceil(2);
+            if let Some(chosen) = consistent::choose(&reference, &cands, need) {
+                for (&i, k) in members.iter().zip(chosen) {
+                    out[i] = k.map(|k| candidates[i][k].at);
                 }
             }
-            if best < self.min_similarity {
-                continue;
-            }
-            let (i, j) = (at / f.w, at % f.w);
-            let second = (0..f.h * f.w)
-                .filter(|&cell| {
-                    let (a, b) = (cell / f.w, cell % f.w);
-                    a.abs_diff(i) > 2 || b.abs_diff(j) > 2
-                })
-                .map(|cell| self.similarity[cell])
-                .fold(f32::MIN, f32::max);
-            // Distances of unit vectors from their cosines.
-            let distance = |cos: f32| (2.0 - 2.0 * cos).max(0.0).sqrt();
-            if distance(best) >= self.ratio * distance(second) {
-                continue;
-            }
-            let s = |i: usize, j: usize| self.similarity[i * f.w + j];
-            let dx = if j > 0 && j + 1 < f.w {
-                peak(s(i, j - 1), best, s(i, j + 1))
-            } else {
-                0.0
-            };
-            let dy = if i > 0 && i + 1 < f.h {
-                peak(s(i - 1, j), best, s(i + 1, j))
-            } else {
-                0.0
-            };
-            *p = Some([
-                (j as f32 + dx + 0.5) * f.stride - 0.5,
-                (i as f32 + dy + 0.5) * f.stride - 0.5,
-            ]);
         }
         Ok(out)
+    }
+
+    fn set_bodies(&mut self, bodies: &[Option<usize>]) {
+        self.bodies = bodies.to_vec();
     }
 
     fn name(&self) -> &'static str {

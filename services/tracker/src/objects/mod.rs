@@ -164,6 +164,8 @@ pub struct ObjectTracker {
     since_reacquire: u32,
     /// How many times a lost body was searched for (counted for the service's report).
     pub reacquisitions: u64,
+    /// First-frame placements dropped because the two views' places did not triangulate.
+    pub disagreeing_placements: u64,
     /// Each point's 15 x 15 patch in each view's reference image (None: at its border), to
     /// judge how well a first frame's placement looks like the reference.
     reference_patches: [[Option<crate::patch::Patch<15>>; MAX_OBJECT_POINTS]; VIEWS],
@@ -236,6 +238,7 @@ impl ObjectTracker {
             was_grasped: false,
             since_reacquire: 0,
             reacquisitions: 0,
+            disagreeing_placements: 0,
             reference_patches: [[None; MAX_OBJECT_POINTS]; VIEWS],
             cameras,
             count,

@@ -11,6 +11,11 @@ use shared_types::TrackingStatus;
 use shared_types::method::{IMAGE_HEIGHT, IMAGE_WIDTH, MAX_OBJECT_POINTS, VIEWS};
 
 use super::{ObjectTracker, SAME_SIZE, STILL_PX};
+
+/// How far another instance's point may lie from where the similarity of the kind's reference
+/// shape puts it and still keep its own triangulated place, as a share of the body's size: the
+/// drawn instances of a kind differ in proportions by up to about a third.
+const PROPORTION_SLACK: f64 = 0.35;
 use crate::reacquire::Placements;
 use crate::tracking::{Support, TrackedPoint, VisionError};
 
@@ -60,6 +65,7 @@ impl ObjectTracker {
             return Ok(());
         }
         self.drop_still_views(&mut placed);
+        self.drop_disagreeing(&mut placed);
         for view in 0..VIEWS {
             self.trackers[view].start(&self.gray[view], &placed[view][..self.count])?;
             self.corners.start(view, &self.gray[view])?;
@@ -121,11 +127,39 @@ impl ObjectTracker {
         }
     }
 
-    /// Each body's shape for this episode, from its points placed on the first frame: where
-    /// three or more triangulate and agree with the reference shape up to a similarity (this
-    /// instance may be larger or smaller), those triangulated places, and the reference shape
-    /// through the similarity for the rest; the body starts at the identity pose. A body that
-    /// does not agree keeps the reference shape and starts unplaced.
+    /// A point placed in both views whose two places do not meet in space (triangulation
+    /// residual above `max_reprojection_px`): one view placed it on something else, and which
+    /// one is not known, so neither is taken. A point of a body is then placed by its body's
+    /// pose, like one hidden in both views.
+    fn drop_disagreeing(&mut self, placed: &mut [[TrackedPoint; MAX_OBJECT_POINTS]; VIEWS]) {
+        let cams = [&self.cameras[0], &self.cameras[1]];
+        for i in 0..self.count {
+            let (a, b) = (placed[0][i], placed[1][i]);
+            if !(a.visible && b.visible) {
+                continue;
+            }
+            let px = [
+                Vector2::new(f64::from(a.x), f64::from(a.y)),
+                Vector2::new(f64::from(b.x), f64::from(b.y)),
+            ];
+            let agree = triangulate(&cams, &px, &self.settings)
+                .is_ok_and(|t| t.max_reprojection_px() <= self.thresholds.max_reprojection_px);
+            if !agree {
+                placed[0][i].visible = false;
+                placed[1][i].visible = false;
+                self.disagreeing_placements += 1;
+            }
+        }
+    }
+
+    /// Each body's shape for this episode, from its points placed on the first frame. Where
+    /// most of them triangulate and agree with the reference shape at its own size, the
+    /// annotated instance: the reference shape. Otherwise, where three or more agree with it up
+    /// to a similarity within [`PROPORTION_SLACK`] (another instance of the kind is larger or
+    /// smaller, and has other proportions: a wider drawer front, a slimmer bottle), their
+    /// triangulated places, and the reference shape through the similarity for the rest; the
+    /// body starts at the identity pose. A body that does not agree keeps the reference shape
+    /// and starts unplaced.
     fn fit_shapes(&mut self, placed: &[[TrackedPoint; MAX_OBJECT_POINTS]; VIEWS]) {
         self.shape = self.reference_shape;
         let cams = [&self.cameras[0], &self.cameras[1]];
@@ -152,24 +186,32 @@ impl ObjectTracker {
                 }
             }
             let tolerance = self.thresholds.rigid_tolerance_m;
-            let mut agree = [false; MAX_OBJECT_POINTS];
-            let Some(sim) = consensus_fit::<MAX_OBJECT_POINTS>(
-                &from,
-                &to,
-                tolerance,
-                true,
-                &mut agree[..from.len()],
-            ) else {
-                continue;
-            };
-            // The points the refit itself explains keep their triangulated places.
-            for k in 0..from.len() {
-                agree[k] = sim.apply(&from[k]).metric_distance(&to[k]) <= tolerance;
-            }
-            if (sim.scale - 1.0).abs() < SAME_SIZE {
+            let mut kept = [false; MAX_OBJECT_POINTS];
+            let n = from.len();
+            if let Some(sim) =
+                consensus_fit::<MAX_OBJECT_POINTS>(&from, &to, tolerance, true, &mut kept[..n])
+                && (sim.scale - 1.0).abs() < SAME_SIZE
+                && 2 * kept[..n].iter().filter(|&&k| k).count() > n
+            {
                 // The annotated instance: its reference shape is the better one (annotated by
                 // hand, not triangulated from one first frame).
                 continue;
+            }
+            // Another instance: its points are not the reference's up to a similarity (its
+            // proportions differ), so the consensus allows for that.
+            let extent = to
+                .iter()
+                .flat_map(|p| to.iter().map(move |q| p.metric_distance(q)))
+                .fold(0.0, f64::max);
+            let slack = tolerance.max(PROPORTION_SLACK * extent);
+            let Some(sim) =
+                consensus_fit::<MAX_OBJECT_POINTS>(&from, &to, slack, true, &mut kept[..n])
+            else {
+                continue;
+            };
+            // The points the refit itself explains keep their triangulated places.
+            for k in 0..n {
+                kept[k] = sim.apply(&from[k]).metric_distance(&to[k]) <= slack;
             }
             for i in (0..self.count).filter(|&i| self.body_of[i] == Some(b)) {
                 if let Some(r) = self.reference_shape[i] {
@@ -177,7 +219,7 @@ impl ObjectTracker {
                 }
             }
             for (k, &i) in idx.iter().enumerate() {
-                if agree[k] {
+                if kept[k] {
                     self.shape[i] = Some(to[k]);
                 }
             }
