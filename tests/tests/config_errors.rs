@@ -206,3 +206,22 @@ fn a_replay_without_its_recording_or_of_a_file_that_is_not_one_is_named() {
     assert_one_line_error(code, &lines, &path, "camera.mcap.path", "not an MCAP file");
     assert!(lines[0].contains("notes.mcap"), "{}", lines[0]);
 }
+
+#[test]
+fn drawn_instances_without_their_seed_are_named() {
+    let t = TestDeployment::new("cfgdrawn");
+    let (code, lines, path) = run_with(
+        "pp-sim",
+        &[],
+        &t,
+        "[sim]\ntask = \"close_drawer\"\ninstance = \"drawn\"\n",
+    );
+    assert_one_line_error(code, &lines, &path, "sim.instance_seed", "needs the seed");
+    let (code, lines, path) = run_with(
+        "pp-sim",
+        &[],
+        &t,
+        "[sim]\ntask = \"close_drawer\"\ninstance = \"novel\"\ninstance_seed = 5\n",
+    );
+    assert_one_line_error(code, &lines, &path, "sim.instance_seed", "drawn");
+}

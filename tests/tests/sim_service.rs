@@ -208,3 +208,39 @@ fn real_time_follows_the_wall_clock() {
     }
     assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
 }
+
+/// `instance = "drawn"`: each episode shows the next drawn instance, and the summary says which.
+#[test]
+fn drawn_instances_change_with_each_episode() {
+    let t = TestDeployment::new("simdrawn");
+    let summary = t.dir.join("sim.json");
+    let config = t.write_config(&format!(
+        "[sim]\ntask = \"bottle_upright\"\ninstance = \"drawn\"\ninstance_seed = 1000300\n\
+         mode = \"lockstep\"\nlockstep_timeout_ms = 10\nepisode_s = 1.0\nepisodes = 3\n\
+         summary_path = {:?}\n",
+        summary.display().to_string()
+    ));
+    let mut child = start(&config).0.take().unwrap();
+    let status = wait_with_deadline(&mut child, Duration::from_secs(60));
+    assert_eq!(status.code(), Some(0), "pp-sim ends after its episodes");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let shown: Vec<_> = json["episodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            (
+                e["instance"].as_str().unwrap().to_owned(),
+                e["instance_seed"].as_u64(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        shown,
+        (0..3)
+            .map(|k| ("drawn".to_owned(), Some(1000300 + k)))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(t.leftovers(), Vec::<std::path::PathBuf>::new());
+}

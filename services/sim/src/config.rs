@@ -3,7 +3,8 @@
 //! ```toml
 //! [sim]
 //! task = "bread_on_plate"     # close_drawer | bread_on_plate | bottle_upright
-//! instance = "train"          # train | novel: the object instance set
+//! instance = "train"          # train | novel | drawn: the object instance set
+//! instance_seed = 1000000      # drawn: episode k shows the instance drawn from instance_seed + k
 //! split = "train"             # train | held_out: where the objects start
 //! distractors = false
 //! seed = 1                    # episode k starts from seed + k
@@ -61,6 +62,8 @@ impl From<TaskName> for Task {
 pub enum InstanceName {
     Train,
     Novel,
+    /// A new instance of the kind each episode (`instance_seed`).
+    Drawn,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -76,6 +79,9 @@ pub struct SimConfig {
     pub task: TaskName,
     #[serde(default = "default_instance")]
     pub instance: InstanceName,
+    /// `instance = "drawn"`: episode k shows the instance drawn from `instance_seed + k`
+    /// (from `pp_sim::scene::UNSEEN_INSTANCES_FROM` on, instances no model trained on).
+    pub instance_seed: Option<u64>,
     #[serde(default = "default_split")]
     pub split: SplitName,
     #[serde(default)]
@@ -163,10 +169,12 @@ impl SimConfig {
         self.task.into()
     }
 
-    pub fn instance(&self) -> Instance {
+    /// The instance of episode `episode` (from 0).
+    pub fn instance(&self, episode: u64) -> Instance {
         match self.instance {
             InstanceName::Train => Instance::Train,
             InstanceName::Novel => Instance::Novel,
+            InstanceName::Drawn => Instance::Drawn(self.instance_seed.unwrap_or(0) + episode),
         }
     }
 
@@ -191,6 +199,21 @@ impl Validate for SimConfig {
         )?;
         check_range("success_hold_s", self.success_hold_s, 0.0, 60.0)?;
         check_range("charuco_hold_s", self.charuco_hold_s, 0.1, 60.0)?;
+        match (self.instance, self.instance_seed) {
+            (InstanceName::Drawn, None) => {
+                return Err(FieldError::new(
+                    "instance_seed",
+                    "instance = \"drawn\" needs the seed of the first episode's instance",
+                ));
+            }
+            (InstanceName::Train | InstanceName::Novel, Some(_)) => {
+                return Err(FieldError::new(
+                    "instance_seed",
+                    "applies to instance = \"drawn\" only",
+                ));
+            }
+            _ => {}
+        }
         self.realtime.validate_nested()
     }
 }

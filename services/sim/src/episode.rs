@@ -1,5 +1,6 @@
 //! Episodes: the world advanced one control cycle at a time, and what is reported at the end.
 
+use crate::scene::Instance;
 use crate::script::PlanPlayer;
 use crate::tasks::Task;
 use crate::world::World;
@@ -18,6 +19,7 @@ pub fn steps_in_cycle(k: u64, rate_hz: f64) -> u32 {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
     pub task: Task,
+    pub instance: Instance,
     pub seed: u64,
     pub success: bool,
     /// The detector's figure (drawer opening m, bread-plate distance m, bottle tilt rad).
@@ -40,6 +42,7 @@ impl Summary {
         let e = world.episode();
         Summary {
             task: world.spec().task,
+            instance: world.spec().instance,
             seed: e.seed,
             success: j.success,
             measure: j.measure,

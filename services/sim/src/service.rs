@@ -34,7 +34,7 @@ use shared_types::names::Topic;
 use crate::cameras::CameraRig;
 use crate::config::{Mode, SimConfig};
 use crate::episode::{Summary, steps_in_cycle};
-use crate::scene::{Embodiment, SceneSpec};
+use crate::scene::{Embodiment, Instance, SceneSpec};
 use crate::world::World;
 
 fn service_error(what: &str, e: impl std::error::Error + Send + Sync + 'static) -> RuntimeError {
@@ -59,7 +59,7 @@ pub fn run() -> Result<()> {
     let (ctx, cfg) = pp_runtime::start::<SimConfig>(ServiceId::Sim)?;
     let spec = SceneSpec {
         task: cfg.task(),
-        instance: cfg.instance(),
+        instance: cfg.instance(0),
         distractors: cfg.distractors,
         embodiment: Embodiment::Robot,
         board: cfg.board,
@@ -86,7 +86,7 @@ pub fn run() -> Result<()> {
             .save(path)
             .map_err(|e| service_error("calibration", e))?;
     }
-    let mut world = World::new(spec, rig).map_err(|e| service_error("scene", e))?;
+    let mut world = World::new(spec, rig.clone()).map_err(|e| service_error("scene", e))?;
     let placement = world.reset(cfg.seed, cfg.split());
     // Render once before READY: the EGL context and the texture upload happen here, not in
     // the first cycle.
@@ -126,6 +126,7 @@ pub fn run() -> Result<()> {
             charuco_hold_ns: (cfg.charuco_hold_s * 1e9) as u64,
         },
         world,
+        rig,
         calibration,
         report,
         rate_hz,
@@ -270,6 +271,8 @@ impl Outputs {
 struct Sim {
     cfg: SimConfig,
     world: World,
+    /// For the world of an episode with another instance.
+    rig: CameraRig,
     out: Outputs,
     calibration: pp_geometry::calibration::Calibration,
     report: Report,
@@ -450,10 +453,25 @@ impl Sim {
             tracing::info!(episodes, "the last episode is over");
             return Ok(false);
         }
+        let instance = self.cfg.instance(self.episode);
+        if instance != self.world.spec().instance {
+            // Another instance is another model (its shape): a new world, between episodes.
+            let spec = SceneSpec {
+                instance,
+                ..*self.world.spec()
+            };
+            self.world =
+                World::new(spec, self.rig.clone()).map_err(|e| service_error("scene", e))?;
+        }
         let placement = self
             .world
             .reset(self.cfg.seed + self.episode, self.cfg.split());
-        tracing::info!(episode = self.episode, ?placement, "next episode");
+        tracing::info!(
+            episode = self.episode,
+            ?instance,
+            ?placement,
+            "next episode"
+        );
         // The new episode's first images, at once: the pipeline acts on them.
         if self.cfg.mode == Mode::Lockstep {
             self.publish(true)?;
@@ -549,7 +567,9 @@ fn finish(cfg: &SimConfig, report: &Report, rate_hz: f64) -> Result<()> {
         .iter()
         .map(|e| {
             serde_json::json!({
-                "task": e.task.name(), "seed": e.seed, "success": e.success, "measure": e.measure,
+                "task": e.task.name(), "instance": instance_name(e.instance),
+                "instance_seed": match e.instance { Instance::Drawn(s) => Some(s), _ => None },
+                "seed": e.seed, "success": e.success, "measure": e.measure,
                 "time_s": e.time_s, "time_to_success_s": e.time_to_success_s,
                 "cycles": e.cycles, "stalled_cycles": e.stalled_cycles, "collisions": e.collisions,
                 "grasp_assists": e.grasp_assists,
@@ -572,4 +592,12 @@ fn finish(cfg: &SimConfig, report: &Report, rate_hz: f64) -> Result<()> {
         serde_json::to_string_pretty(&json).expect("serialises"),
     )
     .map_err(|e| service_error(&path.display().to_string(), e))
+}
+
+fn instance_name(i: Instance) -> &'static str {
+    match i {
+        Instance::Train => "train",
+        Instance::Novel => "novel",
+        Instance::Drawn(_) => "drawn",
+    }
 }
