@@ -10,7 +10,8 @@
 //! ```
 //!
 //! One row per backend, task and target set: the median and p95 error of the points placed
-//! (px), and the share placed.
+//! (px), and the share placed. `--unseen-from N` takes the ten drawn instances from seed N
+//! (default 1 000 500).
 
 use std::path::PathBuf;
 
@@ -73,6 +74,13 @@ fn main() {
         .iter()
         .position(|a| a == "--model")
         .map(|i| PathBuf::from(&args[i + 1]));
+    // The first drawn instance of the unseen set (tuning runs take one no report uses).
+    let unseen_from = args
+        .iter()
+        .position(|a| a == "--unseen-from")
+        .map_or(UNSEEN_INSTANCES_FROM + 500, |i| {
+            args[i + 1].parse().expect("--unseen-from <instance seed>")
+        });
     println!("| backend | task | targets | points | placed | median px | p95 px |");
     println!("|---|---|---|---|---|---|---|");
     for task in Task::ALL {
@@ -117,13 +125,7 @@ fn main() {
             (
                 "10 unseen drawn instances".into(),
                 (0..10)
-                    .map(|k| {
-                        (
-                            Instance::Drawn(UNSEEN_INSTANCES_FROM + 500 + k),
-                            31 + k,
-                            Split::Train,
-                        )
-                    })
+                    .map(|k| (Instance::Drawn(unseen_from + k), 31 + k, Split::Train))
                     .collect(),
             ),
         ];

@@ -18,7 +18,8 @@
 
 use std::path::PathBuf;
 
-use opencv::core::Mat;
+use opencv::calib3d;
+use opencv::core::{Mat, Point2f, Vector};
 use opencv::prelude::*;
 use ort::value::TensorRef;
 
@@ -29,6 +30,14 @@ use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as pea
 /// Places kept per point for [`consistent::choose`]: a symmetric body's point has its own
 /// place and its twin's among its best few.
 const CANDIDATES: usize = 4;
+/// The reference cells within this of a point carry it ([`OnnxCorrespondence::refine`]),
+/// pixels: about fifty cells of stride 4, most of them on a body the size of a loaf.
+const NEIGHBOURHOOD_PX: f32 = 16.0;
+/// How far from the point's own match its neighbours' matches are looked for, pixels.
+const SEARCH_PX: f32 = 40.0;
+/// Neighbours that must agree on the local transform.
+const MIN_NEIGHBOURS: usize = 12;
+const NEIGHBOUR_RANSAC_PX: f64 = 3.0;
 
 /// Settings (`[tracker.onnx_features]`).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -116,6 +125,9 @@ pub struct OnnxCorrespondence {
     points: Vec<Vec<[f32; 2]>>,
     /// Each point's rigid body ([`Correspondence::set_bodies`]).
     bodies: Vec<Option<usize>>,
+    /// Per view and point, the reference cells around the point (pixel, unit feature): their
+    /// matches carry it by their local transform ([`Self::refine`]).
+    neighbours: Vec<Vec<Vec<([f32; 2], Vec<f32>)>>>,
     image: Vec<f32>,
     similarity: Vec<f32>,
 }
@@ -140,6 +152,7 @@ impl OnnxCorrespondence {
             references: Vec::new(),
             points: Vec::new(),
             bodies: Vec::new(),
+            neighbours: Vec::new(),
             image: Vec::new(),
             similarity: Vec::new(),
         };
@@ -148,6 +161,8 @@ impl OnnxCorrespondence {
             c.references
                 .push(points.iter().map(|p| f.at_pixel(p[0], p[1])).collect());
             c.points.push(points.clone());
+            c.neighbours
+                .push(points.iter().map(|p| neighbourhood(&f, *p)).collect());
         }
         Ok(c)
     }
@@ -265,6 +280,106 @@ impl OnnxCorrespondence {
     }
 }
 
+/// The reference cells within [`NEIGHBOURHOOD_PX`] of `p`: their centres and features.
+fn neighbourhood(f: &Features, p: [f32; 2]) -> Vec<([f32; 2], Vec<f32>)> {
+    let mut out = Vec::new();
+    for i in 0..f.h {
+        for j in 0..f.w {
+            let at = [
+                (j as f32 + 0.5) * f.stride - 0.5,
+                (i as f32 + 0.5) * f.stride - 0.5,
+            ];
+            if (at[0] - p[0]).hypot(at[1] - p[1]) <= NEIGHBOURHOOD_PX {
+                out.push((at, f.cell(i, j).to_vec()));
+            }
+        }
+    }
+    out
+}
+
+impl OnnxCorrespondence {
+    /// Point `i` of `view`, placed at `near` by its own feature, carried instead by the local
+    /// transform of its neighbourhood's matches: each reference cell around it matched within
+    /// [`SEARCH_PX`] of `near`, an affine transform fitted to them by RANSAC. One cell's match
+    /// is a few pixels off on a plain surface (a drawer front's panel), the transform of some
+    /// fifty of them is not. None where too few agree or the transform puts the point away
+    /// from `near` (the neighbourhood is mostly off the body).
+    fn refine(
+        &self,
+        f: &Features,
+        view: usize,
+        i: usize,
+        near: [f32; 2],
+    ) -> Result<Option<[f32; 2]>, VisionError> {
+        let cell_of = |x: f32| ((x + 0.5) / f.stride - 0.5).round() as isize;
+        let reach = (SEARCH_PX / f.stride).ceil() as isize;
+        let (ci, cj) = (cell_of(near[1]), cell_of(near[0]));
+        let (i0, i1) = (
+            (ci - reach).max(0) as usize,
+            ((ci + reach).min(f.h as isize - 1)).max(0) as usize,
+        );
+        let (j0, j1) = (
+            (cj - reach).max(0) as usize,
+            ((cj + reach).min(f.w as isize - 1)).max(0) as usize,
+        );
+        let (mut from, mut to) = (Vector::<Point2f>::new(), Vector::<Point2f>::new());
+        let sim = |a: usize, b: usize, r: &[f32]| -> f32 {
+            f.cell(a, b).iter().zip(r).map(|(x, y)| x * y).sum()
+        };
+        for (at, r) in &self.neighbours[view][i] {
+            let (mut best, mut bi, mut bj) = (f32::MIN, i0, j0);
+            for a in i0..=i1 {
+                for b in j0..=j1 {
+                    let s = sim(a, b, r);
+                    if s > best {
+                        (best, bi, bj) = (s, a, b);
+                    }
+                }
+            }
+            if best < self.min_similarity {
+                continue;
+            }
+            let dx = if bj > j0 && bj < j1 {
+                peak_offset(sim(bi, bj - 1, r), best, sim(bi, bj + 1, r))
+            } else {
+                0.0
+            };
+            let dy = if bi > i0 && bi < i1 {
+                peak_offset(sim(bi - 1, bj, r), best, sim(bi + 1, bj, r))
+            } else {
+                0.0
+            };
+            from.push(Point2f::new(at[0], at[1]));
+            to.push(Point2f::new(
+                (bj as f32 + dx + 0.5) * f.stride - 0.5,
+                (bi as f32 + dy + 0.5) * f.stride - 0.5,
+            ));
+        }
+        if from.len() < MIN_NEIGHBOURS {
+            return Ok(None);
+        }
+        let mut inliers = Mat::default();
+        let m = calib3d::estimate_affine_2d(
+            &from,
+            &to,
+            &mut inliers,
+            calib3d::RANSAC,
+            NEIGHBOUR_RANSAC_PX,
+            2000,
+            0.995,
+            10,
+        )?;
+        if m.empty() || (opencv::core::count_non_zero(&inliers)? as usize) < MIN_NEIGHBOURS {
+            return Ok(None);
+        }
+        let at = |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
+        let [x, y] = self.points[view][i].map(f64::from);
+        let u = (at(0, 0)? * x + at(0, 1)? * y + at(0, 2)?) as f32;
+        let v = (at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?) as f32;
+        Ok(((u - near[0]).hypot(v - near[1]) <= consistent::INLIER_PX).then_some([u, v]))
+    }
+}
+
 impl Correspondence for OnnxCorrespondence {
     /// Each point by its own feature vector: `support` does not apply. The points of a body
     /// go where a map of its reference layout agrees ([`consistent::choose`]); where none
@@ -335,6 +450,11 @@ impl Correspondence for OnnxCorrespondence {
                 for (&i, k) in members.iter().zip(chosen) {
                     out[i] = k.map(|k| candidates[i][k].at);
                 }
+            }
+        }
+        for i in 0..n {
+            if let Some(near) = out[i] {
+                out[i] = Some(self.refine(&f, view, i, near)?.unwrap_or(near));
             }
         }
         Ok(out)

@@ -5,6 +5,7 @@
 
 use nalgebra::{Isometry3, Vector2};
 use opencv::core::Mat;
+use pp_geometry::affine::fit_shape_map;
 use pp_geometry::rigid::consensus_fit;
 use pp_geometry::triangulate::triangulate;
 use shared_types::TrackingStatus;
@@ -209,18 +210,28 @@ impl ObjectTracker {
             else {
                 continue;
             };
-            // The points the refit itself explains keep their triangulated places.
+            // The instance's shape: the reference's, mapped by the affine map (each axis
+            // stretched) that the agreeing points fit best; each measured point alone is a few
+            // millimetres off, the map of all of them is not. Where they fix no map, their
+            // triangulated places and the similarity for the rest.
+            let (mut f, mut t) = (Vec::new(), Vec::new());
             for k in 0..n {
-                kept[k] = sim.apply(&from[k]).metric_distance(&to[k]) <= slack;
-            }
-            for i in (0..self.count).filter(|&i| self.body_of[i] == Some(b)) {
-                if let Some(r) = self.reference_shape[i] {
-                    self.shape[i] = Some(sim.apply(&r));
+                if sim.apply(&from[k]).metric_distance(&to[k]) <= slack {
+                    f.push(from[k]);
+                    t.push(to[k]);
                 }
             }
-            for (k, &i) in idx.iter().enumerate() {
-                if kept[k] {
-                    self.shape[i] = Some(to[k]);
+            let map = fit_shape_map(&f, &t);
+            for i in (0..self.count).filter(|&i| self.body_of[i] == Some(b)) {
+                if let Some(r) = self.reference_shape[i] {
+                    self.shape[i] = Some(map.map_or_else(|| sim.apply(&r), |m| m.apply(&r)));
+                }
+            }
+            if map.is_none() {
+                for (k, &i) in idx.iter().enumerate() {
+                    if sim.apply(&from[k]).metric_distance(&to[k]) <= slack {
+                        self.shape[i] = Some(to[k]);
+                    }
                 }
             }
             self.bodies[b].pose = Some(Isometry3::identity());
