@@ -49,6 +49,17 @@ def instance_range(folder):
     return {"first": seeds[0], "count": len(seeds)}
 
 
+def stages(state):
+    """The checkpoints of the runs that made `state`, first to last (each --init's run folder)."""
+    chain = [state]
+    while chain[0]["args"].get("init"):
+        earlier = os.path.join(os.path.dirname(chain[0]["args"]["init"]), "checkpoint.pt")
+        if not os.path.exists(earlier):
+            raise SystemExit(f"{earlier}: the checkpoint of the run this one started from is needed for the card")
+        chain.insert(0, torch.load(earlier))
+    return chain
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--run", required=True, help="the training's --out folder (its checkpoint.pt)")
@@ -93,9 +104,17 @@ def main(argv=None):
             "instances": {t: instance_range(os.path.join(args.views, t)) for t in tasks},
             "made_by": "pp-sim correspondence --task <task> --from <first> --count <count> --out <views>",
         },
-        "command": "/usr/bin/python3 -m correspondence.train " + " ".join(
-            f"--{k.replace('_', '-')} {v}" for k, v in state["args"].items() if v not in (None, False, True)
-        ),
+        # The training's stages, first to last: a run started from another's weights (--init)
+        # names that run's command before its own.
+        "commands": [
+            {
+                "command": "/usr/bin/python3 -m correspondence.train " + " ".join(
+                    f"--{k.replace('_', '-')} {v}" for k, v in stage["args"].items() if v not in (None, False, True)),
+                "steps": stage["step"],
+                "seconds": round(stage["log"][-1]["seconds"]) if stage["log"] else None,
+            }
+            for stage in stages(state)
+        ],
         "steps": state["step"],
         "validation": last,
         "onnx_sha256": sha,

@@ -73,10 +73,11 @@ def soft_targets(place_a, object_a, place_b, object_b, sigma: float = SIGMA):
     return w / total.clamp_min(1e-9), total.squeeze(1) > 1e-9
 
 
-def correspondence_loss(fa, fb, place_a, object_a, place_b, object_b, temperature: float = TEMPERATURE):
+def correspondence_loss(fa, fb, place_a, object_a, place_b, object_b, temperature: float = TEMPERATURE,
+                        sigma: float = SIGMA):
     """The soft cross-entropy of anchors `fa` [K, C] against candidates `fb` [M, C]; the mean
     over anchors that have a match."""
-    target, matched = soft_targets(place_a, object_a, place_b, object_b)
+    target, matched = soft_targets(place_a, object_a, place_b, object_b, sigma)
     if not bool(matched.any()):
         return fa.sum() * 0.0
     logits = fa @ fb.t() / temperature

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from correspondence.data import load_task, split_by_seed
-from correspondence.model import STRIDE, DescriptorNet, correspondence_loss
+from correspondence.model import SIGMA, STRIDE, DescriptorNet, correspondence_loss
 
 CROP = (192, 256)  # pixels, multiples of STRIDE
 
@@ -44,6 +44,12 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint-every", type=int, default=250)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sigma", type=float, default=SIGMA,
+                   help="spread of a match's weight over canonical places at the first step")
+    p.add_argument("--sigma-end", type=float,
+                   help="its spread at the last step, geometrically from --sigma (default: --sigma): "
+                        "a wide spread first finds the part, a narrow one then places within it")
+    p.add_argument("--init", help="weights (descriptor.pt) to start from instead of at random")
     p.add_argument("--resume", action="store_true")
     return p.parse_args(argv)
 
@@ -99,7 +105,7 @@ def sample_pair(by_task, rng):
     return a, others[rng.integers(len(others))]
 
 
-def step_loss(model, a, b, args, rng):
+def step_loss(model, a, b, args, rng, sigma):
     boxes = [crop_box(v, rng) for v in (a, b)]
     imgs = []
     for v, (top, left, ch, cw) in zip((a, b), boxes):
@@ -118,7 +124,7 @@ def step_loss(model, a, b, args, rng):
         off2 = torch.nonzero(o2 == 0).squeeze(1)
         bg = off2[torch.from_numpy(rng.choice(len(off2), min(args.background, len(off2)), replace=False))]
         cand = torch.cat([on2, bg])
-        loss = loss + correspondence_loss(f1[anchors], f2[cand], p1[anchors], o1[anchors], p2[cand], o2[cand])
+        loss = loss + correspondence_loss(f1[anchors], f2[cand], p1[anchors], o1[anchors], p2[cand], o2[cand], sigma=sigma)
     return loss
 
 
@@ -174,6 +180,8 @@ def main(argv=None):
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     model = DescriptorNet()
+    if args.init:
+        model.load_state_dict(torch.load(args.init))
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     warmup = max(1, min(200, args.steps // 20))
 
@@ -198,7 +206,9 @@ def main(argv=None):
     started, losses = time.time(), []
     while step < args.steps:
         a, b = sample_pair(train_by_task, rng)
-        loss = step_loss(model, a, b, args, rng)
+        end = args.sigma if args.sigma_end is None else args.sigma_end
+        sigma = args.sigma * (end / args.sigma) ** (step / max(1, args.steps - 1))
+        loss = step_loss(model, a, b, args, rng, sigma)
         opt.zero_grad()
         loss.backward()
         opt.step()

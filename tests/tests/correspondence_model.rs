@@ -1,7 +1,8 @@
 //! The correspondence model's pipeline, end to end and small: `pp-sim correspondence` renders
 //! drawn instances with their ground truth, `correspondence.train` trains a few steps (with a
-//! checkpoint and a resume), `correspondence.export` writes the ONNX model, its card and its
-//! parity fixture; ONNX Runtime gives PyTorch's features of the fixture, and the tracker's
+//! checkpoint and a resume), then a second stage from its weights with narrower targets, as
+//! the shipped model was made; `correspondence.export` writes the ONNX model, its card (both
+//! stages' commands) and its parity fixture; ONNX Runtime gives PyTorch's features of the fixture, and the tracker's
 //! `onnx_features` backend takes the model and places a view's points on that view again.
 
 mod common;
@@ -40,6 +41,7 @@ fn views_train_export_and_run_under_the_trackers_backend() {
     let dir = std::env::temp_dir().join(format!("pp-corr-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let (views, run, model) = (dir.join("views"), dir.join("run"), dir.join("model"));
+    let fine = dir.join("fine");
     let o = Command::new(bin("pp-sim"))
         .args([
             "correspondence",
@@ -88,9 +90,27 @@ fn views_train_export_and_run_under_the_trackers_backend() {
 
     python(&[
         "-m",
+        "correspondence.train",
+        "--views",
+        &s(&views),
+        "--out",
+        &s(&fine),
+        "--steps",
+        "4",
+        "--validate-every",
+        "4",
+        "--sigma",
+        "0.06",
+        "--sigma-end",
+        "0.04",
+        "--init",
+        &s(&run.join("descriptor.pt")),
+    ]);
+    python(&[
+        "-m",
         "correspondence.export",
         "--run",
-        &s(&run),
+        &s(&fine),
         "--views",
         &s(&views),
         "--out",
@@ -100,8 +120,16 @@ fn views_train_export_and_run_under_the_trackers_backend() {
     let card: serde_json::Value =
         serde_json::from_slice(&std::fs::read(model.join("correspondence.card.json")).unwrap())
             .unwrap();
-    assert_eq!(card["steps"], 8);
+    assert_eq!(card["steps"], 4);
     assert_eq!(card["stride"], 4);
+    let stages = card["commands"].as_array().unwrap();
+    assert_eq!(stages.len(), 2, "{stages:?}");
+    assert_eq!(stages[0]["steps"], 8);
+    let second = stages[1]["command"].as_str().unwrap();
+    assert!(
+        second.contains("--init") && second.contains("--sigma-end 0.04"),
+        "{second}"
+    );
 
     // ONNX Runtime gives what PyTorch gave.
     let fixture = pp_geometry::npz::read_npz(

@@ -30,9 +30,10 @@ use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as pea
 /// Places kept per point for [`consistent::choose`]: a symmetric body's point has its own
 /// place and its twin's among its best few.
 const CANDIDATES: usize = 4;
-/// The reference cells within this of a point carry it ([`OnnxCorrespondence::refine`]),
-/// pixels: about fifty cells of stride 4, most of them on a body the size of a loaf.
+/// The reference's features within this of a point carry it ([`OnnxCorrespondence::refine`]),
+/// pixels: about fifty samples, most of them on a body the size of a loaf.
 const NEIGHBOURHOOD_PX: f32 = 16.0;
+const SAMPLE_SPACING_PX: f32 = 4.0;
 /// How far from the point's own match its neighbours' matches are looked for, pixels.
 const SEARCH_PX: f32 = 40.0;
 /// Neighbours that must agree on the local transform.
@@ -125,8 +126,8 @@ pub struct OnnxCorrespondence {
     points: Vec<Vec<[f32; 2]>>,
     /// Each point's rigid body ([`Correspondence::set_bodies`]).
     bodies: Vec<Option<usize>>,
-    /// Per view and point, the reference cells around the point (pixel, unit feature): their
-    /// matches carry it by their local transform ([`Self::refine`]).
+    /// Per view and point, the reference's features around the point (pixel, unit feature):
+    /// their matches carry it by their local transform ([`Self::refine`]).
     neighbours: Vec<Vec<Vec<([f32; 2], Vec<f32>)>>>,
     image: Vec<f32>,
     similarity: Vec<f32>,
@@ -280,11 +281,14 @@ impl OnnxCorrespondence {
     }
 }
 
-/// The reference cells within [`NEIGHBOURHOOD_PX`] of `p`: their centres and features.
+/// The reference's cells around `p`: those within [`NEIGHBOURHOOD_PX`] of it, every one at a
+/// stride of [`SAMPLE_SPACING_PX`] or more, about that far apart for a finer one (the same
+/// number of samples whatever the model's stride), with their centres.
 fn neighbourhood(f: &Features, p: [f32; 2]) -> Vec<([f32; 2], Vec<f32>)> {
+    let step = ((SAMPLE_SPACING_PX / f.stride).round() as usize).max(1);
     let mut out = Vec::new();
-    for i in 0..f.h {
-        for j in 0..f.w {
+    for i in (0..f.h).step_by(step) {
+        for j in (0..f.w).step_by(step) {
             let at = [
                 (j as f32 + 0.5) * f.stride - 0.5,
                 (i as f32 + 0.5) * f.stride - 0.5,
@@ -299,7 +303,7 @@ fn neighbourhood(f: &Features, p: [f32; 2]) -> Vec<([f32; 2], Vec<f32>)> {
 
 impl OnnxCorrespondence {
     /// Point `i` of `view`, placed at `near` by its own feature, carried instead by the local
-    /// transform of its neighbourhood's matches: each reference cell around it matched within
+    /// transform of its neighbourhood's matches: each reference sample around it matched within
     /// [`SEARCH_PX`] of `near`, an affine transform fitted to them by RANSAC. One cell's match
     /// is a few pixels off on a plain surface (a drawer front's panel), the transform of some
     /// fifty of them is not. None where too few agree or the transform puts the point away

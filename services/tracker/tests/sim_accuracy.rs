@@ -5,9 +5,9 @@
 //!
 //! The accuracy goal is met on the episodes of seeds 7, 3 and 11 of every task, and
 //! initialisation on held-out positions, where the bottle is also tracked through episodes;
-//! on unseen drawn instances of the bread and the bottle, initialisation with the learned
-//! correspondence model (`models/correspondence`). The ignored test is the part not met
-//! (the novel instances, the drawer's front): run it with `--run-ignored only`.
+//! on the novel instances and on unseen drawn instances of every task, initialisation with the
+//! learned correspondence model (`models/correspondence`) from the training instance's
+//! annotation.
 
 use nalgebra::Vector3;
 use opencv::core::Mat;
@@ -386,9 +386,9 @@ fn correspondence_initialises_on_held_out_positions() {
 }
 
 /// The novel instances (another size, shape, colour and pattern), within 8 px, with the
-/// learned correspondence model (SIFT does not match another colour and pattern).
+/// learned correspondence model and the training instance's annotation only (SIFT does not
+/// match another colour and pattern).
 #[test]
-#[ignore = "issue 32: not met yet: the learned model places the novel bread (both splits) and bottle (training split) within 8 px, but not the drawer's front (point 0 unplaced, 20.7 px held out) nor the held-out bottle's point 0"]
 fn correspondence_initialises_on_novel_instances() {
     let mut failures = Vec::new();
     for task in Task::ALL {
@@ -402,20 +402,18 @@ fn correspondence_initialises_on_novel_instances() {
 }
 
 /// Ten drawn instances per task that the correspondence model never saw: the learned model
-/// initialises the bread and the bottle within 8 px on every one, where SIFT initialises none
-/// (its figures and the drawer's, which the model does not meet yet, are printed beside).
+/// initialises every one within 8 px from the training instance's annotation; SIFT's figures
+/// in the same run are printed beside (it initialises none).
 #[test]
-fn learned_correspondence_initialises_bread_and_bottle_on_unseen_drawn_instances() {
+fn learned_correspondence_initialises_every_task_on_unseen_drawn_instances() {
     let (mut failures, mut sift_ok) = (Vec::new(), 0);
     for task in Task::ALL {
         for k in 0..10 {
             let instance = Instance::Drawn(pp_sim::scene::UNSEEN_INSTANCES_FROM + 700 + k);
             let seed = 40 + k;
-            let learned = check_initialisation_with(task, instance, Split::Train, seed, 8.0, true);
-            match (task, learned) {
-                (Task::CloseDrawer, Err(e)) => eprintln!("not held to it yet: {e}"),
-                (_, Err(e)) => failures.push(e),
-                (_, Ok(_)) => {}
+            if let Err(e) = check_initialisation_with(task, instance, Split::Train, seed, 8.0, true)
+            {
+                failures.push(e);
             }
             match check_initialisation_with(task, instance, Split::Train, seed, 8.0, false) {
                 Ok(_) => sift_ok += 1,
