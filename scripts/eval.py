@@ -7,8 +7,12 @@ pp-sim) in lockstep, the services started once per row and never between episode
                     [--episodes 30] [--out docs/eval] [--seeds in_domain=10000,...]
 
 Rows: in_domain (the training distribution of positions), held_out (positions outside it),
-novel (other instances: size, shape, colour, pattern), distractors (other objects about).
-Seeds of a row: `seed`, `seed+1`, ... (defaults below; demos used 1001-1025, tuning 3000-3999).
+novel_annotated (the novel instance: another size, shape, colour and pattern, annotated once
+itself), unseen (a new drawn instance each episode, never seen in any training, the tracker
+given only the training instance's annotation and the learned correspondence model),
+distractors (other objects about).
+Seeds of a row: `seed`, `seed+1`, ... (defaults below; demos used 1001-1025, tuning 3000-3999);
+the unseen row's episode k shows the instance drawn from UNSEEN_INSTANCE_SEED + k.
 Writes <out>/eval.md and eval.json (success rate with a 95 % Wilson interval, time to success,
 collisions, Holds and deadline misses per row) and <out>/failures/<task>_<row>/*.png, one per
 failed episode. Run it after scripts/setup.sh and a release build (scripts/run.sh does both).
@@ -32,9 +36,33 @@ OBJECT_POINTS = {"close_drawer": 6, "bread_on_plate": 10, "bottle_upright": 7}
 ROWS = {
     "in_domain": ("train", "train", False, 10000),
     "held_out": ("train", "held_out", False, 11000),
-    "novel": ("novel", "train", False, 12000),
+    "novel_annotated": ("novel", "train", False, 12000),
     "distractors": ("train", "train", True, 13000),
+    "unseen": ("drawn", "train", False, 14000),
 }
+# The unseen row's first instance (pp_sim::scene::UNSEEN_INSTANCES_FROM is 1 000 000: seeds from
+# there on are in no training), fixed before any evaluation of it.
+UNSEEN_INSTANCE_SEED = 1_010_000
+CORRESPONDENCE_MODEL = "models/correspondence/correspondence.onnx"
+
+# The tracker's correspondence per row. SIFT with every instance annotated: the objects' other
+# instance has a reference pair of its own, and on each episode's first frame the tracker
+# follows the instance whose reference matches best. Looser than SIFT's defaults: a small loaf
+# far from where the reference had it (held-out positions) gave fewer than 5 matches passing
+# 0.8 and was never placed (tuning seed 3100).
+SIFT_EACH_ANNOTATED = """other_instances = ["{novel_reference}/{task}/reference/annotation.json"]
+
+[tracker.correspondence]
+ratio = 0.85
+min_inliers = 4
+"""
+# The learned model with the training instance's annotation only (issue 32).
+LEARNED_ONE_ANNOTATION = """[tracker.correspondence]
+features = "onnx"
+
+[tracker.onnx_features]
+model = "{model}"
+"""
 REFERENCE_SEED = 1000  # the cell's annotated reference: the datasets' (scripts/make_datasets.sh)
 
 
@@ -81,11 +109,17 @@ def run_row(task, row, episodes, seed, out, model, episode_s):
     os.makedirs(row_dir)
     with open(os.path.join(ROOT, "deploy/config/eval.toml")) as f:
         template = f.read()
+    if instance == "drawn":
+        correspondence = LEARNED_ONE_ANNOTATION.format(model=os.path.join(ROOT, CORRESPONDENCE_MODEL))
+        instance_seed = f"instance_seed = {UNSEEN_INSTANCE_SEED}\n"
+    else:
+        correspondence = SIFT_EACH_ANNOTATED.format(novel_reference=reference(task, out, novel=True), task=task)
+        instance_seed = ""
     config = template.format(
         name=f"ev{TASKS.index(task)}{list(ROWS).index(row)}", task=task, instance=instance, split=split,
-        distractors=str(distractors).lower(), seed=seed, episodes=episodes, episode_s=episode_s,
-        out=row_dir, object_points=OBJECT_POINTS[task], reference=reference(task, out),
-        novel_reference=reference(task, out, novel=True), model=model)
+        instance_seed=instance_seed, distractors=str(distractors).lower(), seed=seed, episodes=episodes,
+        episode_s=episode_s, out=row_dir, object_points=OBJECT_POINTS[task], reference=reference(task, out),
+        correspondence=correspondence, model=model)
     path = os.path.join(row_dir, "deployment.toml")
     with open(path, "w") as f:
         f.write(config)
@@ -119,6 +153,9 @@ def summarise(task, row, sim, report, wall, seed):
     return {
         "task": task, "row": row, "episodes": n, "successes": wins, "success_rate": wins / n if n else 0.0,
         "wilson95": [lo, hi], "seeds": [seed, seed + n - 1],
+        # The drawn instances shown (the unseen row): the first and last instance seed.
+        "instance_seeds": [min(drawn), max(drawn)] if (drawn := [e["instance_seed"] for e in eps
+                                                                 if e.get("instance_seed") is not None]) else None,
         "time_to_success_s": {"median": times[len(times) // 2] if times else None, "mean": sum(times) / len(times) if times else None},
         "collisions": sum(e["collisions"] for e in eps),
         # The watchdog's heartbeat counters: `clamped` counts Run -> Hold, `late` missed cycles.
@@ -143,7 +180,8 @@ def summarise(task, row, sim, report, wall, seed):
 
 def goal(task, row):
     """Issue 14's success goal for a row, in percent (distractors: within 10 points of in-domain)."""
-    return {"in_domain": 95, "held_out": 75 if task == "bottle_upright" else 90, "novel": 80}.get(row)
+    return {"in_domain": 95, "held_out": 75 if task == "bottle_upright" else 90, "novel_annotated": 80,
+            "unseen": 80}.get(row)
 
 
 def success_chart(rows, path):
@@ -152,7 +190,8 @@ def success_chart(rows, path):
     the setup script does not install."""
     tasks = list(dict.fromkeys(r["task"] for r in rows))
     order = [k for k in ROWS if any(r["row"] == k for r in rows)]
-    colours = {"in_domain": "#1f77b4", "held_out": "#ff7f0e", "novel": "#2ca02c", "distractors": "#9467bd"}
+    colours = {"in_domain": "#1f77b4", "held_out": "#ff7f0e", "novel_annotated": "#2ca02c",
+               "distractors": "#9467bd", "unseen": "#d62728"}
     bar, gap, left, top, height = 34, 28, 60, 40, 300
     group = len(order) * bar + gap
     width = left + len(tasks) * group + 20
@@ -195,11 +234,16 @@ def success_chart(rows, path):
         f.write("\n".join(out) + "\n")
 
 
-def markdown(rows, args, started, chart=None):
-    lines = [f"# Closed-loop evaluation\n",
-             f"`{' '.join(['scripts/eval.py'] + sys.argv[1:])}` on {platform.node()} "
-             f"({os.cpu_count()} cores, {platform.machine()}), {started} UTC; lockstep, the whole service set, "
-             f"services started once per row. Success rate with its 95 % Wilson interval.\n"]
+def markdown(rows, chart=None):
+    lines = ["# Closed-loop evaluation\n"]
+    runs = list(dict.fromkeys((r["command"], r["machine"], r["cores"], r["started_utc"], r.get("note"))
+                              for r in rows))
+    for command, machine, cores, started, note in runs:
+        made = ", ".join(dict.fromkeys(r["row"] for r in rows if r["command"] == command and r["started_utc"] == started))
+        lines.append(f"`{command}` on {machine} ({cores} cores), {started} UTC: {made}"
+                     + (f" ({note})" if note else "") + ".\n")
+    lines.append("Lockstep, the whole service set, services started once per row. Success rate with its 95 % "
+                 "Wilson interval.\n")
     if chart:
         lines.append(f"\n![success rate per row]({chart})\n")
     for task in dict.fromkeys(r["task"] for r in rows):
@@ -213,21 +257,28 @@ def markdown(rows, args, started, chart=None):
                 f"{100 * r['wilson95'][0]:.0f}-{100 * r['wilson95'][1]:.0f} % | {r['episodes']} | "
                 f"{r['seeds'][0]}-{r['seeds'][1]} | {'-' if t is None else f'{t:.1f}'} | {r['collisions']} | "
                 f"{r['holds']} | {r['deadline_misses']} | "
-                f"{', '.join(f'{k} {v}' for k, v in sorted(r['instances_chosen'].items())) or '-'} | "
+                f"{', '.join(f'{k} {v}' for k, v in sorted(r['instances_chosen'].items())) or ('training, the only one' if r.get('instance_seeds') else '-')} | "
                 f"{r['episodes_per_min']:.1f} | {r['cycles_per_s']:.1f} |")
         for r in (x for x in rows if x["task"] == task):
-            if r["restarts"]:
+            if r.get("restarts"):
                 lines.append(f"\n{r['row']}: **services restarted** {r['restarts']} (see runs/{task}_{r['row']}/run.log)")
+            if r.get("instance_seeds"):
+                lines.append(f"\n{r['row']}: episode k shows the instance drawn from seed "
+                             f"{r['instance_seeds'][0]} + k (seeds {r['instance_seeds'][0]}-{r['instance_seeds'][1]})")
             if r["failed_seeds"]:
+                # Rows evaluated before the stall counts were kept list their seeds only.
                 failed = ", ".join(f"{e['seed']} ({e['stalled_cycles']} of {e['cycles']} cycles stalled)"
-                                   for e in r["failed_episodes"])
-                share = r["stalled_share_of_successes"]
+                                   for e in r["failed_episodes"]) if "failed_episodes" in r \
+                    else ", ".join(str(s) for s in r["failed_seeds"])
+                share = r.get("stalled_share_of_successes")
                 lines.append(f"\n{r['row']}: failed seeds {failed}"
                              + (f"; the succeeded episodes' median {100 * share:.0f} % stalled" if share is not None else "")
                              + f" (pictures in failures/{task}_{r['row']}/)")
     lines.append("\nObject points: SIFT correspondence with the annotated reference of each instance (the "
                  "training one and the novel one, each annotated once); the tracker follows, per episode, "
-                 "the instance its first frame matches best ('references chosen').")
+                 "the instance its first frame matches best ('references chosen'). The unseen row: the "
+                 f"learned correspondence model ({CORRESPONDENCE_MODEL}) and the training instance's "
+                 "annotation only.")
     return "\n".join(lines) + "\n"
 
 
@@ -241,7 +292,7 @@ def main():
     p.add_argument("--models", default="models", help="<dir>/<task>/<task>.onnx")
     p.add_argument("--out", default="target/eval")
     p.add_argument("--docs", help="also write each task's report (<task>.md, .json, _success.svg) and up to 3 failure pictures per row here (docs/eval)")
-    p.add_argument("--redraw", metavar="DIR", help="only draw the success charts of the reports (<task>.json) in DIR again")
+    p.add_argument("--redraw", metavar="DIR", help="only write the reports (<task>.md) and their charts in DIR again from their <task>.json")
     args = p.parse_args()
     if args.redraw:
         every = []
@@ -251,6 +302,8 @@ def main():
                 with open(report) as f:
                     rows = json.load(f)["rows"]
                 success_chart(rows, os.path.join(ROOT, args.redraw, f"{task}_success.svg"))
+                with open(os.path.join(ROOT, args.redraw, f"{task}.md"), "w") as f:
+                    f.write(markdown(rows, f"{task}_success.svg"))
                 every += rows
         success_chart(every, os.path.join(ROOT, args.redraw, "success.svg"))
         return
@@ -262,12 +315,15 @@ def main():
         k, v = kv.split("=")
         seeds[k] = int(v)
     started = datetime.datetime.utcnow().replace(microsecond=0).isoformat()
+    provenance = {"command": " ".join(["scripts/eval.py"] + sys.argv[1:]), "machine": platform.node(),
+                  "cores": os.cpu_count(), "started_utc": started}
     results = []
     for task in args.tasks.split(","):
         model = os.path.abspath(os.path.join(ROOT, args.models, task, f"{task}.onnx"))
         for row in args.rows.split(","):
             sim, report, wall, row_dir = run_row(task, row, args.episodes, seeds[row], out, model, args.episode_s)
             r = summarise(task, row, sim, report, wall, seeds[row])
+            r.update(provenance)
             results.append(r)
             failures = os.path.join(row_dir, "failures")
             dest = os.path.join(out, "failures", f"{task}_{row}")
@@ -281,20 +337,24 @@ def main():
                    "rows": results}, f, indent=2)
     success_chart(results, os.path.join(out, "success.svg"))
     with open(os.path.join(out, "eval.md"), "w") as f:
-        f.write(markdown(results, args, started, "success.svg"))
+        f.write(markdown(results, "success.svg"))
     print(os.path.join(out, "eval.md"))
     if args.docs:
         docs = os.path.join(ROOT, args.docs)
         os.makedirs(docs, exist_ok=True)
-        # One report per task, so that tasks evaluated by separate runs keep their own tables.
+        # One report per task; a row evaluated now replaces its last run, the task's other rows
+        # are kept with the command that made them.
         for task in args.tasks.split(","):
-            rows = [r for r in results if r["task"] == task]
-            with open(os.path.join(docs, f"{task}.json"), "w") as f:
-                json.dump({"command": " ".join(sys.argv), "machine": platform.node(), "started_utc": started,
-                           "rows": rows}, f, indent=2)
+            report = os.path.join(docs, f"{task}.json")
+            kept = json.load(open(report))["rows"] if os.path.exists(report) else []
+            fresh = [r for r in results if r["task"] == task]
+            rows = [r for r in kept if not any(f["row"] == r["row"] for f in fresh)] + fresh
+            rows.sort(key=lambda r: list(ROWS).index(r["row"]))
+            with open(report, "w") as f:
+                json.dump({"rows": rows}, f, indent=2)
             success_chart(rows, os.path.join(docs, f"{task}_success.svg"))
             with open(os.path.join(docs, f"{task}.md"), "w") as f:
-                f.write(markdown(rows, args, started, f"{task}_success.svg"))
+                f.write(markdown(rows, f"{task}_success.svg"))
         for r in results:  # a row evaluated again keeps no pictures of its last run
             shutil.rmtree(os.path.join(docs, "failures", f"{r['task']}_{r['row']}"), ignore_errors=True)
         failures = os.path.join(out, "failures")
