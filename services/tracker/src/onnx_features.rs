@@ -12,7 +12,9 @@
 //! body's reference layout ([`crate::consistent`]: a drawer front's left and right points look
 //! alike, its layout does not); a point on no body, or of a body no layout explains, goes to
 //! its most similar place if that match is distinct (Lowe's ratio against the best match away
-//! from it).
+//! from it). Each placed point is then carried by the local affine transform of its
+//! neighbourhood's matches ([`OnnxCorrespondence::refine`]): one cell's match on a plain
+//! surface is a few pixels off, the transform of some fifty is not.
 //! The tests run a model of the same signature that `scripts/models/make_test_features.py`
 //! writes (`services/tracker/models/test_features.onnx`, a fixed random convolution).
 
