@@ -13,7 +13,7 @@ use opencv::features2d::{BFMatcher, Feature2D, ORB, SIFT};
 use opencv::imgproc;
 use opencv::prelude::*;
 
-use crate::tracking::{Correspondence, Support, VisionError};
+use crate::tracking::{Correspondence, Support, VisionError, apply_affine};
 
 /// Which OpenCV features.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
@@ -347,11 +347,7 @@ impl Correspondence for FeatureCorrespondence {
                     }
                     confirmed = on_body >= self.params.min_on_body;
                 }
-                let at =
-                    |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
-                let (x, y) = (f64::from(p[0]), f64::from(p[1]));
-                let u = at(0, 0)? * x + at(0, 1)? * y + at(0, 2)?;
-                let v = at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?;
+                let [u, v] = apply_affine(&m, *p)?.map(f64::from);
                 let aligned = align(&r.gray, *p, gray, &m)?
                     .filter(|q| (q[0] - u).hypot(q[1] - v) <= MAX_ALIGN_SHIFT_PX);
                 if !confirmed && aligned.is_none() {

@@ -27,7 +27,9 @@ use ort::value::TensorRef;
 
 use crate::consistent::{self, Candidate};
 use crate::onnx::{Model, load, onnx_error};
-use crate::tracking::{Correspondence, Support, VisionError, parabola_peak as peak_offset};
+use crate::tracking::{
+    Correspondence, Support, VisionError, apply_affine, parabola_peak as peak_offset,
+};
 
 /// Places kept per point for [`consistent::choose`]: a symmetric body's point has its own
 /// place and its twin's among its best few.
@@ -80,6 +82,19 @@ struct Features {
 }
 
 impl Features {
+    /// The pixel of cell (i, j) moved by (di, dj) of a cell (a sub-cell peak's offset).
+    fn pixel(&self, i: usize, j: usize, di: f32, dj: f32) -> [f32; 2] {
+        [
+            (j as f32 + dj + 0.5) * self.stride - 0.5,
+            (i as f32 + di + 0.5) * self.stride - 0.5,
+        ]
+    }
+
+    /// The cell nearest pixel coordinate `x` along either axis (may lie off the map).
+    fn nearest_cell(&self, x: f32) -> isize {
+        ((x + 0.5) / self.stride - 0.5).round() as isize
+    }
+
     fn cell(&self, i: usize, j: usize) -> &[f32] {
         let at = (i * self.w + j) * self.c;
         &self.data[at..at + self.c]
@@ -252,10 +267,7 @@ impl OnnxCorrespondence {
                     0.0
                 };
                 out.push(Candidate {
-                    at: [
-                        (j as f32 + dx + 0.5) * f.stride - 0.5,
-                        (i as f32 + dy + 0.5) * f.stride - 0.5,
-                    ],
+                    at: f.pixel(i, j, dy, dx),
                     similarity: v,
                 });
             }
@@ -267,8 +279,8 @@ impl OnnxCorrespondence {
         out.truncate(CANDIDATES);
         // The best similarity more than two cells from the best place.
         let (bj, bi) = (
-            ((best.at[0] + 0.5) / f.stride - 0.5).round() as usize,
-            ((best.at[1] + 0.5) / f.stride - 0.5).round() as usize,
+            f.nearest_cell(best.at[0]) as usize,
+            f.nearest_cell(best.at[1]) as usize,
         );
         let second = (0..f.h * f.w)
             .filter(|&cell| {
@@ -291,10 +303,7 @@ fn neighbourhood(f: &Features, p: [f32; 2]) -> Vec<([f32; 2], Vec<f32>)> {
     let mut out = Vec::new();
     for i in (0..f.h).step_by(step) {
         for j in (0..f.w).step_by(step) {
-            let at = [
-                (j as f32 + 0.5) * f.stride - 0.5,
-                (i as f32 + 0.5) * f.stride - 0.5,
-            ];
+            let at = f.pixel(i, j, 0.0, 0.0);
             if (at[0] - p[0]).hypot(at[1] - p[1]) <= NEIGHBOURHOOD_PX {
                 out.push((at, f.cell(i, j).to_vec()));
             }
@@ -317,9 +326,8 @@ impl OnnxCorrespondence {
         i: usize,
         near: [f32; 2],
     ) -> Result<Option<[f32; 2]>, VisionError> {
-        let cell_of = |x: f32| ((x + 0.5) / f.stride - 0.5).round() as isize;
         let reach = (SEARCH_PX / f.stride).ceil() as isize;
-        let (ci, cj) = (cell_of(near[1]), cell_of(near[0]));
+        let (ci, cj) = (f.nearest_cell(near[1]), f.nearest_cell(near[0]));
         let (i0, i1) = (
             (ci - reach).max(0) as usize,
             ((ci + reach).min(f.h as isize - 1)).max(0) as usize,
@@ -356,10 +364,8 @@ impl OnnxCorrespondence {
                 0.0
             };
             from.push(Point2f::new(at[0], at[1]));
-            to.push(Point2f::new(
-                (bj as f32 + dx + 0.5) * f.stride - 0.5,
-                (bi as f32 + dy + 0.5) * f.stride - 0.5,
-            ));
+            let [x, y] = f.pixel(bi, bj, dy, dx);
+            to.push(Point2f::new(x, y));
         }
         if from.len() < MIN_NEIGHBOURS {
             return Ok(None);
@@ -378,10 +384,7 @@ impl OnnxCorrespondence {
         if m.empty() || (opencv::core::count_non_zero(&inliers)? as usize) < MIN_NEIGHBOURS {
             return Ok(None);
         }
-        let at = |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
-        let [x, y] = self.points[view][i].map(f64::from);
-        let u = (at(0, 0)? * x + at(0, 1)? * y + at(0, 2)?) as f32;
-        let v = (at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?) as f32;
+        let [u, v] = apply_affine(&m, self.points[view][i])?;
         Ok(((u - near[0]).hypot(v - near[1]) <= consistent::INLIER_PX).then_some([u, v]))
     }
 }

@@ -101,6 +101,16 @@ pub fn rgb_to_gray(
     Ok(())
 }
 
+/// `p` under the 2x3 affine transform `m` (CV_64F, as OpenCV's estimators give it).
+pub fn apply_affine(m: &Mat, p: [f32; 2]) -> Result<[f32; 2], opencv::Error> {
+    let at = |r: i32, c: i32| -> Result<f64, opencv::Error> { Ok(*m.at_2d::<f64>(r, c)?) };
+    let (x, y) = (f64::from(p[0]), f64::from(p[1]));
+    Ok([
+        (at(0, 0)? * x + at(0, 1)? * y + at(0, 2)?) as f32,
+        (at(1, 0)? * x + at(1, 1)? * y + at(1, 2)?) as f32,
+    ])
+}
+
 /// The offset, within half a step, of the peak of the parabola through (-1, a), (0, b), (1, c):
 /// a correlation or similarity maximum found on a grid, to a fraction of the grid.
 pub fn parabola_peak(a: f32, b: f32, c: f32) -> f32 {

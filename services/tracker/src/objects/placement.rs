@@ -216,7 +216,8 @@ impl ObjectTracker {
             // triangulated places and the similarity for the rest.
             let (mut f, mut t) = (Vec::new(), Vec::new());
             for k in 0..n {
-                if sim.apply(&from[k]).metric_distance(&to[k]) <= slack {
+                kept[k] = sim.apply(&from[k]).metric_distance(&to[k]) <= slack;
+                if kept[k] {
                     f.push(from[k]);
                     t.push(to[k]);
                 }
@@ -229,7 +230,7 @@ impl ObjectTracker {
             }
             if map.is_none() {
                 for (k, &i) in idx.iter().enumerate() {
-                    if sim.apply(&from[k]).metric_distance(&to[k]) <= slack {
+                    if kept[k] {
                         self.shape[i] = Some(to[k]);
                     }
                 }
