@@ -3,10 +3,18 @@
 # configuration (kept if one exists). Run from a checkout after `cargo build --release`.
 #
 #   sudo deploy/install.sh            then   sudo systemctl enable --now pointpolicy.target
+#
+# On a cell of several hosts ([hosts.<name>] in the configuration), name this one:
+#   sudo deploy/install.sh --host control
+# which writes /etc/pointpolicy/host.env (the units' POINTPOLICY_HOST) and lets the gateway's
+# unit reach the other hosts' addresses only. Copy /etc/pointpolicy/keys from the first host to
+# the others: the cell signs with one set of keys.
 set -euo pipefail
+host=""
+if [ "${1:-}" = "--host" ]; then host="${2:?--host needs a name}"; fi
 cd "$(dirname "$0")/.."
 [ "$(id -u)" -eq 0 ] || { echo "install.sh: run as root" >&2; exit 1; }
-for s in camera tracker policy controller franka-bridge watchdog recorder; do
+for s in camera tracker policy controller franka-bridge watchdog recorder gateway; do
   install -m 0755 "target/release/pp-$s" /usr/local/bin/
 done
 install -m 0755 target/release/pointpolicy /usr/local/bin/
@@ -29,7 +37,7 @@ install -d -m 0755 /etc/pointpolicy
 # commands move the arm), root's alone; the units hand each to the services that sign or verify
 # with it.
 install -d -m 0700 /etc/pointpolicy/keys
-for k in camera tracker policy controller franka-bridge watchdog recorder; do
+for k in camera tracker policy controller franka-bridge watchdog recorder gateway; do
   [ -f "/etc/pointpolicy/keys/$k.key" ] || (umask 077; head -c 32 /dev/urandom > "/etc/pointpolicy/keys/$k.key")
 done
 # The Stop latch's first record ("never latched"), in the folder systemd's StateDirectory= gives
@@ -69,6 +77,21 @@ if command -v nft >/dev/null; then
   echo "loaded /etc/pointpolicy/robot-access.nft; include it from /etc/nftables.conf to keep it across boots"
 else
   echo "install.sh: nft not found: install nftables and load /etc/pointpolicy/robot-access.nft" >&2
+fi
+# This host of a cell, and the addresses of the others: the only ones its gateway may reach.
+if [ -n "$host" ]; then
+  peers=$(python3 - /etc/pointpolicy/pointpolicy.toml "$host" <<'PY'
+import sys, tomllib
+hosts = tomllib.load(open(sys.argv[1], "rb")).get("hosts", {})
+if sys.argv[2] not in hosts:
+    sys.exit(f"install.sh: /etc/pointpolicy/pointpolicy.toml: hosts.{sys.argv[2]}: no such host (hosts: {', '.join(hosts) or 'none'})")
+print(" ".join(h["address"].rsplit(":", 1)[0].strip("[]") for n, h in hosts.items() if n != sys.argv[2]))
+PY
+)
+  echo "POINTPOLICY_HOST=$host" > /etc/pointpolicy/host.env
+  { echo "# Written by deploy/install.sh from /etc/pointpolicy/pointpolicy.toml ([hosts.<name>] address)."
+    echo "[Service]"; echo "IPAddressAllow="; echo "IPAddressAllow=$peers"; } \
+    > /etc/systemd/system/pointpolicy@gateway.service.d/peers.conf
 fi
 systemctl daemon-reload
 echo "installed; start with: systemctl enable --now pointpolicy.target"

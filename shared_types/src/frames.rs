@@ -2,6 +2,8 @@
 //! at compile time in [`crate::layout`]), every bit pattern of every field valid, so that a
 //! frame can be written in place into a loaned shared-memory sample.
 
+use core::mem::size_of;
+
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
@@ -32,6 +34,26 @@ pub type Mac = [u8; 16];
 /// a valid value (integers, floats and arrays of them). [`crate::layout`] checks the padding of
 /// the frames.
 pub unsafe trait PlainData: ZeroCopySend + core::fmt::Debug + Sized + 'static {}
+
+/// The bytes of a plain-data frame, as they lie in shared memory and on the wire.
+pub fn bytes_of<T: PlainData>(frame: &T) -> &[u8] {
+    // SAFETY: PlainData is repr(C) plain old data without padding: every byte of it is
+    // initialised, and the slice covers exactly the frame.
+    unsafe { core::slice::from_raw_parts((frame as *const T).cast::<u8>(), size_of::<T>()) }
+}
+
+/// The bytes of a plain-data frame, to be written: any bytes are a valid frame.
+pub fn bytes_of_mut<T: PlainData>(frame: &mut T) -> &mut [u8] {
+    // SAFETY: as `bytes_of`; and every bit pattern is a valid value of a PlainData type, so
+    // whatever is written leaves a valid frame. The borrow is unique.
+    unsafe { core::slice::from_raw_parts_mut((frame as *mut T).cast::<u8>(), size_of::<T>()) }
+}
+
+/// A plain-data value of all zeros (for a large frame, box it where it is made).
+pub fn zeroed<T: PlainData>() -> T {
+    // SAFETY: every bit pattern, all zeros included, is a valid value of a PlainData type.
+    unsafe { core::mem::zeroed() }
+}
 
 /// A frame type of the wire contract: its topic and its layout version.
 pub trait Frame: PlainData {

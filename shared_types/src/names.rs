@@ -105,10 +105,12 @@ pub enum ServiceId {
     Sim = 7,
     /// Off the control path: no verdict waits on it.
     Recorder = 8,
+    /// Carries frames between the hosts of a deployment (`pp_gateway`); one per host.
+    Gateway = 9,
 }
 
 impl ServiceId {
-    pub const ALL: [ServiceId; 8] = [
+    pub const ALL: [ServiceId; 9] = [
         ServiceId::Camera,
         ServiceId::Tracker,
         ServiceId::Policy,
@@ -117,6 +119,7 @@ impl ServiceId {
         ServiceId::Watchdog,
         ServiceId::Sim,
         ServiceId::Recorder,
+        ServiceId::Gateway,
     ];
 
     /// The name of the service: its binary is `pp-<name>`, its unit `pointpolicy-<name>.service`.
@@ -130,7 +133,37 @@ impl ServiceId {
             ServiceId::Watchdog => "watchdog",
             ServiceId::Sim => "sim",
             ServiceId::Recorder => "recorder",
+            ServiceId::Gateway => "gateway",
         }
+    }
+
+    /// The topics the service publishes and those it reads, with every backend its section
+    /// can choose (the simulator's failure frames, the camera's `sim` backend, the bridge's;
+    /// not the camera's MCAP replay of robot state, a one-host tool). A deployment on several
+    /// hosts derives from it which topics its gateways carry (`pp_runtime::hosts`). The
+    /// heartbeat is every service's and is left out.
+    pub const fn ports(self) -> Ports {
+        use Topic::*;
+        let (publishes, reads): (&[Topic], &[Topic]) = match self {
+            ServiceId::Camera => (&[Stereo], &[SimStereo, Keypoints]),
+            ServiceId::Tracker => (&[Keypoints], &[Stereo, RobotState]),
+            ServiceId::Policy => (&[Action], &[Keypoints]),
+            ServiceId::Controller => (&[Target], &[Action, Verdict, RobotState]),
+            ServiceId::FrankaBridge => {
+                (&[RobotState, SimCommand], &[Target, Verdict, SimRobotState])
+            }
+            ServiceId::Watchdog => (&[Verdict], &[Keypoints, Target, RobotState]),
+            ServiceId::Sim => (
+                &[SimStereo, SimRobotState],
+                &[SimCommand, Keypoints, Action],
+            ),
+            ServiceId::Recorder => (
+                &[],
+                &[Stereo, Keypoints, Action, Target, Verdict, RobotState],
+            ),
+            ServiceId::Gateway => (&[], &[]),
+        };
+        Ports { publishes, reads }
     }
 
     pub fn from_name(name: &str) -> Option<ServiceId> {
@@ -149,6 +182,13 @@ impl TryFrom<u32> for ServiceId {
                 value,
             })
     }
+}
+
+/// What a service publishes and reads ([`ServiceId::ports`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Ports {
+    pub publishes: &'static [Topic],
+    pub reads: &'static [Topic],
 }
 
 impl fmt::Display for ServiceId {

@@ -101,8 +101,9 @@ fn every_service_unit_is_exposed_at_most_4_0() {
         levels.push((s, level));
     }
     let _ = std::fs::remove_dir_all(&dir);
-    // Camera, tracker, policy, controller, bridge, watchdog, recorder (the simulator has none).
-    assert_eq!(levels.len(), 7, "one unit per service: {levels:?}");
+    // Camera, tracker, policy, controller, bridge, watchdog, recorder, gateway (the simulator
+    // has none).
+    assert_eq!(levels.len(), 8, "one unit per service: {levels:?}");
     assert!(
         levels.iter().all(|(_, l)| *l <= 4.0),
         "exposure above 4.0: {levels:?}"
@@ -125,7 +126,7 @@ fn directive(unit: &str, key: &str) -> Vec<String> {
 }
 
 #[test]
-fn only_the_bridge_reaches_the_network_and_only_the_robot_and_every_unit_has_its_own_shm() {
+fn only_the_bridge_and_the_gateway_reach_the_network_and_every_unit_has_its_own_shm() {
     let dir = units_dir("network");
     for s in services() {
         let unit = std::fs::read_to_string(instance(&dir, s)).unwrap();
@@ -135,6 +136,12 @@ fn only_the_bridge_reaches_the_network_and_only_the_robot_and_every_unit_has_its
         match s {
             "franka-bridge" => assert_eq!(allowed, ["172.16.0.2"], "{s}"),
             "recorder" => assert_eq!(allowed, ["localhost"], "{s}"),
+            // Its peers' addresses come from the configuration at installation; none before.
+            "gateway" => assert_eq!(
+                (allowed.len(), private.last().map(String::as_str)),
+                (0, Some("no")),
+                "{s}"
+            ),
             _ => assert_eq!(
                 (allowed.len(), private.as_slice()),
                 (0, &["yes".to_owned()][..]),

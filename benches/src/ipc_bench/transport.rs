@@ -65,6 +65,7 @@ pub fn iox_deployment(name: &str) -> Deployment {
         state_dir: std::env::temp_dir().join("pointpolicy-bench-state"),
         key_dir: None,
         config_path: "ipc-bench".into(),
+        topology: None,
     }
 }
 

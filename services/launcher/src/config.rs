@@ -93,7 +93,7 @@ fn default_status_every() -> u64 {
 impl Validate for LauncherConfig {
     fn validate(&self) -> Result<(), FieldError> {
         for (i, s) in self.services.iter().enumerate() {
-            if ServiceId::from_name(s).is_none() {
+            if ServiceId::from_name(s).is_none_or(|s| s == ServiceId::Gateway) {
                 return Err(FieldError::new(
                     format!("services[{i}]"),
                     format!(

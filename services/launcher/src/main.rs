@@ -30,6 +30,10 @@ use shared_types::ServiceId;
     about = "Run the Point Policy runtime's services"
 )]
 struct Cli {
+    /// The host of the cell this is, where the deployment runs on several (`[hosts.<name>]`):
+    /// `run` starts this host's services and its gateway. Also `POINTPOLICY_HOST`.
+    #[arg(long, global = true)]
+    host: Option<String>,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -69,6 +73,10 @@ enum Cmd {
 
 fn main() {
     let cli = Cli::parse();
+    if let Some(host) = &cli.host {
+        // SAFETY: before any thread of the launcher starts; every child inherits it.
+        unsafe { std::env::set_var(pp_runtime::hosts::HOST_ENV, host) };
+    }
     let result = match cli.command {
         Cmd::Run {
             config,
@@ -156,7 +164,31 @@ fn run(
     // First, while the launcher has one thread: the deployment's own /dev/shm, which every
     // child inherits.
     pp_runtime::shm_root::enter(&deployment)?;
-    let cfg: LauncherConfig = file.section("launcher")?;
+    let mut cfg: LauncherConfig = file.section("launcher")?;
+    if let Some(t) = &deployment.topology {
+        // This host's part of the cell: its gateway first (stopped last), then its services.
+        cfg.services = std::iter::once(ServiceId::Gateway)
+            .chain(t.local().services.iter().copied())
+            .map(|s| s.as_str().to_owned())
+            .collect();
+        if cfg
+            .until_exits
+            .as_ref()
+            .is_some_and(|u| !cfg.services.contains(u))
+        {
+            cfg.until_exits = None;
+        }
+        if deployment.key_dir.is_none() {
+            return Err(RuntimeError::Config(pp_runtime::config::ConfigError {
+                path: config_path.to_owned(),
+                key: Some("deployment.key_dir".into()),
+                message:
+                    "a deployment on several hosts signs with the cell's keys: set key_dir to \
+                          a folder holding the same keys on every host"
+                        .into(),
+            }));
+        }
+    }
     let config_path = std::fs::canonicalize(config_path).map_err(|e| RuntimeError::Io {
         path: config_path.to_owned(),
         source: e,

@@ -80,6 +80,8 @@ pub struct Timeline {
     pub cycles: Vec<(f32, [f32; 6])>,
     /// (seconds since start, the new state).
     pub verdicts: Vec<(f32, u32)>,
+    /// Each verdict that changed the state, as the watchdog stamped it (its host's clock).
+    pub verdict_changes: Vec<SafetyVerdict>,
     pub not_kept: u64,
 }
 
@@ -89,6 +91,7 @@ impl Timeline {
             started,
             cycles: Vec::with_capacity(TIMELINE_CYCLES),
             verdicts: Vec::with_capacity(TIMELINE_VERDICTS),
+            verdict_changes: Vec::with_capacity(TIMELINE_VERDICTS),
             not_kept: 0,
         }
     }
@@ -200,6 +203,7 @@ impl Observed {
             if changed {
                 if timeline.verdicts.len() < TIMELINE_VERDICTS {
                     timeline.verdicts.push((t, v.state));
+                    timeline.verdict_changes.push(*v);
                 } else {
                     timeline.not_kept += 1;
                 }

@@ -3,7 +3,7 @@
 use std::time::{Duration, Instant};
 
 use serde_json::json;
-use shared_types::{NO_CYCLE, SafetyState, ServiceState, VerdictReason};
+use shared_types::{NO_CYCLE, SafetyState, ServiceId, ServiceState, VerdictReason};
 
 use crate::monitor::{Observed, STAGES};
 use crate::supervisor::{ChildState, Supervisor};
@@ -186,6 +186,12 @@ pub fn final_report(
         "commands": {"total": mon.commands_total, "rejected": mon.commands_rejected, "clamped": mon.commands_clamped},
         "verdict_time_s": {"run": mon.time_in_state_s[0], "hold": mon.time_in_state_s[1], "stop": mon.time_in_state_s[2]},
         "stops": mon.stops,
+        "verdict_changes": mon.timeline.verdict_changes.iter().map(|v| json!({
+            "t_ns": v.t_ns,
+            "state": SafetyState::try_from(v.state).map(|s| format!("{s:?}")).unwrap_or_default(),
+            "reason": VerdictReason::try_from(v.reason).map(|r| format!("{r:?}")).unwrap_or_default(),
+            "source": ServiceId::try_from(v.source).map(|s| s.as_str()).unwrap_or(""),
+        })).collect::<Vec<_>>(),
         "latency": stages,
         "killed_at_shutdown": killed,
     });

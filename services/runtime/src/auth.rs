@@ -77,9 +77,7 @@ impl std::fmt::Debug for Key {
 /// no padding: `shared_types::layout`).
 fn covered<T: Signed>(frame: &T) -> &[u8] {
     let size = std::mem::size_of::<T>() - std::mem::size_of::<Mac>();
-    // SAFETY: T is PlainData (integers, floats and byte arrays, no padding): its bytes are
-    // initialised; the slice stays within the frame.
-    unsafe { std::slice::from_raw_parts((frame as *const T).cast::<u8>(), size) }
+    &shared_types::bytes_of(frame)[..size]
 }
 
 impl Key {

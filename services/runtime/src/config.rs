@@ -32,6 +32,8 @@ pub const SECTIONS: &[&str] = &[
     "watchdog",
     "sim",
     "recorder",
+    "hosts",
+    "gateway",
 ];
 
 /// A configuration mistake: which file, which key (dotted, from the top), what was wrong.
@@ -198,6 +200,9 @@ pub struct Deployment {
     pub key_dir: Option<PathBuf>,
     /// The file it came from, for messages and for children the launcher starts.
     pub config_path: PathBuf,
+    /// The cell's hosts, where the file has `[hosts]` (`crate::hosts`); this process's host
+    /// has given its own root, `/dev/shm` folder and state folder to the fields above.
+    pub topology: Option<crate::hosts::Topology>,
 }
 
 impl Deployment {
@@ -271,7 +276,19 @@ impl ConfigFile {
                 "missing section, expected [deployment] with a `name`".into(),
             ));
         }
-        let d: DeploymentSection = self.section("deployment")?;
+        let mut d: DeploymentSection = self.section("deployment")?;
+        let topology = match self.table.get("hosts") {
+            None => None,
+            Some(hosts) => {
+                let local = std::env::var(crate::hosts::HOST_ENV).ok();
+                let t = crate::hosts::Topology::parse(&self.path, hosts, local.as_deref())?;
+                let own = &t.local().section;
+                d.iceoryx2_root = own.iceoryx2_root.clone().or(d.iceoryx2_root);
+                d.shm_dir = own.shm_dir.clone().or(d.shm_dir);
+                d.state_dir = own.state_dir.clone().or(d.state_dir);
+                Some(t)
+            }
+        };
         Ok(Deployment {
             name: DeploymentName::new(&d.name).expect("validated"),
             control_rate_hz: d.control_rate_hz,
@@ -296,6 +313,7 @@ impl ConfigFile {
                     .join(&d.name)
             }),
             config_path: self.path.clone(),
+            topology,
         })
     }
 

@@ -21,6 +21,7 @@ pub mod contract;
 pub mod epoch;
 pub mod error;
 pub mod heartbeat;
+pub mod hosts;
 pub mod ipc;
 pub mod latch;
 pub mod logging;

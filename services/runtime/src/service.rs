@@ -106,6 +106,23 @@ pub fn configure<S: ServiceSection>(id: ServiceId) -> Result<Configured<S>> {
     let path = config_path_from_args(&args)?;
     let file = ConfigFile::read(&path)?;
     let deployment = file.deployment()?;
+    if let Some(t) = &deployment.topology {
+        let local = t.local();
+        if id != ServiceId::Gateway && !local.services.contains(&id) {
+            let elsewhere = t
+                .host_of(id)
+                .map(|h| format!("on host {}", t.hosts[h].name))
+                .unwrap_or_else(|| "on no host".into());
+            return Err(config_error(
+                &path,
+                format!("hosts.{}.services", local.name),
+                format!(
+                    "pp-{id} runs {elsewhere} by this file, not on {}",
+                    local.name
+                ),
+            ));
+        }
+    }
     let section: S = file.section(id.as_str())?;
     Ok(Configured {
         id,

@@ -98,6 +98,7 @@ impl TestDeployment {
             state_dir: self.state_dir(),
             key_dir: Some(self.key_dir()),
             config_path: self.dir.join("config.toml"),
+            topology: None,
         }
     }
 

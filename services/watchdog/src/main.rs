@@ -48,7 +48,16 @@ fn run() -> Result<()> {
             Err(_) => None,
         };
     }
+    // A service of another host (its heartbeats come through the gateway) has a process id of
+    // that host: whether it lives cannot be asked here.
+    let mut remote = vec![false; ServiceId::ALL.len() + 1];
+    if let Some(t) = &ctx.deployment.topology {
+        for id in ServiceId::ALL {
+            remote[id as usize] = t.host_of(id).is_some_and(|h| h != t.local);
+        }
+    }
     let mut watchdog = Watchdog {
+        remote,
         key,
         beat_keys,
         beat_seqs: vec![None; ServiceId::ALL.len() + 1],
@@ -87,6 +96,8 @@ struct Watchdog {
     beat_keys: Vec<Option<pp_runtime::auth::Key>>,
     /// Each service's last heartbeat `(epoch, seq)`: a replayed one is refused.
     beat_seqs: Vec<Option<(shared_types::Epoch, u64)>>,
+    /// By service id: the service runs on another host.
+    remote: Vec<bool>,
     warned_unsigned: bool,
     judge: Judge,
     stop: StopKeeper,
@@ -120,7 +131,9 @@ impl Watchdog {
             return;
         }
         self.beat_seqs[id] = Some((hb.epoch, hb.seq));
-        match self.judge.on_heartbeat(hb, now, pp_runtime::process_alive) {
+        let remote = self.remote.get(id).copied().unwrap_or(false);
+        let alive = |pid: u32| !remote && pp_runtime::process_alive(pid);
+        match self.judge.on_heartbeat(hb, now, alive) {
             Beating::Taken => {}
             Beating::Restarted(s) => {
                 tracing::warn!(service = s.as_str(), pid = hb.pid, "a restarted service")
