@@ -42,11 +42,12 @@ fn skip() -> bool {
     false
 }
 
-/// The simulator's deployment as a cell of two hosts.
+/// The simulator's deployment as a cell of two hosts, authenticated by `certs` (`[0]` the
+/// perception host's, `[1]` the control host's, each with its CA), or plain TCP without them.
 fn cell(
     t: &TestDeployment,
     hosts: &TwoHosts,
-    certs: &Certificates,
+    certs: Option<[&Certificates; 2]>,
     extra: impl FnOnce(&mut toml::Table),
 ) -> PathBuf {
     let dir = |name: &str| {
@@ -56,6 +57,7 @@ fn cell(
         std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o700)).unwrap();
         d.to_string_lossy().into_owned()
     };
+    let path = |p: PathBuf| -> toml::Value { p.to_string_lossy().into_owned().into() };
     let host = |name: &str, i: usize, services: &[&str]| -> toml::Value {
         let mut h = toml::Table::new();
         h.insert(
@@ -69,30 +71,11 @@ fn cell(
         h.insert("address".into(), format!("{}:{PORT}", hosts.addr[i]).into());
         h.insert("iceoryx2_root".into(), dir(&format!("{name}-iox")).into());
         h.insert("shm_dir".into(), dir(&format!("{name}-shm")).into());
-        h.insert(
-            "state_dir".into(),
-            t.dir
-                .join(format!("{name}-state"))
-                .to_string_lossy()
-                .into_owned()
-                .into(),
-        );
-        h.insert(
-            "certificate".into(),
-            certs
-                .certificate(name)
-                .to_string_lossy()
-                .into_owned()
-                .into(),
-        );
-        h.insert(
-            "private_key".into(),
-            certs
-                .private_key(name)
-                .to_string_lossy()
-                .into_owned()
-                .into(),
-        );
+        h.insert("state_dir".into(), path(t.dir.join(format!("{name}-state"))));
+        if let Some(c) = certs {
+            h.insert("certificate".into(), path(c[i].certificate(name)));
+            h.insert("private_key".into(), path(c[i].private_key(name)));
+        }
         h.into()
     };
     sim_deployment(t, |table| {
@@ -111,17 +94,14 @@ fn cell(
         );
         table.insert("hosts".into(), hosts_table.into());
         let mut gateway = toml::Table::new();
-        gateway.insert(
-            "ca_certificate".into(),
-            certs.ca().to_string_lossy().into_owned().into(),
-        );
+        match certs {
+            // The cell's CA: the control host's.
+            Some(c) => gateway.insert("ca_certificate".into(), path(c[CONTROL].ca())),
+            None => gateway.insert("insecure".into(), true.into()),
+        };
         gateway.insert(
             "summary_path".into(),
-            t.dir
-                .join("gateway-{host}.json")
-                .to_string_lossy()
-                .into_owned()
-                .into(),
+            path(t.dir.join("gateway-{host}.json")),
         );
         table.insert("gateway".into(), gateway.into());
         // The remote services' heartbeats, one hop late, and the gateway's own health.
@@ -216,7 +196,7 @@ fn the_bread_goes_on_the_plate_with_perception_and_control_on_two_hosts() {
         "cell-ca",
         &[("perception", &hosts.addr[0]), ("control", &hosts.addr[1])],
     );
-    let config = cell(&t, &hosts, &certs, |_| {});
+    let config = cell(&t, &hosts, Some([&certs, &certs]), |_| {});
     let logs_at = log_dir("bread");
     let mut control = launch(&hosts, CONTROL, "control", &config, &t.dir, &logs_at, 150);
     let mut perception = launch(
@@ -309,7 +289,7 @@ fn a_pulled_cable_holds_the_arm_within_a_cycle_and_a_verdict_and_the_link_back_r
     );
     // A long episode, the cable pulled while the arm runs; the remote heartbeats judged within
     // one control period (the sim.toml margin is for one host's renderer and pipeline).
-    let config = cell(&t, &hosts, &certs, |table| {
+    let config = cell(&t, &hosts, Some([&certs, &certs]), |table| {
         let sim = table["sim"].as_table_mut().unwrap();
         sim.insert("end_on_success".into(), false.into());
         sim.insert("episode_s".into(), 60.0.into());
@@ -418,5 +398,140 @@ fn a_pulled_cable_holds_the_arm_within_a_cycle_and_a_verdict_and_the_link_back_r
     for s in report["services"].as_array().unwrap() {
         assert_eq!(s["restarts"], 0, "resumed without a restart: {s}");
     }
+    let _ = std::fs::remove_dir_all(&t.dir);
+}
+
+#[test]
+fn a_peer_of_another_layout_is_refused_by_name_and_never_decoded() {
+    if skip() {
+        return;
+    }
+    use pp_gateway::link::{KeyNames, layout_of};
+    use shared_types::names::Topic;
+    let t = TestDeployment::new("layout");
+    let hosts = TwoHosts::new("lay");
+    // Plain TCP: the peer here is not a gateway of the cell, and the question is the layout.
+    let config = cell(&t, &hosts, None, |_| {});
+    let logs_at = log_dir("layout");
+    let mut control = launch(&hosts, CONTROL, "control", &config, &t.dir, &logs_at, 8);
+    let keys = KeyNames::new(&t.name);
+    let size = std::mem::size_of::<shared_types::KeypointFrame>().to_string();
+    let endpoint = format!("tcp/{}:{PORT}", hosts.addr[CONTROL]);
+    let ours = layout_of(Topic::Keypoints);
+    // Key points of another build (its fingerprint differs), then of this one.
+    for layout in [ours ^ 0x5a5a, ours] {
+        let key = keys.frames("perception", Topic::Keypoints, layout);
+        let o = hosts
+            .command(PERCEPTION, None, &common::bin("pp-zenoh-peer"))
+            .args(["--connect", &endpoint, "--key", &key, "--bytes", &size, "--count", "40"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let status = wait_with_deadline(&mut control, Duration::from_secs(30));
+    assert!(status.success(), "{}", logs(&logs_at));
+    let g = json(&t.dir.join("gateway-control.json"));
+    let keypoints = g["inbound"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["topic"] == "keypoints")
+        .unwrap();
+    assert!(g["other_layout"].as_u64().unwrap() >= 30, "{g}");
+    assert_eq!(keypoints["published"], 0, "{g}");
+    // The right layout passed the name check and met the next: a peer whose clock is unknown.
+    assert!(keypoints["unsynchronised"].as_u64().unwrap() >= 30, "{g}");
+    let log = std::fs::read_to_string(logs_at.join("control.log")).unwrap();
+    let line = log
+        .lines()
+        .find(|l| l.contains("another layout"))
+        .unwrap_or_else(|| panic!("no refusal in the log:\n{log}"));
+    assert!(
+        line.contains(&format!("{:016x}", ours ^ 0x5a5a)) && line.contains(&format!("{ours:016x}")),
+        "the refusal names both layouts: {line}"
+    );
+    let _ = std::fs::remove_dir_all(&t.dir);
+}
+
+#[test]
+fn a_peer_without_a_certificate_of_the_cell_is_refused() {
+    if skip() {
+        return;
+    }
+    let t = TestDeployment::new("rogue");
+    let hosts = TwoHosts::new("cert");
+    let addrs = [("perception", hosts.addr[0].as_str()), ("control", hosts.addr[1].as_str())];
+    let cell_ca = Certificates::make(&t.dir.join("cell"), "cell-ca", &addrs);
+    // The perception host's certificate, with its name and address, signed by another CA.
+    let rogue = Certificates::make(&t.dir.join("rogue"), "rogue-ca", &addrs[..1]);
+    let config = cell(&t, &hosts, Some([&rogue, &cell_ca]), |_| {});
+    let logs_at = log_dir("rogue");
+    let mut control = launch(&hosts, CONTROL, "control", &config, &t.dir, &logs_at, 10);
+    let mut perception = launch(&hosts, PERCEPTION, "perception", &config, &t.dir, &logs_at, 10);
+    let c = wait_with_deadline(&mut control, Duration::from_secs(40));
+    let p = wait_with_deadline(&mut perception, Duration::from_secs(40));
+    let logs = logs(&logs_at);
+    assert!(c.success() && p.success(), "{logs}");
+    for name in ["control", "perception"] {
+        let g = json(&t.dir.join(format!("gateway-{name}.json")));
+        assert_eq!(g["peers"][0]["clock_samples"], 0, "{name}: a clock answer crossed: {g}");
+        let published: u64 = g["inbound"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["published"].as_u64().unwrap())
+            .sum();
+        assert_eq!(published, 0, "{name}: frames crossed: {g}");
+    }
+    let report = json(&t.dir.join("control-report.json"));
+    assert_eq!(report["verdict_time_s"]["run"].as_f64().unwrap(), 0.0, "{report}");
+    let _ = std::fs::remove_dir_all(&t.dir);
+}
+
+#[test]
+fn a_certificate_of_the_cell_for_no_host_of_it_publishes_nothing() {
+    if skip() {
+        return;
+    }
+    use pp_gateway::link::{KeyNames, layout_of};
+    use shared_types::names::Topic;
+    let t = TestDeployment::new("intruder");
+    let hosts = TwoHosts::new("acl");
+    // The cell's CA signed a certificate for "intruder", at the perception host's address:
+    // TLS lets it in, the access control (subjects by common name) does not.
+    let addrs = [
+        ("perception", hosts.addr[0].as_str()),
+        ("control", hosts.addr[1].as_str()),
+        ("intruder", hosts.addr[0].as_str()),
+    ];
+    let certs = Certificates::make(&t.dir.join("cell"), "cell-ca", &addrs);
+    let config = cell(&t, &hosts, Some([&certs, &certs]), |_| {});
+    let logs_at = log_dir("intruder");
+    let mut control = launch(&hosts, CONTROL, "control", &config, &t.dir, &logs_at, 8);
+    let key = KeyNames::new(&t.name).frames("perception", Topic::Keypoints, layout_of(Topic::Keypoints));
+    let size = std::mem::size_of::<shared_types::KeypointFrame>().to_string();
+    let endpoint = format!("tls/{}:{PORT}", hosts.addr[CONTROL]);
+    let file = |p: PathBuf| p.to_string_lossy().into_owned();
+    let o = hosts
+        .command(PERCEPTION, None, &common::bin("pp-zenoh-peer"))
+        .args(["--connect", &endpoint, "--key", &key, "--bytes", &size, "--count", "40", "--tls"])
+        .args([file(certs.ca()), file(certs.certificate("intruder")), file(certs.private_key("intruder"))])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let status = wait_with_deadline(&mut control, Duration::from_secs(30));
+    assert!(status.success(), "{}", logs(&logs_at));
+    let g = json(&t.dir.join("gateway-control.json"));
+    let keypoints = g["inbound"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["topic"] == "keypoints")
+        .unwrap();
+    // Not one frame reached the gateway: neither published nor refused there (as the same
+    // frames without access control are, for want of the peer's clock: the test above).
+    assert_eq!(keypoints["published"], 0, "{g}");
+    assert_eq!(keypoints["unsynchronised"], 0, "{g}");
+    assert_eq!(g["other_layout"], 0, "{g}");
     let _ = std::fs::remove_dir_all(&t.dir);
 }
