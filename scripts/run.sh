@@ -40,3 +40,6 @@ if [ -n "$latest" ]; then
   echo "== recording: $latest (open it in Foxglove) =="
   .deps/mcap-venv/bin/python scripts/mcap_summary.py "$latest"
 fi
+# The same episode with perception and control on two hosts (two network namespaces of this
+# machine, their gateways over Zenoh with TLS): every service of the runtime, the gateway too.
+bash scripts/two_hosts.sh

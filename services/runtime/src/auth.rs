@@ -144,7 +144,9 @@ pub fn load_key(deployment: &Deployment, service: ServiceId) -> Result<Key, Conf
 }
 
 /// Writes a fresh key for each of `services` into `dir` (created 0700; each file 0600), where
-/// none is there yet.
+/// none is there yet. A key appears whole or not at all (written aside, then linked into
+/// place), so that two launchers making one folder's keys at once (two hosts of one machine)
+/// share one set and no service reads half a key.
 pub fn make_keys(dir: &Path, services: &[ServiceId]) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     std::fs::set_permissions(dir, std::os::unix::fs::PermissionsExt::from_mode(0o700))?;
@@ -155,13 +157,22 @@ pub fn make_keys(dir: &Path, services: &[ServiceId]) -> std::io::Result<()> {
         }
         let mut bytes = [0u8; KEY_LEN];
         std::fs::File::open("/dev/urandom")?.read_exact(&mut bytes)?;
+        let aside = dir.join(format!(".{}.key.{}", s.as_str(), std::process::id()));
         let mut f = std::fs::OpenOptions::new()
             .write(true)
-            .create_new(true)
+            .create(true)
+            .truncate(true)
             .mode(0o600)
-            .open(&path)?;
+            .open(&aside)?;
         f.write_all(&bytes)?;
         f.sync_all()?;
+        let linked = std::fs::hard_link(&aside, &path);
+        std::fs::remove_file(&aside)?;
+        match linked {
+            // Another process's key came first: that one stands.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            other => other?,
+        }
     }
     Ok(())
 }
