@@ -3,7 +3,9 @@
 # service of the runtime on the MuJoCo simulator (deploy/config/sim.toml, lockstep, the tracker
 # following the bread and the plate, the trained policy putting the bread on the plate) for one
 # episode (it ends once it has succeeded, at 30 s of simulated time at most, or after the seconds
-# given), ending with the launcher's report and the simulator's episode summary.
+# given), ending with the launcher's report and the simulator's episode summary; then the same
+# episode with perception and control on two hosts (scripts/two_hosts.sh: two network
+# namespaces, the gateways over Zenoh).
 #
 #   scripts/run.sh [SECONDS]
 set -euo pipefail

@@ -16,7 +16,9 @@ root=$(pwd)
 # systemd for `systemd-analyze` (the units' test: verify, security --offline); stress-ng for the
 # load benchmark (scripts/bench_load.py); chromium and its WebDriver for the annotation page's
 # browser tests (tools/cell/tests/annotate.rs); nftables for the robot's access rule's test
-# (deploy/nftables/, tests/tests/robot_access.rs).
+# (deploy/nftables/, tests/tests/robot_access.rs); iproute2, util-linux and openssl for two hosts
+# on one machine (network and time namespaces, the cell's certificates: tests/tests/two_hosts.rs,
+# scripts/two_hosts.sh).
 # PyTorch (CPU), numpy and matplotlib for Debian's own python3 (/usr/bin/python3): training,
 # export and the tests that read the datasets as numpy does (OpenBLAS' threaded build: DESIGN 10).
 apt_packages=(
@@ -27,6 +29,7 @@ apt_packages=(
   libegl1 libegl-mesa0 libgl1-mesa-dri
   python3-torch python3-numpy python3-matplotlib libopenblas0-pthread
   systemd stress-ng nftables
+  iproute2 util-linux openssl
   chromium chromium-driver
 )
 
