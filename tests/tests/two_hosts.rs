@@ -71,7 +71,10 @@ fn cell(
         h.insert("address".into(), format!("{}:{PORT}", hosts.addr[i]).into());
         h.insert("iceoryx2_root".into(), dir(&format!("{name}-iox")).into());
         h.insert("shm_dir".into(), dir(&format!("{name}-shm")).into());
-        h.insert("state_dir".into(), path(t.dir.join(format!("{name}-state"))));
+        h.insert(
+            "state_dir".into(),
+            path(t.dir.join(format!("{name}-state"))),
+        );
         if let Some(c) = certs {
             h.insert("certificate".into(), path(c[i].certificate(name)));
             h.insert("private_key".into(), path(c[i].private_key(name)));
@@ -423,7 +426,16 @@ fn a_peer_of_another_layout_is_refused_by_name_and_never_decoded() {
         let key = keys.frames("perception", Topic::Keypoints, layout);
         let o = hosts
             .command(PERCEPTION, None, &common::bin("pp-zenoh-peer"))
-            .args(["--connect", &endpoint, "--key", &key, "--bytes", &size, "--count", "40"])
+            .args([
+                "--connect",
+                &endpoint,
+                "--key",
+                &key,
+                "--bytes",
+                &size,
+                "--count",
+                "40",
+            ])
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -460,21 +472,35 @@ fn a_peer_without_a_certificate_of_the_cell_is_refused() {
     }
     let t = TestDeployment::new("rogue");
     let hosts = TwoHosts::new("cert");
-    let addrs = [("perception", hosts.addr[0].as_str()), ("control", hosts.addr[1].as_str())];
+    let addrs = [
+        ("perception", hosts.addr[0].as_str()),
+        ("control", hosts.addr[1].as_str()),
+    ];
     let cell_ca = Certificates::make(&t.dir.join("cell"), "cell-ca", &addrs);
     // The perception host's certificate, with its name and address, signed by another CA.
     let rogue = Certificates::make(&t.dir.join("rogue"), "rogue-ca", &addrs[..1]);
     let config = cell(&t, &hosts, Some([&rogue, &cell_ca]), |_| {});
     let logs_at = log_dir("rogue");
     let mut control = launch(&hosts, CONTROL, "control", &config, &t.dir, &logs_at, 10);
-    let mut perception = launch(&hosts, PERCEPTION, "perception", &config, &t.dir, &logs_at, 10);
+    let mut perception = launch(
+        &hosts,
+        PERCEPTION,
+        "perception",
+        &config,
+        &t.dir,
+        &logs_at,
+        10,
+    );
     let c = wait_with_deadline(&mut control, Duration::from_secs(40));
     let p = wait_with_deadline(&mut perception, Duration::from_secs(40));
     let logs = logs(&logs_at);
     assert!(c.success() && p.success(), "{logs}");
     for name in ["control", "perception"] {
         let g = json(&t.dir.join(format!("gateway-{name}.json")));
-        assert_eq!(g["peers"][0]["clock_samples"], 0, "{name}: a clock answer crossed: {g}");
+        assert_eq!(
+            g["peers"][0]["clock_samples"], 0,
+            "{name}: a clock answer crossed: {g}"
+        );
         let published: u64 = g["inbound"]
             .as_array()
             .unwrap()
@@ -484,7 +510,11 @@ fn a_peer_without_a_certificate_of_the_cell_is_refused() {
         assert_eq!(published, 0, "{name}: frames crossed: {g}");
     }
     let report = json(&t.dir.join("control-report.json"));
-    assert_eq!(report["verdict_time_s"]["run"].as_f64().unwrap(), 0.0, "{report}");
+    assert_eq!(
+        report["verdict_time_s"]["run"].as_f64().unwrap(),
+        0.0,
+        "{report}"
+    );
     let _ = std::fs::remove_dir_all(&t.dir);
 }
 
@@ -508,14 +538,29 @@ fn a_certificate_of_the_cell_for_no_host_of_it_publishes_nothing() {
     let config = cell(&t, &hosts, Some([&certs, &certs]), |_| {});
     let logs_at = log_dir("intruder");
     let mut control = launch(&hosts, CONTROL, "control", &config, &t.dir, &logs_at, 8);
-    let key = KeyNames::new(&t.name).frames("perception", Topic::Keypoints, layout_of(Topic::Keypoints));
+    let key =
+        KeyNames::new(&t.name).frames("perception", Topic::Keypoints, layout_of(Topic::Keypoints));
     let size = std::mem::size_of::<shared_types::KeypointFrame>().to_string();
     let endpoint = format!("tls/{}:{PORT}", hosts.addr[CONTROL]);
     let file = |p: PathBuf| p.to_string_lossy().into_owned();
     let o = hosts
         .command(PERCEPTION, None, &common::bin("pp-zenoh-peer"))
-        .args(["--connect", &endpoint, "--key", &key, "--bytes", &size, "--count", "40", "--tls"])
-        .args([file(certs.ca()), file(certs.certificate("intruder")), file(certs.private_key("intruder"))])
+        .args([
+            "--connect",
+            &endpoint,
+            "--key",
+            &key,
+            "--bytes",
+            &size,
+            "--count",
+            "40",
+            "--tls",
+        ])
+        .args([
+            file(certs.ca()),
+            file(certs.certificate("intruder")),
+            file(certs.private_key("intruder")),
+        ])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

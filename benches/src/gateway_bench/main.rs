@@ -109,7 +109,14 @@ fn main() {
             send,
             frames,
             out,
-        }) => node(&config, host.as_deref(), frame, send, frames, out.as_deref()),
+        }) => node(
+            &config,
+            host.as_deref(),
+            frame,
+            send,
+            frames,
+            out.as_deref(),
+        ),
         None => {
             if let Some(why) = unavailable() {
                 eprintln!("gateway-bench: two hosts cannot be made here: {why}");
@@ -157,7 +164,13 @@ fn me() -> PathBuf {
     std::env::current_exe().expect("this program")
 }
 
-fn node_command(config: &Path, host: Option<&str>, case: Case, send: bool, frames: u64) -> Vec<String> {
+fn node_command(
+    config: &Path,
+    host: Option<&str>,
+    case: Case,
+    send: bool,
+    frames: u64,
+) -> Vec<String> {
     let mut args = vec![
         "node".to_owned(),
         "--config".into(),
@@ -191,7 +204,11 @@ fn run(frames: u64, json_path: &Path) {
             &[("a", &hosts.addr[0]), ("b", &hosts.addr[1])],
         );
         for case in Case::ALL {
-            let n = if case == Case::Stereo { frames / 10 } else { frames };
+            let n = if case == Case::Stereo {
+                frames / 10
+            } else {
+                frames
+            };
             let config = cell_config(&dir, &hosts, &certs, case);
             let out = dir.join(format!("{}-{}.json", case.name(), offset.unwrap_or(0)));
             let mut receiver = hosts.command(1, None, &me());
@@ -215,7 +232,8 @@ fn run(frames: u64, json_path: &Path) {
                 .unwrap();
                 let peer = &g["peers"][0];
                 // Host B's view of A's clock is +offset; A's of B's is -offset.
-                let truth_ns = offset.unwrap_or(0) as i64 * 1_000_000_000 * if host == "b" { 1 } else { -1 };
+                let truth_ns =
+                    offset.unwrap_or(0) as i64 * 1_000_000_000 * if host == "b" { 1 } else { -1 };
                 let est = peer["clock_offset_ns"].as_i64().unwrap_or(i64::MIN);
                 clocks.push(json!({
                     "frame": case.name(), "host": host, "true_offset_ns": truth_ns,
@@ -227,7 +245,11 @@ fn run(frames: u64, json_path: &Path) {
     }
     // The same hop on one host's iceoryx2: both ends in one process, no gateway.
     for case in Case::ALL {
-        let n = if case == Case::Stereo { frames / 10 } else { frames };
+        let n = if case == Case::Stereo {
+            frames / 10
+        } else {
+            frames
+        };
         let config = dir.join("local.toml");
         std::fs::write(
             &config,
@@ -243,13 +265,18 @@ fn run(frames: u64, json_path: &Path) {
         .unwrap();
         let out = dir.join(format!("{}-local.json", case.name()));
         let mut c = Command::new(me());
-        c.args(node_command(&config, None, case, false, n)).arg("--out").arg(&out);
+        c.args(node_command(&config, None, case, false, n))
+            .arg("--out")
+            .arg(&out);
         let mut c = spawn(c);
         wait(&mut c, Duration::from_secs(120));
-        let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
         rows.push(json!({"frame": case.name(), "path": "iceoryx2, one host", "clock_offset_s": 0, "latency": r}));
     }
-    println!("one hop (ms)                     path                 clock      frames     p50      p99      max");
+    println!(
+        "one hop (ms)                     path                 clock      frames     p50      p99      max"
+    );
     for r in &rows {
         let l = &r["latency"];
         println!(
@@ -263,7 +290,9 @@ fn run(frames: u64, json_path: &Path) {
             l["max_ms"].as_f64().unwrap_or(f64::NAN),
         );
     }
-    println!("clock offset                     host   true (s)    error (us)   uncertainty (us)  samples");
+    println!(
+        "clock offset                     host   true (s)    error (us)   uncertainty (us)  samples"
+    );
     for c in &clocks {
         println!(
             "{:<32} {:<6} {:>+9.0} {:>12.1} {:>18.1} {:>8}",
@@ -338,18 +367,30 @@ impl Stamp for StereoFrame {
         self.header.stamps.t_camera_publish_ns = t_ns;
     }
     fn get(&self) -> (u64, u64) {
-        (self.header.frame_seq, self.header.stamps.t_camera_publish_ns)
+        (
+            self.header.frame_seq,
+            self.header.stamps.t_camera_publish_ns,
+        )
     }
 }
 
 /// One host's end. With a host: enters its `/dev/shm`, starts its gateway, then sends or
 /// receives; without: sends and receives on one iceoryx2 root.
-fn node(config: &Path, host: Option<&str>, case: Case, send: bool, frames: u64, out: Option<&Path>) {
+fn node(
+    config: &Path,
+    host: Option<&str>,
+    case: Case,
+    send: bool,
+    frames: u64,
+    out: Option<&Path>,
+) {
     if let Some(h) = host {
         // SAFETY: before any thread starts.
         unsafe { std::env::set_var(pp_runtime::hosts::HOST_ENV, h) };
     }
-    let d = ConfigFile::read(config).and_then(|f| f.deployment()).expect("the cell's file");
+    let d = ConfigFile::read(config)
+        .and_then(|f| f.deployment())
+        .expect("the cell's file");
     pp_runtime::shm_root::enter(&d).expect("the host's /dev/shm");
     let mut gateway = host.map(|_| {
         Command::new(me().with_file_name("pp-gateway"))
@@ -418,7 +459,9 @@ fn hop<T: Stamp>(
     }
     let receiving = {
         let d = d.clone();
-        std::thread::spawn(move || receive::<T>(&d, topic, frames, frames as f64 / case.rate_hz() + 15.0))
+        std::thread::spawn(move || {
+            receive::<T>(&d, topic, frames, frames as f64 / case.rate_hz() + 15.0)
+        })
     };
     if !remote {
         let ipc = Ipc::open(d, "bench-sender").expect("node");
@@ -437,7 +480,9 @@ fn receive<T: Stamp>(
     let ipc = Ipc::open(d, "bench-receiver").expect("node");
     let input = ipc.subscriber_as::<T>(topic).expect("subscriber");
     let waitset = ipc.waitset().expect("waitset");
-    let _guard = waitset.attach_notification(input.listener()).expect("attach");
+    let _guard = waitset
+        .attach_notification(input.listener())
+        .expect("attach");
     let mut h = Histogram::<u64>::new_with_bounds(1, 3_600_000_000_000, 3).unwrap();
     let mut received = 0u64;
     let mut last = 0u64;

@@ -30,7 +30,9 @@ fn main() {
     let key = need("--key");
     let bytes: usize = need("--bytes").parse().expect("--bytes: a number");
     let count: u32 = arg(&args, "--count").map_or(50, |c| c.parse().expect("--count"));
-    let period = Duration::from_millis(arg(&args, "--period-ms").map_or(20, |p| p.parse().expect("--period-ms")));
+    let period = Duration::from_millis(
+        arg(&args, "--period-ms").map_or(20, |p| p.parse().expect("--period-ms")),
+    );
     let mut config = serde_json::json!({
         "mode": "peer",
         "listen": { "endpoints": [] },
