@@ -17,6 +17,7 @@ use shared_types::DeploymentName;
 use shared_types::names::Topic;
 use zenoh::Wait;
 use zenoh::bytes::ZBytes;
+use zenoh::internal::buffers::{ZBuf, ZSliceBuffer};
 use zenoh::qos::{CongestionControl, Priority};
 
 use crate::clock::ClockSample;
@@ -150,6 +151,9 @@ pub trait Link {
 
     /// One clock exchange with peer `host`: `None` if no answer came within `timeout`.
     fn ask_clock(&self, host: &str, timeout: Duration) -> Option<ClockSample>;
+
+    /// Frames sent with a fresh allocation, the link's own buffers all in use.
+    fn pool_exhausted(&self) -> u64;
 }
 
 /// Zenoh settings of a gateway: where it listens, whom it connects to, and how they prove who
@@ -210,6 +214,76 @@ impl ZenohSettings {
     }
 }
 
+/// A buffer the gateway owns and lends Zenoh, of one frame's size: written while no one else
+/// holds it, shared (a reference count, no copy) while Zenoh sends it.
+#[derive(Debug)]
+struct Lent {
+    bytes: Vec<u8>,
+}
+
+impl ZSliceBuffer for Lent {
+    fn as_slice(&self) -> &[u8] {
+        &self.bytes
+    }
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
+/// The buffers of one outbound route, made at start: a frame is copied into one that Zenoh has
+/// let go of (its reference is ours alone again), so that sending allocates nothing of the
+/// gateway's own. All in use (Zenoh holding more frames than the pool): a fresh copy, counted.
+#[derive(Debug)]
+pub struct SendPool {
+    buffers: Vec<Arc<Lent>>,
+    pub exhausted: u64,
+}
+
+impl SendPool {
+    pub fn new(count: usize, frame_bytes: usize) -> SendPool {
+        SendPool {
+            buffers: (0..count)
+                .map(|_| {
+                    Arc::new(Lent {
+                        bytes: vec![0; frame_bytes],
+                    })
+                })
+                .collect(),
+            exhausted: 0,
+        }
+    }
+
+    /// `bytes` in a buffer of the pool, as Zenoh takes it.
+    pub fn lend(&mut self, bytes: &[u8]) -> ZBytes {
+        for b in &mut self.buffers {
+            if let Some(free) = Arc::get_mut(b)
+                && free.bytes.len() == bytes.len()
+            {
+                free.bytes.copy_from_slice(bytes);
+                return ZBytes::from(ZBuf::from(b.clone()));
+            }
+        }
+        self.exhausted += 1;
+        ZBytes::from(bytes.to_vec())
+    }
+}
+
+/// Buffers per outbound route: frames Zenoh may hold at once before the pool runs out.
+const LENT_PER_ROUTE: usize = 8;
+
+/// The bytes of `topic`'s frames.
+fn frame_bytes(topic: Topic) -> usize {
+    let frame = pp_runtime::contract::frame_of(topic);
+    shared_types::layout::all_frame_layouts()
+        .into_iter()
+        .find(|l| l.frame == frame)
+        .map(|l| l.size)
+        .expect("every topic's frame has a layout")
+}
+
 /// The gateway's Zenoh session with its publishers, subscribers and clock queryable.
 pub struct ZenohLink {
     session: zenoh::Session,
@@ -219,6 +293,9 @@ pub struct ZenohLink {
     /// `t1`) instead of in a channel already dropped.
     clock_answers: (Sender<[u64; 3]>, crossbeam_channel::Receiver<[u64; 3]>),
     publishers: Vec<zenoh::pubsub::Publisher<'static>>,
+    /// Per outbound route: the frames' buffers and the attachments'. Locked by the sending
+    /// thread only (uncontended).
+    lent: std::sync::Mutex<Vec<(SendPool, SendPool)>>,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
     _clock: zenoh::query::Queryable<()>,
 }
@@ -319,11 +396,26 @@ impl ZenohLink {
             })
             .wait()
             .map_err(|e| format!("queryable {clock_key}: {e}"))?;
+        let lent = outbound
+            .iter()
+            .map(|r| {
+                let count = if frame_bytes(r.topic) > 1 << 20 {
+                    2
+                } else {
+                    LENT_PER_ROUTE
+                };
+                (
+                    SendPool::new(count, frame_bytes(r.topic)),
+                    SendPool::new(LENT_PER_ROUTE, Meta::BYTES),
+                )
+            })
+            .collect();
         Ok(ZenohLink {
             session,
             keys,
             clock_answers: crossbeam_channel::bounded(16),
             publishers,
+            lent: std::sync::Mutex::new(lent),
             _subscribers: subscribers,
             _clock: clock,
         })
@@ -341,11 +433,23 @@ impl Link for ZenohLink {
     type Payload = ZBytes;
 
     fn send(&self, route: usize, bytes: &[u8], meta: Meta) -> Result<(), String> {
+        let (payload, attachment) = {
+            let mut lent = self.lent.lock().map_err(|_| "a poisoned pool".to_owned())?;
+            let (frames, metas) = &mut lent[route];
+            (frames.lend(bytes), metas.lend(&meta.to_bytes()))
+        };
         self.publishers[route]
-            .put(bytes.to_vec())
-            .attachment(meta.to_bytes().to_vec())
+            .put(payload)
+            .attachment(attachment)
             .wait()
             .map_err(|e| e.to_string())
+    }
+
+    fn pool_exhausted(&self) -> u64 {
+        self.lent
+            .lock()
+            .map(|l| l.iter().map(|(a, b)| a.exhausted + b.exhausted).sum())
+            .unwrap_or(0)
     }
 
     fn ask_clock(&self, host: &str, timeout: Duration) -> Option<ClockSample> {
@@ -447,4 +551,37 @@ pub fn access_control(
         "subjects": subjects,
         "policies": policies,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_lent_buffer_comes_back_once_zenoh_lets_go() {
+        let mut pool = SendPool::new(2, 4);
+        let a = pool.lend(&[1, 2, 3, 4]);
+        let b = pool.lend(&[5, 6, 7, 8]);
+        assert_eq!(a.to_bytes().as_ref(), &[1, 2, 3, 4]);
+        assert_eq!(
+            b.to_bytes().as_ref(),
+            &[5, 6, 7, 8],
+            "the other buffer, not the first"
+        );
+        // Both held: a third frame is a fresh copy, counted.
+        let c = pool.lend(&[9, 9, 9, 9]);
+        assert_eq!(
+            (c.to_bytes().as_ref(), pool.exhausted),
+            (&[9u8, 9, 9, 9][..], 1)
+        );
+        drop(a);
+        let d = pool.lend(&[0, 0, 0, 1]);
+        assert_eq!(d.to_bytes().as_ref(), &[0, 0, 0, 1]);
+        assert_eq!(pool.exhausted, 1, "the first buffer, free again");
+        assert_eq!(
+            b.to_bytes().as_ref(),
+            &[5, 6, 7, 8],
+            "a held buffer is never written"
+        );
+    }
 }

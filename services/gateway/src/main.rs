@@ -460,6 +460,7 @@ impl Gateway {
             "other_layout": c.other_layout.load(Ordering::Relaxed),
             "malformed": c.malformed.load(Ordering::Relaxed),
             "queue_full": c.queue_full.load(Ordering::Relaxed),
+            "send_pool_exhausted": self.link.pool_exhausted(),
         })
     }
 }
