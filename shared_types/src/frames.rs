@@ -459,6 +459,14 @@ pub mod policy_faults {
     pub const INFERENCE: u32 = 4;
 }
 
+/// The gateway's [`Heartbeat::fault`] codes.
+pub mod gateway_faults {
+    /// A peer host has not answered its clock within `[gateway] link_timeout_ms`: the link is
+    /// down (or the peer stopped or hangs), and nothing of that peer is of now. The gateway is
+    /// Faulted, which the watchdog answers with a Hold.
+    pub const PEER_SILENT: u32 = 1;
+}
+
 /// The control-side services' [`Heartbeat::fault`] codes, beside the bridge's
 /// [`robot_errors`] bits (which fit in the low 8 bits).
 pub mod safety_faults {

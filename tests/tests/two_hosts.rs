@@ -290,14 +290,12 @@ fn a_pulled_cable_holds_the_arm_within_a_cycle_and_a_verdict_and_the_link_back_r
         "cell-ca",
         &[("perception", &hosts.addr[0]), ("control", &hosts.addr[1])],
     );
-    // A long episode, the cable pulled while the arm runs; the remote heartbeats judged within
-    // one control period (the sim.toml margin is for one host's renderer and pipeline).
+    // A long episode, the cable pulled while the arm runs. The heartbeats keep sim.toml's
+    // margin (200 ms): the gateway's own fault (a peer silent for `link_timeout_ms`) holds first.
     let config = cell(&t, &hosts, Some([&certs, &certs]), |table| {
         let sim = table["sim"].as_table_mut().unwrap();
         sim.insert("end_on_success".into(), false.into());
         sim.insert("episode_s".into(), 60.0.into());
-        let watchdog = table["watchdog"].as_table_mut().unwrap();
-        watchdog.insert("heartbeat_timeout_ms".into(), 140.0.into());
         let launcher = table["launcher"].as_table_mut().unwrap();
         launcher.insert("status_every_ms".into(), 200.into());
     });

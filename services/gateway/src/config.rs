@@ -25,8 +25,10 @@ pub struct GatewayConfig {
     /// newest this many.
     #[serde(default = "default_clock_window")]
     pub clock_window: usize,
-    /// A peer that answered no clock request for this long is down: the gateway says Degraded
-    /// and forwards nothing from it until it answers again.
+    /// A peer that answered no clock request for this long is down: the gateway says Faulted
+    /// (the watchdog holds) and forwards nothing from it until it answers again. With
+    /// `clock_hz`, how soon a pulled cable holds the arm: five answers missed in a row at the
+    /// defaults, so that one late answer on a loaded host is no fault.
     #[serde(default = "default_link_timeout")]
     pub link_timeout_ms: f64,
     /// Frames received from the peers and not yet published here (a bounded queue; a full
@@ -42,13 +44,13 @@ pub struct GatewayConfig {
 }
 
 fn default_clock_hz() -> f64 {
-    10.0
+    50.0
 }
 fn default_clock_window() -> usize {
     16
 }
 fn default_link_timeout() -> f64 {
-    500.0
+    100.0
 }
 fn default_queue() -> usize {
     256

@@ -151,6 +151,7 @@ fn run() -> Result<()> {
         shared,
         link_counters,
         timeout_ns,
+        was_live: false,
         sent: 0,
         send_failed: 0,
         threads: Some((clock_thread, inbound_thread)),
@@ -250,7 +251,7 @@ fn keep_time(
     let mut next = std::time::Instant::now();
     while !stop.load(Ordering::Acquire) && !termination_requested() {
         for p in topology.peers() {
-            if let Some(s) = link.ask_clock(&topology.hosts[p].name, period)
+            if let Some(s) = link.ask_clock(&topology.hosts[p].name, 2 * period)
                 && filters[p].push(s)
                 && let Some(o) = filters[p].estimate()
             {
@@ -397,6 +398,8 @@ struct Gateway {
     shared: Arc<Shared>,
     link_counters: Arc<LinkCounters>,
     timeout_ns: u64,
+    /// Whether every peer answered at the last heartbeat (for the log's line on a change).
+    was_live: bool,
     sent: u64,
     send_failed: u64,
     threads: Option<Threads>,
@@ -505,6 +508,18 @@ impl Task for Gateway {
                         "the inbound thread failed (see the log)".into(),
                     ));
                 }
+                let live = self.peers_live();
+                if live != self.was_live {
+                    self.was_live = live;
+                    if live {
+                        tracing::info!("every peer answers: the link is up");
+                    } else {
+                        tracing::warn!(
+                            timeout_ms = self.timeout_ns as f64 / 1e6,
+                            "a peer is silent: the link is down (Faulted, the watchdog holds)"
+                        );
+                    }
+                }
             }
         }
         Ok(Next::Wait)
@@ -523,12 +538,17 @@ impl Task for Gateway {
             late: self.send_failed + c.queue_full.load(Ordering::Relaxed),
             resyncs: s.resyncs.load(Ordering::Relaxed),
         };
-        let state = if self.peers_live() {
-            ServiceState::Running
+        // A silent peer is a fault, not a degradation: its key points and heartbeats stop, and
+        // the watchdog holds at this at once (`link_timeout_ms` after the peer's last answer),
+        // not only once its heartbeat timeout for the remote services has run out.
+        if self.peers_live() {
+            Health::of(ServiceState::Running, shared_types::NO_CYCLE, counters)
         } else {
-            ServiceState::Degraded
-        };
-        Health::of(state, shared_types::NO_CYCLE, counters)
+            Health {
+                fault: shared_types::gateway_faults::PEER_SILENT,
+                ..Health::of(ServiceState::Faulted, shared_types::NO_CYCLE, counters)
+            }
+        }
     }
 
     fn finish(&mut self, _inputs: &Self::Inputs, _reason: StopReason) -> Result<()> {

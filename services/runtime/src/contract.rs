@@ -178,7 +178,8 @@ pub fn contract() -> Value {
         services.insert(s.as_str().to_owned(), json!(s as u32));
     }
     use shared_types::{
-        command_flags as c, policy_faults as p, robot_errors as r, view_flags as v,
+        command_flags as c, gateway_faults as g, policy_faults as p, robot_errors as r,
+        view_flags as v,
     };
     json!({
         "about": "The Point Policy wire contract, written by pp_runtime::contract \
@@ -244,6 +245,9 @@ pub fn contract() -> Value {
                 "OUT_OF_RANGE": p::OUT_OF_RANGE,
                 "OBJECT_POINTS": p::OBJECT_POINTS,
                 "INFERENCE": p::INFERENCE,
+            },
+            "gateway_faults": {
+                "PEER_SILENT": g::PEER_SILENT,
             },
         },
     })
