@@ -55,6 +55,13 @@ pub fn zeroed<T: PlainData>() -> T {
     unsafe { core::mem::zeroed() }
 }
 
+/// A plain-data value of all zeros on the heap, made there (a 1.8 MB `StereoFrame` must never
+/// pass through a stack).
+pub fn zeroed_box<T: PlainData>() -> Box<T> {
+    // SAFETY: every bit pattern, all zeros included, is a valid value of a PlainData type.
+    unsafe { Box::<T>::new_zeroed().assume_init() }
+}
+
 /// A frame type of the wire contract: its topic and its layout version.
 pub trait Frame: PlainData {
     /// The publish-subscribe service this frame travels on.

@@ -390,8 +390,7 @@ fn the_tracker_builds_key_points_from_any_header_and_robot_state() {
     let cfg: pp_tracker::TrackerConfig = file.section("tracker").unwrap();
     let max_gap_ns = (cfg.robot_state_max_gap_ms * 1e6) as u64;
     let mut history = pp_tracker::history::RobotHistory::new();
-    // SAFETY: plain data; 1.8 MB, on the heap.
-    let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+    let mut frame: Box<StereoFrame> = shared_types::zeroed_box();
     let mut out: KeypointFrame = zeroed();
     let mut rng = XorShift(0x5eed_7ac6_0000_0004);
     let mut now = 1_000_000 * MS;

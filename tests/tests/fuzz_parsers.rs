@@ -133,11 +133,10 @@ fn recording_seed() -> Vec<u8> {
     ))
     .expect("a recorder section");
     let (writer, handoff) = Writer::start(&cfg, "seed").expect("the recorder's writer");
-    // SAFETY: plain data, every bit pattern (zeroes too) a value; 1.8 MB, on the heap.
-    let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+    let mut frame: Box<StereoFrame> = shared_types::zeroed_box();
     for i in 1..=3u64 {
         let t = 1_000_000_000 * i;
-        let mut s: RobotState = unsafe { std::mem::zeroed() };
+        let mut s: RobotState = shared_types::zeroed();
         (s.seq, s.t_ns, s.ee_pose.orientation_xyzw) = (i, t, [1.0, 0.0, 0.0, 0.0]);
         handoff.record(Record::Robot(s));
         frame.header.frame_seq = i;
@@ -145,7 +144,7 @@ fn recording_seed() -> Vec<u8> {
         frame.header.stamps.t_capture_ns = [t; 2];
         frame.images[0].fill(40 * i as u8);
         handoff.image(&frame);
-        let mut kp: KeypointFrame = unsafe { std::mem::zeroed() };
+        let mut kp: KeypointFrame = shared_types::zeroed();
         (kp.cycle_id, kp.frame_seq, kp.object_count) = (i, i, 2);
         kp.stamps = frame.header.stamps;
         handoff.record(Record::Keypoints(kp));

@@ -54,8 +54,7 @@ mod tests {
     use super::*;
 
     fn frame(cycle_id: u64) -> Box<StereoFrame> {
-        // SAFETY: StereoFrame is PlainData (integers only), for which all-zero bytes are valid.
-        let mut f: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+        let mut f: Box<StereoFrame> = shared_types::zeroed_box();
         f.header.cycle_id = cycle_id;
         f
     }

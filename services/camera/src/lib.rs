@@ -7,6 +7,8 @@
 //! `mcap` plays a recording of `pp-recorder` back ([`replay`]). Whichever fills a frame, one
 //! [`FrameHealth`] judges it for the heartbeat (flawed frames Degraded, a failed capture Faulted).
 
+#![forbid(unsafe_code)]
+
 pub mod backend;
 pub mod config;
 pub mod cycle;
@@ -89,8 +91,7 @@ mod pairing_tests {
 
     #[test]
     fn the_later_view_of_a_split_pair_is_late() {
-        // SAFETY: StereoFrame is PlainData (integers only), for which all-zero bytes are valid.
-        let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+        let mut frame: Box<StereoFrame> = shared_types::zeroed_box();
         frame.header.stamps.t_capture_ns = [1_000_000, 1_000_000 + 10_000_000];
         assert!(
             !flag_pairing(&mut frame, 16_000_000),

@@ -1,5 +1,7 @@
 //! `pp-camera`: publishes StereoFrames at the configured rate.
 
+#![forbid(unsafe_code)]
+
 use std::time::Duration;
 
 use pp_camera::backend::CaptureError;
@@ -361,8 +363,7 @@ const STATES_RESENT: usize = 40;
 
 /// A copy of a published frame on the heap (1.8 MB: never on a stack).
 fn copy_frame(frame: &StereoFrame) -> Box<StereoFrame> {
-    // SAFETY: StereoFrame is plain old data (integers and byte arrays): all zeroes is a value.
-    let mut copy: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+    let mut copy: Box<StereoFrame> = shared_types::zeroed_box();
     copy.header = frame.header;
     copy.images.copy_from_slice(&frame.images);
     copy

@@ -296,8 +296,7 @@ mod tests {
 
     impl Cell {
         fn new(limits: ControllerLimits) -> Cell {
-            // SAFETY: RobotState is PlainData (integers and floats): zero bytes are valid.
-            let mut robot: RobotState = unsafe { std::mem::zeroed() };
+            let mut robot: RobotState = shared_types::zeroed();
             robot.ee_pose = pose_from_isometry(&home());
             robot.target_pose = robot.ee_pose;
             robot.mode = RobotMode::Holding as u32;

@@ -3,6 +3,8 @@
 //! so the watchdog can time every cycle; a rejected one repeats the last safe target and says
 //! why in its flags.
 
+#![forbid(unsafe_code)]
+
 pub mod config;
 pub mod envelope;
 

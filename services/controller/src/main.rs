@@ -1,5 +1,7 @@
 //! `pp-controller`: ActionFrame + SafetyVerdict + RobotState -> TargetCommand.
 
+#![forbid(unsafe_code)]
+
 use pp_controller::{ControllerConfig, SafetyEnvelope};
 use pp_runtime::config::ConfigFile;
 use pp_runtime::epoch::PeerEpoch;

@@ -9,6 +9,8 @@
 //! simulator. What every backend shares (the fault latch, the state message, the heartbeat's
 //! state) is here, not in `main.rs`.
 
+#![forbid(unsafe_code)]
+
 pub mod bridge;
 pub mod config;
 pub mod fci;

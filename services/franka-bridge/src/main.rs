@@ -1,5 +1,7 @@
 //! `pp-franka-bridge`: TargetCommand + SafetyVerdict -> the arm -> RobotState.
 
+#![forbid(unsafe_code)]
+
 use std::time::Duration;
 
 use nalgebra::{Isometry3, Translation3, Vector3};

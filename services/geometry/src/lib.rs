@@ -1,6 +1,8 @@
 //! The geometry of the Point Policy method (DESIGN section 6), shared by the tracker, the policy
 //! and the offline tools. Pure Rust on nalgebra; OpenCV appears only as the oracle of the tests.
 
+#![forbid(unsafe_code)]
+
 pub mod affine;
 pub mod backtrack;
 pub mod board;

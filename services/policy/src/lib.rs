@@ -9,6 +9,8 @@
 //! ([`PolicyFault`]) publishes no action; the heartbeat says Faulted with the fault's code
 //! until a cycle succeeds, and the watchdog holds.
 
+#![forbid(unsafe_code)]
+
 pub mod card;
 pub mod config;
 pub mod onnx;

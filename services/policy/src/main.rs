@@ -1,5 +1,7 @@
 //! `pp-policy`: KeypointFrame (cycle frames) -> ActionFrame.
 
+#![forbid(unsafe_code)]
+
 use pp_policy::config::Model;
 use pp_policy::onnx::OnnxPolicy;
 use pp_policy::scripted::ScriptedPolicy;

@@ -114,8 +114,7 @@ impl Handoff {
 
 /// A zeroed stereo frame on the heap (1.8 MB: never on a stack).
 fn blank_frame() -> Box<StereoFrame> {
-    // SAFETY: StereoFrame is plain old data (integers and byte arrays): all zeroes is a value.
-    unsafe { Box::<StereoFrame>::new_zeroed().assume_init() }
+    shared_types::zeroed_box()
 }
 
 /// The channels of a recording, in the context its sinks (the files, the live view) share.

@@ -8,6 +8,8 @@
 //! - [`stop`]: a Stop every control-side service holds and latches itself.
 //! - [`config`]: the `[envelope]` section, the one place these limits are configured.
 
+#![forbid(unsafe_code)]
+
 pub mod config;
 pub mod envelope;
 pub mod stop;

@@ -81,8 +81,7 @@ mod tests {
     use shared_types::Pose;
 
     fn state(t_ns: u64, x: f64, width: f64) -> RobotState {
-        // SAFETY: RobotState is PlainData (integers and floats), for which zero bytes are valid.
-        let mut s: RobotState = unsafe { std::mem::zeroed() };
+        let mut s: RobotState = shared_types::zeroed();
         s.t_ns = t_ns;
         s.ee_pose = Pose {
             position_m: [x, 0.0, 0.3],

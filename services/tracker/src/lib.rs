@@ -9,6 +9,8 @@
 //! tracker is OpenCV's LK or an ONNX model ([`onnx_tracker`]); correspondence is SIFT/ORB or
 //! learned features ([`onnx_features`]).
 
+#![forbid(unsafe_code)]
+
 pub mod annotation;
 pub mod body;
 pub mod config;
@@ -68,15 +70,13 @@ mod tests {
 
     #[test]
     fn the_keypoints_carry_the_frames_view_flags_and_stamps() {
-        // SAFETY: StereoFrame is plain data (integers and bytes): all zeros is a valid value.
-        let mut frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
+        let mut frame: Box<StereoFrame> = shared_types::zeroed_box();
         frame.header.cycle_id = 7;
         frame.header.view_flags = [view_flags::FROZEN, view_flags::DROPPED];
         frame.header.stamps.t_capture_ns = [100, 120];
-        // SAFETY: as above, for RobotState and KeypointFrame.
-        let mut robot: RobotState = unsafe { std::mem::zeroed() };
+        let mut robot: RobotState = shared_types::zeroed();
         robot.ee_pose = shared_types::Pose::IDENTITY;
-        let mut out: KeypointFrame = unsafe { std::mem::zeroed() };
+        let mut out: KeypointFrame = shared_types::zeroed();
         build_keypoints(&frame, &robot, &mut out);
         assert_eq!(out.view_flags, [view_flags::FROZEN, view_flags::DROPPED]);
         assert_eq!(out.cycle_id, 7);
@@ -86,11 +86,10 @@ mod tests {
 
     #[test]
     fn a_gripper_closed_on_a_wide_object_is_closed() {
-        // SAFETY: plain data (integers, floats and bytes): all zeros is a valid value.
-        let mut robot: RobotState = unsafe { std::mem::zeroed() };
+        let mut robot: RobotState = shared_types::zeroed();
         robot.ee_pose = shared_types::Pose::IDENTITY;
-        let frame: Box<StereoFrame> = unsafe { Box::new_zeroed().assume_init() };
-        let mut out: KeypointFrame = unsafe { std::mem::zeroed() };
+        let frame: Box<StereoFrame> = shared_types::zeroed_box();
+        let mut out: KeypointFrame = shared_types::zeroed();
         robot.gripper_width_m = 0.052;
         build_keypoints(&frame, &robot, &mut out);
         assert_eq!(out.gripper_closed, 0, "open, 5 cm apart, holding nothing");

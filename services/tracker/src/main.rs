@@ -1,5 +1,7 @@
 //! `pp-tracker`: StereoFrame + RobotState -> KeypointFrame.
 
+#![forbid(unsafe_code)]
+
 use pp_geometry::isometry_from_pose;
 use pp_runtime::clock::sleep_until_ns;
 use pp_runtime::epoch::{EpochSeen, PeerEpoch};

@@ -7,6 +7,8 @@
 //!   the watchdog (an operator's act) leaves it.
 //! - Back to Run after a number of consecutive healthy cycles with nothing holding.
 
+#![forbid(unsafe_code)]
+
 pub mod config;
 pub mod judge;
 

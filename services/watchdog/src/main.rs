@@ -1,5 +1,7 @@
 //! `pp-watchdog`: Heartbeats + KeypointFrames + TargetCommands -> SafetyVerdict.
 
+#![forbid(unsafe_code)]
+
 use std::time::Duration;
 
 use pp_runtime::ipc::{FramePublisher, FrameSubscriber};

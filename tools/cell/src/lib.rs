@@ -11,6 +11,8 @@
 //! The reprojection error is reported per marker (RMS of its corners) and per camera (RMS of
 //! all). A view with too few markers, or an error over the threshold, is refused.
 
+#![forbid(unsafe_code)]
+
 pub mod annotate;
 pub mod edges;
 pub mod intrinsics;

@@ -8,6 +8,8 @@
 //! control rate; all demonstrations of the task in one NPZ file ([`dataset`]), which
 //! [`inspect`] summarises and plots.
 
+#![forbid(unsafe_code)]
+
 pub mod dataset;
 pub mod error;
 pub mod hands;

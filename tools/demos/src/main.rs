@@ -9,6 +9,8 @@
 //! calibration or annotation of another task or camera set, a demo too short) is one line
 //! naming the file, exit status 2, and nothing is written.
 
+#![forbid(unsafe_code)]
+
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};

@@ -7,6 +7,8 @@
 //! Prints the page's address, then serves it until Ctrl-C. Exit status 2, one line: a bad
 //! calibration, image or annotation to load.
 
+#![forbid(unsafe_code)]
+
 use std::net::TcpListener;
 use std::path::PathBuf;
 

@@ -15,6 +15,8 @@
 //! Exit status 2, one line naming the file: a bad board or intrinsics file, an image of another
 //! size, too few markers seen, an error over `--max-error-px`.
 
+#![forbid(unsafe_code)]
+
 use std::path::PathBuf;
 
 use clap::Parser;

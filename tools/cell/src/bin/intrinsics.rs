@@ -17,6 +17,8 @@
 //! be read or is of another size, too few views showing the board, an error over
 //! `--max-error-px`.
 
+#![forbid(unsafe_code)]
+
 use std::path::{Path, PathBuf};
 
 use clap::Parser;
